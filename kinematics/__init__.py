@@ -1,0 +1,1 @@
+"""kinematics layer of the Morphing MILR console."""

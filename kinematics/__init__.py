@@ -1,1 +1,90 @@
-"""kinematics layer of the Morphing MILR console."""
+"""kinematics: the Morphing MILR paper's equations in numpy (no I/O, threads or clocks).
+
+Radians and metres throughout; array functions broadcast. Beta is the ABSOLUTE bending-plane angle in the
+head frame; rolling bases are commanded relative (beta_rel_i = beta_i - beta_(i-1)). See docs/kinematics.md.
+"""
+
+from __future__ import annotations
+
+from kinematics.cables import (
+    alpha_from_cable,
+    cable_length_slopes,
+    cable_lengths,
+    compliant_cable_lengths,
+    compliant_cable_slopes,
+)
+from kinematics.feasibility import max_gait_frequency_hz, max_roll_speed, peak_motor_speeds
+from kinematics.forward import body_frame, body_points, forward_kinematics, module_centres
+from kinematics.gaits import (
+    GAITS,
+    GaitName,
+    GaitParams,
+    gait_amplitudes,
+    gait_angles,
+    gait_morphology,
+    gait_rates,
+    joint_angles,
+)
+from kinematics.geometry import DEG, RobotGeometry
+from kinematics.morphology import MORPHOLOGIES, absolute_roll, morphology_beta, relative_roll
+from kinematics.motors import (
+    CABLE_MOTOR_MODEL,
+    DEFAULT_SPEED_MARGIN,
+    MOTOR_MAX_SPEED_RAD_S,
+    MOTOR_NO_LOAD_RPM,
+    ROLL_MOTOR_MODEL,
+)
+from kinematics.transitions import (
+    PHASE_NAMES,
+    Transition,
+    TransitionLimits,
+    TransitionPhase,
+    max_bend_rate,
+    max_roll_rate,
+    plan_transition,
+)
+
+virtual_chassis = body_frame
+"""Alias: the body frame is the snake-robotics "virtual chassis"."""
+
+__all__ = [
+    "CABLE_MOTOR_MODEL",
+    "DEFAULT_SPEED_MARGIN",
+    "DEG",
+    "GAITS",
+    "MORPHOLOGIES",
+    "MOTOR_MAX_SPEED_RAD_S",
+    "MOTOR_NO_LOAD_RPM",
+    "PHASE_NAMES",
+    "ROLL_MOTOR_MODEL",
+    "GaitName",
+    "GaitParams",
+    "RobotGeometry",
+    "Transition",
+    "TransitionLimits",
+    "TransitionPhase",
+    "absolute_roll",
+    "alpha_from_cable",
+    "body_frame",
+    "body_points",
+    "cable_length_slopes",
+    "cable_lengths",
+    "compliant_cable_lengths",
+    "compliant_cable_slopes",
+    "forward_kinematics",
+    "gait_amplitudes",
+    "gait_angles",
+    "gait_morphology",
+    "gait_rates",
+    "joint_angles",
+    "max_bend_rate",
+    "max_gait_frequency_hz",
+    "max_roll_rate",
+    "max_roll_speed",
+    "module_centres",
+    "morphology_beta",
+    "peak_motor_speeds",
+    "plan_transition",
+    "relative_roll",
+    "virtual_chassis",
+]

@@ -1,0 +1,178 @@
+"""Gait templates of the paper (Eqs. 4, 6, 7, 8, 9): bend angles alpha_i and plane angles beta_i.
+
+Two forms: :func:`gait_angles` takes the wave phase (the real-time loop integrates
+phi += 2 pi omega dt so an omega change never jumps the body), and :func:`joint_angles` takes time for
+constant parameters (phase = 2 pi omega t).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from kinematics.geometry import DEG
+from kinematics.morphology import morphology_beta
+
+FloatArray = npt.NDArray[np.float64]
+
+GaitName = Literal["lateral_undulation", "sidewinding", "rolling", "twisting"]
+GAITS: tuple[GaitName, ...] = ("lateral_undulation", "sidewinding", "rolling", "twisting")
+"""The four gaits of the paper (Sec. III-B)."""
+
+_MORPHOLOGY_OF: dict[str, str | None] = {
+    "lateral_undulation": "planar",
+    "sidewinding": "sidewinding",
+    "rolling": "sidewinding",
+    "twisting": None,
+}
+
+
+@dataclass(frozen=True)
+class GaitParams:
+    """Gait parameters of the paper's templates (Eqs. 4, 6, 7, 9). Radians, Hz and rad/s."""
+
+    A: float = 60.0 * DEG
+    """Wave amplitude of lateral undulation (Eq. 4) and rolling (Eq. 7), radians."""
+    xi: float = 1.1
+    """Spatial frequency: waves expressed on the body (Eqs. 4, 6, 7)."""
+    omega: float = 0.2
+    """Temporal frequency, Hz; its sign sets the direction of the travelling wave (Eqs. 4, 6, 7). The default
+    is what a 2XL430 spool can follow at A = 60 deg with the placeholder geometry (see peak_motor_speeds)."""
+    G: float = 0.0
+    """Generalized compliance of Eq. 2 (0 = exact lengths, 1 = the paper's lattice setting)."""
+    A_h: float = 60.0 * DEG
+    """Sidewinding amplitude of the horizontal-plane (odd) joints, radians (Eq. 6; paper trials: 60 deg)."""
+    A_v: float = 30.0 * DEG
+    """Sidewinding amplitude of the vertical-plane (even) joints, radians (Eq. 6; paper trials: 30 deg)."""
+    roll_speed: float = 10.0 * DEG
+    """Twisting: speed of each rolling base relative to its predecessor, rad/s (Eq. 9's omega; paper trials
+    5.6 to 22.5 deg/s)."""
+
+    def __post_init__(self) -> None:
+        for name in ("A", "xi", "omega", "G", "A_h", "A_v", "roll_speed"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        for name in ("A", "G", "A_h", "A_v"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+
+def _check_gait(gait: str) -> None:
+    if gait not in GAITS:
+        raise ValueError(f"gait must be one of {list(GAITS)}, got {gait!r}")
+
+
+def gait_morphology(gait: str) -> str | None:
+    """The morphology a gait runs in: planar (Eq. 3) for lateral undulation, sidewinding (Eq. 5) for
+    sidewinding and rolling; None for twisting, which runs from whatever planes the body has (Eq. 9)."""
+    _check_gait(gait)
+    return _MORPHOLOGY_OF[gait]
+
+
+def gait_amplitudes(gait: str, params: GaitParams, *, n_joints: int = 5) -> FloatArray:
+    """Per-joint wave amplitude, shape (n_joints,): the A that Eq. 2's compliance band uses at each joint.
+
+    A for lateral undulation and rolling, A_h on odd / A_v on even joints for sidewinding (Eq. 6), and 0
+    for twisting (Eq. 8: straight joints).
+    """
+    _check_gait(gait)
+    i = np.arange(n_joints)
+    if gait == "sidewinding":
+        return np.where(i % 2 == 1, params.A_h, params.A_v).astype(np.float64)
+    if gait == "twisting":
+        return np.zeros(n_joints)
+    return np.full(n_joints, float(params.A))
+
+
+def _wave_offsets(gait: str, n_joints: int) -> FloatArray:
+    """The extra -pi/2 of even joints in sidewinding and rolling (Eqs. 6, 7); zero otherwise."""
+    i = np.arange(n_joints)
+    if gait in ("sidewinding", "rolling"):
+        return np.where(i % 2 == 0, -0.5 * math.pi, 0.0)
+    return np.zeros(n_joints)
+
+
+def gait_angles(
+    gait: str,
+    phase: float | npt.ArrayLike,
+    params: GaitParams,
+    *,
+    n_joints: int = 5,
+    beta0: npt.ArrayLike | None = None,
+    roll_angle: float | npt.ArrayLike = 0.0,
+) -> tuple[FloatArray, FloatArray]:
+    """Bend angles alpha[N] and absolute plane angles beta[N] at wave phase ``phase`` (radians).
+
+    - lateral undulation (Eq. 4): alpha_i = A sin(2 pi xi i/N - phase), beta = planar (Eq. 3);
+    - sidewinding (Eq. 6): odd i A_h sin(2 pi xi i/N - phase), even i A_v sin(2 pi xi i/N - phase - pi/2),
+      beta = sidewinding morphology (Eq. 5);
+    - rolling (Eq. 7): as sidewinding with one amplitude A;
+    - twisting (Eqs. 8, 9): alpha = 0, beta_i = beta0_i + (i + 1) roll_angle, where roll_angle is the
+      integrated roll_speed: each base turns by roll_angle relative to its predecessor.
+    ``beta0`` (absolute, radians; default zeros) is used by twisting only. ``phase`` and ``roll_angle`` may be
+    arrays: the outputs then have shape ``phase.shape + (N,)``.
+    """
+    _check_gait(gait)
+    if n_joints < 1:
+        raise ValueError(f"n_joints must be >= 1, got {n_joints!r}")
+    i = np.arange(n_joints)
+    ph = np.asarray(phase, dtype=np.float64)[..., None]
+    if gait == "twisting":
+        base = np.zeros(n_joints) if beta0 is None else np.asarray(beta0, dtype=np.float64)
+        if base.shape != (n_joints,):
+            raise ValueError(f"beta0 must have shape ({n_joints},), got {base.shape}")
+        beta = base + (i + 1) * np.asarray(roll_angle, dtype=np.float64)[..., None]
+        beta = np.broadcast_to(beta, np.broadcast_shapes(beta.shape, ph.shape)).copy()
+        return np.zeros(beta.shape), beta
+    spatial = (2.0 * math.pi * params.xi / n_joints) * i
+    alpha = gait_amplitudes(gait, params, n_joints=n_joints) * np.sin(
+        spatial - ph + _wave_offsets(gait, n_joints)
+    )
+    morph = gait_morphology(gait)
+    assert morph is not None
+    return alpha, np.broadcast_to(morphology_beta(morph, n_joints), alpha.shape).copy()
+
+
+def joint_angles(
+    gait: str,
+    t: float | npt.ArrayLike,
+    params: GaitParams,
+    n_joints: int = 5,
+    beta0: npt.ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """alpha[N], beta[N] at time t (s) for constant parameters (paper Eqs. 4, 6, 7, 8, 9).
+
+    A thin wrapper over :func:`gait_angles` with phase = 2 pi omega t and roll_angle = roll_speed t.
+    """
+    return gait_angles(
+        gait,
+        2.0 * math.pi * params.omega * np.asarray(t, dtype=np.float64),
+        params,
+        n_joints=n_joints,
+        beta0=beta0,
+        roll_angle=params.roll_speed * np.asarray(t, dtype=np.float64),
+    )
+
+
+def gait_rates(
+    gait: str, phase: float | npt.ArrayLike, params: GaitParams, *, n_joints: int = 5
+) -> tuple[FloatArray, FloatArray]:
+    """Time derivatives (dalpha/dt, dbeta/dt) in rad/s at ``phase`` for constant parameters.
+
+    d/dt of Eqs. 4, 6, 7 is -A 2 pi omega cos(2 pi xi i/N - phase [- pi/2]); Eq. 9 gives (i + 1) roll_speed.
+    """
+    _check_gait(gait)
+    i = np.arange(n_joints)
+    ph = np.asarray(phase, dtype=np.float64)[..., None]
+    if gait == "twisting":
+        shape = (*ph.shape[:-1], n_joints)
+        return np.zeros(shape), np.broadcast_to((i + 1) * float(params.roll_speed), shape).copy()
+    spatial = (2.0 * math.pi * params.xi / n_joints) * i
+    rate = -2.0 * math.pi * params.omega * gait_amplitudes(gait, params, n_joints=n_joints)
+    dalpha = rate * np.cos(spatial - ph + _wave_offsets(gait, n_joints))
+    return dalpha, np.zeros(dalpha.shape)

@@ -1,0 +1,57 @@
+"""Morphologies: the bending-plane angle beta of every joint (paper Eqs. 3 and 5), absolute in the head frame.
+
+beta = 0 is a horizontal bending plane (the joint axis is vertical). The rolling bases are commanded
+relative to the module before them: beta_rel_i = beta_i - beta_(i-1), with beta_(-1) = 0.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+
+import numpy as np
+import numpy.typing as npt
+
+from kinematics.geometry import DEG
+
+FloatArray = npt.NDArray[np.float64]
+
+MORPHOLOGIES: MappingProxyType[str, tuple[float, ...]] = MappingProxyType(
+    {
+        # Paper Eq. 3 (lateral undulation): all planes aligned and horizontal.
+        "planar": (0.0, 0.0, 0.0, 0.0, 0.0),
+        # Paper Eq. 5 (sidewinding and rolling): vertical planes at even joints, horizontal at odd ones.
+        "sidewinding": (90.0, 0.0, -90.0, 0.0, 90.0),
+    }
+)
+"""Named morphologies for N = 5: absolute bending-plane angles beta_i in DEGREES (paper Eqs. 3 and 5)."""
+
+
+def morphology_beta(name: str, n_joints: int = 5) -> FloatArray:
+    """Absolute plane angles of a named morphology in radians, shape (n_joints,) (paper Eqs. 3 and 5).
+
+    For N != 5 the pattern repeats: planar is all zeros; sidewinding is +90, 0, -90, 0, +90, 0, -90 ...
+    """
+    if name not in MORPHOLOGIES:
+        raise ValueError(f"morphology must be one of {sorted(MORPHOLOGIES)}, got {name!r}")
+    if n_joints < 1:
+        raise ValueError(f"n_joints must be >= 1, got {n_joints!r}")
+    if name == "planar":
+        return np.zeros(n_joints)
+    i = np.arange(n_joints)
+    pattern = np.where(i % 2 == 0, np.where(i % 4 == 0, 90.0, -90.0), 0.0)
+    return pattern * DEG
+
+
+def relative_roll(beta: npt.ArrayLike) -> FloatArray:
+    """Per-base roll commands from absolute plane angles: beta_rel_i = beta_i - beta_(i-1), beta_(-1) = 0.
+
+    The paper's beta "in reference to the previous module" (Sec. III-B) is this relative angle. Works
+    along the last axis of any array.
+    """
+    b = np.asarray(beta, dtype=np.float64)
+    return np.diff(b, axis=-1, prepend=0.0)
+
+
+def absolute_roll(beta_rel: npt.ArrayLike) -> FloatArray:
+    """Absolute plane angles from per-base rolls: beta_i = sum of beta_rel_0..i (inverse of relative_roll)."""
+    return np.cumsum(np.asarray(beta_rel, dtype=np.float64), axis=-1)

@@ -1,0 +1,564 @@
+"""DynamixelBus: the robot's servo bus, on dynamixel-sdk, with typed errors and no stale data.
+
+One bus holds motors of several models. Motors are grouped by model: per control cycle there is one
+Sync Write of Goal Position (116, 4 bytes, the same address on every model, so one packet for all),
+and one read of 126..135 (load or current, velocity, position) per model group: a Sync Read for the
+2XL430s, a Fast Sync Read for XC330s whose firmware has it. Every status packet's error byte is
+checked (the SDK's GroupSyncRead drops it): an alert bit becomes :class:`HardwareAlertError` with the
+decoded Hardware Error Status, any other error a :class:`CommError`. A failed exchange is retried a
+bounded number of times, then raised as a typed error naming the motor.
+
+Only the thread that owns the bus may call it (the SDK's port is not thread-safe).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal, TypeVar
+
+import dynamixel_sdk as sdk
+from dynamixel_sdk.robotis_def import (
+    BROADCAST_ID,
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    COMM_TX_FAIL,
+)
+
+from hardware.control_table import (
+    BUS_WATCHDOG_UNIT_S,
+    LOAD_OR_CURRENT_ADDRESS,
+    MODELS_BY_NUMBER,
+    MotorModel,
+    OperatingMode,
+    describe_hardware_error,
+)
+from hardware.errors import (
+    CommError,
+    HardwareAlertError,
+    HardwareError,
+    ModelMismatchError,
+    MotorTimeoutError,
+    PortLostError,
+)
+from hardware.port import DEFAULT_MARGIN_S, BlockingPortHandler, StuffingPacketHandler
+from hardware.protocol import ALERT_BIT, describe_status_error
+
+STATE_ADDRESS = LOAD_OR_CURRENT_ADDRESS
+"""First address of the per-cycle state block: 126 load/current, 128 velocity, 132 position."""
+STATE_LENGTH = 10
+"""Bytes in the state block 126..135."""
+
+_T = TypeVar("_T")
+FastSyncRead = Literal["auto", "on", "off"]
+
+
+@dataclass(frozen=True)
+class MotorSample:
+    """One motor's state block (126..135) from one read, raw register units."""
+
+    load: int
+    """Present Load (0.1 %, 2XL430) or Present Current (1 mA, XC330), signed."""
+    velocity: int
+    """Present Velocity, 0.229 rev/min units, signed."""
+    position: int
+    """Present Position, ticks (multi-turn in extended position mode)."""
+
+
+@dataclass(frozen=True)
+class MotorHealth:
+    """Slow-rate status of one motor, as last read."""
+
+    error_bits: int | None = None
+    """Hardware Error Status (70); None until read."""
+    voltage_v: float | None = None
+    """Present Input Voltage (144), volts."""
+    temperature_c: float | None = None
+    """Present Temperature (146), degrees Celsius."""
+
+
+@dataclass(frozen=True)
+class ScanEntry:
+    """One motor that answered a broadcast ping."""
+
+    motor_id: int
+    model_number: int
+    firmware: int
+
+    @property
+    def model_name(self) -> str:
+        model = MODELS_BY_NUMBER.get(self.model_number)
+        return model.name if model else "unknown"
+
+
+class _CheckedSyncRead(sdk.GroupSyncRead):
+    """GroupSyncRead that keeps each servo's error byte and which servo failed.
+
+    The stock ``rxPacket`` and ``fastSyncReadRxPacket`` discard the error byte of every status, so a
+    servo's alert bit would never be seen; they also leave earlier servos' data in place when a later
+    one fails. Here a failure clears all data, and ``failed_id`` names the servo that did not answer.
+    """
+
+    def __init__(self, port: BlockingPortHandler, ph: StuffingPacketHandler, address: int, length: int,
+                 ids: Sequence[int]) -> None:
+        super().__init__(port, ph, address, length)
+        for i in ids:
+            self.addParam(i)
+        self.ids = tuple(ids)
+        self.errors: dict[int, int] = {}
+        """Error byte of each servo's status, from the last successful read."""
+        self.failed_id: int | None = None
+        """The first servo whose status was missing or unusable in the last read."""
+
+    def _reset(self) -> None:
+        self.last_result = False
+        self.errors = {}
+        self.failed_id = None
+
+    def rxPacket(self) -> int:
+        self._reset()
+        result = COMM_TX_FAIL
+        for dxl_id in self.ids:
+            data, result, error = self.ph.readRx(self.port, dxl_id, self.data_length)
+            if result == COMM_SUCCESS and len(data) != self.data_length:
+                result = COMM_RX_CORRUPT
+            if result != COMM_SUCCESS:
+                self.failed_id = dxl_id
+                return result
+            self.data_dict[dxl_id] = data
+            self.errors[dxl_id] = error
+        self.last_result = True
+        return result
+
+    def fastSyncReadRxPacket(self) -> int:
+        self._reset()
+        seg = self.data_length + 4  # error, ID, data, CRC
+        raw, result, _ = self.ph.fastSyncReadRx(self.port, BROADCAST_ID, seg * len(self.ids))
+        if result != COMM_SUCCESS:
+            return result
+        if len(raw) != seg * len(self.ids):
+            return COMM_RX_CORRUPT
+        for k, expected in enumerate(self.ids):
+            chunk = raw[k * seg : (k + 1) * seg]
+            if chunk[1] != expected:
+                self.failed_id = expected
+                return COMM_RX_CORRUPT
+            self.errors[expected] = chunk[0]
+            self.data_dict[expected] = chunk[2 : 2 + self.data_length]
+        self.last_result = True
+        return COMM_SUCCESS
+
+    def block(self, dxl_id: int) -> bytes:
+        """The raw bytes last read for one servo."""
+        return bytes(self.data_dict[dxl_id])
+
+
+@dataclass
+class _Group:
+    """Motors of one model, read together."""
+
+    model: MotorModel
+    ids: tuple[int, ...]
+    fast: bool
+    state: _CheckedSyncRead
+
+
+class DynamixelBus:
+    """A Protocol 2.0 bus of known motors behind one serial port."""
+
+    def __init__(
+        self,
+        *,
+        device: str,
+        baud: int,
+        motors: Mapping[int, MotorModel],
+        labels: Mapping[int, str] | None = None,
+        margin_s: float = DEFAULT_MARGIN_S,
+        retries: int = 1,
+        fast_sync_read: FastSyncRead = "auto",
+        watchdog_ms: int = 200,
+    ) -> None:
+        if not motors:
+            raise ValueError("motors: a bus needs at least one motor")
+        if not 0 <= retries <= 5:
+            raise ValueError(f"retries: must be in 0..5, got {retries}")
+        self.device = device
+        self.baud = baud
+        self.motors = dict(motors)
+        """Motor ID -> expected model."""
+        self.labels = dict(labels or {})
+        """Motor ID -> what it drives, for error messages (e.g. "joint 2 left cable")."""
+        self.retries = retries
+        self.fast_sync_read: FastSyncRead = fast_sync_read
+        self.watchdog_ms = watchdog_ms
+        self.port = BlockingPortHandler(device, margin_s=margin_s)
+        self.ph = StuffingPacketHandler()
+        self.firmware: dict[int, int] = {}
+        """Firmware Version (6) per motor, read by :meth:`check_models`."""
+        self.health: dict[int, MotorHealth] = {i: MotorHealth() for i in self.motors}
+        """Latest slow-rate status per motor."""
+        self.alerts: dict[int, bool] = dict.fromkeys(self.motors, False)
+        """Alert bit of each motor's last status packet."""
+        self._groups: list[_Group] = []
+        self._goal: sdk.GroupSyncWrite | None = None
+        self._health_reads: list[tuple[_Group, _CheckedSyncRead]] = []
+        self._health_next = 0
+
+    # --- naming ------------------------------------------------------------------------------------
+    def describe(self, motor_id: int) -> str:
+        model = self.motors.get(motor_id)
+        what = f"motor {motor_id} ({model.name if model else 'not in the plan'}"
+        label = self.labels.get(motor_id)
+        return what + (f", {label})" if label else ")")
+
+    # --- port --------------------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return bool(self.port.is_open)
+
+    def open(self) -> None:
+        """Open the port at the bus baud rate. Raises PortLostError with a one-line reason."""
+        if self.port.getCFlagBaud(self.baud) <= 0:
+            raise PortLostError(f"{self.device}: baud rate {self.baud} is not supported",
+                                attempted="open port")
+        self.port.baudrate = self.baud
+        self.port.setupPort(self.baud)
+
+    def close(self) -> None:
+        if self.port.is_open:
+            self.port.closePort()
+
+    def _begin(self) -> None:
+        if not self.port.is_open:
+            raise PortLostError(f"{self.device} is not open", attempted="bus transaction")
+        # A transaction interrupted by an exception leaves the SDK's busy flag set.
+        self.port.is_using = False
+
+    def _lost(self, exc: PortLostError) -> PortLostError:
+        self.close()
+        return exc
+
+    def _drain(self) -> None:
+        """After a failed exchange, let late replies arrive and drop them, so they cannot pass for fresh."""
+        self.port.setPacketTimeoutMillis(self.port.extra_latency_ms())
+        while self.port.readPort(4096):
+            self.port.setPacketTimeoutMillis(self.port.extra_latency_ms())
+        self.port.clearPort()
+
+    # --- single-motor exchanges --------------------------------------------------------------------
+    def _exchange(self, motor_id: int, what: str, call: Callable[[], tuple[_T, int, int]], *,
+                  alert_ok: bool = False) -> _T:
+        result = COMM_RX_TIMEOUT
+        for _attempt in range(self.retries + 1):
+            self._begin()
+            try:
+                value, result, error = call()
+            except PortLostError as exc:
+                raise self._lost(exc) from None
+            if result == COMM_SUCCESS:
+                self._check_error(motor_id, error, what, alert_ok=alert_ok)
+                return value
+            self._drain()
+        raise self._failure(motor_id, result, what)
+
+    def _failure(self, motor_id: int, result: int, what: str) -> HardwareError:
+        attempts = self.retries + 1
+        if result == COMM_RX_TIMEOUT:
+            return MotorTimeoutError(
+                f"{self.describe(motor_id)} did not answer {what} within {self.port.last_timeout_ms:.1f} ms "
+                f"({attempts} attempt{'s' if attempts > 1 else ''})",
+                motor_id=motor_id, attempted=what,
+            )
+        reason = self.ph.getTxRxResult(result) or f"result {result}"
+        return CommError(f"{self.describe(motor_id)}: {what} failed after {attempts} attempt(s): {reason}",
+                         motor_id=motor_id, attempted=what)
+
+    def _check_error(self, motor_id: int, error: int, what: str, *, alert_ok: bool = False,
+                     known_bits: int | None = None) -> None:
+        self.alerts[motor_id] = bool(error & ALERT_BIT)
+        if error & 0x7F:
+            raise CommError(f"{self.describe(motor_id)} refused {what}: {describe_status_error(error)}",
+                            motor_id=motor_id, attempted=what)
+        if error & ALERT_BIT and not alert_ok:
+            bits = known_bits if known_bits is not None else self.read_item(motor_id, 70, 1, alert_ok=True)
+            self._set_health(motor_id, error_bits=bits)
+            raise HardwareAlertError(
+                f"{self.describe(motor_id)} reports a hardware error during {what}: "
+                f"{describe_hardware_error(bits)} (Hardware Error Status 0x{bits:02X}); reboot the motor",
+                motor_id=motor_id, bits=bits, attempted=what,
+            )
+
+    def ping(self, motor_id: int, *, alert_ok: bool = True) -> int:
+        """Model Number of one motor. MotorTimeoutError if it does not answer."""
+        return self._exchange(motor_id, "ping", lambda: self.ph.ping(self.port, motor_id), alert_ok=alert_ok)
+
+    def read_item(self, motor_id: int, address: int, size: int, *, signed: bool = False,
+                  alert_ok: bool = False) -> int:
+        """Read one register (1, 2 or 4 bytes, little endian)."""
+        what = f"read of address {address}"
+
+        def call() -> tuple[bytes, int, int]:
+            data, result, error = self.ph.readTxRx(self.port, motor_id, address, size)
+            if result == COMM_SUCCESS and len(data) != size:
+                result = COMM_RX_CORRUPT
+            return bytes(data), result, error
+
+        data = self._exchange(motor_id, what, call, alert_ok=alert_ok)
+        return int.from_bytes(data, "little", signed=signed)
+
+    def write_item(self, motor_id: int, address: int, size: int, value: int, *, signed: bool = False,
+                   alert_ok: bool = False) -> None:
+        """Write one register and check the servo's answer."""
+        data = list(int(value).to_bytes(size, "little", signed=signed))
+        what = f"write of {value} to address {address}"
+
+        def call() -> tuple[None, int, int]:
+            result, error = self.ph.writeTxRx(self.port, motor_id, address, size, data)
+            return None, result, error
+
+        self._exchange(motor_id, what, call, alert_ok=alert_ok)
+
+    def item(self, motor_id: int, name: str) -> tuple[int, int, bool]:
+        """(address, size, signed) of a named control-table item of a motor's model."""
+        it = self.motors[motor_id].item(name)
+        return it.address, it.size, it.signed
+
+    def read_named(self, motor_id: int, name: str, *, alert_ok: bool = False) -> int:
+        address, size, signed = self.item(motor_id, name)
+        return self.read_item(motor_id, address, size, signed=signed, alert_ok=alert_ok)
+
+    def write_named(self, motor_id: int, name: str, value: int, *, alert_ok: bool = False) -> None:
+        address, size, signed = self.item(motor_id, name)
+        self.write_item(motor_id, address, size, value, signed=signed, alert_ok=alert_ok)
+
+    # --- broadcast ---------------------------------------------------------------------------------
+    def sync_write(self, address: int, size: int, values: Mapping[int, int], *, signed: bool = False) -> None:
+        """One Sync Write of the same register to several motors (no replies)."""
+        group = sdk.GroupSyncWrite(self.port, self.ph, address, size)
+        for mid, v in values.items():
+            group.addParam(mid, list(int(v).to_bytes(size, "little", signed=signed)))
+        self._send(group, f"sync write of address {address}")
+
+    def _send(self, group: sdk.GroupSyncWrite, what: str) -> None:
+        self._begin()
+        try:
+            result = group.txPacket()
+        except PortLostError as exc:
+            raise self._lost(exc) from None
+        if result != COMM_SUCCESS:
+            raise PortLostError(f"{self.device}: {what} was not sent: {self.ph.getTxRxResult(result)}",
+                                attempted=what)
+
+    def broadcast_ping(self) -> list[ScanEntry]:
+        """Every motor that answers a broadcast ping, by ID."""
+        self._begin()
+        try:
+            found, result = self.ph.broadcastPing(self.port)
+        except PortLostError as exc:
+            raise self._lost(exc) from None
+        if result not in (COMM_SUCCESS, COMM_RX_TIMEOUT):
+            raise CommError(f"{self.device}: broadcast ping failed: {self.ph.getTxRxResult(result)}",
+                            attempted="broadcast ping")
+        return [ScanEntry(mid, model, fw) for mid, (model, fw) in sorted(found.items())]
+
+    # --- setup -------------------------------------------------------------------------------------
+    def check_models(self) -> None:
+        """Ping every expected ID and compare its Model Number; read its firmware."""
+        for mid, model in self.motors.items():
+            found = self.ping(mid)
+            if found != model.number:
+                found_model = MODELS_BY_NUMBER.get(found)
+                raise ModelMismatchError(
+                    f"motor {mid}{' (' + self.labels[mid] + ')' if mid in self.labels else ''}: expected "
+                    f"{model.name} (model {model.number}), found "
+                    f"{found_model.name if found_model else 'unknown model'} (model {found})",
+                    motor_id=mid, expected=model.number, found=found,
+                )
+            self.firmware[mid] = self.read_named(mid, "Firmware_Version", alert_ok=True)
+        self._build_groups()
+
+    def _build_groups(self) -> None:
+        by_model: dict[int, list[int]] = {}
+        for mid, model in self.motors.items():
+            by_model.setdefault(model.number, []).append(mid)
+        self._groups = []
+        self._health_reads = []
+        for number, ids in by_model.items():
+            model = MODELS_BY_NUMBER[number]
+            capable = all(model.supports_fast_sync_read_at(self.firmware.get(i, 0)) for i in ids)
+            if self.fast_sync_read == "on" and not capable:
+                raise CommError(
+                    f"bus.fast_sync_read is 'on' but {model.name} motors {ids} have firmware "
+                    f"{[self.firmware.get(i) for i in ids]} (Fast Sync Read needs "
+                    f"{model.fast_sync_read_min_firmware or 'a model that has it'})",
+                    attempted="configure fast sync read",
+                )
+            fast = capable and self.fast_sync_read != "off"
+            ids_t = tuple(sorted(ids))
+            state = _CheckedSyncRead(self.port, self.ph, STATE_ADDRESS, STATE_LENGTH, ids_t)
+            group = _Group(model, ids_t, fast, state)
+            self._groups.append(group)
+            self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 70, 1, ids_t)))
+            self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 144, 3, ids_t)))
+        self._goal = sdk.GroupSyncWrite(self.port, self.ph, 116, 4)
+        for mid in self.motors:
+            self._goal.addParam(mid, [0, 0, 0, 0])
+
+    @property
+    def groups(self) -> list[tuple[str, tuple[int, ...], bool]]:
+        """(model name, IDs, uses Fast Sync Read) per read group."""
+        return [(g.model.name, g.ids, g.fast) for g in self._groups]
+
+    def configure(self) -> None:
+        """Torque off, watchdog off, replies on, Return Delay Time 0, extended position mode.
+
+        EEPROM items are only written when they differ (EEPROM has limited write cycles).
+        """
+        ids = list(self.motors)
+        self.sync_write(64, 1, dict.fromkeys(ids, 0))
+        self.sync_write(98, 1, dict.fromkeys(ids, 0))
+        self.sync_write(68, 1, dict.fromkeys(ids, 2))  # status return level: answer every instruction
+        for mid in ids:
+            if self.read_named(mid, "Return_Delay_Time", alert_ok=True) != 0:
+                self.write_named(mid, "Return_Delay_Time", 0, alert_ok=True)
+            if self.read_named(mid, "Operating_Mode", alert_ok=True) != OperatingMode.EXTENDED_POSITION:
+                self.write_named(mid, "Operating_Mode", OperatingMode.EXTENDED_POSITION, alert_ok=True)
+
+    def torque_on(self, ids: Iterable[int]) -> None:
+        """Hold present position, then torque on one by one (a motor in hardware error refuses)."""
+        ids = list(ids)
+        state = self.read_state()
+        self.write_goals({mid: state[mid].position for mid in ids})
+        for mid in ids:
+            self.write_named(mid, "Torque_Enable", 1)
+
+    def torque_off(self, ids: Iterable[int]) -> None:
+        """Torque off at once: one Sync Write, no replies to wait for."""
+        self.sync_write(64, 1, dict.fromkeys(ids, 0))
+
+    def set_watchdog(self, ms: int | None = None) -> None:
+        """Bus Watchdog (98) on every motor; 0 turns it off (and clears a fired watchdog)."""
+        ms = self.watchdog_ms if ms is None else ms
+        units = round(ms / (BUS_WATCHDOG_UNIT_S * 1000))
+        self.sync_write(98, 1, dict.fromkeys(self.motors, units))
+
+    def reboot(self, motor_id: int, *, wait_s: float = 2.0) -> None:
+        """Reboot one motor (clears a latched hardware error) and wait until it answers again."""
+        self._exchange(motor_id, "reboot", lambda: (None, *self.ph.reboot(self.port, motor_id)),
+                       alert_ok=True)
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                self.ping(motor_id)
+                return
+            except MotorTimeoutError:
+                if time.monotonic() > deadline:
+                    raise
+
+    def clear_multi_turn(self, motor_id: int) -> None:
+        """Reset Present Position to within one turn (the motor must be stopped)."""
+        self._exchange(motor_id, "clear multi-turn",
+                       lambda: (None, *self.ph.clearMultiTurn(self.port, motor_id)), alert_ok=True)
+
+    # --- the control cycle -------------------------------------------------------------------------
+    def write_goals(self, goals: Mapping[int, int]) -> None:
+        """Goal Position (ticks) for any of the bus's motors, in one Sync Write."""
+        group = self._goal
+        if group is None:
+            raise PortLostError(f"{self.device}: bus not set up (call check_models first)",
+                                attempted="write goals")
+        # Rebuild the parameter list so only the motors given here are written.
+        group.clearParam()
+        for mid, ticks in goals.items():
+            if mid not in self.motors:
+                raise ValueError(f"goal for motor {mid}, which is not on this bus {sorted(self.motors)}")
+            group.addParam(mid, list(int(ticks).to_bytes(4, "little", signed=True)))
+        group.is_param_changed = True
+        self._send(group, "sync write of Goal Position")
+
+    def _read_group(self, group: _Group, reader: _CheckedSyncRead, what: str,
+                    known_bits: Callable[[int], int] | None = None) -> None:
+        result = COMM_RX_TIMEOUT
+        for _attempt in range(self.retries + 1):
+            self._begin()
+            try:
+                result = reader.fastSyncRead() if group.fast else reader.txRxPacket()
+            except PortLostError as exc:
+                raise self._lost(exc) from None
+            if result == COMM_SUCCESS:
+                break
+            self._drain()
+        else:
+            failed = reader.failed_id
+            if failed is None:
+                # A fast status is one packet for the whole group: find who broke it.
+                failed = self._find_silent(group.ids)
+            if failed is None:
+                reason = self.ph.getTxRxResult(result)
+                raise CommError(
+                    f"{group.model.name} group {list(group.ids)}: {what} failed after {self.retries + 1} "
+                    f"attempt(s): {reason}; every motor answers a ping", attempted=what,
+                )
+            raise self._failure(failed, result, what)
+        for mid in group.ids:
+            self._check_error(mid, reader.errors[mid], what,
+                              known_bits=known_bits(mid) if known_bits else None)
+
+    def _find_silent(self, ids: Iterable[int]) -> int | None:
+        for mid in ids:
+            try:
+                self.ping(mid)
+            except MotorTimeoutError:
+                return mid
+        return None
+
+    def read_state(self) -> dict[int, MotorSample]:
+        """Load/current, velocity and position of every motor: one transaction per model group."""
+        if not self._groups:
+            raise PortLostError(f"{self.device}: bus not set up (call check_models first)", attempted="read")
+        out: dict[int, MotorSample] = {}
+        for group in self._groups:
+            reader = group.state
+            self._read_group(group, reader, f"{'fast ' if group.fast else ''}sync read of 126..135")
+            for mid in group.ids:
+                b = reader.block(mid)
+                out[mid] = MotorSample(
+                    load=int.from_bytes(b[0:2], "little", signed=True),
+                    velocity=int.from_bytes(b[2:6], "little", signed=True),
+                    position=int.from_bytes(b[6:10], "little", signed=True),
+                )
+        return out
+
+    def health_step(self) -> None:
+        """One slow-rate transaction, rotating over (group x {error status, voltage+temperature})."""
+        if not self._health_reads:
+            return
+        group, reader = self._health_reads[self._health_next % len(self._health_reads)]
+        self._health_next += 1
+        if reader.start_address == 70:
+            self._read_group(group, reader, "sync read of Hardware Error Status (70)",
+                             known_bits=lambda mid: reader.block(mid)[0])
+            for mid in group.ids:
+                self._set_health(mid, error_bits=reader.block(mid)[0])
+        else:
+            self._read_group(group, reader, "sync read of voltage and temperature (144..146)")
+            for mid in group.ids:
+                b = reader.block(mid)
+                self._set_health(mid, voltage_v=int.from_bytes(b[0:2], "little") / 10.0,
+                                 temperature_c=float(b[2]))
+
+    def read_health(self) -> dict[int, MotorHealth]:
+        """Every slow-rate item of every motor now (one full rotation)."""
+        for _ in range(len(self._health_reads)):
+            self.health_step()
+        return dict(self.health)
+
+    def _set_health(self, motor_id: int, **changes: float | int) -> None:
+        h = self.health.get(motor_id, MotorHealth())
+        self.health[motor_id] = MotorHealth(
+            error_bits=int(changes["error_bits"]) if "error_bits" in changes else h.error_bits,
+            voltage_v=float(changes["voltage_v"]) if "voltage_v" in changes else h.voltage_v,
+            temperature_c=float(changes["temperature_c"]) if "temperature_c" in changes else h.temperature_c,
+        )

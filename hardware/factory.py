@@ -1,0 +1,51 @@
+"""make_robot: the one way the server and the tests get a robot.
+
+``backend="emulator"`` starts the Protocol 2.0 emulator in this process on a pty, calibrates from the
+positions it starts at (the emulated robot lies straight, planes aligned), and drives it through the
+very same MilrRobot and dynamixel-sdk code as the real robot. ``backend="dynamixel"`` opens a real
+U2D2 and refuses to run without calibration zeros in the config.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from hardware.config import RobotConfig
+from hardware.robot import MilrRobot
+
+Backend = Literal["emulator", "dynamixel"]
+
+
+def make_robot(
+    *,
+    backend: Backend,
+    config: RobotConfig,
+    device: str | None = None,
+    baud: int | None = None,
+    pacing: bool = True,
+) -> MilrRobot:
+    """A robot, not yet connected (call ``connect()``); ``close()`` also stops an emulator it started.
+
+    ``robot.emulator`` is the in-process emulator (for fault injection), or None on real hardware.
+    ``baud`` defaults to the config's ``bus.baud``. ``pacing`` (emulator only) replies at wire speed.
+    """
+    baud = baud or config.bus.baud
+    if backend == "dynamixel":
+        if not device:
+            raise ValueError("device: the dynamixel backend needs --device (the U2D2's serial port)")
+        # Raises NotCalibratedError, with the calibrate command, when the config has no zeros.
+        return MilrRobot(config, device=device, baud=baud)
+    if backend != "emulator":
+        raise ValueError(f"backend: must be 'emulator' or 'dynamixel', got {backend!r}")
+    from hardware.emulator import milr_emulator
+
+    emulator = milr_emulator(config, baud=baud, pacing=pacing)
+    try:
+        zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
+        robot = MilrRobot(config.with_zeros(zeros), device=emulator.device_path, baud=baud)
+    except BaseException:
+        emulator.stop()
+        raise
+    robot.emulator = emulator
+    robot.on_close.append(emulator.stop)
+    return robot

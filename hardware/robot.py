@@ -1,0 +1,211 @@
+"""MilrRobot: the Morphing MILR robot on a Dynamixel bus (real U2D2 or the pty emulator).
+
+Joint space in, joint space out: cable lengths (m) and relative roll angles (rad) go through
+:class:`hardware.mapping.MotorMap` to ticks and back. Every read is fresh or raises.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from hardware.bus import DynamixelBus, MotorSample
+from hardware.config import RobotConfig
+from hardware.control_table import TICKS_PER_REV
+from hardware.errors import NotCalibratedError, PortLostError
+from hardware.interface import FloatArray, MeasuredState, MotorStatus
+from hardware.mapping import MotorMap
+
+
+def calibrate_command(*, device: str, config_path: str | None, baud: int | None = None) -> str:
+    """The command line that calibrates a robot."""
+    cmd = f"milr calibrate --device {device}"
+    if baud is not None:
+        cmd += f" --baud {baud}"
+    return cmd + f" --config {config_path or 'robot.toml'}"
+
+
+def motor_labels(config: RobotConfig) -> dict[int, str]:
+    """Motor ID -> what it drives, e.g. ``"joint 2 left cable"``."""
+    labels: dict[int, str] = {}
+    for j, (left, right, roll) in enumerate(
+        zip(config.cable_left_ids, config.cable_right_ids, config.roll_ids, strict=True)
+    ):
+        labels[left] = f"joint {j} left cable"
+        labels[right] = f"joint {j} right cable"
+        labels[roll] = f"joint {j} rolling base"
+    return labels
+
+
+def make_bus(config: RobotConfig, *, device: str, baud: int | None = None) -> DynamixelBus:
+    """A bus for every motor of the config's ID plan."""
+    b = config.bus
+    return DynamixelBus(
+        device=device,
+        baud=baud or b.baud,
+        motors={mid: config.model_of(mid) for mid in config.all_ids},
+        labels=motor_labels(config),
+        margin_s=b.timeout_margin_ms / 1000.0,
+        retries=b.retries,
+        fast_sync_read=b.fast_sync_read,
+        watchdog_ms=b.watchdog_ms,
+    )
+
+
+class MilrRobot:
+    """The robot behind :class:`hardware.interface.Robot`, on one Dynamixel bus."""
+
+    def __init__(self, config: RobotConfig, *, device: str, baud: int | None = None) -> None:
+        if config.zeros is None:
+            path = str(config.source) if config.source else None
+            cmd = calibrate_command(device=device, config_path=path)
+            raise NotCalibratedError(
+                f"robot config {path or '(defaults)'} holds no calibration, so the robot will not move: lay "
+                f"it straight with its planes aligned and run `{cmd}`",
+                attempted="start the dynamixel backend",
+            )
+        self.config = config
+        self.n_joints = config.n_joints
+        self.device = device
+        self.bus = make_bus(config, device=device, baud=baud)
+        # Raw ticks minus calibrated ticks per motor: whole turns lost across reboots.
+        self._turn_shift: dict[int, int] = {}
+        self._map = MotorMap(config)
+        self._estopped = False
+        self._reads = 0
+        self.connected = False
+        """True between a successful connect() and close()."""
+        self.ignored_commands = 0
+        """command() calls made while e-stopped (they move nothing)."""
+        self.on_close: list[Callable[[], None]] = []
+        """Callables run after the port is closed by close() (e.g. stop an in-process emulator)."""
+        self.emulator: object | None = None
+        """The in-process emulator behind this robot, if the factory started one (for fault injection)."""
+
+    @property
+    def estopped(self) -> bool:
+        return self._estopped
+
+    # --- lifecycle ---------------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Open the bus, check every model, configure, then torque on (cables stay off while e-stopped)."""
+        bus = self.bus
+        if not bus.is_open:
+            bus.open()
+        bus.check_models()
+        bus.configure()
+        bus.read_health()  # raises HardwareAlertError for a motor with a latched error
+        ids = self.config.roll_ids if self._estopped else self.config.all_ids
+        bus.torque_on(ids)
+        bus.set_watchdog()
+        self._reads = 0
+        self.connected = True
+
+    def close(self) -> None:
+        """Watchdog off, torque off, port closed; safe to call twice. A dead port is just closed."""
+        try:
+            if self.bus.is_open and self.connected:
+                self.bus.set_watchdog(0)
+                self.bus.torque_off(self.config.all_ids)
+        except PortLostError:
+            pass  # the port is gone: nothing left to switch off over it
+        finally:
+            self.connected = False
+            self.bus.close()
+            hooks, self.on_close = self.on_close, []
+            for hook in hooks:
+                hook()
+
+    def reconnect(self) -> None:
+        """Close the port and redo connect()."""
+        self.connected = False
+        self.bus.close()
+        self.connect()
+
+    # --- motion ------------------------------------------------------------------------------------
+    def command(self, cable_left_m: FloatArray, cable_right_m: FloatArray, roll_rel_rad: FloatArray) -> None:
+        """Goal positions for every motor in one Sync Write. Ignored (counted) while e-stopped."""
+        goals = self._map.goal_ticks(cable_left_m, cable_right_m, roll_rel_rad)
+        if self._estopped:
+            self.ignored_commands += 1
+            return
+        shift = self._turn_shift
+        if shift:
+            goals = {mid: t + shift.get(mid, 0) for mid, t in goals.items()}
+        self.bus.write_goals(goals)
+
+    def estop(self) -> None:
+        """Cable torque off at once: one Sync Write (the worm-geared rolling bases hold by themselves)."""
+        self._estopped = True
+        self.bus.torque_off(self.config.cable_ids)
+
+    def enable(self) -> None:
+        """After an e-stop reset: hold present positions and torque every motor on again."""
+        self.bus.torque_on(self.config.all_ids)
+        self.bus.set_watchdog()
+        self._estopped = False
+
+    def reboot(self, motor_id: int) -> None:
+        """Reboot one motor (clears its latched hardware error), keep its calibration, re-enable it."""
+        if motor_id not in self.config.all_ids:
+            raise ValueError(
+                f"motor_id: {motor_id} is not in the robot's ID plan {list(self.config.all_ids)}"
+            )
+        bus = self.bus
+        if not bus.is_open:
+            bus.open()
+        before = bus.read_named(motor_id, "Present_Position", alert_ok=True)
+        bus.reboot(motor_id)
+        after = bus.read_named(motor_id, "Present_Position", alert_ok=True)
+        # A reboot forgets whole turns in extended position mode: re-anchor to the nearest turn.
+        turns = round((before - after) / TICKS_PER_REV)
+        if turns:
+            self._turn_shift[motor_id] = self._turn_shift.get(motor_id, 0) - turns * TICKS_PER_REV
+        bus.write_named(motor_id, "Bus_Watchdog", 0, alert_ok=True)
+        if not (self._estopped and motor_id in self.config.cable_ids) and self.connected:
+            bus.torque_on([motor_id])
+            bus.set_watchdog()
+
+    # --- sensing -----------------------------------------------------------------------------------
+    def read(self) -> MeasuredState:
+        """Every motor's state, fresh: a failed read raises a typed error, never returns old values."""
+        samples = self.bus.read_state()
+        self._reads += 1
+        every = self.config.bus.health_every
+        if every and self._reads % every == 0:
+            self.bus.health_step()
+        stamp = time.monotonic()
+        shift = self._turn_shift
+        positions = {mid: s.position - shift.get(mid, 0) for mid, s in samples.items()}
+        left, right, roll = self._map.decode(positions)
+        return MeasuredState(
+            timestamp=stamp,
+            cable_left_m=tuple(left.tolist()),
+            cable_right_m=tuple(right.tolist()),
+            load_left=self._loads(samples, self.config.cable_left_ids, 0.1),
+            load_right=self._loads(samples, self.config.cable_right_ids, 0.1),
+            roll_rel_rad=tuple(roll.tolist()),
+            roll_current_a=self._loads(samples, self.config.roll_ids, 0.001),
+            motors=self.motor_status(),
+        )
+
+    def _loads(self, samples: dict[int, MotorSample], ids: tuple[int, ...],
+               scale: float) -> tuple[float, ...]:
+        # Signed like the ticks: positive = the reel-in (or roll-increasing) direction.
+        signs = self.config.signs
+        return tuple(samples[i].load * scale * signs[i] for i in ids)
+
+    def motor_status(self) -> tuple[MotorStatus, ...]:
+        """Latest slow-rate status of every motor."""
+        out = []
+        for mid in self.config.all_ids:
+            h = self.bus.health[mid]
+            out.append(MotorStatus(
+                motor_id=mid, model=self.bus.motors[mid].name, temperature_c=h.temperature_c,
+                voltage_v=h.voltage_v, error_bits=h.error_bits or 0, alert=self.bus.alerts.get(mid, False),
+            ))
+        return tuple(out)
+
+    def present_ticks(self) -> dict[int, int]:
+        """Present Position of every motor, ticks (what calibration stores)."""
+        return {mid: s.position for mid, s in self.bus.read_state().items()}

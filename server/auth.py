@@ -1,0 +1,115 @@
+"""Token auth for non-loopback binds: one token per server start, checked on every request.
+
+The token may come as ``Authorization: Bearer <t>``, ``X-Token: <t>``, the query ``?token=<t>``
+or the cookie ``milr_token``. A page opened with ``?token=`` gets the cookie set, so the page's
+own fetches, its WebSocket and the proxied viser socket carry it without further work.
+Loopback binds (127.0.0.0/8, ::1, localhost) need no token.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import secrets
+from collections.abc import Mapping
+from http.cookies import SimpleCookie
+from typing import Any
+from urllib.parse import parse_qs
+
+COOKIE_NAME = "milr_token"
+HEADER_NAME = "x-token"
+QUERY_NAME = "token"
+
+
+def is_loopback(host: str) -> bool:
+    """True for addresses only this machine can reach (``0.0.0.0`` and ``::`` are NOT loopback)."""
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+def token_ok(
+    headers: Mapping[str, str], query_params: Mapping[str, str], cookies: Mapping[str, str], token: str | None
+) -> bool:
+    """Whether a request carries ``token`` (always true when ``token`` is None: auth is off).
+
+    ``headers`` must be case-insensitive or lower-cased (Starlette's Headers is).
+    """
+    if token is None:
+        return True
+    candidates: list[str] = []
+    auth = headers.get("authorization") or ""
+    if auth.lower().startswith("bearer "):
+        candidates.append(auth[7:].strip())
+    for v in (headers.get(HEADER_NAME), query_params.get(QUERY_NAME), cookies.get(COOKIE_NAME)):
+        if v:
+            candidates.append(v)
+    return any(secrets.compare_digest(c.encode(), token.encode()) for c in candidates)
+
+
+def scope_parts(scope: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str], dict[str, str]]:
+    """(headers lower-cased, query params, cookies) of a raw ASGI scope."""
+    headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+    query = {k: v[0] for k, v in parse_qs(scope.get("query_string", b"").decode("latin-1")).items() if v}
+    cookies: dict[str, str] = {}
+    if "cookie" in headers:
+        jar: SimpleCookie = SimpleCookie()
+        try:
+            jar.load(headers["cookie"])
+        except Exception:  # a malformed cookie header simply carries no token
+            jar = SimpleCookie()
+        cookies = {k: m.value for k, m in jar.items()}
+    return headers, query, cookies
+
+
+class TokenAuthMiddleware:
+    """Pure ASGI middleware: 401 on HTTP and WebSocket without the token; sets the cookie from ?token=."""
+
+    def __init__(self, app: Any, *, token: str | None) -> None:
+        self.app = app
+        self.token = token
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if self.token is None or scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        headers, query, cookies = scope_parts(scope)
+        if not token_ok(headers, query, cookies, self.token):
+            await _deny(scope, receive, send)
+            return
+        if scope["type"] == "http" and query.get(QUERY_NAME) and cookies.get(COOKIE_NAME) != self.token:
+            cookie = f"{COOKIE_NAME}={self.token}; Path=/; HttpOnly; SameSite=Strict"
+
+            async def send_with_cookie(message: dict[str, Any]) -> None:
+                if message["type"] == "http.response.start":
+                    message = {**message, "headers": [*message.get("headers", []),
+                                                      (b"set-cookie", cookie.encode("latin-1"))]}
+                await send(message)
+
+            await self.app(scope, receive, send_with_cookie)
+            return
+        await self.app(scope, receive, send)
+
+
+_BODY = b'{"detail":"missing or wrong token: open the URL printed at server start (?token=...)"}'
+
+
+async def _deny(scope: dict[str, Any], receive: Any, send: Any) -> None:
+    hdrs = [(b"content-type", b"application/json"), (b"content-length", str(len(_BODY)).encode())]
+    if scope["type"] == "http":
+        await send({"type": "http.response.start", "status": 401, "headers": hdrs})
+        await send({"type": "http.response.body", "body": _BODY})
+        return
+    # WebSocket: answer the handshake with a real 401 where the server supports it.
+    await receive()  # websocket.connect
+    if "websocket.http.response" in scope.get("extensions", {}):
+        await send({"type": "websocket.http.response.start", "status": 401, "headers": hdrs})
+        await send({"type": "websocket.http.response.body", "body": _BODY})
+    else:
+        await send({"type": "websocket.close", "code": 1008})

@@ -173,21 +173,19 @@ class DynamixelBus:
         *,
         device: str,
         baud: int,
-        motors: Mapping[int, MotorModel],
+        motors: Mapping[int, MotorModel] | None = None,
         labels: Mapping[int, str] | None = None,
         margin_s: float = DEFAULT_MARGIN_S,
         retries: int = 1,
         fast_sync_read: FastSyncRead = "auto",
         watchdog_ms: int = 200,
     ) -> None:
-        if not motors:
-            raise ValueError("motors: a bus needs at least one motor")
         if not 0 <= retries <= 5:
             raise ValueError(f"retries: must be in 0..5, got {retries}")
         self.device = device
         self.baud = baud
-        self.motors = dict(motors)
-        """Motor ID -> expected model."""
+        self.motors = dict(motors or {})
+        """Motor ID -> expected model (empty for a bus that only scans)."""
         self.labels = dict(labels or {})
         """Motor ID -> what it drives, for error messages (e.g. "joint 2 left cable")."""
         self.retries = retries

@@ -1,0 +1,146 @@
+"""The SDK port and packet handler fixes, on a bare pty (this test reads and writes the other end itself)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+from collections.abc import Iterator
+
+import dynamixel_sdk as sdk
+import pytest
+from dynamixel_sdk.robotis_def import COMM_RX_TIMEOUT, COMM_SUCCESS
+
+from hardware import protocol
+from hardware.bus import DynamixelBus
+from hardware.errors import PortLostError
+from hardware.port import BlockingPortHandler, StuffingPacketHandler, sdk_packet_timeout_ms
+
+Pty = tuple[int, str]
+
+# -131073 is FF FF FD FF little endian, inside the extended-position range: it must be stuffed.
+TRICKY_GOAL = -131073
+
+
+@pytest.fixture
+def pty_pair() -> Iterator[tuple[int, str]]:
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    yield master, path
+    for fd in (master, slave):
+        with contextlib.suppress(OSError):  # already closed by the test
+            os.close(fd)
+
+
+@pytest.fixture
+def port(pty_pair: tuple[int, str]) -> Iterator[BlockingPortHandler]:
+    _, path = pty_pair
+    p = BlockingPortHandler(path)
+    assert p.setBaudRate(1_000_000)
+    yield p
+    p.closePort()
+
+
+def _read_master(master: int, n: int) -> bytes:
+    out = b""
+    while len(out) < n:
+        out += os.read(master, n - len(out))
+    return out
+
+
+def test_goal_with_header_bytes_goes_out_stuffed(pty_pair: Pty, port: BlockingPortHandler) -> None:
+    master, _ = pty_pair
+    raw = TRICKY_GOAL.to_bytes(4, "little", signed=True)
+    assert raw[:3] == b"\xff\xff\xfd"
+    written: list[bytes] = []
+    port.on_write = written.append
+    result = StuffingPacketHandler().write4ByteTxOnly(port, 3, 116, TRICKY_GOAL & 0xFFFFFFFF)
+    assert result == COMM_SUCCESS
+    expected = protocol.encode_instruction(3, protocol.Instruction.WRITE, protocol.write_params(116, raw))
+    assert written == [expected]
+    wire = _read_master(master, len(expected))
+    assert wire == expected
+    assert b"\xff\xff\xfd\xfd" in wire[7:]  # the stuffing byte really is on the wire
+    decoded = protocol.decode_packet(wire)
+    assert protocol.parse_write_params(decoded.params) == (116, raw)
+
+
+def test_stock_sdk_drops_the_stuffing(pty_pair: tuple[int, str]) -> None:
+    """The defect worked around above: dynamixel-sdk 4.1.0's txPacket discards addStuffing's result."""
+    master, path = pty_pair
+    stock = sdk.PortHandler(path)
+    assert stock.openPort()
+    try:
+        sdk.Protocol2PacketHandler().write4ByteTxOnly(stock, 3, 116, TRICKY_GOAL & 0xFFFFFFFF)
+        raw = TRICKY_GOAL.to_bytes(4, "little", signed=True)
+        unstuffed = protocol.encode_instruction(
+            3, protocol.Instruction.WRITE, protocol.write_params(116, raw), stuffing=False
+        )
+        assert _read_master(master, len(unstuffed)) == unstuffed
+    finally:
+        stock.closePort()
+
+
+def test_packets_without_header_bytes_are_unchanged(pty_pair: Pty, port: BlockingPortHandler) -> None:
+    master, _ = pty_pair
+    StuffingPacketHandler().write4ByteTxOnly(port, 7, 116, 2048)
+    expected = protocol.encode_instruction(
+        7, protocol.Instruction.WRITE, protocol.write_params(116, (2048).to_bytes(4, "little"))
+    )
+    assert _read_master(master, len(expected)) == expected
+
+
+def test_timeout_follows_wire_time_not_the_sdk_latency_constant(port: BlockingPortHandler) -> None:
+    ph = StuffingPacketHandler()
+    # Nobody answers on this pty: the read times out, after the deadline the port computed.
+    data, result, _ = ph.readTxRx(port, 5, 132, 4)
+    assert result == COMM_RX_TIMEOUT and data == []
+    tx_bytes, rx_bytes = 14, 4 + 11  # READ instruction; the SDK's expected status length
+    byte_ms = 10 / 1000.0  # 10 bits at 1 Mbps
+    assert port.last_timeout_ms == pytest.approx((tx_bytes + rx_bytes) * byte_ms + port.extra_latency_ms())
+    stock = sdk_packet_timeout_ms(baud=1_000_000, packet_length=rx_bytes)
+    assert stock == pytest.approx(34.15)
+    assert port.last_timeout_ms < stock / 4
+
+
+def test_read_blocks_until_late_bytes_arrive(pty_pair: Pty, port: BlockingPortHandler) -> None:
+    master, _ = pty_pair
+    port.setPacketTimeoutMillis(5000.0)
+    sender = threading.Timer(0.05, os.write, args=(master, b"0123456789"))
+    sender.start()
+    try:
+        got = port.readPort(10)
+    finally:
+        sender.join()
+    assert got == b"0123456789"
+
+
+def test_read_returns_what_arrived_by_the_deadline(pty_pair: Pty, port: BlockingPortHandler) -> None:
+    master, _ = pty_pair
+    os.write(master, b"abc")
+    port.setPacketTimeoutMillis(20.0)
+    assert port.readPort(10) == b"abc"
+    assert port.isPacketTimeout()
+
+
+def test_vanished_port_raises_port_lost(pty_pair: Pty, port: BlockingPortHandler) -> None:
+    master, _ = pty_pair
+    os.close(master)
+    port.setPacketTimeoutMillis(1000.0)
+    with pytest.raises(PortLostError) as info:
+        port.readPort(11)
+    assert port.port_name in str(info.value)
+
+
+def test_missing_device_is_a_port_lost_error(tmp_path: os.PathLike[str]) -> None:
+    bus = DynamixelBus(device=f"{tmp_path}/ttyUSB9", baud=1_000_000)
+    with pytest.raises(PortLostError) as info:
+        bus.open()
+    assert "ttyUSB9" in str(info.value)
+
+
+def test_unsupported_baud_is_refused(port: BlockingPortHandler) -> None:
+    bus = DynamixelBus(device=port.port_name, baud=123_456)
+    with pytest.raises(PortLostError) as info:
+        bus.open()
+    assert "123456" in str(info.value)

@@ -46,11 +46,6 @@ def cable_length_slopes(
     return r * np.sin(phi - 0.5 * a), -r * np.sin(phi + 0.5 * a)
 
 
-def _gamma(amplitude: ArrayLike, G: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    A = np.asarray(amplitude, dtype=np.float64)
-    return A, (2.0 * np.asarray(G, dtype=np.float64) - 1.0) * A
-
-
 def compliant_cable_lengths(
     alpha: ArrayLike, amplitude: ArrayLike, G: ArrayLike, geometry: RobotGeometry = _DEFAULT
 ) -> tuple[FloatArray, FloatArray]:
@@ -63,14 +58,16 @@ def compliant_cable_lengths(
     slackens both over the whole wave. ``alpha``, ``amplitude`` (A, rad) and ``G`` broadcast together.
     """
     a = np.asarray(alpha, dtype=np.float64)
-    A, gamma = _gamma(amplitude, G)
+    A = np.asarray(amplitude, dtype=np.float64)
+    gamma = (2.0 * np.asarray(G, dtype=np.float64) - 1.0) * A
     l0 = geometry.slack_m_per_rad
-    m = np.minimum(A, gamma)
-    # One Eq. 1 evaluation for the taut branch and one for the anchor point of each side.
-    exact_l, exact_r = cable_lengths(a, geometry)
-    anchor_l, anchor_r = cable_lengths(np.stack(np.broadcast_arrays(-m, m)), geometry)
-    left = np.where(a <= -gamma, exact_l, anchor_l[0] + l0 * (gamma + a))
-    right = np.where(a >= gamma, exact_r, anchor_r[1] + l0 * (gamma - a))
+    two_r = 2.0 * geometry.cable_radius_m
+    phi = geometry.cable_angle_rad
+    half = 0.5 * a
+    # The two anchors coincide by symmetry: L_l(-m) = L_r(m) = 2 sqrt(Lc^2 + Lj^2) cos(atan(Lc/Lj) + m/2).
+    anchor = two_r * np.cos(phi + 0.5 * np.minimum(A, gamma))
+    left = np.where(a <= -gamma, two_r * np.cos(phi - half), anchor + l0 * (gamma + a))
+    right = np.where(a >= gamma, two_r * np.cos(phi + half), anchor + l0 * (gamma - a))
     return left, right
 
 
@@ -83,7 +80,7 @@ def compliant_cable_slopes(
     The feasibility check multiplies it by dalpha/dt to get cable speed.
     """
     a = np.asarray(alpha, dtype=np.float64)
-    _, gamma = _gamma(amplitude, G)
+    gamma = (2.0 * np.asarray(G, dtype=np.float64) - 1.0) * np.asarray(amplitude, dtype=np.float64)
     l0 = geometry.slack_m_per_rad
     slope_l, slope_r = cable_length_slopes(a, geometry)
     return np.where(a <= -gamma, slope_l, l0), np.where(a >= gamma, slope_r, -l0)

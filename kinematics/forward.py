@@ -15,6 +15,8 @@ any frame (a roll about the body axis moves no point on it), so only this order 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -37,12 +39,15 @@ def forward_kinematics(
     """
     a = np.asarray(alpha, dtype=np.float64)
     b = np.asarray(beta, dtype=np.float64)
-    a, b = np.broadcast_arrays(a, b)
+    if a.shape != b.shape:
+        a, b = np.broadcast_arrays(a, b)
     n = a.shape[-1] if a.ndim else 0
     if n != geometry.n_joints:
         raise ValueError(
             f"alpha and beta must have a last axis of n_joints={geometry.n_joints}, got {a.shape}"
         )
+    if a.ndim == 1:
+        return _forward_single(a, b, geometry.module_length_m)
     br = relative_roll(b)
     ca, sa = np.cos(a), np.sin(a)
     cb, sb = np.cos(br), np.sin(br)
@@ -64,6 +69,42 @@ def forward_kinematics(
         frames[..., i + 1, :3, :3] = rot
         frames[..., i + 1, :3, 3] = pos
     return frames
+
+
+def _forward_single(alpha: FloatArray, beta: FloatArray, ell: float) -> FloatArray:
+    """The same chain as forward_kinematics for one configuration, in plain floats: for N = 5 this is several
+    times faster than numpy's per-call overhead on 3x3 arrays (see tests/benchmarks/bench_kinematics.py)."""
+    cos, sin = math.cos, math.sin
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    prev = 0.0
+    out = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    for a, b in zip(alpha.tolist(), beta.tolist(), strict=True):
+        br = b - prev
+        prev = b
+        ca, sa, cb, sb = cos(a), sin(a), cos(br), sin(br)
+        px += ell * r00
+        py += ell * r10
+        pz += ell * r20
+        # R . Rx(br) Rz(a), with Rx(br) Rz(a) = [[ca, -sa, 0], [cb sa, cb ca, -sb], [sb sa, sb ca, cb]].
+        l10, l11, l20, l21 = cb * sa, cb * ca, sb * sa, sb * ca
+        r00, r01, r02 = (
+            r00 * ca + r01 * l10 + r02 * l20,
+            -r00 * sa + r01 * l11 + r02 * l21,
+            -r01 * sb + r02 * cb,
+        )
+        r10, r11, r12 = (
+            r10 * ca + r11 * l10 + r12 * l20,
+            -r10 * sa + r11 * l11 + r12 * l21,
+            -r11 * sb + r12 * cb,
+        )
+        r20, r21, r22 = (
+            r20 * ca + r21 * l10 + r22 * l20,
+            -r20 * sa + r21 * l11 + r22 * l21,
+            -r21 * sb + r22 * cb,
+        )
+        out += (r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz, 0.0, 0.0, 0.0, 1.0)
+    return np.array(out).reshape(len(out) // 16, 4, 4)
 
 
 def body_points(frames: npt.ArrayLike, geometry: RobotGeometry = _DEFAULT) -> FloatArray:

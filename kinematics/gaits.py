@@ -7,6 +7,7 @@ constant parameters (phase = 2 pi omega t).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -81,20 +82,32 @@ def gait_amplitudes(gait: str, params: GaitParams, *, n_joints: int = 5) -> Floa
     for twisting (Eq. 8: straight joints).
     """
     _check_gait(gait)
-    i = np.arange(n_joints)
     if gait == "sidewinding":
-        return np.where(i % 2 == 1, params.A_h, params.A_v).astype(np.float64)
+        i = _constants(gait, n_joints)[0]
+        return np.where(i % 2 == 1, params.A_h, params.A_v)
     if gait == "twisting":
         return np.zeros(n_joints)
     return np.full(n_joints, float(params.A))
 
 
-def _wave_offsets(gait: str, n_joints: int) -> FloatArray:
-    """The extra -pi/2 of even joints in sidewinding and rolling (Eqs. 6, 7); zero otherwise."""
-    i = np.arange(n_joints)
+@functools.lru_cache(maxsize=64)
+def _constants(gait: str, n_joints: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per-gait constants, cached because the real-time loop asks every tick: joint indices i, the extra
+    -pi/2 of even joints in sidewinding and rolling (Eqs. 6, 7), and the morphology's beta (Eqs. 3, 5)."""
+    i = np.arange(n_joints, dtype=np.float64)
     if gait in ("sidewinding", "rolling"):
-        return np.where(i % 2 == 0, -0.5 * math.pi, 0.0)
-    return np.zeros(n_joints)
+        offsets = np.where(i % 2 == 0, -0.5 * math.pi, 0.0)
+    else:
+        offsets = np.zeros(n_joints)
+    morph = _MORPHOLOGY_OF[gait]
+    beta = morphology_beta(morph, n_joints) if morph is not None else np.zeros(n_joints)
+    for arr in (i, offsets, beta):
+        arr.flags.writeable = False
+    return i, offsets, beta
+
+
+def _wave_offsets(gait: str, n_joints: int) -> FloatArray:
+    return _constants(gait, n_joints)[1]
 
 
 def gait_angles(
@@ -120,7 +133,7 @@ def gait_angles(
     _check_gait(gait)
     if n_joints < 1:
         raise ValueError(f"n_joints must be >= 1, got {n_joints!r}")
-    i = np.arange(n_joints)
+    i, offsets, morph_beta = _constants(gait, n_joints)
     ph = np.asarray(phase, dtype=np.float64)[..., None]
     if gait == "twisting":
         base = np.zeros(n_joints) if beta0 is None else np.asarray(beta0, dtype=np.float64)
@@ -130,12 +143,10 @@ def gait_angles(
         beta = np.broadcast_to(beta, np.broadcast_shapes(beta.shape, ph.shape)).copy()
         return np.zeros(beta.shape), beta
     spatial = (2.0 * math.pi * params.xi / n_joints) * i
-    alpha = gait_amplitudes(gait, params, n_joints=n_joints) * np.sin(
-        spatial - ph + _wave_offsets(gait, n_joints)
-    )
-    morph = gait_morphology(gait)
-    assert morph is not None
-    return alpha, np.broadcast_to(morphology_beta(morph, n_joints), alpha.shape).copy()
+    alpha = gait_amplitudes(gait, params, n_joints=n_joints) * np.sin(spatial - ph + offsets)
+    if alpha.ndim == 1:
+        return alpha, morph_beta.copy()
+    return alpha, np.broadcast_to(morph_beta, alpha.shape).copy()
 
 
 def joint_angles(

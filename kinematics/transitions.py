@@ -162,9 +162,13 @@ class Transition:
 
     def _locate(self, t: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         tt = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
-        k = np.minimum(np.searchsorted(self._ends, tt, side="left"), len(self._ends) - 1)
+        last = len(self._ends) - 1
+        k = np.minimum(np.searchsorted(self._ends, tt, side="left"), last)
+        # From the end on, the last segment (even one too short to register in float time) has finished.
+        k = np.where(tt >= self.duration, last, k)
         dur = self._durations[k]
         tau = np.where(dur > 0, (tt - self._starts[k]) / np.where(dur > 0, dur, 1.0), 1.0)
+        tau = np.where(tt >= self.duration, 1.0, tau)
         return tt, k, tau
 
     def sample(self, t: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -173,7 +177,8 @@ class Transition:
         _, k, tau = self._locate(t)
         s, _ = _min_jerk(tau)
         a0, a1 = self._waypoints[k], self._waypoints[k + 1]
-        pose = a0 + s[..., None, None] * (a1 - a0)
+        # At a segment's end return its waypoint itself: a0 + 1 * (a1 - a0) can miss a1 by rounding.
+        pose = np.where((tau >= 1.0)[..., None, None], a1, a0 + s[..., None, None] * (a1 - a0))
         return pose[..., 0, :], pose[..., 1, :]
 
     def velocity(self, t: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:

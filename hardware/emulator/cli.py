@@ -1,0 +1,95 @@
+"""`milr emulate` (and `python -m hardware.emulator`): the MILR robot's bus on a pty until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+from hardware.control_table import BAUD_REGISTER_BY_RATE, HardwareErrorBit
+
+
+def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[int], corrupt_crc_every: int,
+                 overload_motor: Sequence[int], latency_ms: float, no_pacing: bool,
+                 stop_event: threading.Event | None = None) -> int:
+    """Start the MILR emulator, print its device path, serve until SIGINT/SIGTERM (or ``stop_event``).
+
+    Prints ``MILR emulator: 15 motors on /dev/pts/N at 1000000 baud`` and ``DEVICE=/dev/pts/N``
+    (for scripts) on stdout. Returns 0 on a clean stop, 2 on bad arguments (message on stderr).
+    """
+    from hardware.emulator.milr import milr_emulator
+
+    if baud not in BAUD_REGISTER_BY_RATE:
+        print(f"milr emulate: --baud {baud} is not a Dynamixel rate {sorted(BAUD_REGISTER_BY_RATE)}",
+              file=sys.stderr)
+        return 2
+    if corrupt_crc_every < 0:
+        print(f"milr emulate: --corrupt-crc-every must be >= 0, got {corrupt_crc_every}", file=sys.stderr)
+        return 2
+    if not latency_ms >= 0:
+        print(f"milr emulate: --latency-ms must be >= 0, got {latency_ms}", file=sys.stderr)
+        return 2
+    config = None
+    if config_path is not None:
+        from hardware.config import load_config
+
+        try:
+            config = load_config(Path(config_path))
+        except ValueError as exc:
+            print(f"milr emulate: {exc}", file=sys.stderr)
+            return 2
+    emulator = milr_emulator(config, baud=baud, pacing=not no_pacing, start=False)
+    known = sorted(emulator.motors)
+    for flag, ids in (("--drop-motor", drop_motor), ("--overload-motor", overload_motor)):
+        for mid in ids:
+            if mid not in emulator.motors:
+                print(f"milr emulate: {flag} {mid}: no such motor ID (IDs {known})", file=sys.stderr)
+                return 2
+    stop = stop_event or threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        emulator.start()
+        for mid in drop_motor:
+            emulator.faults.drop(mid)
+        for mid in overload_motor:
+            emulator.faults.set_hardware_error(mid, HardwareErrorBit.OVERLOAD)
+        emulator.faults.corrupt_crc_every(corrupt_crc_every)
+        emulator.faults.latency_s = latency_ms / 1000.0
+        path = emulator.device_path
+        print(f"MILR emulator: {len(known)} motors on {path} at {baud} baud"
+              f"{'' if not no_pacing else ' (no pacing)'}; stable link {emulator.stable_path}; Ctrl-C stops")
+        print(f"DEVICE={path}", flush=True)
+        stop.wait()
+    finally:
+        emulator.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The same flags as `milr emulate` (kept here so hardware/ never imports server/)."""
+    p = argparse.ArgumentParser(prog="python -m hardware.emulator", description="MILR Protocol 2.0 emulator")
+    p.add_argument("--baud", type=int, default=1_000_000)
+    p.add_argument("--config", type=Path, help="robot config TOML (motor ID plan)")
+    p.add_argument("--drop-motor", type=int, action="append", default=[], metavar="ID")
+    p.add_argument("--corrupt-crc-every", type=int, default=0, metavar="K")
+    p.add_argument("--overload-motor", type=int, action="append", default=[], metavar="ID")
+    p.add_argument("--latency-ms", type=float, default=0.0)
+    p.add_argument("--no-pacing", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_emulator(
+        baud=args.baud, config_path=args.config, drop_motor=args.drop_motor,
+        corrupt_crc_every=args.corrupt_crc_every, overload_motor=args.overload_motor,
+        latency_ms=args.latency_ms, no_pacing=args.no_pacing,
+    )

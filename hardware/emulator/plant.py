@@ -1,0 +1,188 @@
+"""The MILR plant: each joint's two cables bound its angle; the rolling bases turn through 1:13.
+
+Cable convention (shared with hardware/mapping.py): with calibration zero z and direction sign s,
+
+    cable length across joint i = L_exact(0) - s * (ticks - z) * (2 pi / 4096) * pulley_radius
+
+so with s = +1 increasing ticks reels the cable in. The exact lengths are the paper's Eq. 1
+(``kinematics.cable_lengths``). A cable can only pull: the left cable allows the joint only the
+angles where L_l(alpha) <= its length, the right likewise, so the joint angle lives in an interval
+[alpha_lo, alpha_hi]. Without a disturbance the joint keeps its angle, clamped into the interval;
+a disturbance torque pushes it to an edge, and the cable at that edge carries the torque. A slack
+cable reads no load; a cable motor with torque off is limp and bounds nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hardware.control_table import RAD_PER_TICK, XC330_T288, XL2430_W250
+from hardware.emulator.motor import EmulatedMotor
+from kinematics import RobotGeometry, alpha_from_cable, cable_lengths
+
+TAUT_EPS_M = 1e-5
+"""A cable within this of its exact length (10 um) counts as taut."""
+
+_SLOPE_H = 1e-4
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """One update of the plant (immutable; read it inside ``with emulator.sync():`` for 'now')."""
+
+    alpha_rad: tuple[float, ...]
+    """Joint angles, radians (alpha > 0 bends toward the right cable)."""
+    interval_rad: tuple[tuple[float, float], ...]
+    """Per joint, the angles both cables allow (lo > hi when both are over-tight)."""
+    cable_left_m: tuple[float, ...]
+    """Left cable length across each joint from its motor position, metres."""
+    cable_right_m: tuple[float, ...]
+    """Right cable length across each joint, metres."""
+    tension_left_n: tuple[float, ...]
+    """Left cable tension, newtons (0 when slack)."""
+    tension_right_n: tuple[float, ...]
+    """Right cable tension, newtons."""
+    roll_rel_rad: tuple[float, ...]
+    """Each rolling base's angle relative to the module before it, radians (after the 1:13 gear)."""
+
+
+class MilrPlant:
+    """Couples the MILR motors: call :meth:`update` with the motors (the emulator does)."""
+
+    def __init__(self, *, geometry: RobotGeometry, cable_left_ids: Sequence[int],
+                 cable_right_ids: Sequence[int], roll_ids: Sequence[int], signs: Mapping[int, int],
+                 zeros: Mapping[int, float],
+                 stall_torque_nm: float = 1.5, cable_stiffness_n_per_m: float = 20_000.0,
+                 pretension_n: float = 0.5, roll_idle_ma: int = 15, roll_moving_ma: int = 120) -> None:
+        n = geometry.n_joints
+        for name, ids in (("cable_left_ids", cable_left_ids), ("cable_right_ids", cable_right_ids),
+                          ("roll_ids", roll_ids)):
+            if len(ids) != n:
+                raise ValueError(f"{name}: expected {n} IDs, got {len(ids)}")
+        self.geometry = geometry
+        self.left_ids = tuple(cable_left_ids)
+        self.right_ids = tuple(cable_right_ids)
+        self.roll_ids = tuple(roll_ids)
+        all_ids = self.left_ids + self.right_ids + self.roll_ids
+        self.signs = {i: int(signs.get(i, 1)) for i in all_ids}
+        self.zeros = {i: float(zeros[i]) for i in all_ids}
+        self.stall_torque_nm = stall_torque_nm
+        """Cable motor torque at 100 % load (2XL430-W250 stall torque at 12 V)."""
+        self.stiffness = cable_stiffness_n_per_m
+        self.pretension_n = pretension_n
+        self.roll_idle_ma = roll_idle_ma
+        self.roll_moving_ma = roll_moving_ma
+        self._straight_m = float(np.asarray(cable_lengths(np.zeros(1), geometry)[0])[0])
+        self._alpha = np.zeros(n)
+        # Guards the disturbances, set from test threads and read by the emulator thread.
+        self._disturbance_lock = threading.Lock()
+        self._disturbance = np.zeros(n)
+        self._state = PlantState(
+            alpha_rad=(0.0,) * n, interval_rad=((0.0, 0.0),) * n, cable_left_m=(self._straight_m,) * n,
+            cable_right_m=(self._straight_m,) * n, tension_left_n=(0.0,) * n, tension_right_n=(0.0,) * n,
+            roll_rel_rad=(0.0,) * n,
+        )
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def set_disturbance(self, joint: int, torque_nm: float) -> None:
+        """External torque on joint ``joint`` (N m, > 0 pushes alpha up, toward the left cable's limit)."""
+        n = self.geometry.n_joints
+        if not 0 <= joint < n:
+            raise ValueError(f"set_disturbance: joint must be in 0..{n - 1}, got {joint}")
+        if not math.isfinite(torque_nm):
+            raise ValueError(f"set_disturbance: torque_nm must be finite, got {torque_nm}")
+        with self._disturbance_lock:
+            self._disturbance[joint] = float(torque_nm)
+
+    def clear_disturbances(self) -> None:
+        with self._disturbance_lock:
+            self._disturbance[:] = 0.0
+
+    # --- outputs ------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> PlantState:
+        """The last update's state."""
+        return self._state
+
+    def cable_length_m(self, motor_id: int, ticks: float) -> float:
+        """Cable length for a cable motor at ``ticks`` (the shared convention)."""
+        return self._straight_m - self.signs[motor_id] * (ticks - self.zeros[motor_id]) * RAD_PER_TICK * (
+            self.geometry.pulley_radius_m
+        )
+
+    # --- the model ----------------------------------------------------------------------------
+
+    def update(self, motors: Mapping[int, EmulatedMotor], now: float) -> None:
+        g = self.geometry
+        n = g.n_joints
+        if not all(i in motors for i in self.left_ids + self.right_ids + self.roll_ids):
+            return  # IDs were changed on the bus: the plant no longer knows its motors
+        left_m = [motors[i] for i in self.left_ids]
+        right_m = [motors[i] for i in self.right_ids]
+        ll = np.array([self.cable_length_m(m.id, m.position) for m in left_m])
+        lr = np.array([self.cable_length_m(m.id, m.position) for m in right_m])
+        left_on = np.array([m.torque_on for m in left_m])
+        right_on = np.array([m.torque_on for m in right_m])
+        hi = np.where(left_on, np.asarray(alpha_from_cable(ll, "left", g)), np.inf)
+        lo = np.where(right_on, np.asarray(alpha_from_cable(lr, "right", g)), -np.inf)
+        with self._disturbance_lock:
+            tau = self._disturbance.copy()
+        limit = g.bend_limit_rad
+        alpha = self._alpha.copy()
+        for j in range(n):
+            if lo[j] <= hi[j]:
+                if tau[j] > 0:
+                    alpha[j] = hi[j]
+                elif tau[j] < 0:
+                    alpha[j] = lo[j]
+                else:
+                    alpha[j] = min(max(alpha[j], lo[j]), hi[j])
+            else:
+                alpha[j] = 0.5 * (lo[j] + hi[j])
+            # Modules collide at the bend limit: a mechanical stop.
+            alpha[j] = min(max(alpha[j], -limit), limit)
+        self._alpha = alpha
+        exact_l, exact_r = (np.asarray(x) for x in cable_lengths(alpha, g))
+        plus_l, plus_r = (np.asarray(x) for x in cable_lengths(alpha + _SLOPE_H, g))
+        minus_l, minus_r = (np.asarray(x) for x in cable_lengths(alpha - _SLOPE_H, g))
+        arm_l = np.maximum(np.abs(plus_l - minus_l) / (2 * _SLOPE_H), 1e-4)
+        arm_r = np.maximum(np.abs(plus_r - minus_r) / (2 * _SLOPE_H), 1e-4)
+        t_left = self._tension(exact_l - ll, left_on, np.where(tau > 0, tau, 0.0) / arm_l)
+        t_right = self._tension(exact_r - lr, right_on, np.where(tau < 0, -tau, 0.0) / arm_r)
+        r = g.pulley_radius_m
+        for j in range(n):
+            for motor, tension in ((left_m[j], t_left[j]), (right_m[j], t_right[j])):
+                units = 1000.0 * tension * r / self.stall_torque_nm
+                motor.external_load = self.signs[motor.id] * round(min(units, 1000.0))
+        rolls = []
+        for i in self.roll_ids:
+            m = motors[i]
+            rolls.append(self.signs[i] * (m.position - self.zeros[i]) * RAD_PER_TICK / g.roll_gear_ratio)
+            moving = m.torque_on and abs(m.velocity) > 0
+            m.external_load = self.roll_moving_ma if moving else self.roll_idle_ma
+        self._state = PlantState(
+            alpha_rad=tuple(float(a) for a in alpha),
+            interval_rad=tuple((float(a), float(b)) for a, b in zip(lo, hi, strict=True)),
+            cable_left_m=tuple(float(x) for x in ll),
+            cable_right_m=tuple(float(x) for x in lr),
+            tension_left_n=tuple(float(x) for x in t_left),
+            tension_right_n=tuple(float(x) for x in t_right),
+            roll_rel_rad=tuple(rolls),
+        )
+
+    def _tension(self, stretch_m: np.ndarray, torque_on: np.ndarray, disturbance_n: np.ndarray) -> np.ndarray:
+        # stretch > 0: the joint angle needs more cable than the motor pays out (over-tight).
+        taut = torque_on & (stretch_m > -TAUT_EPS_M)
+        extra = self.stiffness * np.maximum(stretch_m, 0.0)
+        return np.where(taut, self.pretension_n + extra + disturbance_n, 0.0)
+
+
+CABLE_MODEL = XL2430_W250
+ROLL_MODEL = XC330_T288

@@ -1,0 +1,90 @@
+"""EmulatorProcess: the MILR emulator in a subprocess, so it does not share the GIL with the code measured."""
+
+from __future__ import annotations
+
+import os
+import select
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+_REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+class EmulatorProcess:
+    """Run ``python -m hardware.emulator`` and wait for its ``DEVICE=`` line.
+
+    ``extra_args`` are more `milr emulate` flags (e.g. ``("--drop-motor", "3")``). Use as a
+    context manager; on exit the process gets SIGTERM (then SIGKILL after ``stop_timeout_s``).
+    """
+
+    def __init__(self, *, baud: int = 1_000_000, extra_args: Sequence[str] = (),
+                 start_timeout_s: float = 20.0, stop_timeout_s: float = 5.0) -> None:
+        self.baud = baud
+        self.extra_args = tuple(str(a) for a in extra_args)
+        self.start_timeout_s = start_timeout_s
+        self.stop_timeout_s = stop_timeout_s
+        self.proc: subprocess.Popen[str] | None = None
+        self.device_path = ""
+        """The pty slave path printed by the child."""
+        self.banner = ""
+        """The child's human-readable first line."""
+
+    def start(self) -> EmulatorProcess:
+        if self.proc is not None:
+            return self
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO_ROOT), env.get("PYTHONPATH", "")) if p)
+        env["PYTHONUNBUFFERED"] = "1"
+        cmd = [sys.executable, "-m", "hardware.emulator", "--baud", str(self.baud), *self.extra_args]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env, cwd=_REPO_ROOT)
+        assert self.proc.stdout is not None
+        deadline = time.monotonic() + self.start_timeout_s
+        lines: list[str] = []
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.stop()
+                raise TimeoutError(
+                    f"emulator process printed no DEVICE= line within {self.start_timeout_s} s: {lines}"
+                )
+            ready, _, _ = select.select([self.proc.stdout], [], [], remaining)
+            if not ready:
+                continue
+            line = self.proc.stdout.readline()
+            if not line:
+                code = self.proc.wait()
+                self.proc = None
+                raise RuntimeError(
+                    f"emulator process exited with code {code} before DEVICE=: {lines} ({cmd})"
+                )
+            line = line.rstrip("\n")
+            lines.append(line)
+            if line.startswith("DEVICE="):
+                self.device_path = line.removeprefix("DEVICE=")
+                self.banner = lines[0]
+                return self
+
+    def stop(self) -> int | None:
+        """Terminate the child; returns its exit code (None if it was not running)."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=self.stop_timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+        return proc.returncode
+
+    def __enter__(self) -> EmulatorProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -143,7 +143,7 @@ class _CheckedSyncRead(sdk.GroupSyncRead):
         for k, expected in enumerate(self.ids):
             chunk = raw[k * seg : (k + 1) * seg]
             if chunk[1] != expected:
-                self.failed_id = expected
+                # Someone's segment is missing; the bus pings the group to find out who.
                 return COMM_RX_CORRUPT
             self.errors[expected] = chunk[0]
             self.data_dict[expected] = chunk[2 : 2 + self.data_length]
@@ -203,6 +203,7 @@ class DynamixelBus:
         self._goal: sdk.GroupSyncWrite | None = None
         self._health_reads: list[tuple[_Group, _CheckedSyncRead]] = []
         self._health_next = 0
+        self._failed_timeout_ms = 0.0
 
     # --- naming ------------------------------------------------------------------------------------
     def describe(self, motor_id: int) -> str:
@@ -245,6 +246,11 @@ class DynamixelBus:
             self.port.setPacketTimeoutMillis(self.port.extra_latency_ms())
         self.port.clearPort()
 
+    @property
+    def last_failed_timeout_ms(self) -> float:
+        """The deadline of the last exchange that failed, ms (what a timeout error reports)."""
+        return self._failed_timeout_ms
+
     # --- single-motor exchanges --------------------------------------------------------------------
     def _exchange(self, motor_id: int, what: str, call: Callable[[], tuple[_T, int, int]], *,
                   alert_ok: bool = False) -> _T:
@@ -258,6 +264,7 @@ class DynamixelBus:
             if result == COMM_SUCCESS:
                 self._check_error(motor_id, error, what, alert_ok=alert_ok)
                 return value
+            self._failed_timeout_ms = self.port.last_timeout_ms
             self._drain()
         raise self._failure(motor_id, result, what)
 
@@ -265,7 +272,7 @@ class DynamixelBus:
         attempts = self.retries + 1
         if result == COMM_RX_TIMEOUT:
             return MotorTimeoutError(
-                f"{self.describe(motor_id)} did not answer {what} within {self.port.last_timeout_ms:.1f} ms "
+                f"{self.describe(motor_id)} did not answer {what} within {self._failed_timeout_ms:.1f} ms "
                 f"({attempts} attempt{'s' if attempts > 1 else ''})",
                 motor_id=motor_id, attempted=what,
             )
@@ -487,12 +494,17 @@ class DynamixelBus:
                 raise self._lost(exc) from None
             if result == COMM_SUCCESS:
                 break
+            self._failed_timeout_ms = self.port.last_timeout_ms
             self._drain()
         else:
             failed = reader.failed_id
             if failed is None:
-                # A fast status is one packet for the whole group: find who broke it.
+                # A fast status is one packet for the whole group: the silent motor broke it.
+                group_timeout = self._failed_timeout_ms
                 failed = self._find_silent(group.ids)
+                self._failed_timeout_ms = group_timeout
+                if failed is not None:
+                    result = COMM_RX_TIMEOUT
             if failed is None:
                 reason = self.ph.getTxRxResult(result)
                 raise CommError(

@@ -42,7 +42,8 @@ def make_robot(
     emulator = milr_emulator(config, baud=baud, pacing=pacing)
     try:
         zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
-        robot = MilrRobot(config.with_zeros(zeros), device=emulator.device_path, baud=baud)
+        # The stable path is a symlink that follows the pty across pull_port()/replug().
+        robot = MilrRobot(config.with_zeros(zeros), device=emulator.stable_path, baud=baud)
     except BaseException:
         emulator.stop()
         raise

@@ -23,6 +23,7 @@ import contextlib
 import errno
 import os
 import select
+import termios
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -118,8 +119,8 @@ class BlockingPortHandler(sdk.PortHandler):
     def clearPort(self) -> None:
         self._rx.clear()
         try:
-            self.ser.reset_input_buffer()
-        except (serial.SerialException, OSError) as exc:
+            termios.tcflush(self._fd, termios.TCIFLUSH)
+        except (termios.error, OSError) as exc:
             raise PortLostError(f"{self.port_name} is gone: {exc}", attempted="flush input") from exc
 
     def getCFlagBaud(self, baudrate: int) -> int:

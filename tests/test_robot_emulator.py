@@ -1,0 +1,137 @@
+"""MilrRobot through make_robot on the MILR emulator: round trips, e-stop, faults mid-loop, reboot."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from hardware.config import load_config
+from hardware.control_table import RAD_PER_TICK
+from hardware.errors import HardwareAlertError, MotorTimeoutError, NotCalibratedError, PortLostError
+from hardware.factory import make_robot
+from hardware.interface import MeasuredState, Robot
+from hardware.robot import MilrRobot
+from kinematics import cable_lengths
+
+CONFIG = load_config(None)
+CABLE_TICK_M = RAD_PER_TICK * CONFIG.geometry.pulley_radius_m
+ROLL_TICK_RAD = RAD_PER_TICK / CONFIG.geometry.roll_gear_ratio
+
+
+@pytest.fixture
+def robot() -> Iterator[MilrRobot]:
+    r = make_robot(backend="emulator", config=CONFIG)
+    r.connect()
+    yield r
+    r.close()
+
+
+def _settle(robot: MilrRobot, *, max_reads: int = 400) -> MeasuredState:
+    """Read until two reads in a row agree (motors at rest); bounded so a bug cannot hang the test."""
+    last = robot.read()
+    for _ in range(max_reads):
+        time.sleep(0.01)
+        now = robot.read()
+        if now.cable_left_m == last.cable_left_m and now.cable_right_m == last.cable_right_m and (
+            now.roll_rel_rad == last.roll_rel_rad
+        ):
+            return now
+        last = now
+    raise AssertionError("motors never came to rest")
+
+
+def test_is_a_robot_and_starts_straight(robot: MilrRobot) -> None:
+    assert isinstance(robot, Robot)
+    state = robot.read()
+    straight = float(cable_lengths(np.zeros(5), CONFIG.geometry)[0][0])
+    assert np.allclose(state.cable_left_m, straight, atol=CABLE_TICK_M)
+    assert np.allclose(state.cable_right_m, straight, atol=CABLE_TICK_M)
+    assert np.allclose(state.roll_rel_rad, 0.0, atol=ROLL_TICK_RAD)
+    assert len(state.motors) == 15
+    assert all(m.voltage_v == pytest.approx(12.0) and m.temperature_c is not None for m in state.motors)
+    assert robot.read().timestamp > state.timestamp
+
+
+def test_commanded_lengths_and_rolls_read_back_within_one_tick(robot: MilrRobot) -> None:
+    alpha = np.radians([20.0, -15.0, 10.0, -5.0, 0.0])
+    left, right = cable_lengths(alpha, CONFIG.geometry)
+    roll = np.radians([30.0, -45.0, 90.0, 0.0, -10.0])
+    robot.command(left, right, roll)
+    state = _settle(robot)
+    assert np.all(np.abs(np.array(state.cable_left_m) - left) <= CABLE_TICK_M)
+    assert np.all(np.abs(np.array(state.cable_right_m) - right) <= CABLE_TICK_M)
+    assert np.all(np.abs(np.array(state.roll_rel_rad) - roll) <= ROLL_TICK_RAD)
+    # ... and the emulator's own plant agrees on the joint angles the cables allow.
+    emu = robot.emulator
+    assert emu is not None
+    with emu.sync():
+        plant_alpha = np.array(emu.plant.state.alpha_rad)
+    assert np.allclose(plant_alpha, alpha, atol=np.radians(0.5))
+
+
+def test_estop_drops_cable_torque_at_once_and_enable_restores(robot: MilrRobot) -> None:
+    emu = robot.emulator
+    assert emu is not None
+    robot.estop()
+    robot.read()  # the sync write has been handled once the next exchange completes
+    assert all(emu.motors[i].read_item("Torque_Enable") == 0 for i in CONFIG.cable_ids)
+    assert all(emu.motors[i].read_item("Torque_Enable") == 1 for i in CONFIG.roll_ids)
+    before = {i: emu.motors[i].read_item("Goal_Position") for i in CONFIG.all_ids}
+    left, right = cable_lengths(np.radians([30.0] * 5), CONFIG.geometry)
+    robot.command(left, right, np.ones(5))
+    robot.read()
+    assert {i: emu.motors[i].read_item("Goal_Position") for i in CONFIG.all_ids} == before
+    assert robot.ignored_commands == 1
+    robot.enable()
+    assert all(emu.motors[i].read_item("Torque_Enable") == 1 for i in CONFIG.all_ids)
+    assert not robot.estopped
+
+
+def test_dropped_motor_mid_loop_raises_and_never_returns_stale_data(robot: MilrRobot) -> None:
+    emu = robot.emulator
+    assert emu is not None
+    for _ in range(5):
+        robot.read()
+    emu.faults.drop(7)
+    for _ in range(2):  # every read raises while the motor is gone: no old values passed off as new
+        with pytest.raises(MotorTimeoutError) as info:
+            robot.read()
+        assert info.value.motor_id == 7 and "joint 3 left cable" in str(info.value)
+    emu.faults.restore(7)
+    assert len(robot.read().cable_left_m) == 5
+
+
+def test_pulled_port_mid_loop_raises_port_lost_then_reconnects(robot: MilrRobot) -> None:
+    emu = robot.emulator
+    assert emu is not None
+    robot.read()
+    emu.pull_port()
+    with pytest.raises(PortLostError):
+        robot.read()
+    with pytest.raises(PortLostError):
+        robot.read()
+    emu.replug()
+    robot.reconnect()
+    assert len(robot.read().roll_rel_rad) == 5
+
+
+def test_overload_alert_then_reboot(robot: MilrRobot) -> None:
+    emu = robot.emulator
+    assert emu is not None
+    emu.faults.set_hardware_error(3, 0x20)
+    with pytest.raises(HardwareAlertError) as info:
+        robot.read()
+    assert (info.value.motor_id, info.value.bits) == (3, 0x20)
+    robot.reboot(3)
+    state = robot.read()
+    assert emu.motors[3].read_item("Torque_Enable") == 1
+    assert next(m for m in state.motors if m.motor_id == 3).alert is False
+
+
+def test_dynamixel_backend_without_calibration_refuses_and_says_how() -> None:
+    with pytest.raises(NotCalibratedError) as info:
+        make_robot(backend="dynamixel", config=CONFIG, device="/dev/ttyUSB0")
+    assert "milr calibrate --device /dev/ttyUSB0" in str(info.value)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from kinematics.cables import (
     alpha_from_cable,
+    alpha_from_cables,
     cable_length_slopes,
     cable_lengths,
     compliant_cable_lengths,
@@ -65,6 +66,7 @@ __all__ = [
     "TransitionPhase",
     "absolute_roll",
     "alpha_from_cable",
+    "alpha_from_cables",
     "body_frame",
     "body_points",
     "cable_length_slopes",

@@ -100,3 +100,28 @@ def alpha_from_cable(length: ArrayLike, side: Side, geometry: RobotGeometry = _D
     theta = np.arccos(ratio)
     phi = geometry.cable_angle_rad
     return 2.0 * (phi - theta) if side == "left" else 2.0 * (theta - phi)
+
+
+def alpha_from_cables(
+    left: ArrayLike,
+    right: ArrayLike,
+    geometry: RobotGeometry = _DEFAULT,
+    *,
+    taut: Side | None = None,
+) -> FloatArray:
+    """Measured bend angle from both cable lengths, by inverting paper Eq. 1 on the taut cable.
+
+    Inextensible cables are never shorter than Eq. 1, and a slack one is longer: a slack left cable
+    over-reads alpha and a slack right one under-reads it, so the true angle lies between the two
+    one-sided estimates. With ``taut`` = "left" or "right" (e.g. from the spool loads) that side's
+    estimate is returned; with None the midpoint of the two, which is exact when both are taut (G = 0).
+    """
+    a_left = alpha_from_cable(left, "left", geometry)
+    a_right = alpha_from_cable(right, "right", geometry)
+    if taut == "left":
+        return a_left
+    if taut == "right":
+        return a_right
+    if taut is not None:
+        raise ValueError(f"taut must be 'left', 'right' or None, got {taut!r}")
+    return 0.5 * (a_left + a_right)

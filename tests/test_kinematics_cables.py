@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from kinematics import (
     RobotGeometry,
     alpha_from_cable,
+    alpha_from_cables,
     cable_length_slopes,
     cable_lengths,
     compliant_cable_lengths,
@@ -183,3 +184,17 @@ def test_default_geometry_gives_real_slack() -> None:
     assert GEOM.slack_m_per_rad > GEOM.cable_radius_m
     assert cable_lengths(0.0, GEOM)[0] == pytest.approx(2 * GEOM.joint_offset_m)
     assert GEOM.body_length_m == pytest.approx(0.70)
+
+
+@given(st.floats(-0.9 * LIMIT, 0.9 * LIMIT), st.floats(0.05, 0.9 * LIMIT))
+def test_alpha_from_cables_reads_the_taut_cable(alpha: float, amplitude: float) -> None:
+    # G = 0.5 (gamma = 0): the cable on the outside of the bend is slack, the inside one is exact.
+    left, right = compliant_cable_lengths(alpha, amplitude, 0.5, GEOM)
+    taut = "right" if alpha >= 0 else "left"
+    assert alpha_from_cables(left, right, GEOM, taut=taut) == pytest.approx(alpha, abs=1e-9)
+    slack = "left" if taut == "right" else "right"
+    if abs(alpha) > 1e-3:
+        assert alpha_from_cables(left, right, GEOM, taut=slack) != pytest.approx(alpha, abs=1e-6)
+    # both taut (G = 0): the midpoint is exact
+    exact_l, exact_r = cable_lengths(alpha, GEOM)
+    assert alpha_from_cables(exact_l, exact_r, GEOM) == pytest.approx(alpha, abs=1e-9)

@@ -1,0 +1,396 @@
+"""The live 3D scene: viser on 127.0.0.1, drawing the module chain's forward kinematics.
+
+:class:`RobotView` owns the scene nodes of one robot (measured body solid, commanded body as a
+translucent ghost, the cables, the body frame, a ground grid). It creates every node once and
+afterwards only moves them, from plain arrays, so it can be driven without a controller.
+
+:class:`SceneServer` ties it to a ``Controller``: the subscription callback runs on the gait
+thread and only stores the latest State; a separate updater thread draws at most ``max_rate_hz``
+in one atomic batch per frame, refreshes the GUI panel and plots at ``gui_rate_hz``, and keeps a
+viser-held lease alive. Nothing here touches the bus or the controller's state: the GUI panel
+(``server.scene_gui``) only submits commands.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import viser
+import viser.transforms as vtf
+
+import kinematics as kin
+from server.scene_cables import (
+    DEFAULT_CABLE_STYLE,
+    CableStyle,
+    cable_polylines,
+    load_colors,
+    rolling_base_frames,
+    segment_colors,
+    segments_from_polylines,
+)
+from server.scene_meshes import GHOST_OPACITY, ghost_parts, module_parts, rolling_base_parts
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+Body = Literal["measured", "commanded"]
+BODIES: tuple[Body, Body] = ("measured", "commanded")
+
+
+def wxyz_from_matrix(rot: FloatArray) -> FloatArray:
+    """Unit quaternions (w, x, y, z) of rotation matrices, shape (..., 3, 3) -> (..., 4)."""
+    return np.asarray(vtf.SO3.from_matrix(np.asarray(rot, dtype=np.float64)).wxyz, dtype=np.float64)
+
+
+def pose_matrix(wxyz: npt.ArrayLike, position: npt.ArrayLike) -> FloatArray:
+    """4x4 transform from a viser node's (wxyz, position)."""
+    out = np.eye(4)
+    out[:3, :3] = vtf.SO3(np.asarray(wxyz, dtype=np.float64)).as_matrix()
+    out[:3, 3] = np.asarray(position, dtype=np.float64)
+    return out
+
+
+@dataclass(frozen=True)
+class RobotPose:
+    """What one drawing of the robot needs, in SI units (radians, metres, percent)."""
+
+    alpha_cmd: FloatArray
+    """Commanded bend per joint, rad."""
+    beta_cmd: FloatArray
+    """Commanded absolute bending-plane angle per joint, rad."""
+    alpha_meas: FloatArray | None = None
+    """Measured bend per joint, rad (None before the first read)."""
+    beta_meas: FloatArray | None = None
+    """Measured absolute bending-plane angle per joint, rad."""
+    cable_left_m: FloatArray | None = None
+    """Cable lengths drawn on the measured body (measured, else commanded), metres."""
+    cable_right_m: FloatArray | None = None
+    load_left: FloatArray | None = None
+    """Present Load of each left spool motor, percent."""
+    load_right: FloatArray | None = None
+
+
+def pose_from_state(state: Any) -> RobotPose:
+    """The arrays of a ``server.state.State`` (API units) in SI."""
+    j = state.joints
+
+    def rad(v: Any) -> FloatArray | None:
+        return None if v is None else np.radians(np.asarray(v, dtype=np.float64))
+
+    def metres(v: Any) -> FloatArray | None:
+        return None if v is None else np.asarray(v, dtype=np.float64) / 1000.0
+
+    def arr(v: Any) -> FloatArray | None:
+        return None if v is None else np.asarray(v, dtype=np.float64)
+
+    left = metres(j.cable_left_meas_mm)
+    right = metres(j.cable_right_meas_mm)
+    if left is None or right is None:
+        left, right = metres(j.cable_left_cmd_mm), metres(j.cable_right_cmd_mm)
+    return RobotPose(
+        alpha_cmd=rad(j.alpha_cmd_deg),  # type: ignore[arg-type]
+        beta_cmd=rad(j.beta_cmd_deg),  # type: ignore[arg-type]
+        alpha_meas=rad(j.alpha_meas_deg),
+        beta_meas=rad(j.beta_meas_deg),
+        cable_left_m=left,
+        cable_right_m=right,
+        load_left=arr(j.load_left),
+        load_right=arr(j.load_right),
+    )
+
+
+class _BodyNodes:
+    """The nodes of one body drawing: a group, N+1 module frames and N rolling-base frames."""
+
+    def __init__(self, scene: viser.SceneApi, root: str, geometry: kin.RobotGeometry, *, ghost: bool) -> None:
+        n = geometry.n_joints
+        self.group = scene.add_frame(root, show_axes=False)
+        self.modules: list[viser.FrameHandle] = []
+        self.bases: list[viser.FrameHandle] = []
+        for k in range(n + 1):
+            node = scene.add_frame(f"{root}/module_{k}", show_axes=False)
+            _add_parts(scene, f"{root}/module_{k}", module_parts(geometry, k), ghost=ghost)
+            self.modules.append(node)
+        base_parts = rolling_base_parts(geometry)
+        for i in range(n):
+            node = scene.add_frame(f"{root}/base_{i}", show_axes=False)
+            _add_parts(scene, f"{root}/base_{i}", base_parts, ghost=ghost)
+            self.bases.append(node)
+
+    def set_frames(self, frames: FloatArray, bases: FloatArray) -> None:
+        quats = wxyz_from_matrix(frames[:, :3, :3])
+        for node, q, f in zip(self.modules, quats, frames, strict=True):
+            node.wxyz = q
+            node.position = f[:3, 3]
+        quats = wxyz_from_matrix(bases[:, :3, :3])
+        for node, q, f in zip(self.bases, quats, bases, strict=True):
+            node.wxyz = q
+            node.position = f[:3, 3]
+
+
+def _add_parts(scene: viser.SceneApi, parent: str, parts: list[Any], *, ghost: bool) -> None:
+    if ghost:
+        g = ghost_parts(parts)
+        scene.add_mesh_simple(
+            f"{parent}/ghost", g.vertices, g.faces, color=g.color, opacity=GHOST_OPACITY,
+            cast_shadow=False, receive_shadow=False,
+        )
+        return
+    for p in parts:
+        scene.add_mesh_simple(f"{parent}/{p.name}", p.vertices, p.faces, color=p.color, flat_shading=False)
+
+
+class RobotView:
+    """Scene nodes of the robot, created once and then only moved (no nodes per tick).
+
+    Scene tree: ``/ground`` grid; ``/robot`` placed so the measured body's virtual chassis
+    (``kinematics.body_frame``) sits at the origin on the ground, with children ``measured``,
+    ``commanded`` (the ghost) and ``cables``, all in the head frame; ``/body_frame`` axes.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        geometry: kin.RobotGeometry,
+        *,
+        cable_style: CableStyle = DEFAULT_CABLE_STYLE,
+    ) -> None:
+        self.server = server
+        self.geometry = geometry
+        self.cable_style = cable_style
+        # Guards the drawing state below: the updater thread draws while GUI callbacks toggle layers.
+        self._draw_lock = threading.Lock()
+        self._previous_body: FloatArray | None = None
+        scene = server.scene
+        body_len = geometry.body_length_m
+        scene.set_up_direction("+z")
+        scene.add_grid(
+            "/ground", width=4 * body_len, height=4 * body_len, cell_size=0.05, section_size=0.25,
+            plane="xy",
+        )
+        self.root = scene.add_frame("/robot", show_axes=False)
+        self.bodies: dict[str, _BodyNodes] = {
+            "measured": _BodyNodes(scene, "/robot/measured", geometry, ghost=False),
+            "commanded": _BodyNodes(scene, "/robot/commanded", geometry, ghost=True),
+        }
+        n_seg = 2 * geometry.n_joints * cable_style.segments
+        self.cables = scene.add_line_segments(
+            "/robot/cables",
+            np.zeros((n_seg, 2, 3), dtype=np.float32),
+            np.zeros((n_seg, 2, 3), dtype=np.uint8),
+            thickness=0.0025,
+        )
+        self.body_frame_axes = scene.add_frame(
+            "/body_frame", axes_length=0.12 * body_len, axes_radius=0.0025
+        )
+        self._has_measured = False
+        self._want = {"measured": True, "commanded": True, "cables": True}
+        self.draw(
+            RobotPose(alpha_cmd=np.zeros(geometry.n_joints), beta_cmd=np.zeros(geometry.n_joints))
+        )
+
+    # ----------------------------------------------------------------- layers
+
+    def set_layer_visible(self, layer: Literal["measured", "commanded", "cables"], visible: bool) -> None:
+        """Show or hide the measured solid, the commanded ghost or the cables."""
+        with self._draw_lock:
+            self._want[layer] = visible
+            self._apply_visibility()
+
+    def layer_visible(self, layer: str) -> bool:
+        return self._want[layer]
+
+    def _apply_visibility(self) -> None:
+        self.bodies["measured"].group.visible = self._want["measured"] and self._has_measured
+        self.bodies["commanded"].group.visible = self._want["commanded"]
+        self.cables.visible = self._want["cables"]
+
+    # ----------------------------------------------------------------- drawing
+
+    def draw(self, pose: RobotPose) -> None:
+        """Move every node to ``pose``, in one atomic batch for the clients."""
+        g = self.geometry
+        frames_cmd = kin.forward_kinematics(pose.alpha_cmd, pose.beta_cmd, g)
+        has_meas = pose.alpha_meas is not None and pose.beta_meas is not None
+        if has_meas:
+            alpha_m = np.asarray(pose.alpha_meas)
+            frames_meas = kin.forward_kinematics(alpha_m, pose.beta_meas, g)
+        else:
+            alpha_m = np.asarray(pose.alpha_cmd)
+            frames_meas = frames_cmd
+        # The display frame: virtual chassis at the origin, lowest backbone point on the ground.
+        chassis = kin.body_frame(frames_meas, geometry=g, previous=self._previous_body)
+        self._previous_body = chassis
+        root = np.linalg.inv(chassis)
+        pts = kin.body_points(frames_meas, g)
+        z_world = (root[:3, :3] @ pts.T).T[:, 2] + root[2, 3]
+        lift = g.diameter_m / 2 - float(z_world.min())
+        root[2, 3] += lift
+
+        cable_points: FloatArray | None = None
+        colors: npt.NDArray[np.uint8] | None = None
+        if pose.cable_left_m is not None and pose.cable_right_m is not None:
+            polylines, excess = cable_polylines(
+                frames_meas, alpha_m, (pose.cable_left_m, pose.cable_right_m), g, style=self.cable_style
+            )
+            loads = None
+            if pose.load_left is not None and pose.load_right is not None:
+                loads = np.stack([pose.load_left, pose.load_right], axis=1)
+            cable_points = segments_from_polylines(polylines).astype(np.float32)
+            rgb = load_colors(loads, excess, style=self.cable_style)
+            colors = segment_colors(rgb, self.cable_style.segments)
+
+        with self._draw_lock, self.server.atomic():
+            self.root.wxyz = wxyz_from_matrix(root[:3, :3])
+            self.root.position = root[:3, 3]
+            self.body_frame_axes.position = (0.0, 0.0, lift)
+            self.bodies["commanded"].set_frames(frames_cmd, rolling_base_frames(frames_cmd, pose.alpha_cmd))
+            if has_meas:
+                self.bodies["measured"].set_frames(frames_meas, rolling_base_frames(frames_meas, alpha_m))
+            if cable_points is not None and colors is not None:
+                self.cables.points = cable_points
+                self.cables.colors = colors
+            if has_meas != self._has_measured:
+                self._has_measured = has_meas
+                self._apply_visibility()
+
+    def draw_state(self, state: Any) -> None:
+        """Draw a ``server.state.State``."""
+        self.draw(pose_from_state(state))
+
+    # ----------------------------------------------------------------- reading back (tests, tools)
+
+    def module_poses(self, body: Body = "measured") -> FloatArray:
+        """(N+1, 4, 4) module frames as the scene holds them, in the head frame (the ``/robot`` node)."""
+        with self._draw_lock:
+            return np.stack([pose_matrix(n.wxyz, n.position) for n in self.bodies[body].modules])
+
+    def root_pose(self) -> FloatArray:
+        """4x4 pose of ``/robot`` (head frame) in the world."""
+        with self._draw_lock:
+            return pose_matrix(self.root.wxyz, self.root.position)
+
+
+class SceneServer:
+    """viser server + robot view + GUI panel, fed by a controller subscription."""
+
+    def __init__(
+        self,
+        controller: Any,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        max_rate_hz: float = 60.0,
+        gui_rate_hz: float = 10.0,
+        plot_window_s: float = 10.0,
+        heartbeat_s: float = 0.2,
+    ) -> None:
+        from server.scene_gui import ControlPanel  # the panel imports this module's types
+
+        if max_rate_hz <= 0 or gui_rate_hz <= 0:
+            raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
+        self.controller = controller
+        self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
+        self.port: int = int(self.server.get_port())
+        """The loopback port viser listens on (the FastAPI proxy connects here)."""
+        self.server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
+        # Docked, the panel leaves the 3D view its own (smaller) canvas instead of covering the robot.
+        self.server.gui.main_panel.dock_right()
+        self.server.gui.main_panel.set_width(330)
+        body_len = controller.geometry.body_length_m
+        self.server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.view = RobotView(self.server, controller.geometry)
+        self.panel = ControlPanel(self.server, controller, view=self.view, plot_window_s=plot_window_s)
+        self._min_frame_s = 1.0 / max_rate_hz
+        self._gui_period_s = 1.0 / gui_rate_hz
+        self._heartbeat_s = heartbeat_s
+        # Guards _latest: written by the gait thread's callback, taken by the updater thread.
+        self._latest_lock = threading.Lock()
+        self._latest: Any = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.frames_drawn = 0
+        """Frames pushed to viser so far (for tests and benchmarks)."""
+        self.states_received = 0
+        """Snapshots the subscription delivered so far."""
+        self._unsubscribe: Callable[[], None] = controller.subscribe(self._on_state)
+        self._on_state(controller.snapshot())
+        self._thread = threading.Thread(target=self._run, name="scene-updater", daemon=True)
+        self._thread.start()
+
+    def _on_state(self, state: Any) -> None:
+        # Runs on the gait thread: keep the newest snapshot and wake the updater, nothing else.
+        with self._latest_lock:
+            self._latest = state
+            self.states_received += 1
+        self._wake.set()
+
+    def _take(self) -> Any:
+        with self._latest_lock:
+            state, self._latest = self._latest, None
+        return state
+
+    def _run(self) -> None:
+        next_frame = 0.0
+        next_gui = 0.0
+        next_beat = 0.0
+        while not self._stop.is_set():
+            self._wake.wait(timeout=self._heartbeat_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            now = time.monotonic()
+            if now < next_frame:
+                # Cap the frame rate; newer snapshots replace older ones while we wait.
+                if self._stop.wait(next_frame - now):
+                    break
+                now = time.monotonic()
+            state = self._take()
+            try:
+                if state is not None:
+                    next_frame = now + self._min_frame_s
+                    self.view.draw_state(state)
+                    self.frames_drawn += 1
+                    self.panel.record(state)
+                    if now >= next_gui:
+                        next_gui = now + self._gui_period_s
+                        self.panel.sync(state)
+                if now >= next_beat:
+                    next_beat = now + self._heartbeat_s
+                    self.panel.keep_lease_alive()
+            except Exception:
+                # Keep drawing: one bad frame must not freeze the view; the traceback goes to the log.
+                log.exception("scene updater: frame failed")
+
+    def wait_for_frame(self, *, after: int, timeout_s: float = 5.0) -> bool:
+        """Block until more than ``after`` frames were drawn (tests)."""
+        deadline = time.monotonic() + timeout_s
+        while self.frames_drawn <= after:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def stop(self) -> None:
+        """Unsubscribe, stop the updater, release a viser-held lease, stop viser."""
+        self._unsubscribe()
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5.0)
+        self.panel.release_lease()
+        self.server.stop()
+
+
+def start_scene(
+    controller: Any, *, host: str = "127.0.0.1", port: int = 0, max_rate_hz: float = 60.0
+) -> SceneServer:
+    """Start viser on ``host`` (loopback) at ``port`` (0: a free one) and draw ``controller`` live."""
+    return SceneServer(controller, host=host, port=port, max_rate_hz=max_rate_hz)

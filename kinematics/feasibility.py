@@ -10,6 +10,7 @@ the default geometry.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -54,13 +55,12 @@ def max_gait_frequency_hz(
     no-load speed) for this gait's amplitudes and G. Spool speed is proportional to |omega| (Eqs. 4, 6, 7),
     so one evaluation at omega = 1 Hz suffices. Infinite when the joints do not move (twisting, A = 0)."""
     limit = MOTOR_MAX_SPEED_RAD_S[CABLE_MOTOR_MODEL] if cable_limit_rad_s is None else cable_limit_rad_s
-    from dataclasses import replace
-
     per_hz, _ = peak_motor_speeds(gait, replace(params, omega=1.0), geometry)
     return math.inf if per_hz == 0.0 else limit / per_hz
 
 
 def max_roll_speed(geometry: RobotGeometry = _DEFAULT, *, roll_limit_rad_s: float | None = None) -> float:
-    """Largest twisting roll_speed (rad/s, relative per base) the XC330 allows: motor limit / gear ratio."""
+    """Largest twisting roll_speed (Eq. 9's omega, rad/s relative per base) the XC330 allows: motor limit over
+    the 1:13 gear (paper Sec. II-B)."""
     limit = MOTOR_MAX_SPEED_RAD_S[ROLL_MOTOR_MODEL] if roll_limit_rad_s is None else roll_limit_rad_s
     return limit / geometry.roll_gear_ratio

@@ -108,14 +108,16 @@ def _forward_single(alpha: FloatArray, beta: FloatArray, ell: float) -> FloatArr
 
 
 def body_points(frames: npt.ArrayLike, geometry: RobotGeometry = _DEFAULT) -> FloatArray:
-    """Backbone polyline, shape (..., N+2, 3): head tip, the N joints, tail tip (for display and length)."""
+    """Backbone polyline, shape (..., N+2, 3): head tip, the N joints, tail tip (for display and length).
+
+    A straight body spans (N + 1) module lengths, the paper's 70 cm (Table I)."""
     f = np.asarray(frames, dtype=np.float64)
     tail = f[..., -1, :3, 3] + geometry.module_length_m * f[..., -1, :3, 0]
     return np.concatenate((f[..., :, :3, 3], tail[..., None, :]), axis=-2)
 
 
 def module_centres(frames: npt.ArrayLike, geometry: RobotGeometry = _DEFAULT) -> FloatArray:
-    """Centre of each module, shape (..., N+1, 3): half a module down each frame's x axis."""
+    """Centre of each module, shape (..., N+1, 3): half a module (70 cm / 6, Table I) down each frame's x."""
     f = np.asarray(frames, dtype=np.float64)
     return f[..., :, :3, 3] + 0.5 * geometry.module_length_m * f[..., :, :3, 0]
 
@@ -135,9 +137,9 @@ def body_frame(
     geometry: RobotGeometry = _DEFAULT,
     previous: npt.ArrayLike | None = None,
 ) -> FloatArray:
-    """The "virtual chassis" (Rollinson and Choset): a (..., 4, 4) frame at the centroid of the module
-    centres, with axes along the principal axes of their spread (eigenvectors of the 3x3 covariance, which
-    are the right singular vectors of the SVD of the centred positions).
+    """The "virtual chassis" (Rollinson and Choset; not in the paper, for display): a (..., 4, 4) frame at
+    the centroid of the module centres, with axes along the principal axes of their spread (eigenvectors of
+    the 3x3 covariance, which are the right singular vectors of the SVD of the centred positions).
 
     Sign convention, so the frame never flips between ticks:
     - x: the axis of largest spread, pointing head-ward (positive dot with head centre minus tail centre);

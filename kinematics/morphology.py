@@ -53,5 +53,6 @@ def relative_roll(beta: npt.ArrayLike) -> FloatArray:
 
 
 def absolute_roll(beta_rel: npt.ArrayLike) -> FloatArray:
-    """Absolute plane angles from per-base rolls: beta_i = sum of beta_rel_0..i (inverse of relative_roll)."""
+    """Absolute plane angles from per-base rolls (the encoders' relative beta of paper Sec. III-B):
+    beta_i = beta_rel_0 + ... + beta_rel_i, the inverse of :func:`relative_roll`."""
     return np.cumsum(np.asarray(beta_rel, dtype=np.float64), axis=-1)

@@ -384,15 +384,22 @@ class Emulator:
             motor = self._listening(pkt.id)
             if motor is None:
                 return []
+            # Judged as the packet arrives: a write that changes the level is still answered.
+            may_reply = self._may_reply(motor, inst)
+            if inst == Instruction.REBOOT:
+                # The status goes out before the restart, with the alert bit it had.
+                reply = [self._status(motor)] if may_reply else []
+                handler(self, motor, pkt.params, now)
+                return reply
             try:
                 params = handler(self, motor, pkt.params, now)
             except DeviceStatusError as exc:
-                return [self._status(motor, exc.error)] if self._may_reply(motor, inst) else []
+                return [self._status(motor, exc.error)] if may_reply else []
             except ProtocolError:
-                return [self._status(motor, StatusError.DATA_LENGTH)] if self._may_reply(motor, inst) else []
+                return [self._status(motor, StatusError.DATA_LENGTH)] if may_reply else []
             if inst == Instruction.PING:
                 return [self._ping_reply(motor)]
-            return [self._status(motor, 0, params or b"")] if self._may_reply(motor, inst) else []
+            return [self._status(motor, 0, params or b"")] if may_reply else []
         if inst in _GROUP_HANDLERS:
             if pkt.id != BROADCAST_ID:
                 return []  # group instructions are broadcast-only

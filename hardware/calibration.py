@@ -14,7 +14,7 @@ from hardware.tools import EXIT_USAGE, check_port_args
 
 def read_zeros(*, device: str, baud: int, config_path: Path) -> dict[int, int]:
     """Configure the bus (torque off, extended position mode) and read every Present Position."""
-    config = load_config(config_path)
+    config = load_config(config_path, calibration=False)
     bus = make_bus(config, device=device, baud=baud)
     bus.open()
     try:

@@ -253,8 +253,11 @@ def _validate_bus(bus: BusOptions, src: str) -> None:
         raise ConfigError(f"{src}: bus.fast_sync_read: must be auto, on or off, got {bus.fast_sync_read!r}")
 
 
-def load_config(path: Path | None) -> RobotConfig:
-    """Defaults when ``path`` is None or does not exist; else the file's values over the defaults."""
+def load_config(path: Path | None, *, calibration: bool = True) -> RobotConfig:
+    """Defaults when ``path`` is None or does not exist; else the file's values over the defaults.
+
+    ``calibration=False`` ignores ``[calibration]`` (what ``milr calibrate`` does before replacing it).
+    """
     if path is None:
         return default_config()
     path = Path(path)
@@ -264,6 +267,8 @@ def load_config(path: Path | None) -> RobotConfig:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    if not calibration:
+        data.pop("calibration", None)
     return config_from_dict(data, source=path)
 
 

@@ -8,12 +8,29 @@ U2D2 and refuses to run without calibration zeros in the config.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Literal
 
 from hardware.config import RobotConfig
 from hardware.robot import MilrRobot
 
 Backend = Literal["emulator", "dynamixel"]
+
+EMULATOR_MARGIN_MS = 10.0
+"""Packet-deadline slack on the in-process emulator, ms. The emulator is a Python thread sharing a
+possibly loaded machine; its reply jitter on a busy 2-core box reaches several ms, far more than a
+real servo's. Real hardware keeps the config's margin (4 ms by default)."""
+
+EMULATOR_RETRIES = 2
+"""Bounded retries on the emulator, for the same reason."""
+
+
+def emulator_bus_options(config: RobotConfig) -> RobotConfig:
+    """The config with the emulator's timing slack (never less than the config's own)."""
+    b = config.bus
+    slack = dataclasses.replace(b, timeout_margin_ms=max(b.timeout_margin_ms, EMULATOR_MARGIN_MS),
+                                retries=max(b.retries, EMULATOR_RETRIES))
+    return dataclasses.replace(config, bus=slack)
 
 
 def make_robot(
@@ -43,7 +60,8 @@ def make_robot(
     try:
         zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
         # The stable path is a symlink that follows the pty across pull_port()/replug().
-        robot = MilrRobot(config.with_zeros(zeros), device=emulator.stable_path, baud=baud)
+        calibrated = emulator_bus_options(config).with_zeros(zeros)
+        robot = MilrRobot(calibrated, device=emulator.stable_path, baud=baud)
     except BaseException:
         emulator.stop()
         raise

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,6 +22,7 @@ from hardware.errors import (
     MotorTimeoutError,
     PortLostError,
 )
+from hardware.factory import emulator_bus_options
 from hardware.robot import make_bus
 from hardware.tools import scan
 
@@ -37,7 +39,8 @@ def emulator() -> Iterator[Emulator]:
 
 @pytest.fixture
 def bus(emulator: Emulator) -> Iterator[DynamixelBus]:
-    b = make_bus(CONFIG, device=emulator.device_path, baud=BAUD)
+    # The emulator's timing slack (see hardware.factory): replies from a Python thread on a loaded box.
+    b = make_bus(emulator_bus_options(CONFIG), device=emulator.device_path, baud=BAUD)
     b.open()
     b.check_models()
     b.configure()
@@ -114,9 +117,12 @@ def test_model_mismatch_names_expected_and_found(emulator: Emulator) -> None:
     assert "XC330-T288" in str(err) and "2XL430-W250" in str(err)
 
 
-def test_missing_motor_times_out_naming_it_well_under_the_sdk_floor(bus: DynamixelBus,
-                                                                    emulator: Emulator) -> None:
-    bus.read_state()
+def test_missing_motor_times_out_naming_it_well_under_the_sdk_floor(emulator: Emulator) -> None:
+    # The real-hardware defaults (4 ms margin); extra retries only so that setup survives a loaded box.
+    bus = make_bus(dataclasses.replace(CONFIG, bus=dataclasses.replace(CONFIG.bus, retries=4)),
+                   device=emulator.device_path, baud=BAUD)
+    bus.open()
+    bus.check_models()
     emulator.faults.drop(5)
     with pytest.raises(MotorTimeoutError) as info:
         bus.read_state()
@@ -127,6 +133,7 @@ def test_missing_motor_times_out_naming_it_well_under_the_sdk_floor(bus: Dynamix
     assert sdk_ms > 34.0
     assert bus.last_failed_timeout_ms < 34.0 / 3
     assert bus.last_failed_timeout_ms < sdk_ms / 3
+    bus.close()
 
 
 def test_missing_motor_in_the_fast_group_is_named(bus: DynamixelBus, emulator: Emulator) -> None:

@@ -135,3 +135,22 @@ def test_dynamixel_backend_without_calibration_refuses_and_says_how() -> None:
     with pytest.raises(NotCalibratedError) as info:
         make_robot(backend="dynamixel", config=CONFIG, device="/dev/ttyUSB0")
     assert "milr calibrate --device /dev/ttyUSB0" in str(info.value)
+
+
+def test_reboot_keeps_a_multi_turn_roll_calibrated(robot: MilrRobot) -> None:
+    emu = robot.emulator
+    assert emu is not None
+    straight = cable_lengths(np.zeros(5), CONFIG.geometry)
+    roll = np.radians([0.0, 0.0, 100.0, 0.0, 0.0])  # 13 x 100 deg: 3.6 motor turns at ID 13
+    robot.command(straight[0], straight[1], roll)
+    before = _settle(robot, max_reads=800)
+    assert before.roll_rel_rad[2] == pytest.approx(roll[2], abs=ROLL_TICK_RAD)
+    emu.faults.set_hardware_error(13, 0x04)
+    with pytest.raises(HardwareAlertError):
+        robot.read()
+    robot.reboot(13)  # the servo forgets whole turns across a reboot
+    assert abs(emu.motors[13].read_item("Present_Position")) < 4096 * 2
+    after = robot.read()
+    assert after.roll_rel_rad[2] == pytest.approx(roll[2], abs=ROLL_TICK_RAD)
+    robot.command(straight[0], straight[1], roll)  # same goal: no motion
+    assert _settle(robot).roll_rel_rad[2] == pytest.approx(roll[2], abs=ROLL_TICK_RAD)

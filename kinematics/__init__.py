@@ -6,6 +6,7 @@ head frame; rolling bases are commanded relative (beta_rel_i = beta_i - beta_(i-
 
 from __future__ import annotations
 
+from kinematics.analysis import SineFit, WaveFit, fit_gait_wave, fit_roll_speeds, fit_sinusoid
 from kinematics.cables import (
     alpha_from_cable,
     alpha_from_cables,
@@ -61,9 +62,11 @@ __all__ = [
     "GaitName",
     "GaitParams",
     "RobotGeometry",
+    "SineFit",
     "Transition",
     "TransitionLimits",
     "TransitionPhase",
+    "WaveFit",
     "absolute_roll",
     "alpha_from_cable",
     "alpha_from_cables",
@@ -73,6 +76,9 @@ __all__ = [
     "cable_lengths",
     "compliant_cable_lengths",
     "compliant_cable_slopes",
+    "fit_gait_wave",
+    "fit_roll_speeds",
+    "fit_sinusoid",
     "forward_kinematics",
     "gait_amplitudes",
     "gait_angles",

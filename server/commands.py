@@ -44,16 +44,16 @@ class GaitSetting:
     """Twisting roll speed per joint, rad/s."""
 
     def to_api(self) -> dict[str, Any]:
-        """Parameters in API units and names."""
+        """Parameters in API units and names (rounded to 1e-9 so 60 deg reads back as 60)."""
         return {
             "name": self.name,
-            "A_deg": math.degrees(self.A),
-            "xi": self.xi,
-            "omega_hz": self.omega,
-            "G": self.G,
-            "A_h_deg": math.degrees(self.A_h),
-            "A_v_deg": math.degrees(self.A_v),
-            "roll_speed_deg_s": math.degrees(self.roll_speed),
+            "A_deg": round(math.degrees(self.A), 9),
+            "xi": round(self.xi, 9),
+            "omega_hz": round(self.omega, 9),
+            "G": round(self.G, 9),
+            "A_h_deg": round(math.degrees(self.A_h), 9),
+            "A_v_deg": round(math.degrees(self.A_v), 9),
+            "roll_speed_deg_s": round(math.degrees(self.roll_speed), 9),
         }
 
 

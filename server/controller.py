@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -129,7 +130,7 @@ def measured_alpha(
     A slack cable is longer than paper Eq. 1 wants, so the left cable's reading over-estimates
     alpha and the right one's under-estimates it: the true angle lies in [alpha_r, alpha_l].
     If both readings agree (both cables taut) their mean is used ("both"). Otherwise the cable
-    pulling harder (|Present Load| larger by ``load_margin`` percent) is the taut one. With no
+    pulling harder (reel-in Present Load larger by ``load_margin`` percent) is the taut one. With no
     load difference (both slack inside the compliant band, or a backend without load) the
     joint is free between the two readings: the command clipped into [alpha_r, alpha_l] is
     reported ("band").
@@ -137,7 +138,8 @@ def measured_alpha(
     a_l = kin.alpha_from_cable(left_m, "left", geometry)
     a_r = kin.alpha_from_cable(right_m, "right", geometry)
     lo, hi = np.minimum(a_l, a_r), np.maximum(a_l, a_r)
-    dl = np.abs(load_left) - np.abs(load_right)
+    # Loads are signed with positive = reel-in torque, i.e. tension on that cable.
+    dl = np.maximum(load_left, 0.0) - np.maximum(load_right, 0.0)
     out = np.empty_like(a_l)
     sides: list[str] = []
     for i in range(len(a_l)):
@@ -230,6 +232,10 @@ class Controller:
         """Start the gait thread (it connects the robot first) and wait for its first tick."""
         if self._thread is not None:
             raise RuntimeError("controller already started")
+        # The gait thread (and an in-process emulator) must get the GIL back promptly after a
+        # sleep or a serial wait; the default 5 ms switch interval lets a busy HTTP or viser
+        # thread delay a tick, or a servo reply past its timeout, by that much.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self._thread = threading.Thread(target=self._thread_main, name="gait", daemon=True)
         self._thread.start()
         if not self._started.wait(timeout_s):
@@ -382,7 +388,13 @@ class Controller:
             dt = (k - prev_k) * period
             prev_k = k
             self._tick = k
-            self._step(t=k * period, dt=dt, now=start)
+            try:
+                self._step(t=k * period, dt=dt, now=start)
+            except Exception as exc:
+                # A bug must not leave the robot driven by a dead loop: log it, hold, show it.
+                log.exception("gait tick %d failed", k)
+                self._internal_fault(exc)
+                self._state = self._build_state(t=k * period)
             self._started.set()
             end = time.monotonic()
             nxt, skipped = next_tick(k, t0=t0, period=period, now=end)
@@ -477,6 +489,15 @@ class Controller:
         self._transition = None
         self._envelope = 0.0
 
+    def _internal_fault(self, exc: Exception) -> None:
+        issue = Issue(code="internal_error", message=f"gait tick raised {type(exc).__name__}: {exc}")
+        if issue not in self._faults:
+            self._faults = (*self._faults, issue)[-8:]
+        if self._mode != "estop":
+            self._mode = "fault"
+        self._transition = None
+        self._envelope = 0.0
+
     def _warn(self, code: str, message: str, motor_id: int | None = None) -> None:
         log.warning("%s", message)
         self._warnings.append((Issue(code, message, motor_id), time.monotonic() + self.config.warning_ttl_s))
@@ -543,6 +564,8 @@ class Controller:
             done.set_exception(CommandRejected(409, f"failed: {exc}"))
         except CommandRejected as exc:
             done.set_exception(exc)
+        except ValueError as exc:  # e.g. a motor ID outside the plan
+            done.set_exception(CommandRejected(422, str(exc)))
 
     def _set_gait(self, gait: GaitSetting) -> None:
         old_name = self._target.name
@@ -784,6 +807,8 @@ class Controller:
             transition=trans,
             last_command=self._last_cmd,
             envelope=e,
+            phase_rad=self._phase,
+            roll_angle_rad=self._roll_angle,
             deadman_s=self.config.deadman_s,
         )
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from server.errors import CommandRejected
@@ -28,7 +29,7 @@ class _Held:
 class LeaseBook:
     """Thread-safe lease record shared by the HTTP handlers and the gait thread (deadman)."""
 
-    def __init__(self, *, clock: type[time.monotonic] | None = None) -> None:
+    def __init__(self, *, clock: Callable[[], float] | None = None) -> None:
         # Guards _held: HTTP worker threads acquire/heartbeat while the gait thread checks the deadman.
         self._held_lock = threading.Lock()
         self._held: _Held | None = None

@@ -7,7 +7,6 @@ stop, turns cable torque off and closes the port (``Controller.stop`` -> ``robot
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -59,9 +58,6 @@ def serve(
     deadman_s: float,
 ) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    # The gait thread must get the GIL back promptly after its sleep; the default 5 ms switch
-    # interval would let a busy HTTP or viser thread delay a tick by that much.
-    sys.setswitchinterval(0.0005)
     token = None if is_loopback(host) else new_token()
     controller, app = build(
         backend=backend, device=device, baud=baud, rate_hz=rate_hz, config_path=config_path,

@@ -1,0 +1,148 @@
+"""Shared fixtures: a controller on the real emulator backend, the app through TestClient or a
+live uvicorn on a free port, and polling helpers (no wall-clock assertions anywhere)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import pytest
+
+TEST_BUS_TOML = """\
+# The emulated servos run in the test process and share two noisy cores with everything else:
+# give their replies more slack than a real bus needs, so a busy neighbour is not a "fault".
+[bus]
+timeout_margin_ms = 30.0
+retries = 2
+"""
+
+FAST = {"speed_margin": 1.0, "ramp_s": 0.3}
+"""Server-config overrides that keep tests short: motors may use their whole no-load speed
+(transitions take half as long) and the start/stop ramp is 0.3 s."""
+
+
+def wait_for(predicate: Callable[[], Any], *, timeout_s: float = 10.0, interval_s: float = 0.02,
+             what: str | Callable[[], str] = "condition") -> Any:
+    """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    last: Any = None
+    while time.monotonic() < deadline:
+        last = predicate()
+        if last:
+            return last
+        time.sleep(interval_s)
+    text = what() if callable(what) else what
+    pytest.fail(f"timed out after {timeout_s} s waiting for {text} (last value: {last!r})")
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def emulator_controller(**overrides: Any) -> Iterator[Any]:
+    """A started Controller on ``make_robot(backend="emulator")`` (the real MilrRobot, dynamixel-sdk
+    and Protocol 2.0 emulator on a pty), with its app; stopped and closed afterwards."""
+    import tempfile
+    from pathlib import Path
+
+    from server.main import build
+
+    config_path = overrides.pop("config_path", None)
+    tmp = None
+    if config_path is None:
+        tmp = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)  # noqa: SIM115
+        tmp.write(TEST_BUS_TOML)
+        tmp.close()
+        config_path = Path(tmp.name)
+    rate = overrides.pop("rate_hz", 100.0)
+    deadman = overrides.pop("deadman_s", 0.0)
+    token = overrides.pop("token", None)
+    pacing = overrides.pop("pacing", True)
+    controller, app = build(
+        backend="emulator", device=None, baud=None, rate_hz=rate, config_path=config_path, deadman_s=deadman,
+        token=token, pacing=pacing, overrides={**FAST, **overrides},
+    )
+    try:
+        controller.start()
+        yield controller, app
+    finally:
+        controller.stop()
+        if tmp is not None:
+            Path(tmp.name).unlink()
+
+
+@pytest.fixture
+def make_controller() -> Iterator[Callable[..., tuple[Any, Any]]]:
+    """Factory fixture: ``controller, app = make_controller(deadman_s=0.3, ...)``; all torn down."""
+    stack: list[Any] = []
+
+    def make(**overrides: Any) -> tuple[Any, Any]:
+        cm = emulator_controller(**overrides)
+        pair = cm.__enter__()
+        stack.append(cm)
+        return pair
+
+    yield make
+    for cm in reversed(stack):
+        cm.__exit__(None, None, None)
+
+
+@pytest.fixture
+def controller_app(make_controller: Callable[..., tuple[Any, Any]]) -> tuple[Any, Any]:
+    """Controller + app with the deadman off (scripted use)."""
+    return make_controller()
+
+
+@pytest.fixture
+def client(controller_app: tuple[Any, Any]) -> Iterator[Any]:
+    """A TestClient (lifespan on) over the emulator-backed app."""
+    from fastapi.testclient import TestClient
+
+    _, app = controller_app
+    with TestClient(app) as c:
+        yield c
+
+
+@contextmanager
+def live_server(app: Any, *, host: str = "127.0.0.1", port: int | None = None) -> Iterator[str]:
+    """A real uvicorn serving ``app`` in a thread; yields the base URL; shut down afterwards."""
+    import uvicorn
+
+    port = port or free_port("127.0.0.1" if host in ("0.0.0.0", "::") else host)
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on"))
+    thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: server.started, timeout_s=10.0, what="uvicorn to start")
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+        yield f"http://{shown}:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10.0)
+
+
+def take_lease(client: Any, name: str = "tester") -> dict[str, str]:
+    """POST /api/lease and return the X-Lease header dict for motion commands."""
+    r = client.post("/api/lease", json={"name": name})
+    assert r.status_code == 200, r.text
+    return {"X-Lease": r.json()["lease"]}
+
+
+def wait_mode(client: Any, mode: str, *, timeout_s: float = 15.0) -> dict[str, Any]:
+    """Poll /api/state until ``mode``; returns that state."""
+    seen: list[str] = []
+
+    def check() -> dict[str, Any] | None:
+        s = client.get("/api/state").json()
+        if not seen or seen[-1] != s["mode"]:
+            seen.append(s["mode"])
+        return s if s["mode"] == mode else None
+
+    return wait_for(check, timeout_s=timeout_s, what=lambda: f"mode {mode} (modes seen: {seen})")

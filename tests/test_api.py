@@ -1,0 +1,313 @@
+"""The API end to end: TestClient over the app over the Controller over make_robot("emulator")
+(real MilrRobot + dynamixel-sdk + Protocol 2.0 emulator on a pty). No mocks."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+import kinematics as kin
+from tests.conftest import take_lease, wait_for, wait_mode
+
+DEG = math.pi / 180
+
+
+def _params(g: dict[str, Any]) -> Any:
+    return kin.GaitParams(
+        A=g["A_deg"] * DEG, xi=g["xi"], omega=g["omega_hz"], G=g["G"], A_h=g["A_h_deg"] * DEG,
+        A_v=g["A_v_deg"] * DEG, roll_speed=g["roll_speed_deg_s"] * DEG,
+    )
+
+
+def _settled(client: TestClient, gait: str) -> dict[str, Any]:
+    """A running state of ``gait`` whose ramp is complete and parameters reached their targets."""
+    def ok() -> dict[str, Any] | None:
+        s = client.get("/api/state").json()
+        done = s["mode"] == "running" and s["gait"]["name"] == gait and s["envelope"] == 1.0
+        return s if done and s["gait_effective"] == s["gait"] else None
+
+    return wait_for(ok, timeout_s=20.0, what=f"{gait} running at full amplitude")
+
+
+def test_health(client: TestClient) -> None:
+    r = client.get("/api/health")
+    assert r.status_code == 200 and r.json() == {"status": "ok", "backend": "emulator"}
+
+
+def test_state_has_every_documented_field(client: TestClient) -> None:
+    s = client.get("/api/state").json()
+    assert s["mode"] == "idle"
+    assert set(s["gait"]) == {"name", "A_deg", "xi", "omega_hz", "G", "A_h_deg", "A_v_deg",
+                              "roll_speed_deg_s"}
+    assert set(s["morphology"]) == {"name", "beta_deg"} and len(s["morphology"]["beta_deg"]) == 5
+    for key in ("alpha_cmd_deg", "alpha_meas_deg", "beta_cmd_deg", "beta_meas_deg", "cable_left_cmd_mm",
+                "cable_right_cmd_mm", "cable_left_meas_mm", "cable_right_meas_mm", "load_left", "load_right"):
+        assert len(s["joints"][key]) == 5, key
+    assert s["joints"]["measured_fresh"] is True
+    assert sorted(m["motor_id"] for m in s["motors"]) == list(range(1, 16))
+    assert {"motor_id", "model", "temperature_c", "voltage_v", "error_bits"} <= set(s["motors"][0])
+    assert {"rate_hz", "lateness_p50_ms", "lateness_p99_ms", "overruns"} <= set(s["loop"])
+    assert s["faults"] == [] and s["lease"] is None and s["world"] is None
+    assert isinstance(s["t"], float) and isinstance(s["tick"], int)
+    # The emulated robot starts straight with its planes aligned; the server measures that.
+    assert np.allclose(s["joints"]["alpha_meas_deg"], 0.0, atol=1.0)
+    assert np.allclose(s["joints"]["beta_meas_deg"], 0.0, atol=1.0)
+
+
+@pytest.mark.parametrize("gait", ["lateral_undulation", "sidewinding", "rolling", "twisting"])
+def test_every_gait_runs_and_commands_the_paper_angles(client: TestClient, gait: str) -> None:
+    lease = take_lease(client)
+    body = {"name": gait, "A_deg": 25.0, "xi": 1.1, "omega_hz": 0.15, "G": 0.0,
+            "A_h_deg": 20.0, "A_v_deg": 25.0, "roll_speed_deg_s": 8.0}
+    assert client.put("/api/gait", json=body, headers=lease).status_code == 202
+    assert client.post("/api/run", headers=lease).status_code == 202
+    s = _settled(client, gait)
+    want_morph = kin.gait_morphology(gait)
+    beta0 = np.radians(s["morphology"]["beta_deg"])
+    if want_morph is not None:
+        assert s["morphology"]["name"] == want_morph
+        assert np.allclose(beta0, kin.morphology_beta(want_morph, 5), atol=1e-9)
+    p = _params(s["gait"])
+    # The loop integrates the phase; at that phase the command is the paper's template.
+    if gait == "twisting":
+        t = s["roll_angle_rad"] / p.roll_speed
+        assert t > 0
+    else:
+        t = s["phase_rad"] / (2 * math.pi * p.omega)
+    alpha, beta = kin.joint_angles(gait, t, p, 5, beta0=beta0)
+    assert np.allclose(s["joints"]["alpha_cmd_deg"], np.degrees(alpha), atol=1e-6)
+    if gait == "twisting":
+        assert np.allclose(np.radians(s["joints"]["beta_cmd_deg"]), beta, atol=1e-6)
+    else:
+        assert np.allclose(np.radians(s["joints"]["beta_cmd_deg"]), beta, atol=1e-9)
+    # Cable commands are paper Eq. 2 of those angles.
+    left, right = kin.compliant_cable_lengths(alpha, kin.gait_amplitudes(gait, p), p.G, kin.RobotGeometry())
+    assert np.allclose(s["joints"]["cable_left_cmd_mm"], left * 1e3, atol=1e-6)
+    assert np.allclose(s["joints"]["cable_right_cmd_mm"], right * 1e3, atol=1e-6)
+    # The emulated robot follows: measured within the paper's +-5 deg criterion.
+    fresh = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x,
+                     what="a fresh read")
+    err_a = np.abs(np.subtract(fresh["joints"]["alpha_meas_deg"], fresh["joints"]["alpha_cmd_deg"]))
+    err_b = np.abs(np.subtract(fresh["joints"]["beta_meas_deg"], fresh["joints"]["beta_cmd_deg"]))
+    assert err_a.max() < 5.0 and err_b.max() < 5.0, (err_a, err_b)
+    # And a controlled stop brings it back to idle, straight.
+    assert client.post("/api/stop").status_code == 202
+    s = wait_mode(client, "idle")
+    assert np.allclose(s["joints"]["alpha_cmd_deg"], 0.0, atol=1e-9)
+
+
+def test_gait_change_needing_another_morphology_transitions_and_arrives(client: TestClient) -> None:
+    lease = take_lease(client)
+    assert client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 20, "omega_hz": 0.2},
+                      headers=lease).status_code == 202
+    assert client.post("/api/run", headers=lease).status_code == 202
+    _settled(client, "lateral_undulation")
+    r = client.put("/api/gait", json={"name": "sidewinding", "A_h_deg": 15, "A_v_deg": 20, "omega_hz": 0.2,
+                                      "G": 0.0}, headers=lease)
+    assert r.status_code == 202
+    s = wait_mode(client, "transitioning", timeout_s=5)
+    assert s["transition"]["target_beta_deg"] == [90.0, 0.0, -90.0, 0.0, 90.0]
+    assert s["transition"]["resume"] is True
+    # Compliance is raised to the configured transition G during it.
+    s = wait_for(lambda: (x := client.get("/api/state").json())["mode"] != "transitioning"
+                 or (x["gait_effective"]["G"] >= 0.99 and x), timeout_s=10, what="transition G")
+    seen: list[dict[str, Any]] = []
+
+    def arrived() -> dict[str, Any] | None:
+        x = client.get("/api/state").json()
+        seen.append(x)
+        return x if x["mode"] == "running" else None
+
+    s = wait_for(arrived, timeout_s=30, what="running again after the transition")
+    rolling = [x for x in seen if (x["transition"] or {}).get("phase") == "roll"]
+    assert rolling, "never saw the roll phase"
+    # The paper's sequence: the planes turn only while the joints are straight.
+    for x in rolling:
+        assert np.allclose(x["joints"]["alpha_cmd_deg"], 0.0, atol=1e-9)
+    assert s["morphology"] == {"name": "sidewinding", "beta_deg": [90.0, 0.0, -90.0, 0.0, 90.0]}
+    # ... and the measured planes arrived.
+    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    assert np.allclose(s["joints"]["beta_meas_deg"], [90, 0, -90, 0, 90], atol=5.0)
+    # G is restored to the gait's value after the transition (by the slew limiter).
+    s = _settled(client, "sidewinding")
+    assert s["gait_effective"]["G"] == 0.0
+
+
+def test_custom_morphology_is_accepted(client: TestClient) -> None:
+    lease = take_lease(client)
+    beta = [30.0, -45.0, 10.0, 0.0, 60.0]
+    assert client.put("/api/morphology", json={"beta_deg": beta}, headers=lease).status_code == 202
+    wait_mode(client, "transitioning", timeout_s=5)
+    s = wait_mode(client, "idle", timeout_s=30)
+    assert s["morphology"]["name"] == "custom"
+    assert np.allclose(s["morphology"]["beta_deg"], beta)
+    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    assert np.allclose(s["joints"]["beta_meas_deg"], beta, atol=5.0)
+
+
+def test_omega_change_keeps_phase_continuous(client: TestClient) -> None:
+    lease = take_lease(client)
+    client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 20, "omega_hz": 0.1}, headers=lease)
+    client.post("/api/run", headers=lease)
+    before = _settled(client, "lateral_undulation")
+    assert client.patch("/api/gait", json={"omega_hz": 0.3}, headers=lease).status_code == 202
+    after = wait_for(
+        lambda: (x := client.get("/api/state").json())["gait_effective"]["omega_hz"] == 0.3 and x
+    )
+    # The phase advanced by about omega*dt over the elapsed time; it did not restart at omega*t.
+    dt = after["t"] - before["t"]
+    dphi = (after["phase_rad"] - before["phase_rad"]) % (2 * math.pi)
+    assert dphi <= 2 * math.pi * 0.3 * dt + 1e-6
+    assert dphi >= 2 * math.pi * 0.1 * dt - 1e-6
+
+
+def test_amplitude_change_ramps(client: TestClient) -> None:
+    lease = take_lease(client)
+    client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 10, "omega_hz": 0.1}, headers=lease)
+    client.post("/api/run", headers=lease)
+    _settled(client, "lateral_undulation")
+    client.patch("/api/gait", json={"A_deg": 60, "omega_hz": 0.05}, headers=lease)
+    s = wait_for(lambda: (x := client.get("/api/state").json())["gait"]["A_deg"] == 60 and x)
+    # 50 deg at the default 60 deg/s takes ~0.8 s: a state right after shows a value in between.
+    mid = [client.get("/api/state").json()["gait_effective"]["A_deg"] for _ in range(3)]
+    assert any(10 < a < 60 for a in mid) or s["gait_effective"]["A_deg"] < 60
+    _settled(client, "lateral_undulation")
+
+
+def test_estop_from_a_non_holder_latches_until_reset(client: TestClient) -> None:
+    lease = take_lease(client, "alice")
+    client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 20}, headers=lease)
+    client.post("/api/run", headers=lease)
+    wait_mode(client, "running")
+    r = client.post("/api/estop")  # no lease: anyone watching may e-stop
+    assert r.status_code == 202
+    s = wait_mode(client, "estop", timeout_s=2)
+    assert s["last_command"]["kind"] == "EStop"
+    # Run while in estop is impossible: 409 with the reason, mode unchanged.
+    r = client.post("/api/run", headers=lease)
+    assert r.status_code == 409 and "e-stop" in r.json()["detail"]
+    assert client.get("/api/state").json()["mode"] == "estop"
+    # Reset needs the lease, and brings it back to idle.
+    assert client.post("/api/reset").status_code == 409
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 200 and r.json()["mode"] == "idle"
+    assert client.post("/api/run", headers=lease).status_code == 202
+    wait_mode(client, "running")
+
+
+def test_stop_needs_no_lease(client: TestClient) -> None:
+    lease = take_lease(client, "alice")
+    client.post("/api/run", headers=lease)
+    wait_mode(client, "running")
+    assert client.post("/api/stop").status_code == 202
+    wait_mode(client, "idle")
+
+
+def test_lease_conflicts_give_409_naming_the_holder(client: TestClient) -> None:
+    r = client.post("/api/run")
+    assert r.status_code == 409 and "nobody" in r.json()["detail"]
+    lease = take_lease(client, "alice")
+    r = client.post("/api/lease", json={"name": "bob"})
+    assert r.status_code == 409 and "alice" in r.json()["detail"] and r.json()["holder"] == "alice"
+    for method, path, body in (("post", "/api/run", None), ("put", "/api/gait", {"name": "sidewinding"}),
+                               ("patch", "/api/gait", {"A_deg": 10}), ("post", "/api/home", None),
+                               ("put", "/api/morphology", {"name": "sidewinding"})):
+        r = client.request(method, path, json=body, headers={"X-Lease": "bogus"})
+        assert r.status_code == 409 and "alice" in r.json()["detail"], (path, r.text)
+    assert client.get("/api/state").json()["mode"] == "idle"
+    assert client.get("/api/state").json()["lease"]["holder"] == "alice"
+    assert client.request("DELETE", "/api/lease", headers=lease).status_code == 200
+    wait_for(lambda: client.get("/api/state").json()["lease"] is None, what="the lease to show as free")
+    take_lease(client, "bob")
+
+
+BAD_INPUTS = [
+    ("put", "/api/gait", {"name": "lateral_undulation", "A_deg": 85}, ["A_deg", "70", "85", "bend limit"]),
+    ("patch", "/api/gait", {"A_deg": 85}, ["A_deg", "70", "85"]),
+    ("patch", "/api/gait", {"xi": -0.5}, ["xi", ">= 0", "-0.5"]),
+    ("patch", "/api/gait", {"G": 7}, ["G", "<= 3", "7"]),
+    ("patch", "/api/gait", {"G": -1}, ["G", ">= 0", "-1"]),
+    ("patch", "/api/gait", {"A_deg": "lots"}, ["A_deg", "lots"]),
+    ("patch", "/api/gait", {}, ["at least one"]),
+    ("patch", "/api/gait", {"name": "sidewinding"}, ["name", "not a known field"]),
+    ("put", "/api/gait", {"name": "slithering"}, ["name", "slithering", "sidewinding"]),
+    ("put", "/api/gait", {"A_deg": 20}, ["name", "required"]),
+    ("put", "/api/morphology", {"beta_deg": [0, 0, 0]}, ["beta_deg", "5", "got 3"]),
+    ("put", "/api/morphology", {"beta_deg": [0, 0, 0, 0, 400]}, ["beta_deg[4]", "180", "400"]),
+    ("put", "/api/morphology", {"name": "pretzel"}, ["name", "pretzel", "planar"]),
+    ("put", "/api/morphology", {}, ["exactly one of name or beta_deg"]),
+    # The paper's "4 Hz" at 60 deg is beyond the spool motors: refused, naming the feasible bound.
+    ("put", "/api/gait", {"name": "rolling", "A_deg": 60, "xi": 1.2, "omega_hz": 4},
+     ["omega_hz must be <=", "got 4", "2XL430"]),
+    ("patch", "/api/gait", {"omega_hz": 4.5}, ["omega_hz", "got 4.5"]),
+    ("patch", "/api/gait", {"omega_hz": 9}, ["omega_hz", "<= 5", "9"]),
+    ("patch", "/api/gait", {"roll_speed_deg_s": 59}, []),  # twisting is not running: only bounds apply
+]
+
+
+@pytest.mark.parametrize(("method", "path", "body", "needles"), BAD_INPUTS)
+def test_bad_input_gets_422_naming_field_bound_value_and_changes_nothing(
+    client: TestClient, method: str, path: str, body: dict[str, Any], needles: list[str]
+) -> None:
+    lease = take_lease(client)
+    before = client.get("/api/state").json()
+    r = client.request(method, path, json=body, headers=lease)
+    if not needles:  # the control case: an in-range value is accepted
+        assert r.status_code == 202, r.text
+        return
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    for needle in needles:
+        assert needle in detail, (needle, detail)
+    after = client.get("/api/state").json()
+    assert after["gait"] == before["gait"] and after["morphology"] == before["morphology"]
+    assert after["mode"] == before["mode"] and after["last_command"] == before["last_command"]
+
+
+def test_nan_is_rejected(client: TestClient) -> None:
+    lease = take_lease(client)
+    before = client.get("/api/state").json()["gait"]
+    r = client.patch("/api/gait", content=b'{"A_deg": NaN}',
+                     headers={**lease, "content-type": "application/json"})
+    assert r.status_code == 422 and "A_deg" in r.json()["detail"] and "finite" in r.json()["detail"]
+    r = client.put("/api/morphology", content=b'{"beta_deg": [0, 0, NaN, 0, 0]}',
+                   headers={**lease, "content-type": "application/json"})
+    assert r.status_code == 422 and "beta_deg[2]" in r.json()["detail"]
+    assert client.get("/api/state").json()["gait"] == before
+
+
+def test_commands_impossible_in_the_mode_get_409(client: TestClient) -> None:
+    lease = take_lease(client)
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 409 and "idle" in r.json()["detail"]
+    client.post("/api/run", headers=lease)
+    wait_mode(client, "running")
+    r = client.post("/api/motors/3/reboot", headers=lease)
+    assert r.status_code == 409 and "running" in r.json()["detail"]
+    assert client.get("/api/state").json()["mode"] == "running"
+
+
+def test_websocket_streams_state_and_accepts_heartbeats(client: TestClient) -> None:
+    lease = take_lease(client)
+    with client.websocket_connect("/ws") as ws:
+        first = ws.receive_json()
+        assert first["mode"] == "idle" and "joints" in first
+        ticks = [ws.receive_json()["tick"] for _ in range(5)]
+        assert ticks == sorted(ticks) and ticks[-1] > first["tick"]
+        ws.send_json({"type": "heartbeat", "lease": lease["X-Lease"]})
+        ws.send_json({"type": "heartbeat", "lease": "wrong"})
+        msgs = [ws.receive_json() for _ in range(30)]
+        errors = [m for m in msgs if m.get("type") == "error"]
+        assert len(errors) == 1 and "tester" in errors[0]["detail"]
+
+
+def test_openapi_documents_units(client: TestClient) -> None:
+    spec = client.get("/openapi.json").json()
+    props = spec["components"]["schemas"]["GaitRequest"]["properties"]
+    assert "degrees" in props["A_deg"]["description"] and props["A_deg"]["maximum"] == 70
+    assert "Hz" in props["omega_hz"]["description"]
+    assert "/api/motors/{motor_id}/reboot" in spec["paths"]

@@ -26,7 +26,7 @@ class EmulatorProcess:
         self.extra_args = tuple(str(a) for a in extra_args)
         self.start_timeout_s = start_timeout_s
         self.stop_timeout_s = stop_timeout_s
-        self.proc: subprocess.Popen[str] | None = None
+        self.proc: subprocess.Popen[bytes] | None = None
         self.device_path = ""
         """The pty slave path printed by the child."""
         self.banner = ""
@@ -39,7 +39,8 @@ class EmulatorProcess:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO_ROOT), env.get("PYTHONPATH", "")) if p)
         env["PYTHONUNBUFFERED"] = "1"
         cmd = [sys.executable, "-m", "hardware.emulator", "--baud", str(self.baud), *self.extra_args]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env, cwd=_REPO_ROOT)
+        # Unbuffered bytes: a buffered reader would swallow the DEVICE= line that select() waits for.
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, bufsize=0, env=env, cwd=_REPO_ROOT)
         assert self.proc.stdout is not None
         deadline = time.monotonic() + self.start_timeout_s
         lines: list[str] = []
@@ -53,14 +54,14 @@ class EmulatorProcess:
             ready, _, _ = select.select([self.proc.stdout], [], [], remaining)
             if not ready:
                 continue
-            line = self.proc.stdout.readline()
-            if not line:
+            raw = self.proc.stdout.readline()
+            if not raw:
                 code = self.proc.wait()
                 self.proc = None
                 raise RuntimeError(
                     f"emulator process exited with code {code} before DEVICE=: {lines} ({cmd})"
                 )
-            line = line.rstrip("\n")
+            line = raw.decode(errors="replace").rstrip("\n")
             lines.append(line)
             if line.startswith("DEVICE="):
                 self.device_path = line.removeprefix("DEVICE=")

@@ -1,0 +1,115 @@
+"""`milr emulate` / EmulatorProcess: the emulator standalone, reached by the SDK like a U2D2."""
+
+from __future__ import annotations
+
+import os
+import select
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
+
+from hardware.emulator import EmulatorProcess
+from hardware.emulator.cli import run_emulator
+from hardware.protocol import ALERT_BIT
+from tests.emulator_fixtures import open_port
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_emulator_process_with_fault_flags() -> None:
+    with EmulatorProcess(extra_args=("--drop-motor", "3", "--overload-motor", "11")) as proc:
+        assert "15 motors" in proc.banner and proc.device_path in proc.banner
+        port = open_port(proc.device_path)
+        try:
+            ph = PacketHandler(2.0)
+            assert ph.ping(port, 1)[:2] == (1090, COMM_SUCCESS)
+            assert ph.ping(port, 3)[1] == COMM_RX_TIMEOUT
+            model, result, err = ph.ping(port, 11)
+            assert (model, result) == (1220, COMM_SUCCESS) and err & ALERT_BIT
+            assert ph.read1ByteTxRx(port, 11, 70)[0] == 0x20
+        finally:
+            port.closePort()
+        child = proc.proc
+    assert child is not None and child.returncode == 0  # SIGTERM is a clean stop
+    assert not os.path.exists(proc.device_path)
+
+
+def test_milr_emulate_command_prints_the_device() -> None:
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, "-m", "server.cli", "emulate", "--no-pacing", "--baud", "57600"]
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, bufsize=0, env=env, cwd=REPO)
+    try:
+        assert child.stdout is not None
+        lines = []
+        while not any(line.startswith("DEVICE=") for line in lines):
+            ready, _, _ = select.select([child.stdout], [], [], 20)
+            assert ready, f"no DEVICE= line: {lines}"
+            line = child.stdout.readline()
+            assert line, f"exited early: {lines}"
+            lines.append(line.decode().strip())
+        assert lines[0].startswith("MILR emulator: 15 motors on /dev/pts/") and "57600 baud" in lines[0]
+        path = lines[-1].removeprefix("DEVICE=")
+        port = open_port(path, 57600)
+        try:
+            assert PacketHandler(2.0).ping(port, 15)[:2] == (1220, COMM_SUCCESS)
+        finally:
+            port.closePort()
+    finally:
+        child.terminate()
+        assert child.wait(timeout=10) == 0
+        child.stdout.close()
+
+
+def test_run_emulator_in_process_until_stopped(capsys: pytest.CaptureFixture[str]) -> None:
+    stop = threading.Event()
+    codes: list[int] = []
+
+    def run() -> None:
+        codes.append(run_emulator(baud=1_000_000, config_path=None, drop_motor=[], corrupt_crc_every=0,
+                                  overload_motor=[], latency_ms=0.0, no_pacing=True, stop_event=stop))
+
+    runner = threading.Thread(target=run)
+    runner.start()
+    out = ""
+    try:
+        for _ in range(1000):
+            out += capsys.readouterr().out
+            if "DEVICE=" in out:
+                break
+            time.sleep(0.01)
+        path = out.split("DEVICE=")[1].split()[0]
+        port = open_port(path)
+        try:
+            assert PacketHandler(2.0).ping(port, 2)[:2] == (1090, COMM_SUCCESS)
+        finally:
+            port.closePort()
+    finally:
+        stop.set()
+        runner.join(timeout=10)
+    assert codes == [0]
+    assert not os.path.exists(path)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"baud": 12345}, "--baud 12345 is not a Dynamixel rate"),
+        ({"drop_motor": [42]}, "--drop-motor 42: no such motor ID"),
+        ({"overload_motor": [0]}, "--overload-motor 0: no such motor ID"),
+        ({"corrupt_crc_every": -2}, "--corrupt-crc-every must be >= 0"),
+        ({"latency_ms": -1.0}, "--latency-ms must be >= 0"),
+    ],
+)
+def test_bad_arguments_exit_2_naming_the_flag(kwargs: dict[str, object], message: str,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    args: dict[str, object] = {"baud": 1_000_000, "config_path": None, "drop_motor": [],
+                               "corrupt_crc_every": 0, "overload_motor": [], "latency_ms": 0.0,
+                               "no_pacing": True}
+    args.update(kwargs)
+    assert run_emulator(**args) == 2  # type: ignore[arg-type]
+    assert message in capsys.readouterr().err

@@ -426,10 +426,14 @@ class DynamixelBus:
         self.sync_write(98, 1, dict.fromkeys(ids, 0))
         self.sync_write(68, 1, dict.fromkeys(ids, 2))  # status return level: answer every instruction
         for mid in ids:
-            if self.read_named(mid, "Return_Delay_Time", alert_ok=True) != 0:
-                self.write_named(mid, "Return_Delay_Time", 0, alert_ok=True)
-            if self.read_named(mid, "Operating_Mode", alert_ok=True) != OperatingMode.EXTENDED_POSITION:
-                self.write_named(mid, "Operating_Mode", OperatingMode.EXTENDED_POSITION, alert_ok=True)
+            self.configure_motor(mid)
+
+    def configure_motor(self, motor_id: int) -> None:
+        """Return Delay Time 0 and extended position mode on one motor (torque must be off)."""
+        if self.read_named(motor_id, "Return_Delay_Time", alert_ok=True) != 0:
+            self.write_named(motor_id, "Return_Delay_Time", 0, alert_ok=True)
+        if self.read_named(motor_id, "Operating_Mode", alert_ok=True) != OperatingMode.EXTENDED_POSITION:
+            self.write_named(motor_id, "Operating_Mode", OperatingMode.EXTENDED_POSITION, alert_ok=True)
 
     def torque_on(self, ids: Iterable[int]) -> None:
         """Hold present position, then torque on one by one (a motor in hardware error refuses)."""

@@ -146,7 +146,11 @@ class MilrRobot:
         self._estopped = False
 
     def reboot(self, motor_id: int) -> None:
-        """Reboot one motor (clears its latched hardware error), keep its calibration, re-enable it."""
+        """Reboot one motor (clears its latched hardware error) and keep its calibration.
+
+        The motor comes back with torque off (RAM defaults); :meth:`enable` torques it on again, so
+        nothing moves before the operator resets.
+        """
         if motor_id not in self.config.all_ids:
             raise ValueError(
                 f"motor_id: {motor_id} is not in the robot's ID plan {list(self.config.all_ids)}"
@@ -161,10 +165,8 @@ class MilrRobot:
         turns = round((before - after) / TICKS_PER_REV)
         if turns:
             self._turn_shift[motor_id] = self._turn_shift.get(motor_id, 0) - turns * TICKS_PER_REV
-        bus.write_named(motor_id, "Bus_Watchdog", 0, alert_ok=True)
-        if not (self._estopped and motor_id in self.config.cable_ids) and self.connected:
-            bus.torque_on([motor_id])
-            bus.set_watchdog()
+        # EEPROM (Return Delay Time, Operating Mode) survives a reboot; check it all the same.
+        bus.configure_motor(motor_id)
 
     # --- sensing -----------------------------------------------------------------------------------
     def read(self) -> MeasuredState:

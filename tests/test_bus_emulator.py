@@ -239,3 +239,14 @@ def test_scan_refuses_bad_baud_and_missing_port(emulator: Emulator, tmp_path: Pa
     err = io.StringIO()
     assert scan(device=str(tmp_path / "ttyUSB7"), baud=BAUD, out=io.StringIO(), err=err) == 2
     assert err.getvalue().count("\n") == 1 and "ttyUSB7" in err.getvalue()
+
+
+def test_milr_scan_command_line(emulator: Emulator, capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli import main
+
+    assert main(["scan", "--device", emulator.device_path, "--baud", str(BAUD)]) == 0
+    out = capsys.readouterr().out
+    assert "XC330-T288" in out and "15 motor(s)" in out
+    assert main(["scan", "--device", emulator.device_path, "--baud", "1234"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("milr scan: error: --baud 1234") and err.count("\n") == 1

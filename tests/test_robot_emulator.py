@@ -127,8 +127,10 @@ def test_overload_alert_then_reboot(robot: MilrRobot) -> None:
     assert (info.value.motor_id, info.value.bits) == (3, 0x20)
     robot.reboot(3)
     state = robot.read()
-    assert emu.motors[3].read_item("Torque_Enable") == 1
     assert next(m for m in state.motors if m.motor_id == 3).alert is False
+    assert emu.motors[3].read_item("Torque_Enable") == 0  # nothing moves before the reset
+    robot.enable()
+    assert emu.motors[3].read_item("Torque_Enable") == 1
 
 
 def test_dynamixel_backend_without_calibration_refuses_and_says_how() -> None:
@@ -152,5 +154,6 @@ def test_reboot_keeps_a_multi_turn_roll_calibrated(robot: MilrRobot) -> None:
     assert abs(emu.motors[13].read_item("Present_Position")) < 4096 * 2
     after = robot.read()
     assert after.roll_rel_rad[2] == pytest.approx(roll[2], abs=ROLL_TICK_RAD)
+    robot.enable()
     robot.command(straight[0], straight[1], roll)  # same goal: no motion
     assert _settle(robot).roll_rel_rad[2] == pytest.approx(roll[2], abs=ROLL_TICK_RAD)

@@ -278,6 +278,20 @@ class RobotView:
             return pose_matrix(self.root.wxyz, self.root.position)
 
 
+@dataclass(frozen=True)
+class DrawnFrame:
+    """One drawn frame as the scene holds it (for tests and tools)."""
+
+    state: Any
+    """The ``State`` that was drawn (None before the first frame)."""
+    measured: FloatArray
+    """(N+1, 4, 4) module frames of the measured body, head frame."""
+    commanded: FloatArray
+    """(N+1, 4, 4) module frames of the commanded ghost, head frame."""
+    root: FloatArray
+    """4x4 pose of the head frame (``/robot``) in the world."""
+
+
 class SceneServer:
     """viser server + robot view + GUI panel, fed by a controller subscription."""
 
@@ -316,6 +330,9 @@ class SceneServer:
         self._latest_lock = threading.Lock()
         self._latest: Any = None
         self._wake = threading.Event()
+        # Guards the pairing of the drawn nodes with the State they show (read by ``drawn``).
+        self._frame_lock = threading.Lock()
+        self._last_drawn: Any = None
         self._stop = threading.Event()
         self.frames_drawn = 0
         """Frames pushed to viser so far (for tests and benchmarks)."""
@@ -357,8 +374,10 @@ class SceneServer:
             try:
                 if state is not None:
                     next_frame = now + self._min_frame_s
-                    self.view.draw_state(state)
-                    self.frames_drawn += 1
+                    with self._frame_lock:
+                        self.view.draw_state(state)
+                        self._last_drawn = state
+                        self.frames_drawn += 1
                     self.panel.record(state)
                     if now >= next_gui:
                         next_gui = now + self._gui_period_s
@@ -369,6 +388,16 @@ class SceneServer:
             except Exception:
                 # Keep drawing: one bad frame must not freeze the view; the traceback goes to the log.
                 log.exception("scene updater: frame failed")
+
+    def drawn(self) -> DrawnFrame:
+        """The last drawn State with the poses the scene nodes hold for it, read atomically."""
+        with self._frame_lock:
+            return DrawnFrame(
+                state=self._last_drawn,
+                measured=self.view.module_poses("measured"),
+                commanded=self.view.module_poses("commanded"),
+                root=self.view.root_pose(),
+            )
 
     def wait_for_frame(self, *, after: int, timeout_s: float = 5.0) -> bool:
         """Block until more than ``after`` frames were drawn (tests)."""

@@ -57,13 +57,20 @@ async function command(label, method, path, { body, needsLease = true } = {}) {
 }
 
 // ---------- actions ----------
+const GAIT_KEYS = ["A_deg", "xi", "omega_hz", "G", "A_h_deg", "A_v_deg", "roll_speed_deg_s"];
+function gaitParams() {
+  const gait = (ui.state && ui.state.gait) || {};
+  return Object.fromEntries(GAIT_KEYS.filter((k) => typeof gait[k] === "number").map((k) => [k, gait[k]]));
+}
+
 const actions = {
   estop: () => command("E-STOP", "POST", "/api/estop", { needsLease: false }),
   run: () => command("Run", "POST", "/api/run"),
   stop: () => command("Stop", "POST", "/api/stop"),
   home: () => command("Home", "POST", "/api/home"),
   reset: () => command("Reset", "POST", "/api/reset"),
-  gait: (name) => command(`Gait ${name}`, "PATCH", "/api/gait", { body: { name } }),
+  // PUT replaces the whole gait: carry the current parameters over so only the template changes.
+  gait: (name) => command(`Gait ${name}`, "PUT", "/api/gait", { body: { ...gaitParams(), name } }),
   take: takeLease,
   release: releaseLease,
 };

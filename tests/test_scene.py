@@ -1,0 +1,209 @@
+"""The 3D scene and its GUI panel, headless, on the emulated robot (real controller, real viser, real proxy).
+
+GUI actions go through the real viser WebSocket protocol (``ViserWireClient``) via the FastAPI proxy,
+and their effect is read back through the REST API, as a script would see it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import httpx
+import numpy as np
+import pytest
+import websockets
+from websockets.sync.client import connect
+
+import kinematics as kin
+from server.commands import Run, SetGait
+from server.scene import DrawnFrame
+from server.scene_gui import gait_from_state
+from server.viser_proxy import VISER_CLIENT_DIR
+from tests.e2e.stack import VISER_SUBPROTOCOL, Stack, ViserWireClient, running_stack, wait_until
+
+
+@pytest.fixture
+def stack() -> Iterator[Stack]:
+    with running_stack() as s:
+        yield s
+
+
+def drawn_after(stack: Stack, *, tick: int) -> DrawnFrame:
+    """The scene's module frames (read from the server-side node handles) for a State past ``tick``."""
+    return wait_until(
+        lambda: (f := stack.scene.drawn()).state is not None and f.state.tick > tick and f,
+        what=f"a frame drawn after tick {tick}",
+    )
+
+
+def run_gait(stack: Stack, name: str, *, ticks: int) -> None:
+    c = stack.controller
+    lease = c.acquire_lease("test")
+    gait = gait_from_state(c.snapshot().gait, name=name)
+    c.submit(SetGait(gait), source="test", lease_id=lease.lease_id)
+    c.submit(Run(), source="test", lease_id=lease.lease_id)
+    start = c.snapshot().tick
+    wait_until(lambda: c.snapshot().mode == "running" and c.snapshot().tick >= start + ticks,
+               what=f"{ticks} ticks of {name}")
+    c.release_lease(lease.lease_id)
+
+
+@pytest.mark.parametrize("gait", ["lateral_undulation", "twisting"])
+def test_module_frames_in_viser_equal_forward_kinematics_of_the_state(stack: Stack, gait: str) -> None:
+    run_gait(stack, gait, ticks=80)
+    frame = drawn_after(stack, tick=stack.controller.snapshot().tick)
+    j = frame.state.joints
+    geom = stack.controller.geometry
+    measured = kin.forward_kinematics(np.radians(j.alpha_meas_deg), np.radians(j.beta_meas_deg), geom)
+    commanded = kin.forward_kinematics(np.radians(j.alpha_cmd_deg), np.radians(j.beta_cmd_deg), geom)
+    np.testing.assert_allclose(frame.measured, measured, atol=1e-6)
+    np.testing.assert_allclose(frame.commanded, commanded, atol=1e-6)
+    # The body really moves: a moving gait is not drawn straight.
+    if gait == "lateral_undulation":
+        assert np.abs(np.array(j.alpha_meas_deg)).max() > 3.0
+    else:
+        assert np.ptp(np.array(j.beta_meas_deg)) > 1.0
+    # The display frame puts the measured body's virtual chassis at the origin, on the ground.
+    chassis = frame.root @ kin.body_frame(measured, geometry=geom)
+    np.testing.assert_allclose(chassis[:2, 3], 0.0, atol=1e-6)
+    world_points = (frame.root[:3, :3] @ kin.body_points(measured, geom).T).T + frame.root[:3, 3]
+    assert world_points[:, 2].min() == pytest.approx(geom.diameter_m / 2, abs=1e-6)
+
+
+def test_the_scene_moves_its_nodes_without_creating_new_ones(stack: Stack) -> None:
+    run_gait(stack, "lateral_undulation", ticks=10)
+    api = stack.scene.server.scene
+    buffer = stack.scene.server._websock_server._broadcast_buffer
+    first = drawn_after(stack, tick=stack.controller.snapshot().tick)
+    nodes_before = set(api._handle_from_node_name)
+    messages_before = len(buffer.message_from_id)
+    frames_before = stack.scene.frames_drawn
+    later = drawn_after(stack, tick=first.state.tick + 100)
+    assert stack.scene.frames_drawn >= frames_before + 10
+    assert not np.allclose(later.measured, first.measured)  # it did move
+    assert set(api._handle_from_node_name) == nodes_before
+    # Pose updates replace each other in viser's buffer, so late joiners get the latest pose only.
+    assert len(buffer.message_from_id) <= messages_before + 5
+
+
+def test_a_slider_moved_in_viser_changes_the_gait_and_the_rest_state_shows_it(stack: Stack) -> None:
+    panel = stack.scene.panel
+    client = ViserWireClient(f"{stack.ws_url}/viser")
+    try:
+        wait_until(lambda: len(stack.scene.server.get_clients()) == 1, what="the viser client to register")
+        client.click(panel.take)
+        wait_until(lambda: stack.state()["lease"] is not None, what="the viser panel to take the lease")
+        assert stack.state()["lease"]["holder"].startswith("viser client")
+        client.set_value(panel.sliders["A_deg"], 42.0)
+        state = wait_until(lambda: (s := stack.state())["gait"]["A_deg"] == pytest.approx(42.0) and s,
+                           what="A_deg to become 42 in /api/state")
+        assert state["last_command"]["source"].startswith("viser:")
+        assert state["last_command"]["kind"] == "PatchGait"
+        client.set_value(panel.sliders["omega_hz"], -0.3)
+        wait_until(lambda: stack.state()["gait"]["omega_hz"] == pytest.approx(-0.3), what="omega to follow")
+        assert client.binary_frames > 0  # viser's binary frames came back through the proxy
+    finally:
+        client.close()
+    # The holder's socket closed: the panel gives the lease back (so the deadman cannot be fooled).
+    wait_until(lambda: stack.state()["lease"] is None, what="the lease to be released on disconnect")
+
+
+def test_a_viser_client_without_the_lease_is_refused_and_nothing_changes(stack: Stack) -> None:
+    panel = stack.scene.panel
+    with stack.http() as http:
+        lease = http.post("/api/lease", json={"name": "someone-else"}).json()["lease"]
+        before = stack.state()["gait"]["A_deg"]
+        client = ViserWireClient(f"{stack.ws_url}/viser")
+        try:
+            wait_until(lambda: len(stack.scene.server.get_clients()) == 1, what="the viser client")
+            client.set_value(panel.sliders["A_deg"], before + 10.0)
+            # The refusal is synchronous in the callback; give it time to run, then check nothing moved.
+            wait_until(lambda: panel.sliders["A_deg"].value == pytest.approx(before + 10.0),
+                       what="the slider update to arrive")
+            wait_until(lambda: panel.sliders["A_deg"].value == pytest.approx(before),
+                       what="the slider to snap back to the server's value")
+            assert stack.state()["gait"]["A_deg"] == pytest.approx(before)
+            assert stack.state()["lease"]["holder"] == "someone-else"
+        finally:
+            client.close()
+        http.delete("/api/lease", headers={"X-Lease": lease})
+
+
+def test_widgets_follow_changes_made_elsewhere(stack: Stack) -> None:
+    panel = stack.scene.panel
+    with stack.http() as http:
+        lease = http.post("/api/lease", json={"name": "script"}).json()["lease"]
+        r = http.patch("/api/gait", json={"xi": 0.75, "G": 0.5}, headers={"X-Lease": lease})
+        assert r.status_code == 202, r.text
+        wait_until(lambda: panel.sliders["xi"].value == pytest.approx(0.75), what="the xi slider to follow")
+        assert panel.sliders["G"].value == pytest.approx(0.5)
+        assert not panel.sliders["roll_speed_deg_s"].visible
+        body = {**stack.state()["gait"], "name": "twisting", "roll_speed_deg_s": 12.5}
+        r = http.put("/api/gait", json=body, headers={"X-Lease": lease})
+        assert r.status_code == 202, r.text
+        wait_until(lambda: panel.sliders["roll_speed_deg_s"].visible, what="the roll-speed slider to show")
+        assert panel.sliders["roll_speed_deg_s"].value == pytest.approx(12.5)
+        assert not panel.sliders["A_h_deg"].visible
+        assert panel.gait_buttons["twisting"].color == "blue"
+        assert "script" in panel.lease_text.content
+
+
+def test_estop_disables_the_motion_controls_and_shows_why(stack: Stack) -> None:
+    panel = stack.scene.panel
+    assert not panel.run.disabled
+    with stack.http() as http:
+        assert http.post("/api/estop").status_code in (200, 202)
+        wait_until(lambda: panel.run.disabled, what="Run to be disabled")
+        assert all(s.disabled for s in panel.sliders.values())
+        assert not panel.estop.disabled and not panel.stop.disabled
+        assert panel.reset.visible
+        assert "E-STOP" in panel.status.content
+        lease = http.post("/api/lease", json={"name": "op"}).json()["lease"]
+        assert http.post("/api/reset", headers={"X-Lease": lease}).status_code in (200, 202)
+        wait_until(lambda: not panel.run.disabled, what="Run to be enabled after the reset")
+        assert not panel.reset.visible
+
+
+def test_the_proxy_serves_the_viser_client_and_bridges_its_socket(stack: Stack) -> None:
+    with stack.http() as http:
+        page = http.get("/viser/")
+        assert page.status_code == 200
+        assert page.content == (VISER_CLIENT_DIR / "index.html").read_bytes()
+        assert http.get("/viser/..%2f..%2fpyproject.toml").status_code == 404
+        assert http.get("/viser", follow_redirects=False).headers["location"] == "/viser/"
+    with connect(f"{stack.ws_url}/viser", subprotocols=[VISER_SUBPROTOCOL], max_size=None) as ws:
+        assert ws.subprotocol == VISER_SUBPROTOCOL
+        first = ws.recv(timeout=10)
+        assert isinstance(first, bytes) and len(first) > 0
+
+
+def test_with_auth_on_the_proxy_needs_the_token() -> None:
+    with running_stack(token="s3cret-token") as stack:
+        with stack.http(with_token=False) as anon:
+            assert anon.get("/viser/").status_code == 401
+            assert anon.get("/").status_code == 401
+            with pytest.raises(websockets.InvalidStatus) as refused:
+                connect(f"{stack.ws_url}/viser", subprotocols=[VISER_SUBPROTOCOL], open_timeout=10)
+            assert refused.value.response.status_code in (401, 403)
+            page = anon.get("/viser/?token=s3cret-token")
+            assert page.status_code == 200
+            cookie = page.cookies.get("milr_token")
+            assert cookie == "s3cret-token"
+        # The viser client's socket URL drops the query: the cookie carries the token.
+        client = ViserWireClient(f"{stack.ws_url}/viser", headers={"Cookie": f"milr_token={cookie}"})
+        try:
+            wait_until(lambda: len(stack.scene.server.get_clients()) == 1, what="the authorised viser client")
+        finally:
+            client.close()
+        with httpx.Client(base_url=stack.base_url) as anon2:
+            assert anon2.get("/viser/?token=wrong").status_code == 401
+
+
+def test_gui_ranges_come_from_the_api_limits(stack: Stack) -> None:
+    from server.limits import PARAM_BOUNDS
+
+    for key, bound in PARAM_BOUNDS.items():
+        s = stack.scene.panel.sliders[key]
+        assert (s.min, s.max, s.step) == (bound.lo, bound.hi, bound.step)
+    assert math.isclose(stack.scene.panel.beta_inputs[0].max, 180.0)

@@ -80,7 +80,11 @@ def serve(
         if token and host in ("0.0.0.0", "::"):
             print("milr: (from another machine use this machine's address in place of 127.0.0.1)", flush=True)
         server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="info", lifespan="on"))
-        server.run()
+        try:
+            server.run()
+        except KeyboardInterrupt:
+            # uvicorn shuts down gracefully on SIGINT and then re-raises it: that is a normal exit.
+            log.info("interrupted")
     finally:
         if scene is not None:
             scene.stop()

@@ -1,0 +1,78 @@
+"""The deadman: the lease holder's heartbeat must keep coming or the robot makes a controlled stop
+and the lease is released. Emulator backend, TestClient."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from fastapi.testclient import TestClient
+
+from tests.conftest import take_lease, wait_for, wait_mode
+
+
+def _client(make_controller: Callable[..., tuple[Any, Any]], **kw: Any) -> TestClient:
+    _, app = make_controller(**kw)
+    return TestClient(app)
+
+
+def test_heartbeats_keep_it_running_and_silence_stops_it(make_controller: Callable[..., Any]) -> None:
+    with _client(make_controller, deadman_s=0.3) as client:
+        lease = take_lease(client, "alice")
+        assert client.post("/api/run", headers=lease).status_code == 202
+        wait_mode(client, "running")
+        for _ in range(10):  # 1 s of heartbeats every 0.1 s: well inside 0.3 s
+            assert client.post("/api/lease/heartbeat", headers=lease).status_code == 200
+            time.sleep(0.1)
+        s = client.get("/api/state").json()
+        assert s["mode"] == "running" and s["lease"]["holder"] == "alice"
+        # Silence: controlled stop (through `stopping`), then idle with the lease released.
+        seen: list[str] = []
+        def idle() -> dict[str, Any] | None:
+            x = client.get("/api/state").json()
+            seen.append(x["mode"])
+            return x if x["mode"] == "idle" else None
+
+        s = wait_for(idle, timeout_s=10, what="the deadman stop")
+        assert "stopping" in seen
+        assert s["lease"] is None
+        assert any(w["code"] == "deadman" and "alice" in w["message"] for w in s["warnings"])
+        assert s["last_command"]["source"] == "deadman"
+        # The old lease is gone: its heartbeat is refused, and motion with it too.
+        assert client.post("/api/lease/heartbeat", headers=lease).status_code == 409
+        assert client.post("/api/run", headers=lease).status_code == 409
+
+
+def test_websocket_heartbeats_count(make_controller: Callable[..., Any]) -> None:
+    with _client(make_controller, deadman_s=0.3) as client:
+        lease = take_lease(client, "alice")
+        with client.websocket_connect(f"/ws?lease={lease['X-Lease']}") as ws:
+            client.post("/api/run", headers=lease)
+            for _ in range(10):
+                ws.send_json({"type": "heartbeat"})
+                time.sleep(0.1)
+            assert client.get("/api/state").json()["mode"] == "running"
+        wait_mode(client, "idle", timeout_s=10)
+
+
+def test_deadman_zero_is_off(make_controller: Callable[..., Any]) -> None:
+    with _client(make_controller, deadman_s=0.0) as client:
+        lease = take_lease(client)
+        client.post("/api/run", headers=lease)
+        wait_mode(client, "running")
+        time.sleep(1.0)  # no heartbeat at all, far past any deadman
+        s = client.get("/api/state").json()
+        assert s["mode"] == "running" and s["lease"] is not None and s["deadman_s"] == 0.0
+
+
+def test_idle_lease_lapses_too(make_controller: Callable[..., Any]) -> None:
+    with _client(make_controller, deadman_s=0.2) as client:
+        take_lease(client, "alice")
+        r = client.post("/api/lease", json={"name": "bob"})
+        assert r.status_code == 409 and r.json()["holder"] == "alice"
+        r = wait_for(lambda: (x := client.post("/api/lease", json={"name": "bob"})).status_code == 200 and x,
+                     what="the lease to lapse")
+        assert r.json()["holder"] == "bob"
+        s = client.get("/api/state").json()
+        assert any(w["code"] == "deadman" and "alice" in w["message"] for w in s["warnings"])

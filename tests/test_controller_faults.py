@@ -1,0 +1,124 @@
+"""Faults through the emulator's fault injection: dropped motor, hardware-error alert, pulled port.
+Each goes to `fault` naming the motor and the reason, telemetry keeps flowing, and the API's
+reboot / reconnect / reset bring the robot back. Real MilrRobot + dynamixel-sdk + emulator."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi.testclient import TestClient
+
+from tests.conftest import take_lease, wait_for, wait_mode
+
+
+def _emulator(client: TestClient) -> Any:
+    emu = client.app.state.controller.robot.emulator
+    assert emu is not None
+    return emu
+
+
+def _ticks_advance(client: TestClient) -> None:
+    t0 = client.get("/api/state").json()["tick"]
+    wait_for(lambda: client.get("/api/state").json()["tick"] > t0 + 5, what="telemetry to keep flowing")
+
+
+def test_dropped_motor_faults_naming_it_then_reset_recovers(client: TestClient) -> None:
+    lease = take_lease(client)
+    client.post("/api/run", headers=lease)
+    wait_mode(client, "running")
+    emu = _emulator(client)
+    emu.faults.drop(7)
+    s = wait_mode(client, "fault", timeout_s=10)
+    assert s["faults"], s
+    fault = s["faults"][0]
+    assert fault["motor_id"] == 7 and fault["code"] == "motor_timeout"
+    assert "7" in fault["message"]
+    # Telemetry keeps flowing; the measurement is marked stale, not passed off as fresh.
+    _ticks_advance(client)
+    s = client.get("/api/state").json()
+    assert s["mode"] == "fault" and s["joints"]["measured_fresh"] is False
+    # Motion is refused while in fault, with the reason.
+    r = client.post("/api/run", headers=lease)
+    assert r.status_code == 409 and "fault" in r.json()["detail"]
+    # Reset while the motor is still missing fails and stays in fault.
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 409 and client.get("/api/state").json()["mode"] == "fault"
+    emu.faults.restore(7)
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 200, r.text
+    s = wait_mode(client, "idle")
+    assert s["faults"] == []
+    wait_for(lambda: client.get("/api/state").json()["joints"]["measured_fresh"], what="fresh reads")
+    assert client.post("/api/run", headers=lease).status_code == 202
+    wait_mode(client, "running")
+
+
+def test_overload_alert_faults_then_reboot_and_reset_bring_it_back(client: TestClient) -> None:
+    lease = take_lease(client)
+    client.post("/api/run", headers=lease)
+    wait_mode(client, "running")
+    emu = _emulator(client)
+    emu.faults.set_hardware_error(3, 0x20)
+    s = wait_mode(client, "fault", timeout_s=10)
+    fault = s["faults"][0]
+    assert fault["motor_id"] == 3 and fault["code"] == "hardware_alert", fault
+    _ticks_advance(client)
+    r = client.post("/api/motors/3/reboot", headers=lease)
+    assert r.status_code == 200, r.text
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 200, r.text
+    s = wait_mode(client, "idle")
+    assert s["faults"] == []
+    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    assert client.post("/api/run", headers=lease).status_code == 202
+    wait_mode(client, "running")
+
+
+def test_reboot_of_an_unknown_motor_is_refused(client: TestClient) -> None:
+    lease = take_lease(client)
+    r = client.post("/api/motors/99/reboot", headers=lease)
+    assert r.status_code == 404 and "99" in r.json()["detail"]
+
+
+def test_pulled_port_faults_then_reconnect_and_reset(client: TestClient) -> None:
+    lease = take_lease(client)
+    client.post("/api/run", headers=lease)
+    wait_mode(client, "running")
+    emu = _emulator(client)
+    emu.pull_port()
+    s = wait_mode(client, "fault", timeout_s=10)
+    assert s["faults"] and s["faults"][0]["code"] in ("port_lost", "motor_timeout"), s["faults"]
+    _ticks_advance(client)
+    # Reconnect while unplugged fails, and says so.
+    r = client.post("/api/reconnect", headers=lease)
+    assert r.status_code == 409
+    emu.replug()
+    r = client.post("/api/reconnect", headers=lease)
+    assert r.status_code == 200, r.text
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 200, r.text
+    wait_mode(client, "idle")
+    assert client.post("/api/run", headers=lease).status_code == 202
+    wait_mode(client, "running")
+
+
+def test_estop_then_reset_holds_the_measured_pose(client: TestClient) -> None:
+    lease = take_lease(client)
+    client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 30}, headers=lease)
+    client.post("/api/run", headers=lease)
+    wait_for(lambda: client.get("/api/state").json()["envelope"] == 1.0, what="full amplitude")
+    client.post("/api/estop")
+    wait_mode(client, "estop")
+    emu = _emulator(client)
+    # Cable torque is off on the emulated servos; the rolling bases keep theirs.
+    cable_ids = client.app.state.controller.robot.config.cable_ids
+    roll_ids = client.app.state.controller.robot.config.roll_ids
+    wait_for(lambda: all(not emu.motors[i].torque_on for i in cable_ids), what="cable torque off")
+    assert all(emu.motors[i].torque_on for i in roll_ids)
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 200
+    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    # The new hold command is the measured pose (no snap back to the last wave command).
+    for a_cmd, a_meas in zip(s["joints"]["alpha_cmd_deg"], s["joints"]["alpha_meas_deg"], strict=True):
+        assert abs(a_cmd - a_meas) < 5.0
+    assert all(emu.motors[i].torque_on for i in cable_ids)

@@ -1,0 +1,96 @@
+"""`milr serve --headless` as a real subprocess: URL printed (with a token off loopback), the API
+answers, and Ctrl-C (SIGINT) shuts down cleanly with exit code 0."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+
+from tests.conftest import TEST_BUS_TOML, free_port, wait_for
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@contextmanager
+def milr_serve(*args: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], list[str]]]:
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(TEST_BUS_TOML)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "serve", "--headless", "--config", str(cfg), *args],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    lines: list[str] = []
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line.rstrip("\n"))
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    try:
+        yield proc, lines
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        reader.join(timeout=5)
+
+
+def _url(lines: list[str]) -> str:
+    def found() -> str | None:
+        return next((m.group(1) for ln in lines if (m := re.search(r"open (http://\S+)", ln))), None)
+
+    return wait_for(found, timeout_s=30, what=lambda: f"the URL line; output so far: {lines}")
+
+
+def test_serve_on_all_interfaces_requires_the_printed_token_and_stops_on_ctrl_c(tmp_path: Path) -> None:
+    port = free_port()
+    args = ("--host", "0.0.0.0", "--port", str(port), "--deadman-s", "0")
+    with milr_serve(*args, tmp_path=tmp_path) as (p, lines):
+        url = _url(lines)
+        m = re.fullmatch(rf"http://127\.0\.0\.1:{port}/\?token=([\w-]+)", url)
+        assert m, url
+        token = m.group(1)
+        base = f"http://127.0.0.1:{port}"
+        wait_for(lambda: _get(f"{base}/api/health", token) == 200, timeout_s=20, what="the server to answer")
+        assert _get(f"{base}/api/health", None) == 401
+        s = httpx.get(f"{base}/api/state", params={"token": token}).json()
+        assert s["backend"] == "emulator" and s["loop"]["nominal_rate_hz"] == 100.0 and s["deadman_s"] == 0.0
+        # Start a gait so the shutdown has something to stop.
+        lease = httpx.post(f"{base}/api/lease", json={"name": "ci"}, params={"token": token}).json()["lease"]
+        assert httpx.post(f"{base}/api/run", headers={"X-Lease": lease, "X-Token": token}).status_code == 202
+        wait_for(lambda: httpx.get(f"{base}/api/state", params={"token": token}).json()["mode"] == "running")
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=20) == 0, "\n".join(lines)
+        done = "shut down: controlled stop, cable torque off, port closed"
+        wait_for(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
+
+
+def test_serve_on_loopback_prints_a_plain_url(tmp_path: Path) -> None:
+    port = free_port()
+    with milr_serve("--port", str(port), "--rate", "50", tmp_path=tmp_path) as (p, lines):
+        url = _url(lines)
+        assert url == f"http://127.0.0.1:{port}/"
+        wait_for(lambda: _get(f"{url}api/health", None) == 200, timeout_s=20, what="the server to answer")
+        s = httpx.get(f"{url}api/state").json()
+        assert s["loop"]["nominal_rate_hz"] == 50.0 and s["deadman_s"] == 0.5
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=20) == 0
+
+
+def _get(url: str, token: str | None) -> int:
+    try:
+        return httpx.get(url, params={"token": token} if token else None, timeout=2).status_code
+    except httpx.TransportError:
+        return 0

@@ -34,6 +34,15 @@ def test_emulator_process_with_fault_flags() -> None:
             assert ph.read1ByteTxRx(port, 11, 70)[0] == 0x20
         finally:
             port.closePort()
+        old = proc.device_path
+        proc.pull_port()
+        assert not os.path.exists(old)
+        new = proc.replug()
+        port = open_port(new)
+        try:
+            assert PacketHandler(2.0).ping(port, 2)[:2] == (1090, COMM_SUCCESS)
+        finally:
+            port.closePort()
         child = proc.proc
     assert child is not None and child.returncode == 0  # SIGTERM is a clean stop
     assert not os.path.exists(proc.device_path)

@@ -18,7 +18,9 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
     """Start the MILR emulator, print its device path, serve until SIGINT/SIGTERM (or ``stop_event``).
 
     Prints ``MILR emulator: 15 motors on /dev/pts/N at 1000000 baud`` and ``DEVICE=/dev/pts/N``
-    (for scripts) on stdout. Returns 0 on a clean stop, 2 on bad arguments (message on stderr).
+    (for scripts) on stdout. SIGUSR1 pulls the port (prints ``PULLED``); the next SIGUSR1 plugs a
+    new pty in (prints a new ``DEVICE=`` line; the stable link follows). Returns 0 on a clean stop,
+    2 on bad arguments (message on stderr).
     """
     from hardware.emulator.milr import milr_emulator
 
@@ -49,10 +51,13 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
                 print(f"milr emulate: {flag} {mid}: no such motor ID (IDs {known})", file=sys.stderr)
                 return 2
     stop = stop_event or threading.Event()
+    toggle = threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: stop.set())
+        # SIGUSR1 pulls the port (the pty vanishes); the next SIGUSR1 plugs a new one in.
+        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, lambda *_: toggle.set())
     try:
         emulator.start()
         for mid in drop_motor:
@@ -65,7 +70,15 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
         print(f"MILR emulator: {len(known)} motors on {path} at {baud} baud"
               f"{'' if not no_pacing else ' (no pacing)'}; stable link {emulator.stable_path}; Ctrl-C stops")
         print(f"DEVICE={path}", flush=True)
-        stop.wait()
+        while not stop.is_set():
+            if not toggle.wait(0.2):
+                continue
+            toggle.clear()
+            if emulator.port_open:
+                emulator.pull_port()
+                print("PULLED (port closed; SIGUSR1 plugs a new one in)", flush=True)
+            else:
+                print(f"DEVICE={emulator.replug()}", flush=True)
     finally:
         emulator.stop()
         for sig, handler in previous.items():

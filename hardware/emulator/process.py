@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -41,32 +42,50 @@ class EmulatorProcess:
         cmd = [sys.executable, "-m", "hardware.emulator", "--baud", str(self.baud), *self.extra_args]
         # Unbuffered bytes: a buffered reader would swallow the DEVICE= line that select() waits for.
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, bufsize=0, env=env, cwd=_REPO_ROOT)
-        assert self.proc.stdout is not None
-        deadline = time.monotonic() + self.start_timeout_s
+        lines = self._read_until("DEVICE=", self.start_timeout_s)
+        self.device_path = lines[-1].removeprefix("DEVICE=")
+        self.banner = lines[0]
+        return self
+
+    def _read_until(self, prefix: str, timeout_s: float) -> list[str]:
+        """Read the child's stdout lines until one starts with ``prefix``; returns all lines read."""
+        proc = self.proc
+        if proc is None or proc.stdout is None:
+            raise RuntimeError("emulator process is not running")
+        deadline = time.monotonic() + timeout_s
         lines: list[str] = []
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 self.stop()
-                raise TimeoutError(
-                    f"emulator process printed no DEVICE= line within {self.start_timeout_s} s: {lines}"
-                )
-            ready, _, _ = select.select([self.proc.stdout], [], [], remaining)
+                raise TimeoutError(f"emulator process printed no {prefix} line within {timeout_s} s: {lines}")
+            ready, _, _ = select.select([proc.stdout], [], [], remaining)
             if not ready:
                 continue
-            raw = self.proc.stdout.readline()
+            raw = proc.stdout.readline()
             if not raw:
-                code = self.proc.wait()
+                code = proc.wait()
                 self.proc = None
-                raise RuntimeError(
-                    f"emulator process exited with code {code} before DEVICE=: {lines} ({cmd})"
-                )
+                raise RuntimeError(f"emulator process exited with code {code} before {prefix}: {lines}")
             line = raw.decode(errors="replace").rstrip("\n")
             lines.append(line)
-            if line.startswith("DEVICE="):
-                self.device_path = line.removeprefix("DEVICE=")
-                self.banner = lines[0]
-                return self
+            if line.startswith(prefix):
+                return lines
+
+    def pull_port(self) -> None:
+        """Unplug the child's port (SIGUSR1): its pty closes and the device path vanishes."""
+        if self.proc is None:
+            raise RuntimeError("emulator process is not running")
+        self.proc.send_signal(signal.SIGUSR1)
+        self._read_until("PULLED", 10.0)
+
+    def replug(self) -> str:
+        """Plug a new port in (SIGUSR1 again); returns and stores the new device path."""
+        if self.proc is None:
+            raise RuntimeError("emulator process is not running")
+        self.proc.send_signal(signal.SIGUSR1)
+        self.device_path = self._read_until("DEVICE=", 10.0)[-1].removeprefix("DEVICE=")
+        return self.device_path
 
     def stop(self) -> int | None:
         """Terminate the child; returns its exit code (None if it was not running)."""

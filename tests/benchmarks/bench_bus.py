@@ -32,7 +32,7 @@ from dynamixel_sdk.robotis_def import COMM_RX_TIMEOUT, COMM_SUCCESS
 from hardware import protocol
 from hardware.bus import STATE_ADDRESS, STATE_LENGTH, DynamixelBus
 from hardware.config import load_config
-from hardware.errors import MotorTimeoutError
+from hardware.errors import CommError, MotorTimeoutError
 from hardware.factory import EMULATOR_MARGIN_MS, emulator_bus_options
 from hardware.port import sdk_packet_timeout_ms
 from hardware.robot import MilrRobot, make_bus
@@ -56,10 +56,12 @@ class Result:
     cpu_s: float
     times_s: list[float]
     wire_bytes: int
+    failures: int = 0
+    """Transactions that failed (timeout or corrupt reply); they count in the time, not the rate."""
 
     @property
     def rate(self) -> float:
-        return self.iterations / self.wall_s
+        return (self.iterations - self.failures) / self.wall_s
 
     @property
     def cpu_per_tx(self) -> float:
@@ -74,20 +76,23 @@ class Result:
         return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def measure(name: str, step: Callable[[], None], *, seconds: float, wire_bytes: int) -> Result:
+def measure(name: str, step: Callable[[], bool], *, seconds: float, wire_bytes: int) -> Result:
     for _ in range(20):
         step()  # warm-up
     times: list[float] = []
+    failures = 0
     c0, t0 = time.process_time(), time.perf_counter()
     deadline = t0 + seconds
     while True:
         s = time.perf_counter()
-        step()
+        ok = step()
         e = time.perf_counter()
         times.append(e - s)
+        failures += not ok
         if e >= deadline:
             break
-    return Result(name, len(times), time.perf_counter() - t0, time.process_time() - c0, times, wire_bytes)
+    return Result(name, len(times), time.perf_counter() - t0, time.process_time() - c0, times, wire_bytes,
+                  failures)
 
 
 def wire_bytes(*, fast_roll: bool) -> int:
@@ -148,23 +153,29 @@ def emulator_process(*extra: str) -> Iterator[_Emu]:
 
 # --- the loops ---------------------------------------------------------------------------------------
 
-def ours_step(bus: DynamixelBus, goals: dict[int, int]) -> Callable[[], None]:
-    def step() -> None:
+def ours_step(bus: DynamixelBus, goals: dict[int, int]) -> Callable[[], bool]:
+    def step() -> bool:
         bus.write_goals(goals)
-        state = bus.read_state()
-        if len(state) != len(ALL_IDS):
-            raise RuntimeError("short read")
+        try:
+            state = bus.read_state()
+        except (MotorTimeoutError, CommError):
+            return False
+        return len(state) == len(ALL_IDS)
 
     return step
 
 
-def robot_step(robot: MilrRobot) -> Callable[[], None]:
+def robot_step(robot: MilrRobot) -> Callable[[], bool]:
     first = robot.read()
     left, right, roll = first.cable_left_m, first.cable_right_m, first.roll_rel_rad
 
-    def step() -> None:
+    def step() -> bool:
         robot.command(left, right, roll)  # type: ignore[arg-type]
-        robot.read()
+        try:
+            robot.read()
+        except (MotorTimeoutError, CommError):
+            return False
+        return True
 
     return step
 
@@ -185,22 +196,25 @@ class PlainSdk:
                 g.addParam(mid)
             self.reads.append((g, ids))
 
-    def step_for(self, goals: dict[int, int]) -> Callable[[], None]:
-        def step() -> None:
+    def step_for(self, goals: dict[int, int]) -> Callable[[], bool]:
+        def step() -> bool:
             self.write.clearParam()
             for mid, v in goals.items():
                 self.write.addParam(mid, list(int(v).to_bytes(4, "little", signed=True)))
             if self.write.txPacket() != COMM_SUCCESS:
                 raise RuntimeError("sync write failed")
+            ok = True
             for g, ids in self.reads:
                 if g.txRxPacket() != COMM_SUCCESS:
-                    raise RuntimeError("sync read failed")
+                    ok = False
+                    continue
                 for mid in ids:
                     if not g.isAvailable(mid, 132, 4):
                         raise RuntimeError(f"no data for {mid}")
                     g.getData(mid, 132, 4)
                     g.getData(mid, 128, 4)
                     g.getData(mid, 126, 2)
+            return ok
 
         return step
 
@@ -313,12 +327,12 @@ def main() -> int:
     print()
     print("One transaction = write all 15 goals + read 126..135 of all 15 motors, 1 Mbps, emulator paced.")
     print(f"{'loop':<28}{'tx/s':>8}{'CPU ms/tx':>11}{'p50 ms':>9}{'p99 ms':>9}{'wire B':>8}"
-          f"{'wire limit/s':>14}{'of limit':>10}")
+          f"{'wire limit/s':>14}{'of limit':>10}{'failed':>8}")
     for r, label in ((ours, "DynamixelBus (ours)"), (robot_r, "MilrRobot (ours, +mapping)"),
                      (plain_r, "plain dynamixel-sdk")):
         print(f"{label:<28}{r.rate:>8.1f}{r.cpu_per_tx * 1e3:>11.3f}{r.pct(0.5) * 1e3:>9.2f}"
               f"{r.pct(0.99) * 1e3:>9.2f}{r.wire_bytes:>8d}{r.wire_limit:>14.1f}"
-              f"{r.rate / r.wire_limit:>10.0%}")
+              f"{r.rate / r.wire_limit:>10.0%}{r.failures:>5d}/{r.iterations}")
     print()
     rate_ratio = ours.rate / plain_r.rate
     cpu_ratio = ours.cpu_per_tx / plain_r.cpu_per_tx
@@ -333,6 +347,7 @@ def main() -> int:
           f"{verdict(cpu_ratio <= TARGET_CPU_VS_SDK)}")
     print(f"of wire-time limit:    {wire_frac:5.0%}    (target >= {TARGET_WIRE_FRACTION:.0%})  "
           f"{verdict(wire_frac >= TARGET_WIRE_FRACTION)}")
+    print("(tx/s counts successful transactions; CPU/tx and p50/p99 are over all of them)")
     print("(DynamixelBus and plain SDK loops run with torque off, MilrRobot with torque on: the emulator then"
           " integrates motion and its plant, and answers later)")
     print(f"(wire limit = {BAUD} bit/s / (10 bits x {ours.wire_bytes} bytes) for ours; "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -20,7 +21,14 @@ from server.errors import CommandRejected
 from server.limits import BETA_BOUND, PARAM_BOUNDS
 from server.telemetry import TelemetryHub
 
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+def web_dir() -> Path:
+    """The console page folder: $MILR_WEB_DIR, else the repo's web/, else ./web (installed wheels)."""
+    env = os.environ.get("MILR_WEB_DIR")
+    if env:
+        return Path(env)
+    repo = Path(__file__).resolve().parent.parent / "web"
+    return repo if repo.is_dir() else Path.cwd() / "web"
 
 _DESCRIPTION = """Morphing MILR console API. Units are in every field name: degrees (`_deg`), Hz
 (`_hz`), millimetres (`_mm`), seconds (`_s`), milliseconds (`_ms`). Beta is the absolute
@@ -66,7 +74,7 @@ def validation_message(err: dict[str, Any]) -> str:
     return f"{field}: {msg}, got {value!r}"
 
 
-def create_app(controller: Controller, *, token: str | None, web_dir: Path | None = None) -> FastAPI:
+def create_app(controller: Controller, *, token: str | None, web_root: Path | None = None) -> FastAPI:
     """The app over ``controller``. ``token`` None means no auth (loopback bind)."""
     hub = TelemetryHub(
         subscribe=controller.subscribe,
@@ -107,7 +115,7 @@ def create_app(controller: Controller, *, token: str | None, web_dir: Path | Non
     app.include_router(build_router(controller, hub))
     # Last: the console page. SCN's viser proxy routes are installed later under /viser;
     # a mount at "/" only answers what no route above matched.
-    web = web_dir or WEB_DIR
+    web = web_root or web_dir()
     if web.is_dir():
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     if token is not None:

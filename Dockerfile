@@ -1,0 +1,23 @@
+# Morphing MILR console: `milr serve` on all interfaces (token required, printed at start).
+#   docker build -t milr .
+#   docker run --rm -p 8000:8000 milr                                  # emulated robot
+#   docker run --rm -p 8000:8000 --device /dev/ttyUSB0 milr \
+#       milr serve --host 0.0.0.0 --backend dynamixel --device /dev/ttyUSB0 --config /cfg/robot.toml
+# (mount the calibrated robot TOML with -v "$PWD/robot.toml:/cfg/robot.toml:ro")
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    MILR_WEB_DIR=/app/web
+
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY kinematics ./kinematics
+COPY hardware ./hardware
+COPY server ./server
+COPY web ./web
+RUN pip install .
+
+EXPOSE 8000
+CMD ["milr", "serve", "--host", "0.0.0.0", "--port", "8000"]

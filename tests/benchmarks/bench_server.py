@@ -1,0 +1,190 @@
+"""Benchmark: the gait loop under WebSocket load, server CPU, and command-to-bus latency.
+
+Method. ``milr serve --headless`` runs as a subprocess exactly as a user starts it: the emulator
+in the server process, paced at 1 Mbps, the loop at 100 Hz. This script connects 10 WebSocket
+clients (one reads only every 0.5 s), runs lateral undulation, and then:
+
+- loop figures: the server's own statistics from ``/api/state`` (``loop``: achieved rate and
+  lateness p50/p99 over the last 1000 ticks, max since start, skipped periods);
+- CPU: psutil on the server process (user+system time over wall time, one core = 100 %);
+- command latency: for each ``PATCH /api/gait`` the client notes time.monotonic() just before
+  sending; the controller stamps ``last_command.written_t`` with time.monotonic() right after the
+  first goal-position Sync Write that carries the change. CLOCK_MONOTONIC is system-wide on
+  Linux, so the two are comparable across processes. The stamp is read from the WS stream.
+
+Figures are printed, not asserted (targets: rate >= 99.5 % of nominal, p99 lateness <= 2 ms,
+CPU < 30 % of one core, command latency p95 < 20 ms).
+
+Run: ``.venv/bin/python tests/benchmarks/bench_server.py [--seconds 20] [--commands 60]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import psutil
+import websockets
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_server(port: int, rate: float) -> tuple[subprocess.Popen[str], list[str]]:
+    cfg = Path(tempfile.mkdtemp()) / "robot.toml"
+    cfg.write_text("")  # defaults: 1 Mbps, paced emulator
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "serve", "--headless", "--port", str(port), "--rate", str(rate),
+         "--deadman-s", "0", "--config", str(cfg)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    lines: list[str] = []
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line.rstrip())
+
+    threading.Thread(target=pump, daemon=True).start()
+    return proc, lines
+
+
+async def ws_client(url: str, *, delay_s: float, counts: list[int], idx: int, stop: asyncio.Event,
+                    commands: dict[int, float] | None = None) -> None:
+    async with websockets.connect(url, max_size=2**22) as ws:
+        while not stop.is_set():
+            try:
+                msg = await asyncio.wait_for(ws.recv(), timeout=1.0)
+            except TimeoutError:
+                continue
+            counts[idx] += 1
+            if commands is not None:
+                lc = json.loads(msg).get("last_command")
+                if lc and lc.get("written_t") is not None:
+                    commands.setdefault(lc["id"], lc["written_t"])
+            if delay_s:
+                await asyncio.sleep(delay_s)
+
+
+async def run(args: argparse.Namespace) -> None:
+    port = free_port()
+    proc, lines = start_server(port, args.rate)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        async with httpx.AsyncClient(base_url=base, timeout=5) as http:
+            for _ in range(300):
+                try:
+                    if (await http.get("/api/health")).status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                await asyncio.sleep(0.1)
+            else:
+                raise SystemExit("server did not start:\n" + "\n".join(lines))
+            ps = psutil.Process(proc.pid)
+            lease = (await http.post("/api/lease", json={"name": "bench"})).json()["lease"]
+            hdr = {"X-Lease": lease}
+            await http.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 30, "omega_hz": 0.2},
+                           headers=hdr)
+            await http.post("/api/run", headers=hdr)
+
+            stop = asyncio.Event()
+            counts = [0] * args.clients
+            written: dict[int, float] = {}
+            url = f"ws://127.0.0.1:{port}/ws"
+            tasks = [asyncio.create_task(ws_client(url, delay_s=0.5 if i == 0 else 0.0, counts=counts, idx=i,
+                                                   stop=stop, commands=written if i == 1 else None))
+                     for i in range(args.clients)]
+            await asyncio.sleep(3.0)  # settle: ramp done, clients connected
+            before = (await http.get("/api/state")).json()["loop"]
+            cpu0 = ps.cpu_times()
+            wall0 = time.monotonic()
+            counts0 = list(counts)
+
+            # Commands spread over the measurement window.
+            sent: dict[int, float] = {}
+            n = args.commands
+            gap = args.seconds / max(n, 1)
+            for k in range(n):
+                a = 25.0 if k % 2 else 35.0
+                t0 = time.monotonic()
+                r = await http.patch("/api/gait", json={"A_deg": a}, headers=hdr)
+                if r.status_code != 202:
+                    st = (await http.get("/api/state")).json()
+                    raise SystemExit(f"PATCH refused: {r.status_code} {r.text}; mode {st['mode']}, "
+                                     f"faults {st['faults']}")
+                sent[r.json()["command_id"]] = t0
+                await asyncio.sleep(gap)
+            await asyncio.sleep(max(0.0, args.seconds - n * gap) + 0.5)
+
+            wall = time.monotonic() - wall0
+            cpu1 = ps.cpu_times()
+            state = (await http.get("/api/state")).json()
+            loop = state["loop"]
+            received = [c - c0 for c, c0 in zip(counts, counts0, strict=True)]
+            stop.set()
+            await asyncio.gather(*tasks, return_exceptions=True)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+    cpu = (cpu1.user - cpu0.user + cpu1.system - cpu0.system) / wall * 100.0
+    lat = np.array([(written[i] - t0) * 1e3 for i, t0 in sent.items() if i in written])
+    overruns = loop["overruns"] - before["overruns"]
+    nominal = loop["nominal_rate_hz"]
+    print("bench_server: milr serve --headless, emulator in-process paced at 1 Mbps, "
+          f"{nominal:g} Hz loop, {args.clients} WS clients (1 slow, reads every 0.5 s), "
+          f"{wall:.1f} s window; machine: {os.cpu_count()} cores, shared")
+    print(f"  loop rate          {loop['rate_hz']:8.2f} Hz  ({loop['rate_hz'] / nominal * 100:6.2f} % of nominal;"
+          f" target >= 99.5 %)")
+    print(f"  lateness p50       {loop['lateness_p50_ms']:8.3f} ms")
+    print(f"  lateness p99       {loop['lateness_p99_ms']:8.3f} ms  (target <= 2 ms)")
+    print(f"  lateness max       {loop['lateness_max_ms']:8.3f} ms  (since server start)")
+    print(f"  skipped periods    {overruns:8d}     (in the window)")
+    print(f"  server CPU         {cpu:8.1f} %  of one core (target < 30 %)")
+    if lat.size:
+        print(f"  PATCH->bus latency p50 {np.percentile(lat, 50):6.2f} ms  p95 {np.percentile(lat, 95):6.2f} ms  "
+              f"max {lat.max():6.2f} ms  (n={lat.size}/{len(sent)}; target p95 < 20 ms)")
+    else:
+        print("  PATCH->bus latency: no command stamps seen")
+    fast = received[1:]
+    print(f"  WS msgs/s: fast clients {min(fast) / wall:.1f}..{max(fast) / wall:.1f}, slow client "
+          f"{received[0] / wall:.1f} (stream rate 20 Hz)")
+    m = re.search(r"fault", " ".join(lines))
+    if state["mode"] != "running" or m:
+        print(f"  NOTE: mode at end {state['mode']}; faults {state['faults']}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--commands", type=int, default=60)
+    p.add_argument("--clients", type=int, default=10)
+    p.add_argument("--rate", type=float, default=100.0)
+    asyncio.run(run(p.parse_args()))
+
+
+if __name__ == "__main__":
+    main()

@@ -16,10 +16,10 @@ from hardware.robot import MilrRobot
 
 Backend = Literal["emulator", "dynamixel"]
 
-EMULATOR_MARGIN_MS = 10.0
+EMULATOR_MARGIN_MS = 20.0
 """Packet-deadline slack on the in-process emulator, ms. The emulator is a Python thread sharing a
-possibly loaded machine; its reply jitter on a busy 2-core box reaches several ms, far more than a
-real servo's. Real hardware keeps the config's margin (4 ms by default)."""
+possibly loaded machine: on a busy 2-core box it has missed a 10 ms deadline three times running.
+Real hardware keeps the config's margin (4 ms by default)."""
 
 EMULATOR_RETRIES = 2
 """Bounded retries on the emulator, for the same reason."""

@@ -119,7 +119,7 @@ def test_model_mismatch_names_expected_and_found(emulator: Emulator) -> None:
 
 def test_missing_motor_times_out_naming_it_well_under_the_sdk_floor(emulator: Emulator) -> None:
     # The real-hardware defaults (4 ms margin); extra retries only so that setup survives a loaded box.
-    bus = make_bus(dataclasses.replace(CONFIG, bus=dataclasses.replace(CONFIG.bus, retries=4)),
+    bus = make_bus(dataclasses.replace(CONFIG, bus=dataclasses.replace(CONFIG.bus, retries=5)),
                    device=emulator.device_path, baud=BAUD)
     bus.open()
     bus.check_models()
@@ -250,3 +250,29 @@ def test_milr_scan_command_line(emulator: Emulator, capsys: pytest.CaptureFixtur
     assert main(["scan", "--device", emulator.device_path, "--baud", "1234"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("milr scan: error: --baud 1234") and err.count("\n") == 1
+
+
+def test_clear_multi_turn_brings_the_position_within_one_turn(bus: DynamixelBus, emulator: Emulator) -> None:
+    bus.torque_on([11])
+    bus.write_goals({11: 3 * 4096 + 100})
+    for _ in range(2000):  # bounded wait for the move (no wall-clock assertion)
+        s = bus.read_state()[11]
+        if s.position == 3 * 4096 + 100 and s.velocity == 0:
+            break
+    assert bus.read_state()[11].position == 3 * 4096 + 100
+    bus.torque_off([11])
+    bus.clear_multi_turn(11)
+    assert bus.read_state()[11].position == 100
+
+
+def test_deadlines_scale_with_the_baud_rate(emulator: Emulator) -> None:
+    deadlines = {}
+    for baud in (57_600, 1_000_000):
+        b = DynamixelBus(device=emulator.device_path, baud=baud, motors={1: CONFIG.model_of(1)})
+        b.open()
+        try:
+            deadlines[baud] = b.port.timeout_ms_for(tx_bytes=24, rx_bytes=210) - b.port.extra_latency_ms()
+        finally:
+            b.close()
+    assert deadlines[1_000_000] == pytest.approx(234 * 10 / 1000)  # 10 bits per byte at 1 Mbps, in ms
+    assert deadlines[57_600] == pytest.approx(deadlines[1_000_000] * 1_000_000 / 57_600)

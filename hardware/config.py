@@ -18,7 +18,14 @@ from typing import Any, Literal
 
 import tomli_w
 
-from hardware.control_table import MODELS_BY_NUMBER, XC330_T288, XL2430_W250, MotorModel
+from hardware.control_table import (
+    BAUD_RATES,
+    BAUD_REGISTER_BY_RATE,
+    MODELS_BY_NUMBER,
+    XC330_T288,
+    XL2430_W250,
+    MotorModel,
+)
 from kinematics import RobotGeometry
 
 FastSyncRead = Literal["auto", "on", "off"]
@@ -98,6 +105,17 @@ class RobotConfig:
             if num not in MODELS_BY_NUMBER:
                 raise ConfigError(
                     f"motors.{key}: unknown model number {num}; known: {sorted(MODELS_BY_NUMBER)}"
+                )
+        register = BAUD_REGISTER_BY_RATE.get(self.bus.baud)
+        if register is None:
+            rates = list(BAUD_REGISTER_BY_RATE)
+            raise ConfigError(f"bus.baud: {self.bus.baud} is not a Dynamixel rate {rates}")
+        for key in ("cable_model", "roll_model"):
+            model = MODELS_BY_NUMBER[getattr(self, key)]
+            if register > model.max_baud_register:
+                raise ConfigError(
+                    f"bus.baud: {self.bus.baud} bps is more than the {model.name} accepts "
+                    f"(max {BAUD_RATES[model.max_baud_register]} bps)"
                 )
         signs = {int(k): int(v) for k, v in self.signs.items()}
         for mid, s in signs.items():
@@ -235,10 +253,9 @@ def config_from_dict(data: Mapping[str, Any], *, source: Path | None = None) -> 
 
 
 def _validate_bus(bus: BusOptions, src: str) -> None:
-    from hardware.port import SUPPORTED_BAUD_RATES
-
-    if bus.baud not in SUPPORTED_BAUD_RATES:
-        raise ConfigError(f"{src}: bus.baud: {bus.baud} is not a Dynamixel rate {list(SUPPORTED_BAUD_RATES)}")
+    if bus.baud not in BAUD_REGISTER_BY_RATE:
+        rates = list(BAUD_REGISTER_BY_RATE)
+        raise ConfigError(f"{src}: bus.baud: {bus.baud} is not a Dynamixel rate {rates}")
     if not 0.0 < bus.timeout_margin_ms <= 30.0:
         raise ConfigError(f"{src}: bus.timeout_margin_ms: must be in (0, 30], got {bus.timeout_margin_ms}")
     if not 0 <= bus.retries <= 5:

@@ -31,6 +31,7 @@ from pathlib import Path
 import dynamixel_sdk as sdk
 import serial
 
+from hardware.control_table import BAUD_RATES
 from hardware.errors import PortLostError
 from hardware.protocol import stuff
 
@@ -49,7 +50,7 @@ its value."""
 SDK_LATENCY_TIMER_MS = sdk.port_handler.LATENCY_TIMER
 """The stock SDK's fixed latency constant (16 ms in 4.1.0)."""
 
-SUPPORTED_BAUD_RATES = (9_600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+SUPPORTED_BAUD_RATES = tuple(BAUD_RATES.values())
 """Rates a Protocol 2.0 X-series servo can be set to (Baud Rate register values 0..7)."""
 
 

@@ -66,6 +66,7 @@ def test_file_overrides_and_server_tables(tmp_path: Path) -> None:
         ("[motors]\nroll_ids = [11, 12, 13, 14, 1]\n", "[1]"),
         ("[motors]\nroll_ids = [11, 12]\n", "roll_ids"),
         ("[bus]\nbaud = 12345\n", "bus.baud"),
+        ("[bus]\nbaud = 4500000\n", "XC330-T288"),
         ("[bus]\nwatchdog_ms = 30\n", "bus.watchdog_ms"),
         ("[calibration.zeros]\n1 = 5\n", "calibration.zeros"),
     ],

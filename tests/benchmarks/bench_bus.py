@@ -230,6 +230,7 @@ def missing_motor_figures(rounds: int) -> list[str]:
         bus.open()
         bus.retries = 0
         ours_ping, ours_read = [], []
+        c_ours = time.process_time()
         for _ in range(rounds):
             t = time.perf_counter()
             try:
@@ -247,6 +248,7 @@ def missing_motor_figures(rounds: int) -> list[str]:
             except MotorTimeoutError:
                 ours_read.append(time.perf_counter() - t)
         read_deadline = bus.last_failed_timeout_ms
+        c_ours = time.process_time() - c_ours
         bus.close()
         plain = PlainSdk(emu.device_path)
         sdk_ping, sdk_read = [], []
@@ -272,8 +274,10 @@ def missing_motor_figures(rounds: int) -> list[str]:
                  f"stock SDK {med(sdk_read) * 1e3:6.2f} ms (its own computed deadline "
                  f"{sdk_packet_timeout_ms(baud=BAUD, packet_length=21 * 10):.2f} ms)")
     n = 2 * rounds
-    lines.append(f"  stock SDK CPU while waiting for those timeouts: {c_sdk / n * 1e3:.2f} ms CPU per "
-                 f"{(sum(sdk_ping) + sum(sdk_read)) / n * 1e3:.2f} ms wall (busy polling)")
+    lines.append(f"  CPU while waiting for those timeouts: ours {c_ours / n * 1e3:.2f} ms per "
+                 f"{(sum(ours_ping) + sum(ours_read)) / n * 1e3:.2f} ms wall (poll() in the kernel);  "
+                 f"stock SDK {c_sdk / n * 1e3:.2f} ms per {(sum(sdk_ping) + sum(sdk_read)) / n * 1e3:.2f} ms "
+                 "wall (busy polling, on a box where other jobs compete for the cores)")
     return lines
 
 

@@ -7,6 +7,7 @@ stop, turns cable torque off and closes the port (``Controller.stop`` -> ``robot
 from __future__ import annotations
 
 import logging
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,10 @@ def build(
     return controller, create_app(controller, token=token)
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def serve(
     *,
     backend: str,
@@ -80,6 +85,9 @@ def serve(
         if token and host in ("0.0.0.0", "::"):
             print("milr: (from another machine use this machine's address in place of 127.0.0.1)", flush=True)
         server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="info", lifespan="on"))
+        # uvicorn stops gracefully on SIGINT/SIGTERM, then re-raises the signal with the previous
+        # handler: make SIGTERM (docker stop, systemd) raise like Ctrl-C so the finally below runs.
+        signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
             server.run()
         except KeyboardInterrupt:

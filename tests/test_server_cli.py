@@ -77,7 +77,7 @@ def test_serve_on_all_interfaces_requires_the_printed_token_and_stops_on_ctrl_c(
         wait_for(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
 
 
-def test_serve_on_loopback_prints_a_plain_url(tmp_path: Path) -> None:
+def test_serve_on_loopback_prints_a_plain_url_and_stops_on_sigterm(tmp_path: Path) -> None:
     port = free_port()
     with milr_serve("--port", str(port), "--rate", "50", tmp_path=tmp_path) as (p, lines):
         url = _url(lines)
@@ -85,8 +85,10 @@ def test_serve_on_loopback_prints_a_plain_url(tmp_path: Path) -> None:
         wait_for(lambda: _get(f"{url}api/health", None) == 200, timeout_s=20, what="the server to answer")
         s = httpx.get(f"{url}api/state").json()
         assert s["loop"]["nominal_rate_hz"] == 50.0 and s["deadman_s"] == 0.5
-        p.send_signal(signal.SIGINT)
-        assert p.wait(timeout=20) == 0
+        p.send_signal(signal.SIGTERM)  # docker stop
+        assert p.wait(timeout=20) == 0, "\n".join(lines)
+        done = "shut down: controlled stop, cable torque off, port closed"
+        wait_for(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
 
 
 def _get(url: str, token: str | None) -> int:

@@ -27,8 +27,28 @@ class Bus:
     ph: PacketHandler
 
 
+SLACK_MS = 250.0
+"""Added to every SDK packet timeout in these tests (see TolerantPortHandler)."""
+
+
+class TolerantPortHandler(PortHandler):
+    """The stock SDK port with SLACK_MS more on every packet timeout.
+
+    The stock floor (34 ms) is met easily by the emulator on an idle machine, but a 2-core CI box
+    running browsers and servers beside these tests can stall a process for longer than that. The
+    tests check what arrives, not how fast; timing figures live in tests/benchmarks/bench_emulator.py.
+    """
+
+    def setPacketTimeout(self, packet_length: int) -> None:
+        super().setPacketTimeout(packet_length)
+        self.packet_timeout += SLACK_MS
+
+    def setPacketTimeoutMillis(self, msec: float) -> None:
+        super().setPacketTimeoutMillis(msec + SLACK_MS)
+
+
 def open_port(path: str, baud: int = BAUD) -> PortHandler:
-    port = PortHandler(path)
+    port = TolerantPortHandler(path)
     assert port.openPort(), f"could not open {path}"
     assert port.setBaudRate(baud)
     return port
@@ -69,4 +89,4 @@ def milr_bus() -> Iterator[Bus]:
         emu.stop()
 
 
-__all__ = ["BAUD", "Bus", "bus", "milr_bus", "open_port", "small_motors"]
+__all__ = ["BAUD", "SLACK_MS", "Bus", "TolerantPortHandler", "bus", "milr_bus", "open_port", "small_motors"]

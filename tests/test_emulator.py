@@ -21,7 +21,7 @@ from hardware.control_table import XC330_T288, XL2430_W250, HardwareErrorBit, Op
 from hardware.emulator import EmulatedMotor, Emulator
 from hardware.protocol import ALERT_BIT, Instruction, StatusError
 from tests.emulator_fixtures import *  # noqa: F403
-from tests.emulator_fixtures import Bus, open_port
+from tests.emulator_fixtures import SLACK_MS, Bus, open_port
 
 
 def s32(v: int) -> int:
@@ -415,7 +415,7 @@ def test_corrupt_every_second_crc(bus: Bus) -> None:
 
 
 def test_latency_beyond_the_sdk_timeout_loses_the_reply(bus: Bus) -> None:
-    bus.emu.faults.latency_s = 0.3  # the SDK gives up after ~34 ms
+    bus.emu.faults.latency_s = SLACK_MS / 1000 + 0.3  # the SDK gives up after ~34 ms + SLACK_MS
     assert bus.ph.ping(bus.port, 1)[1] == COMM_RX_TIMEOUT
     bus.emu.latency_s = 0.0
     time.sleep(0.35)  # let the late reply go out before the next exchange
@@ -468,6 +468,24 @@ def test_replies_are_paced_at_the_baud_rate() -> None:
             port.closePort()
     assert len(reply) == 14
     assert elapsed >= 24 * 10 / 9600 + 250 * 2e-6
+
+
+def test_sync_read_replies_follow_one_another_on_the_wire() -> None:
+    # 57600 baud, four motors: 14 + 4 instruction bytes, then four 15-byte statuses back to back.
+    motors = [EmulatedMotor(XL2430_W250, i, return_delay=0) for i in (1, 2, 3, 4)]
+    params = p.sync_read_params(132, 4, [1, 2, 3, 4])
+    packet = p.encode_instruction(p.BROADCAST_ID, Instruction.SYNC_READ, params)
+    with Emulator(motors, baud=57600) as emu:
+        port = open_port(emu.device_path, 57600)
+        try:
+            b = Bus(emu, port, PacketHandler(2.0))
+            t0 = time.monotonic()
+            reply = raw_exchange(b, packet, expect=60)
+            elapsed = time.monotonic() - t0
+        finally:
+            port.closePort()
+    assert [s.id for s in p.PacketReader().feed(reply)] == [1, 2, 3, 4]
+    assert elapsed >= (len(packet) + 60) * 10 / 57600
 
 
 def test_motor_at_another_baud_rate_does_not_hear_the_bus(bus: Bus) -> None:

@@ -40,9 +40,9 @@ from hardware.protocol import (
 BITS_PER_BYTE = 10
 """UART frame: start bit, 8 data bits, stop bit."""
 
-_SPIN_S = 60e-6
-"""Finish the last few tens of microseconds of a wait by polling the clock: time.sleep overshoots
-by about that much, and this bounds the CPU the pacing can burn per reply."""
+_EARLY_S = 20e-6
+"""A reply due within this is sent at once rather than slept for (2 bytes at 1 Mbps): the pacing
+never spins, and time.sleep's overshoot (~50-100 us) makes replies late more often than early."""
 
 _READ_INSTRUCTIONS = frozenset(
     {Instruction.READ, Instruction.SYNC_READ, Instruction.FAST_SYNC_READ, Instruction.BULK_READ,
@@ -80,19 +80,22 @@ class _Reply:
     """Wire pieces; a fast read's devices each send one piece back to back."""
 
 
+_WAKE_GAP_S = 1e-3
+"""Least time between two pacing wake-ups inside one instruction's replies (see Emulator._send)."""
+
+
 def wire_time_s(n_bytes: int, baud: int) -> float:
     """Seconds to transmit ``n_bytes`` at ``baud`` (10 bits per byte)."""
     return n_bytes * BITS_PER_BYTE / baud
 
 
 def sleep_until(deadline: float) -> None:
-    """Sleep until time.monotonic() >= deadline: sleep most of it, poll only the last ~60 us."""
+    """Sleep until ``deadline`` (time.monotonic()), without busy-waiting; returns at most 20 us early."""
     while True:
         remaining = deadline - time.monotonic()
-        if remaining <= 0:
+        if remaining <= _EARLY_S:
             return
-        if remaining > _SPIN_S:
-            time.sleep(remaining - _SPIN_S)
+        time.sleep(remaining)
 
 
 MotorsArg = Mapping[int, MotorModel | EmulatedMotor] | Iterable[EmulatedMotor]
@@ -244,8 +247,6 @@ class Emulator:
             m.advance(now, last_rx=self._last_rx)
         if self.plant is not None:
             self.plant.update(self.motors, now)
-            for m in self._motors:
-                m.advance(now, last_rx=self._last_rx)
 
     def _raise_hardware_error(self, motor_id: int, bits: int) -> None:
         with self.sync():
@@ -290,14 +291,34 @@ class Emulator:
         t = start + wire_time_s(len(instruction_raw), self.baud)
         if replies:
             t += self.faults.latency_s
+        schedule: list[tuple[float, bytes]] = []
         for reply in replies:
             t += reply.motor.return_delay_s
             for chunk in reply.chunks:
                 t += wire_time_s(len(chunk), self.baud)
-                if self.pacing:
-                    sleep_until(t)
-                self._write(chunk)
+                schedule.append((t, chunk))
         self._bus_free_at = t if self.pacing else time.monotonic()
+        if not self.pacing:
+            self._write(b"".join(chunk for _, chunk in schedule))
+            return
+        # Each chunk goes out when its last byte would have arrived, never earlier. To keep wake-ups
+        # (and so scheduler and GIL delays) few, a chunk may wait for the next wake-up, at most
+        # _WAKE_GAP_S later; the last chunk always goes out at its own time.
+        final = t
+        n = len(schedule)
+        i = 0
+        last_wake: float | None = None
+        while i < n:
+            due = schedule[i][0]
+            if last_wake is not None:
+                due = max(due, min(last_wake + _WAKE_GAP_S, final))
+            sleep_until(due)
+            last_wake = time.monotonic()
+            j = i + 1
+            while j < n and schedule[j][0] <= last_wake + _EARLY_S:
+                j += 1
+            self._write(b"".join(chunk for _, chunk in schedule[i:j]))
+            i = j
 
     def _write(self, data: bytes) -> None:
         fd = self._link.master_fd
@@ -316,8 +337,10 @@ class Emulator:
 
     def _listening(self, motor_id: int) -> EmulatedMotor | None:
         for m in self._motors:
-            if m.id == motor_id and m.listens_at(self.baud) and not self.faults.is_dropped(motor_id):
-                return m
+            if m.id == motor_id:
+                if m.listens_at(self.baud) and not self.faults.is_dropped(motor_id):
+                    return m
+                return None
         return None
 
     def _all_listening(self) -> list[EmulatedMotor]:
@@ -360,11 +383,8 @@ class Emulator:
             counts = self.stats.by_instruction
             counts[item.instruction] = counts.get(item.instruction, 0) + 1
             self._last_rx = now
-            try:
-                return self._dispatch(item, now)
-            finally:
-                # Writes (goal, torque) take effect from now on.
-                self._advance(now)
+            # Every motor is at `now`: goals and torque written here take effect from now on.
+            return self._dispatch(item, now)
 
     def _dispatch(self, pkt: Packet, now: float) -> list[_Reply]:
         inst = pkt.instruction

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import struct
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
@@ -66,10 +67,18 @@ class EmulatedMotor:
         self._size = max(it.end for it in model.table.values())
         self.mem = bytearray(self._size)
         self._defined = bytearray(self._size)  # 1 where an item lives; writes to gaps are access errors
+        self._cover: list[ControlItem | None] = [None] * self._size
+        self._codec: dict[str, tuple[struct.Struct, int]] = {}
         for it in model.table.values():
             self._defined[it.address : it.end] = b"\x01" * it.size
+            self._cover[it.address : it.end] = [it] * it.size
+            fmt = {1: "b", 2: "h", 4: "i"}[it.size]
+            self._codec[it.name] = (struct.Struct("<" + (fmt if it.signed else fmt.upper())), it.address)
+        self._load_item_name = model.load_item.name
+        self._dirty = True
         self._load_defaults(eeprom=True)
         self._set("ID", motor_id)
+        self._id = motor_id
         if return_delay is not None:
             self._set("Return_Delay_Time", return_delay)
         if baud_register is not None:
@@ -80,8 +89,7 @@ class EmulatedMotor:
         """Present Position in ticks (continuous; Homing Offset already included)."""
         self.velocity = 0.0
         """Present Velocity, ticks/s."""
-        self.external_load = 0
-        """Present Load / Present Current reported at address 126 (set by a plant; raw register units)."""
+        self._external_load = 0
         self.hardware_error = 0
         """Hardware Error Status bits; sticky until reboot."""
         self._registered: _Registered | None = None
@@ -99,7 +107,7 @@ class EmulatedMotor:
 
     @property
     def id(self) -> int:
-        return self._get("ID")
+        return self._id
 
     @property
     def secondary_id(self) -> int:
@@ -136,12 +144,22 @@ class EmulatedMotor:
         return self._get(name)
 
     def _get(self, name: str) -> int:
-        it = self.model.table[name]
-        return it.from_bytes(self.mem[it.address : it.end])
+        codec, address = self._codec[name]
+        return int(codec.unpack_from(self.mem, address)[0])
 
     def _set(self, name: str, value: int) -> None:
-        it = self.model.table[name]
-        self.mem[it.address : it.end] = it.to_bytes(value)
+        codec, address = self._codec[name]
+        codec.pack_into(self.mem, address, value)
+
+    @property
+    def external_load(self) -> int:
+        """Present Load / Present Current reported at address 126 (set by a plant; raw register units)."""
+        return self._external_load
+
+    @external_load.setter
+    def external_load(self, value: int) -> None:
+        self._external_load = int(value)
+        self._dirty = True
 
     def _load_defaults(self, *, eeprom: bool) -> None:
         for it in self.model.table.values():
@@ -189,7 +207,12 @@ class EmulatedMotor:
             self._watchdog_fired = True
             self._set("Bus_Watchdog", -1)
         self._integrate(now, hold=hold)
-        self._refresh_present(now)
+        # The present-value registers are rebuilt only when something reads them.
+        self._dirty = True
+
+    def _ensure_fresh(self) -> None:
+        if self._dirty:
+            self._refresh_present(self._last_t if self._last_t is not None else 0.0)
 
     def _integrate(self, t: float, *, hold: bool) -> None:
         dt = t - (self._last_t or t)
@@ -220,6 +243,7 @@ class EmulatedMotor:
             self.velocity = 0.0
 
     def _refresh_present(self, now: float) -> None:
+        self._dirty = False
         pos = round(self.position)
         vel_units = round(self.velocity / _TICKS_PER_S_PER_VELOCITY_UNIT)
         self._set("Present_Position", max(-(1 << 31), min((1 << 31) - 1, pos)))
@@ -235,9 +259,8 @@ class EmulatedMotor:
         self._set("Moving_Status", (0x01 if in_position else 0) | (0x02 if moving else 0))
         self._set("Realtime_Tick", int((now - self._boot_t) * 1000) % 32768)
         self._set("Present_PWM", 0 if not moving else int(math.copysign(200, self.velocity)))
-        load_item = self.model.load_item
-        lo, hi = (-1000, 1000) if load_item.name == "Present_Load" else (-32768, 32767)
-        self._set(load_item.name, max(lo, min(hi, int(self.external_load))))
+        lo, hi = (-1000, 1000) if self._load_item_name == "Present_Load" else (-32768, 32767)
+        self._set(self._load_item_name, max(lo, min(hi, self._external_load)))
         self._set("Hardware_Error_Status", self.hardware_error)
         self._set("Registered_Instruction", int(self._registered is not None))
 
@@ -250,6 +273,7 @@ class EmulatedMotor:
                 StatusError.ACCESS,
                 f"read of {length} byte(s) at {address} runs past the control table end ({self._size})",
             )
+        self._ensure_fresh()
         return bytes(self.mem[address : address + length])
 
     def check_write(self, address: int, data: bytes) -> list[tuple[ControlItem, int]]:
@@ -286,9 +310,9 @@ class EmulatedMotor:
         return items
 
     def _item_covering(self, addr: int) -> ControlItem:
-        for it in self.model.table.values():
-            if it.address <= addr < it.end:
-                return it
+        it = self._cover[addr]
+        if it is not None:
+            return it
         raise DeviceStatusError(_Err.ACCESS, f"address {addr} is undefined")
 
     def _check_value(self, item: ControlItem, value: int, pending: dict[str, int]) -> None:
@@ -333,6 +357,8 @@ class EmulatedMotor:
             if item.name == "Bus_Watchdog" and value == 0:
                 self._watchdog_fired = False
             self._set(item.name, value)
+        self._id = self._get("ID")
+        self._dirty = True
 
     def write(self, address: int, data: bytes) -> None:
         """Validate and apply (raises DeviceStatusError, changing nothing)."""
@@ -366,6 +392,7 @@ class EmulatedMotor:
         self._refresh_present(now)
 
     def clear_multi_turn(self, now: float) -> None:
+        self._ensure_fresh()
         if abs(self.velocity) > 0 or self._get("Moving"):
             raise DeviceStatusError(_Err.RESULT_FAIL, "Clear refused while moving")
         offset = self._get("Homing_Offset")
@@ -382,6 +409,7 @@ class EmulatedMotor:
             self._set("ID", keep_id)
         if option == 0x02:
             self._set("Baud_Rate", keep_baud)
+        self._id = self._get("ID")
         self._reset_goals()
         self._refresh_present(now)
 
@@ -390,7 +418,7 @@ class EmulatedMotor:
         self.hardware_error |= bits & 0xFF
         if self.hardware_error & self._get("Shutdown"):
             self._set("Torque_Enable", 0)
-        self._set("Hardware_Error_Status", self.hardware_error)
+        self._dirty = True
 
     @property
     def watchdog_fired(self) -> bool:
@@ -402,6 +430,7 @@ class EmulatedMotor:
         """Current value of a control table item (decoded, signed where the item is)."""
         self.model.item(name)
         with self._host_sync():
+            self._ensure_fresh()
             return self._get(name)
 
     def write_item(self, name: str, value: int) -> None:
@@ -415,7 +444,9 @@ class EmulatedMotor:
         self.model.item(name)
         with self._host_sync():
             self._set(name, value)
+            self._id = self._get("ID")
             if name == "Present_Position":
                 self.position = float(value)
+                self._dirty = True
 
 

@@ -15,11 +15,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import psutil  # noqa: E402
-from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler  # noqa: E402
+import psutil
+from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
-from hardware import protocol as p  # noqa: E402
-from hardware.emulator import EmulatorProcess, milr_emulator, wire_time_s  # noqa: E402
+from hardware import protocol as p
+from hardware.emulator import EmulatorProcess, milr_emulator, wire_time_s
 
 BAUD = 1_000_000
 

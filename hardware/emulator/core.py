@@ -89,12 +89,17 @@ def wire_time_s(n_bytes: int, baud: int) -> float:
     return n_bytes * BITS_PER_BYTE / baud
 
 
-def sleep_until(deadline: float) -> None:
-    """Sleep until ``deadline`` (time.monotonic()), without busy-waiting; returns at most 20 us early."""
+def sleep_until(deadline: float, *, cancel: threading.Event | None = None) -> bool:
+    """Sleep until ``deadline`` (time.monotonic()) without busy-waiting; returns at most 20 us early.
+    Long waits end early when ``cancel`` is set; returns False then."""
     while True:
         remaining = deadline - time.monotonic()
         if remaining <= _EARLY_S:
-            return
+            return True
+        if cancel is not None and remaining > 2e-3:
+            if cancel.wait(remaining - 1e-3):
+                return False
+            continue
         time.sleep(remaining)
 
 
@@ -312,7 +317,8 @@ class Emulator:
             due = schedule[i][0]
             if last_wake is not None:
                 due = max(due, min(last_wake + _WAKE_GAP_S, final))
-            sleep_until(due)
+            if not sleep_until(due, cancel=self._stopping):
+                return
             last_wake = time.monotonic()
             j = i + 1
             while j < n and schedule[j][0] <= last_wake + _EARLY_S:

@@ -376,8 +376,8 @@ def test_bus_watchdog_stops_the_motor_until_cleared(bus: Bus) -> None:
     ph, port = bus.ph, bus.port
     assert ph.write1ByteTxRx(port, 12, 11, OperatingMode.EXTENDED_POSITION) == (COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 12, 64, 1) == (COMM_SUCCESS, 0)
-    assert ph.write1ByteTxRx(port, 12, 98, 2) == (COMM_SUCCESS, 0)  # 40 ms
     assert ph.write4ByteTxRx(port, 12, 116, 100_000) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 12, 98, 2) == (COMM_SUCCESS, 0)  # 40 ms
     time.sleep(0.2)  # the host goes quiet
     held = bus.emu.motors[12].read_item("Present_Position")
     assert bus.emu.motors[12].read_item("Bus_Watchdog") == -1

@@ -139,6 +139,20 @@ def test_roll_turns_through_the_gear(emu: Emulator) -> None:
     assert rolls[0] == 0.0
 
 
+def test_reboot_recounts_turns_but_leaves_the_cable_alone(emu: Emulator) -> None:
+    z = emu.initial_positions
+    hold(emu.motors[1], z[1])
+    hold(emu.motors[2], z[2])
+    emu.motors[1].write_item("Torque_Enable", 0)  # so it stays where it is put
+    emu.motors[1].force_item("Present_Position", -200)  # spool wound below zero (multi-turn count)
+    with emu.sync():
+        before = emu.plant.state.cable_left_m[0]
+        emu.motors[1].reboot(time.monotonic())
+    assert emu.motors[1].read_item("Present_Position") == 4096 - 200
+    with emu.sync():
+        assert emu.plant.state.cable_left_m[0] == pytest.approx(before)
+
+
 def test_config_ids_and_signs_are_used() -> None:
     base = default_config()
     config = type(base)(

@@ -87,6 +87,9 @@ class EmulatedMotor:
             self._set("Operating_Mode", operating_mode)
         self.position = float(position)
         """Present Position in ticks (continuous; Homing Offset already included)."""
+        self.count_offset = 0.0
+        """Reported minus physical position, ticks: changed by Homing Offset writes and by the
+        multi-turn count being re-read at Reboot / Clear, none of which turns the shaft."""
         self.velocity = 0.0
         """Present Velocity, ticks/s."""
         self._external_load = 0
@@ -353,7 +356,9 @@ class EmulatedMotor:
                 raise DeviceStatusError(_Err.RESULT_FAIL, "torque stays off after a hardware error shutdown")
         for item, value in items:
             if item.name == "Homing_Offset":
-                self.position += value - self._get("Homing_Offset")
+                shift = value - self._get("Homing_Offset")
+                self.position += shift
+                self.count_offset += shift
             if item.name == "Bus_Watchdog" and value == 0:
                 self._watchdog_fired = False
             self._set(item.name, value)
@@ -384,19 +389,29 @@ class EmulatedMotor:
         self._watchdog_fired = False
         self._registered = None
         offset = self._get("Homing_Offset")
-        self.position = float((round(self.position) - offset) % TICKS_PER_REV + offset)
+        self._reread_encoder(offset)
         self.velocity = 0.0
         self._boot_t = now
         self._last_t = now
         self._reset_goals()
         self._refresh_present(now)
 
+    def _reread_encoder(self, homing_offset: int) -> None:
+        new = float((round(self.position) - homing_offset) % TICKS_PER_REV + homing_offset)
+        self.count_offset += new - self.position
+        self.position = new
+
+    @property
+    def physical_position(self) -> float:
+        """Shaft angle in ticks, unaffected by Reboot / Clear / Homing Offset (for plants)."""
+        return self.position - self.count_offset
+
     def clear_multi_turn(self, now: float) -> None:
         self._ensure_fresh()
         if abs(self.velocity) > 0 or self._get("Moving"):
             raise DeviceStatusError(_Err.RESULT_FAIL, "Clear refused while moving")
         offset = self._get("Homing_Offset")
-        self.position = float((round(self.position) - offset) % TICKS_PER_REV + offset)
+        self._reread_encoder(offset)
         self._reset_goals()
         self._refresh_present(now)
 

@@ -112,7 +112,7 @@ class MilrPlant:
         return self._state
 
     def cable_length_m(self, motor_id: int, ticks: float) -> float:
-        """Cable length for a cable motor at ``ticks`` (the shared convention)."""
+        """Cable length for a cable motor whose shaft is at ``ticks`` (the shared convention)."""
         return self._straight_m - self.signs[motor_id] * (ticks - self.zeros[motor_id]) * RAD_PER_TICK * (
             self.geometry.pulley_radius_m
         )
@@ -126,8 +126,9 @@ class MilrPlant:
             return  # IDs were changed on the bus: the plant no longer knows its motors
         left_m = [motors[i] for i in self.left_ids]
         right_m = [motors[i] for i in self.right_ids]
-        ll = np.array([self.cable_length_m(m.id, m.position) for m in left_m])
-        lr = np.array([self.cable_length_m(m.id, m.position) for m in right_m])
+        # Physical shaft angles: a reboot re-reads the turn count, it does not move the spool.
+        ll = np.array([self.cable_length_m(m.id, m.physical_position) for m in left_m])
+        lr = np.array([self.cable_length_m(m.id, m.physical_position) for m in right_m])
         left_on = np.array([m.torque_on for m in left_m])
         right_on = np.array([m.torque_on for m in right_m])
         hi = np.where(left_on, np.asarray(alpha_from_cable(ll, "left", g)), np.inf)
@@ -164,7 +165,8 @@ class MilrPlant:
         rolls = []
         for i in self.roll_ids:
             m = motors[i]
-            rolls.append(self.signs[i] * (m.position - self.zeros[i]) * RAD_PER_TICK / g.roll_gear_ratio)
+            turns = (m.physical_position - self.zeros[i]) * RAD_PER_TICK
+            rolls.append(self.signs[i] * turns / g.roll_gear_ratio)
             moving = m.torque_on and abs(m.velocity) > 0
             m.external_load = self.roll_moving_ma if moving else self.roll_idle_ma
         self._state = PlantState(

@@ -48,7 +48,12 @@ def free_port(host: str = "127.0.0.1") -> int:
 @contextmanager
 def emulator_controller(**overrides: Any) -> Iterator[Any]:
     """A started Controller on ``make_robot(backend="emulator")`` (the real MilrRobot, dynamixel-sdk
-    and Protocol 2.0 emulator on a pty), with its app; stopped and closed afterwards."""
+    and Protocol 2.0 emulator on a pty), with its app; stopped and closed afterwards.
+
+    The emulator answers at once (``pacing=False``) unless asked: paced replies need several
+    wake-ups of the emulator thread per exchange, and on a loaded 2-core box those wake-ups can
+    starve past any timeout, turning load into spurious motor faults. Timing is measured paced in
+    tests/benchmarks/bench_server.py instead."""
     import tempfile
     from pathlib import Path
 
@@ -64,7 +69,7 @@ def emulator_controller(**overrides: Any) -> Iterator[Any]:
     rate = overrides.pop("rate_hz", 100.0)
     deadman = overrides.pop("deadman_s", 0.0)
     token = overrides.pop("token", None)
-    pacing = overrides.pop("pacing", True)
+    pacing = overrides.pop("pacing", False)
     controller, app = build(
         backend="emulator", device=None, baud=None, rate_hz=rate, config_path=config_path, deadman_s=deadman,
         token=token, pacing=pacing, overrides={**FAST, **overrides},

@@ -17,7 +17,7 @@ from dynamixel_sdk import (
 )
 
 from hardware import protocol as p
-from hardware.control_table import XC330_T288, XL2430_W250, HardwareErrorBit, OperatingMode
+from hardware.control_table import XC330_M288, XC330_T288, XL2430_W250, HardwareErrorBit, OperatingMode
 from hardware.emulator import EmulatedMotor, Emulator
 from hardware.protocol import ALERT_BIT, Instruction, StatusError
 from tests.emulator_fixtures import *  # noqa: F403
@@ -62,13 +62,27 @@ def test_ping_reports_model_number_and_firmware(bus: Bus) -> None:
                      11: [1220, XC330_T288.firmware_version], 12: [1220, XC330_T288.firmware_version]}
 
 
+def test_factory_defaults_of_a_bare_model() -> None:
+    with Emulator({5: XC330_M288}) as emu:
+        port = open_port(emu.device_path)
+        try:
+            ph = PacketHandler(2.0)
+            assert ph.ping(port, 5) == (1240, COMM_SUCCESS, 0)
+            assert ph.read1ByteTxRx(port, 5, 9)[0] == 250  # Return Delay Time: 500 us
+            assert ph.read1ByteTxRx(port, 5, 11)[0] == OperatingMode.POSITION
+            assert ph.read2ByteTxRx(port, 5, 38)[0] == 2352  # Current Limit
+            assert ph.read2ByteTxRx(port, 5, 144)[0] == 50  # 5.0 V
+        finally:
+            port.closePort()
+
+
 def test_read_and_write_and_goal_following(bus: Bus) -> None:
     ph, port = bus.ph, bus.port
     assert ph.read4ByteTxRx(port, 1, 132) == (1000, COMM_SUCCESS, 0)
     assert ph.read1ByteTxRx(port, 1, 9) == (0, COMM_SUCCESS, 0)
     assert ph.read2ByteTxRx(port, 11, 0) == (1220, COMM_SUCCESS, 0)
     # Goal written with torque off is stored but not followed.
-    assert ph.write4ByteTxRx(port, 1, 116, 3000) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 1, 116, 4000) == (COMM_SUCCESS, 0)
     time.sleep(0.05)
     assert ph.read4ByteTxRx(port, 1, 132)[0] == 1000
     t0 = time.monotonic()

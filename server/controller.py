@@ -102,10 +102,17 @@ def _slew(cur: float, target: float, max_step: float) -> float:
 
 def slew_gait(cur: GaitSetting, target: GaitSetting, *, dt: float, config: ServerConfig,
               G_target: float | None = None) -> GaitSetting:
-    """One tick of the slew limiter: A, A_H, A_V, xi, G and the roll speed ramp; omega and the
-    name follow at once (the phase accumulator keeps an omega change continuous)."""
+    """One tick of the slew limiter: A, A_H, A_V, xi, G and the roll speed ramp; the name follows
+    at once, and omega too (the phase accumulator keeps an omega change continuous) except that a
+    faster omega waits until the ramps are done.
+
+    Why the wait: the feasibility check passed the old and the new parameter sets, and spool speed
+    grows with both |omega| and the amplitudes. Raising omega at once while a large amplitude is
+    still ramping down would pass through (new omega, old amplitude), which may be infeasible;
+    keeping the old omega until then, or lowering omega at once, never exceeds either checked set.
+    """
     amp = config.amplitude_slew_deg_s * _DEG * dt
-    return replace(
+    nxt = replace(
         target,
         A=_slew(cur.A, target.A, amp),
         A_h=_slew(cur.A_h, target.A_h, amp),
@@ -114,6 +121,11 @@ def slew_gait(cur: GaitSetting, target: GaitSetting, *, dt: float, config: Serve
         G=_slew(cur.G, target.G if G_target is None else G_target, config.G_slew_per_s * dt),
         roll_speed=_slew(cur.roll_speed, target.roll_speed, config.roll_speed_slew_deg_s2 * _DEG * dt),
     )
+    ramping = (nxt.A, nxt.A_h, nxt.A_v, nxt.xi, nxt.G) != (target.A, target.A_h, target.A_v, target.xi,
+                                                          target.G if G_target is None else G_target)
+    if ramping and abs(target.omega) > abs(cur.omega):
+        nxt = replace(nxt, omega=cur.omega)
+    return nxt
 
 
 def to_params(g: GaitSetting) -> Any:

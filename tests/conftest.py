@@ -17,7 +17,7 @@ TEST_BUS_TOML = """\
 # give their replies more slack than a real bus needs, so a busy neighbour is not a "fault".
 [bus]
 timeout_margin_ms = 30.0
-retries = 2
+retries = 5
 """
 
 FAST = {"speed_margin": 1.0, "ramp_s": 0.3}

@@ -24,15 +24,31 @@ DEG = math.pi / 180
 def test_slew_limits_amplitude_and_G_but_not_omega() -> None:
     cfg = ServerConfig(amplitude_slew_deg_s=60.0, G_slew_per_s=2.0)
     cur = replace(default_gait(), A=0.0, G=0.0, omega=0.1)
-    target = replace(cur, A=60 * DEG, G=1.0, omega=0.3)
+    target = replace(cur, A=60 * DEG, G=1.0, omega=0.05)
     nxt = slew_gait(cur, target, dt=0.01, config=cfg)
     assert pytest.approx(0.6 * DEG) == nxt.A  # 60 deg/s x 10 ms
     assert pytest.approx(0.02) == nxt.G
-    assert nxt.omega == 0.3  # the phase accumulator keeps omega changes continuous
+    assert nxt.omega == 0.05  # not ramped: the phase accumulator keeps omega changes continuous
     # Reaches the target exactly, never overshoots.
     for _ in range(200):
         nxt = slew_gait(nxt, target, dt=0.01, config=cfg)
     assert nxt.A == target.A and nxt.G == target.G
+
+
+def test_faster_omega_waits_for_the_amplitude_ramp() -> None:
+    cfg = ServerConfig(amplitude_slew_deg_s=60.0)
+    cur = replace(default_gait(), A=60 * DEG, omega=0.05)
+    target = replace(cur, A=10 * DEG, omega=0.3)  # both ends feasible; (0.3 Hz, 60 deg) would not be
+    g = cur
+    omegas = []
+    for _ in range(200):
+        g = slew_gait(g, target, dt=0.01, config=cfg)
+        omegas.append((g.A, g.omega))
+    assert all(om == 0.05 for a, om in omegas if a > 10 * DEG + 1e-12)
+    assert g.omega == 0.3 and g.A == target.A
+    # A slower omega applies at once.
+    slower = slew_gait(cur, replace(cur, A=30 * DEG, omega=0.01), dt=0.01, config=cfg)
+    assert slower.omega == 0.01
 
 
 def test_slew_G_override_targets_transition_G() -> None:

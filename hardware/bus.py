@@ -51,6 +51,9 @@ STATE_ADDRESS = LOAD_OR_CURRENT_ADDRESS
 STATE_LENGTH = 10
 """Bytes in the state block 126..135."""
 
+DRAIN_QUIET_MAX_MS = 10.0
+"""After a failed exchange, bytes are dropped until the line has been quiet this long (or the margin)."""
+
 _T = TypeVar("_T")
 FastSyncRead = Literal["auto", "on", "off"]
 
@@ -241,9 +244,10 @@ class DynamixelBus:
 
     def _drain(self) -> None:
         """After a failed exchange, let late replies arrive and drop them, so they cannot pass for fresh."""
-        self.port.setPacketTimeoutMillis(self.port.extra_latency_ms())
+        quiet_ms = min(self.port.extra_latency_ms(), DRAIN_QUIET_MAX_MS)
+        self.port.setPacketTimeoutMillis(quiet_ms)
         while self.port.readPort(4096):
-            self.port.setPacketTimeoutMillis(self.port.extra_latency_ms())
+            self.port.setPacketTimeoutMillis(quiet_ms)
         self.port.clearPort()
 
     @property

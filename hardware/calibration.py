@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import TextIO
@@ -11,11 +12,18 @@ from hardware.errors import HardwareError
 from hardware.robot import make_bus
 from hardware.tools import EXIT_USAGE, check_port_args
 
+TOOL_MARGIN_MS = 50.0
+"""Deadline slack of this one-shot tool, ms: nothing here is real-time, so a busy host is no fault."""
+TOOL_RETRIES = 3
+
 
 def read_zeros(*, device: str, baud: int, config_path: Path) -> dict[int, int]:
     """Configure the bus (torque off, extended position mode) and read every Present Position."""
     config = load_config(config_path, calibration=False)
-    bus = make_bus(config, device=device, baud=baud)
+    b = config.bus
+    relaxed = dataclasses.replace(b, timeout_margin_ms=max(b.timeout_margin_ms, TOOL_MARGIN_MS),
+                                  retries=max(b.retries, TOOL_RETRIES))
+    bus = make_bus(dataclasses.replace(config, bus=relaxed), device=device, baud=baud)
     bus.open()
     try:
         bus.check_models()

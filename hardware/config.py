@@ -256,8 +256,8 @@ def _validate_bus(bus: BusOptions, src: str) -> None:
     if bus.baud not in BAUD_REGISTER_BY_RATE:
         rates = list(BAUD_REGISTER_BY_RATE)
         raise ConfigError(f"{src}: bus.baud: {bus.baud} is not a Dynamixel rate {rates}")
-    if not 0.0 < bus.timeout_margin_ms <= 30.0:
-        raise ConfigError(f"{src}: bus.timeout_margin_ms: must be in (0, 30], got {bus.timeout_margin_ms}")
+    if not 0.0 < bus.timeout_margin_ms <= 100.0:
+        raise ConfigError(f"{src}: bus.timeout_margin_ms: must be in (0, 100], got {bus.timeout_margin_ms}")
     if not 0 <= bus.retries <= 5:
         raise ConfigError(f"{src}: bus.retries: must be in 0..5, got {bus.retries}")
     if bus.watchdog_ms % 20 or not 0 <= bus.watchdog_ms <= 127 * 20:

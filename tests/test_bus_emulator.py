@@ -22,12 +22,14 @@ from hardware.errors import (
     MotorTimeoutError,
     PortLostError,
 )
-from hardware.factory import emulator_bus_options
 from hardware.robot import make_bus
 from hardware.tools import scan
 
 BAUD = 1_000_000
 CONFIG: RobotConfig = load_config(None)
+# The emulator is a thread in this test process, on two cores shared with whatever else runs: give its
+# replies slack so a busy neighbour is not a fault. Tests of the deadline itself use the defaults.
+SLACK = dataclasses.replace(CONFIG, bus=dataclasses.replace(CONFIG.bus, timeout_margin_ms=50.0, retries=3))
 
 
 @pytest.fixture
@@ -39,8 +41,7 @@ def emulator() -> Iterator[Emulator]:
 
 @pytest.fixture
 def bus(emulator: Emulator) -> Iterator[DynamixelBus]:
-    # The emulator's timing slack (see hardware.factory): replies from a Python thread on a loaded box.
-    b = make_bus(emulator_bus_options(CONFIG), device=emulator.device_path, baud=BAUD)
+    b = make_bus(SLACK, device=emulator.device_path, baud=BAUD)
     b.open()
     b.check_models()
     b.configure()
@@ -66,7 +67,7 @@ def test_groups_by_model_with_fast_sync_read_for_the_xc330s(bus: DynamixelBus) -
 
 def test_fast_sync_read_off_falls_back_to_sync_read(emulator: Emulator) -> None:
     b = DynamixelBus(device=emulator.device_path, baud=BAUD, motors={11: CONFIG.model_of(11)},
-                     fast_sync_read="off")
+                     fast_sync_read="off", margin_s=0.05, retries=3)
     b.open()
     try:
         b.check_models()
@@ -105,7 +106,7 @@ def test_model_mismatch_names_expected_and_found(emulator: Emulator) -> None:
     models[12] = XL2430_W250  # the motor plugged in at roll ID 12 is a 2XL430
     emu = Emulator(models, baud=BAUD).start()
     try:
-        b = make_bus(CONFIG, device=emu.device_path, baud=BAUD)
+        b = make_bus(SLACK, device=emu.device_path, baud=BAUD)
         b.open()
         with pytest.raises(ModelMismatchError) as info:
             b.check_models()
@@ -118,11 +119,13 @@ def test_model_mismatch_names_expected_and_found(emulator: Emulator) -> None:
 
 
 def test_missing_motor_times_out_naming_it_well_under_the_sdk_floor(emulator: Emulator) -> None:
-    # The real-hardware defaults (4 ms margin); extra retries only so that setup survives a loaded box.
-    bus = make_bus(dataclasses.replace(CONFIG, bus=dataclasses.replace(CONFIG.bus, retries=5)),
-                   device=emulator.device_path, baud=BAUD)
+    bus = make_bus(SLACK, device=emulator.device_path, baud=BAUD)
     bus.open()
     bus.check_models()
+    # From here on the real-hardware defaults: a 4 ms margin, 1 retry.
+    bus.port.margin_ms = CONFIG.bus.timeout_margin_ms
+    bus.retries = CONFIG.bus.retries
+    assert (bus.port.margin_ms, bus.retries) == (4.0, 1)
     emulator.faults.drop(5)
     with pytest.raises(MotorTimeoutError) as info:
         bus.read_state()
@@ -145,7 +148,7 @@ def test_missing_motor_in_the_fast_group_is_named(bus: DynamixelBus, emulator: E
 
 def test_missing_motor_at_connect_is_named(emulator: Emulator) -> None:
     emulator.faults.drop(9)
-    b = make_bus(CONFIG, device=emulator.device_path, baud=BAUD)
+    b = make_bus(SLACK, device=emulator.device_path, baud=BAUD)
     b.open()
     try:
         with pytest.raises(MotorTimeoutError) as info:

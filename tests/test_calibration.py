@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,7 +37,9 @@ def test_calibrate_creates_the_file_and_the_robot_reads_straight(emulator: Emula
     assert dict(config.zeros or {}) == emulator.initial_positions
     # The motors' turn count is what the zeros are measured in: nothing was moved to calibrate.
     assert all(m.read_item("Torque_Enable") == 0 for m in emulator.motors.values())
-    robot = MilrRobot(config, device=emulator.device_path, baud=BAUD)
+    # Slack for the emulator thread's replies on a shared machine (the zeros are what is tested).
+    slack = dataclasses.replace(config.bus, timeout_margin_ms=50.0, retries=3)
+    robot = MilrRobot(dataclasses.replace(config, bus=slack), device=emulator.device_path, baud=BAUD)
     robot.connect()
     try:
         state = robot.read()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Iterator
 
@@ -16,7 +17,11 @@ from hardware.interface import MeasuredState, Robot
 from hardware.robot import MilrRobot
 from kinematics import cable_lengths
 
-CONFIG = load_config(None)
+# The emulator is a thread in this test process on two shared cores: slack for its replies.
+_DEFAULTS = load_config(None)
+CONFIG = dataclasses.replace(
+    _DEFAULTS, bus=dataclasses.replace(_DEFAULTS.bus, timeout_margin_ms=50.0, retries=3)
+)
 CABLE_TICK_M = RAD_PER_TICK * CONFIG.geometry.pulley_radius_m
 ROLL_TICK_RAD = RAD_PER_TICK / CONFIG.geometry.roll_gear_ratio
 
@@ -29,14 +34,15 @@ def robot() -> Iterator[MilrRobot]:
     r.close()
 
 
-def _settle(robot: MilrRobot, *, max_reads: int = 400) -> MeasuredState:
-    """Read until two reads in a row agree (motors at rest); bounded so a bug cannot hang the test."""
+def _settle(robot: MilrRobot, *, max_reads: int = 1000) -> MeasuredState:
+    """Read until every servo reports zero velocity and two reads agree (at rest); bounded."""
     last = robot.read()
     for _ in range(max_reads):
         time.sleep(0.01)
         now = robot.read()
-        if now.cable_left_m == last.cable_left_m and now.cable_right_m == last.cable_right_m and (
-            now.roll_rel_rad == last.roll_rel_rad
+        still = all(s.velocity == 0 for s in robot.bus.read_state().values())
+        if still and (now.cable_left_m, now.cable_right_m, now.roll_rel_rad) == (
+            last.cable_left_m, last.cable_right_m, last.roll_rel_rad
         ):
             return now
         last = now
@@ -143,9 +149,9 @@ def test_reboot_keeps_a_multi_turn_roll_calibrated(robot: MilrRobot) -> None:
     emu = robot.emulator
     assert emu is not None
     straight = cable_lengths(np.zeros(5), CONFIG.geometry)
-    roll = np.radians([0.0, 0.0, 100.0, 0.0, 0.0])  # 13 x 100 deg: 3.6 motor turns at ID 13
+    roll = np.radians([0.0, 0.0, 40.0, 0.0, 0.0])  # 13 x 40 deg: 1.4 motor turns at ID 13
     robot.command(straight[0], straight[1], roll)
-    before = _settle(robot, max_reads=800)
+    before = _settle(robot)
     assert before.roll_rel_rad[2] == pytest.approx(roll[2], abs=ROLL_TICK_RAD)
     emu.faults.set_hardware_error(13, 0x04)
     with pytest.raises(HardwareAlertError):

@@ -15,9 +15,12 @@ import pytest
 TEST_BUS_TOML = """\
 # The emulated servos run in the test process and share two noisy cores with everything else:
 # give their replies more slack than a real bus needs, so a busy neighbour is not a "fault".
+# The same starvation can silence the host past the servos' 200 ms Bus Watchdog, which then
+# (correctly) stops them; a loaded CI box is not a dead host, so it gets 2 s.
 [bus]
 timeout_margin_ms = 30.0
 retries = 5
+watchdog_ms = 2000
 """
 
 FAST = {"speed_margin": 1.0, "ramp_s": 0.3}

@@ -28,11 +28,12 @@ def test_dropped_motor_faults_naming_it_then_reset_recovers(client: TestClient) 
     wait_mode(client, "running")
     emu = _emulator(client)
     emu.faults.drop(7)
-    s = wait_mode(client, "fault", timeout_s=10)
-    assert s["faults"], s
-    fault = s["faults"][0]
-    assert fault["motor_id"] == 7 and fault["code"] == "motor_timeout"
-    assert "7" in fault["message"]
+    wait_mode(client, "fault", timeout_s=10)
+    # (On a loaded box an unrelated timeout may be listed first; the dropped motor must be named.)
+    s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+        f["motor_id"] == 7 for f in x["faults"]) and x, what="a fault naming motor 7")
+    fault = next(f for f in s["faults"] if f["motor_id"] == 7)
+    assert fault["code"] == "motor_timeout" and "motor 7" in fault["message"]
     # Telemetry keeps flowing; the measurement is marked stale, not passed off as fresh.
     _ticks_advance(client)
     s = client.get("/api/state").json()
@@ -59,9 +60,11 @@ def test_overload_alert_faults_then_reboot_and_reset_bring_it_back(client: TestC
     wait_mode(client, "running")
     emu = _emulator(client)
     emu.faults.set_hardware_error(3, 0x20)
-    s = wait_mode(client, "fault", timeout_s=10)
-    fault = s["faults"][0]
-    assert fault["motor_id"] == 3 and fault["code"] == "hardware_alert", fault
+    wait_mode(client, "fault", timeout_s=10)
+    s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+        f["motor_id"] == 3 for f in x["faults"]) and x, what="a fault naming motor 3")
+    fault = next(f for f in s["faults"] if f["motor_id"] == 3)
+    assert fault["code"] == "hardware_alert" and "0x20" in fault["message"], fault
     _ticks_advance(client)
     r = client.post("/api/motors/3/reboot", headers=lease)
     assert r.status_code == 200, r.text

@@ -32,11 +32,15 @@ def test_emulator_process_with_fault_flags() -> None:
             model, result, err = ph.ping(port, 11)
             assert (model, result) == (1220, COMM_SUCCESS) and err & ALERT_BIT
             assert ph.read1ByteTxRx(port, 11, 70)[0] == 0x20
+            # Unplugged under an open port: the host's next read or write fails. (Whether the old
+            # /dev/pts/N still exists is not checked: another process may get the number at once.)
+            proc.pull_port()
+            with pytest.raises(Exception, match=r"(?i)error|readiness|Input/output"):
+                for _ in range(3):
+                    port.writePort(b"\xff\xff\xfd\x00\x01\x03\x00\x01\x19\x4e")
+                    port.readPort(14)
         finally:
             port.closePort()
-        old = proc.device_path
-        proc.pull_port()
-        assert not os.path.exists(old)
         new = proc.replug()
         port = open_port(new)
         try:
@@ -45,7 +49,6 @@ def test_emulator_process_with_fault_flags() -> None:
             port.closePort()
         child = proc.proc
     assert child is not None and child.returncode == 0  # SIGTERM is a clean stop
-    assert not os.path.exists(proc.device_path)
 
 
 def test_milr_emulate_command_prints_the_device() -> None:
@@ -101,7 +104,6 @@ def test_run_emulator_in_process_until_stopped(capsys: pytest.CaptureFixture[str
         stop.set()
         runner.join(timeout=10)
     assert codes == [0]
-    assert not os.path.exists(path)
 
 
 @pytest.mark.parametrize(

@@ -206,6 +206,7 @@ class DynamixelBus:
         self._goal: sdk.GroupSyncWrite | None = None
         self._health_reads: list[tuple[_Group, _CheckedSyncRead]] = []
         self._health_next = 0
+        self._item_reads: dict[tuple[int, int, tuple[int, ...]], _CheckedSyncRead] = {}
         self._failed_timeout_ms = 0.0
 
     # --- naming ------------------------------------------------------------------------------------
@@ -451,6 +452,13 @@ class DynamixelBus:
         """Torque off at once: one Sync Write, no replies to wait for."""
         self.sync_write(64, 1, dict.fromkeys(ids, 0))
 
+    def check_torque_off(self, ids: Iterable[int]) -> None:
+        """Read Torque Enable back; CommError naming any motor that still holds torque."""
+        still = sorted(mid for mid, v in self.sync_read_values(64, 1, ids).items() if v)
+        if still:
+            raise CommError(f"{self.describe(still[0])} still has torque on (motors {still})",
+                            motor_id=still[0], attempted="torque off")
+
     def set_watchdog(self, ms: int | None = None) -> None:
         """Bus Watchdog (98) on every motor; 0 turns it off (and clears a fired watchdog)."""
         ms = self.watchdog_ms if ms is None else ms
@@ -492,7 +500,7 @@ class DynamixelBus:
         self._send(group, "sync write of Goal Position")
 
     def _read_group(self, group: _Group, reader: _CheckedSyncRead, what: str,
-                    known_bits: Callable[[int], int] | None = None) -> None:
+                    known_bits: Callable[[int], int] | None = None, *, alert_ok: bool = False) -> None:
         result = COMM_RX_TIMEOUT
         for _attempt in range(self.retries + 1):
             self._begin()
@@ -521,7 +529,7 @@ class DynamixelBus:
                 )
             raise self._failure(failed, result, what)
         for mid in group.ids:
-            self._check_error(mid, reader.errors[mid], what,
+            self._check_error(mid, reader.errors[mid], what, alert_ok=alert_ok,
                               known_bits=known_bits(mid) if known_bits else None)
 
     def _find_silent(self, ids: Iterable[int]) -> int | None:
@@ -547,6 +555,23 @@ class DynamixelBus:
                     velocity=int.from_bytes(b[2:6], "little", signed=True),
                     position=int.from_bytes(b[6:10], "little", signed=True),
                 )
+        return out
+
+    def sync_read_values(self, address: int, size: int, ids: Iterable[int]) -> dict[int, int]:
+        """One register of several motors, one Sync Read per model group (unsigned little endian)."""
+        wanted = set(ids)
+        out: dict[int, int] = {}
+        for group in self._groups:
+            gids = tuple(i for i in group.ids if i in wanted)
+            if not gids:
+                continue
+            key = (address, size, gids)
+            reader = self._item_reads.get(key)
+            if reader is None:
+                reader = self._item_reads[key] = _CheckedSyncRead(self.port, self.ph, address, size, gids)
+            probe = _Group(group.model, gids, group.fast, reader)
+            self._read_group(probe, reader, f"sync read of address {address}", alert_ok=True)
+            out.update({mid: int.from_bytes(reader.block(mid), "little") for mid in gids})
         return out
 
     def health_step(self) -> None:

@@ -102,11 +102,15 @@ class MilrRobot:
         self.connected = True
 
     def close(self) -> None:
-        """Watchdog off, torque off, port closed; safe to call twice. A dead port is just closed."""
+        """Watchdog off, torque off (read back), port closed; safe to call twice. A dead port is just closed.
+
+        A motor that does not confirm torque off raises its typed error, after the port is closed.
+        """
         try:
             if self.bus.is_open and self.connected:
                 self.bus.set_watchdog(0)
                 self.bus.torque_off(self.config.all_ids)
+                self.bus.check_torque_off(self.config.all_ids)
         except PortLostError:
             pass  # the port is gone: nothing left to switch off over it
         finally:

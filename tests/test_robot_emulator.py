@@ -163,3 +163,19 @@ def test_reboot_keeps_a_multi_turn_roll_calibrated(robot: MilrRobot) -> None:
     robot.enable()
     robot.command(straight[0], straight[1], roll)  # same goal: no motion
     assert _settle(robot).roll_rel_rad[2] == pytest.approx(roll[2], abs=ROLL_TICK_RAD)
+
+
+def test_close_turns_watchdog_and_torque_off_and_stops_the_emulator() -> None:
+    robot = make_robot(backend="emulator", config=CONFIG)
+    robot.connect()
+    emu = robot.emulator
+    assert emu is not None
+    robot.read()
+    assert all(m.read_item("Bus_Watchdog") == 10 for m in emu.motors.values())  # 200 ms while driving
+    robot.close()
+    assert not emu.port_open
+    assert all(m.read_item("Torque_Enable") == 0 for m in emu.motors.values())
+    assert all(m.read_item("Bus_Watchdog") == 0 for m in emu.motors.values())
+    robot.close()  # twice is fine
+    with pytest.raises(PortLostError):
+        robot.read()

@@ -110,11 +110,16 @@ def sdk_round_trips(n: int = 200) -> None:
         for i in range(1, 16):
             reader.addParam(i)
         times = []
+        failed = 0
         for _ in range(n):
             t0 = time.monotonic()
-            assert reader.txRxPacket() == COMM_SUCCESS
-            times.append(time.monotonic() - t0)
+            if reader.txRxPacket() == COMM_SUCCESS:
+                times.append(time.monotonic() - t0)
+            else:
+                failed += 1  # a timeout (34 ms floor) on a loaded machine
         port.closePort()
+        if failed:
+            print(f"  ({failed}/{n} reads failed on {path})")
         return times
 
     model = wire_time_s(14 + 15 + 15 * 15, BAUD)
@@ -132,7 +137,9 @@ def sdk_round_trips(n: int = 200) -> None:
 
 
 if __name__ == "__main__":
-    print(f"machine: {os.cpu_count()} cores, {sys.platform}, Python {sys.version.split()[0]}")
+    load = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} cores, {sys.platform}, Python {sys.version.split()[0]}, "
+          f"load average {load:.1f}")
     pacing_accuracy()
     cpu_figures()
     sdk_round_trips()

@@ -36,6 +36,7 @@ from server.commands import (
 from server.controller import Controller
 from server.errors import CommandRejected
 from server.limits import limits_dict
+from server.state import State
 from server.telemetry import TelemetryHub, encode_state
 
 log = logging.getLogger(__name__)
@@ -97,7 +98,8 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
     async def health() -> Health:
         return Health(status="ok", backend=controller.backend)
 
-    @api.get("/state", summary="Latest state snapshot (same JSON as the WebSocket)")
+    @api.get("/state", summary="Latest state snapshot (same JSON as the WebSocket)",
+             responses={200: {"model": State, "description": "The State snapshot"}})
     async def state() -> JSONResponse:
         return JSONResponse(json.loads(encode_state(controller.snapshot())))
 

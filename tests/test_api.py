@@ -311,3 +311,15 @@ def test_openapi_documents_units(client: TestClient) -> None:
     assert "degrees" in props["A_deg"]["description"] and props["A_deg"]["maximum"] == 70
     assert "Hz" in props["omega_hz"]["description"]
     assert "/api/motors/{motor_id}/reboot" in spec["paths"]
+    # The state's fields are documented too, with units.
+    schemas = spec["components"]["schemas"]
+    joints = schemas["JointsState"]["properties"]
+    assert "millimetres" in joints["cable_left_cmd_mm"]["description"]
+    assert "degrees" in joints["alpha_meas_deg"]["description"]
+    assert "ms" in schemas["LoopState"]["properties"]["lateness_p99_ms"]["description"]
+
+
+def test_console_page_is_served_at_root(client: TestClient) -> None:
+    r = client.get("/")
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"]
+    assert client.get("/api/health").json()["status"] == "ok"  # the mount does not shadow the API

@@ -290,6 +290,21 @@ def test_fast_sync_read_on_xc330_and_refused_on_2xl430(bus: Bus) -> None:
     assert (cables.getData(1, 132, 4), cables.getData(2, 132, 4)) == (1000, 1500)
 
 
+def test_fast_sync_read_breaks_at_a_silent_or_unsupported_device(bus: Bus) -> None:
+    ph, port = bus.ph, bus.port
+    mixed = GroupSyncRead(port, ph, 132, 4)
+    mixed.addParam(11)
+    mixed.addParam(1)  # a 2XL430 after an XC330: it never adds its segment
+    assert mixed.fastSyncRead() != COMM_SUCCESS
+    bus.emu.faults.drop(11)
+    pair = GroupSyncRead(port, ph, 132, 4)
+    pair.addParam(12)
+    pair.addParam(11)
+    assert pair.fastSyncRead() != COMM_SUCCESS
+    bus.emu.faults.restore(11)
+    assert pair.fastSyncRead() == COMM_SUCCESS
+
+
 def test_bulk_read_and_bulk_write(bus: Bus) -> None:
     ph, port = bus.ph, bus.port
     writer = GroupBulkWrite(port, ph)

@@ -6,6 +6,8 @@ import random
 
 import pytest
 from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hardware import protocol as p
 from hardware.protocol import Instruction
@@ -181,3 +183,38 @@ def test_param_layouts_round_trip() -> None:
 def test_error_text_names_the_error_and_alert() -> None:
     assert p.describe_status_error(0x87) == "access error, alert"
     assert p.describe_status_error(0x03) == "CRC error"
+
+
+# --- properties -------------------------------------------------------------------------------
+
+# Byte strings rich in FF and FD, where stuffing bites.
+_dense = st.lists(st.sampled_from([0xFF, 0xFD, 0x00, 0x55]), max_size=40).map(bytes)
+_bytes = st.one_of(_dense, st.binary(max_size=40))
+
+
+@given(_bytes)
+def test_unstuff_inverts_stuff_and_no_header_survives(region: bytes) -> None:
+    stuffed = p.stuff(region)
+    assert p.unstuff(stuffed) == region
+    # Every FF FF FD inside a stuffed region is followed by the stuffing FD.
+    for i in range(len(stuffed) - 2):
+        if stuffed[i : i + 3] == b"\xff\xff\xfd":
+            assert stuffed[i + 3 : i + 4] == b"\xfd"
+
+
+@settings(max_examples=60)
+@given(st.lists(st.tuples(st.integers(0, 252), _bytes), min_size=1, max_size=5),
+       st.lists(st.integers(1, 9), min_size=1, max_size=50))
+def test_reader_frames_any_split_of_a_packet_stream(packets: list[tuple[int, bytes]],
+                                                   cuts: list[int]) -> None:
+    wire = b"".join(p.encode_instruction(i, Instruction.WRITE, b"\x74\x00" + d) for i, d in packets)
+    reader = p.PacketReader()
+    got: list[p.Packet | p.CrcFailure] = []
+    pos = 0
+    for n in cuts:
+        got += reader.feed(wire[pos : pos + n])
+        pos += n
+    got += reader.feed(wire[pos:])
+    assert all(isinstance(g, p.Packet) for g in got)
+    assert [(g.id, g.params) for g in got] == [(i, b"\x74\x00" + d) for i, d in packets]
+    assert reader.discarded == 0

@@ -73,6 +73,7 @@ def bus() -> Iterator[Bus]:
             yield Bus(emu, port, PacketHandler(2.0))
         finally:
             port.closePort()
+    assert emu.errors == [], f"the emulator thread failed: {emu.errors}"
 
 
 @pytest.fixture
@@ -87,6 +88,7 @@ def milr_bus() -> Iterator[Bus]:
             port.closePort()
     finally:
         emu.stop()
+    assert emu.errors == [], f"the emulator thread failed: {emu.errors}"
 
 
 __all__ = ["BAUD", "SLACK_MS", "Bus", "TolerantPortHandler", "bus", "milr_bus", "open_port", "small_motors"]

@@ -6,8 +6,10 @@ import contextlib
 import errno
 import os
 import select
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -137,6 +139,8 @@ class Emulator:
         """ID -> Present Position at construction, ticks (for the MILR robot: the calibration zeros)."""
         self.faults = Faults(on_hardware_error=self._raise_hardware_error)
         self.stats = EmulatorStats()
+        self.errors: list[BaseException] = []
+        """Exceptions the emulator thread met (each also printed to stderr); empty when healthy."""
         self._link = PtyLink()
         self._reader = PacketReader(max_length=4096)
         self._thread: threading.Thread | None = None
@@ -267,11 +271,8 @@ class Emulator:
         while not self._stopping.is_set():
             try:
                 ready, _, _ = select.select([master, self._wake_r], [], [])
-            except (OSError, ValueError):
-                return
-            if self._wake_r in ready:
-                return
-            try:
+                if self._wake_r in ready:
+                    return
                 data = os.read(master, 4096)
             except BlockingIOError:
                 continue
@@ -280,14 +281,23 @@ class Emulator:
                     # No slave open at all: cannot happen while we hold our own slave fd open.
                     time.sleep(0.01)
                     continue
+                self._record_error(exc, "reading the pty")
                 return
             if not data:
                 continue
             t_in = time.monotonic()
             self.stats.bytes_in += len(data)
             for item in self._reader.feed(data):
-                replies = self._handle(item, t_in)
-                self._send(item.raw, replies, t_in)
+                try:
+                    replies = self._handle(item, t_in)
+                    self._send(item.raw, replies, t_in)
+                except Exception as exc:  # an emulator bug: report it, keep serving the bus
+                    self._record_error(exc, f"handling packet {item.raw.hex(' ')}")
+
+    def _record_error(self, exc: BaseException, what: str) -> None:
+        self.errors.append(exc)
+        print(f"emulator error while {what}: {exc!r}", file=sys.stderr)
+        traceback.print_exception(exc, file=sys.stderr)
 
     def _send(self, instruction_raw: bytes, replies: list[_Reply], t_in: float) -> None:
         # Bus time: the instruction occupies the wire first, then each device answers after its

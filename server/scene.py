@@ -144,7 +144,10 @@ def _add_parts(scene: viser.SceneApi, parent: str, parts: list[Any], *, ghost: b
         )
         return
     for p in parts:
-        scene.add_mesh_simple(f"{parent}/{p.name}", p.vertices, p.faces, color=p.color, flat_shading=False)
+        # Shadows on the ground only: self-shadowing costs a lot under software WebGL and adds little.
+        scene.add_mesh_simple(
+            f"{parent}/{p.name}", p.vertices, p.faces, color=p.color, cast_shadow=True, receive_shadow=False
+        )
 
 
 class RobotView:

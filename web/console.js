@@ -319,14 +319,14 @@ function onStatus(status, detail) {
   renderLease();
 }
 
-// The viser view has its own reconnect; a page served by a dead server is reloaded once it is back.
+// The 3D view loads once the server answers; viser's client reconnects its own socket after that.
+// ?scene=off leaves it out (a low-power status console: software WebGL costs a whole CPU core).
+const SCENE_ON = new URLSearchParams(window.location.search).get("scene") !== "off";
 let sceneLoadedOnce = false;
 function reloadSceneIfStale() {
-  const frame = $("viser");
-  if (!sceneLoadedOnce) {
-    frame.src = withToken("/viser/");
-    sceneLoadedOnce = true;
-  }
+  if (!SCENE_ON || sceneLoadedOnce) return;
+  $("viser").src = withToken("/viser/");
+  sceneLoadedOnce = true;
 }
 
 // ---------- keyboard ----------
@@ -433,6 +433,10 @@ async function main() {
       console.warn("cannot attach shortcuts to the 3D view", err);
     }
   });
+  if (!SCENE_ON) {
+    $("scene-pane").classList.add("off");
+    $("scene-pane").dataset.note = "3D view off (?scene=off)";
+  }
   await loadLimits();
   buildGaitButtons();
   renderKeys();

@@ -1,0 +1,142 @@
+"""A real ``milr serve`` subprocess on the emulator, and headless Debian Chromium driven by Playwright."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    # WebGL without a GPU (DESIGN.md): SwiftShader through ANGLE.
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--no-sandbox",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+    # The heartbeat timer must not be throttled while the page is in the background.
+    "--disable-background-timer-throttling",
+    "--disable-renderer-backgrounding",
+]
+# A browser rendering WebGL in software shares this 2-core box with the emulator: give the emulated
+# bus a wider reply deadline than the real-hardware default, so CPU starvation is not read as a fault.
+TEST_CONFIG = "[bus]\ntimeout_margin_ms = 30.0\nretries = 3\n"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def write_test_config(directory: Path) -> Path:
+    path = directory / "robot.toml"
+    path.write_text(TEST_CONFIG)
+    return path
+
+
+@dataclass
+class Served:
+    """A running ``milr serve``: its URL, token and output."""
+
+    proc: subprocess.Popen[str]
+    port: int
+    token: str | None
+    output: list[str] = field(default_factory=list)
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def page_url(self) -> str:
+        return self.base_url + "/" + (f"?token={self.token}" if self.token else "")
+
+    def http(self) -> httpx.Client:
+        headers = {"X-Token": self.token} if self.token else {}
+        return httpx.Client(base_url=self.base_url, headers=headers, timeout=10.0)
+
+    def state(self) -> dict[str, Any]:
+        with self.http() as c:
+            r = c.get("/api/state")
+            r.raise_for_status()
+            return r.json()
+
+    def log_tail(self, n: int = 40) -> str:
+        return "".join(self.output[-n:])
+
+
+def start_serve(
+    *, port: int, config: Path, host: str = "127.0.0.1", extra: list[str] | None = None
+) -> Served:
+    """Start ``milr serve`` (``python -m server.cli``) and wait until /api/health answers."""
+    cmd = [sys.executable, "-m", "server.cli", "serve", "--host", host, "--port", str(port),
+           "--config", str(config), *(extra or [])]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    served = Served(proc=proc, port=port, token=None)
+    token_seen = threading.Event()
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            served.output.append(line)
+            m = re.search(r"milr: open \S*\?token=(\S+)", line)
+            if m:
+                served.token = m.group(1)
+            if "milr: open" in line:
+                token_seen.set()
+
+    threading.Thread(target=pump, name=f"serve-{port}-output", daemon=True).start()
+    deadline = time.monotonic() + 30.0
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"milr serve exited with {proc.returncode}:\n{served.log_tail()}")
+        if token_seen.is_set():
+            with contextlib.suppress(httpx.TransportError):
+                headers = {"X-Token": served.token} if served.token else {}
+                health = httpx.get(f"{served.base_url}/api/health", headers=headers, timeout=2.0)
+                if health.status_code == 200:
+                    return served
+        if time.monotonic() > deadline:
+            stop_serve(served)
+            raise RuntimeError(f"milr serve did not become healthy in 30 s:\n{served.log_tail()}")
+        time.sleep(0.1)
+
+
+def stop_serve(served: Served) -> None:
+    """SIGINT (a clean shutdown: controlled stop, torque off), then kill if it hangs."""
+    if served.proc.poll() is None:
+        served.proc.send_signal(signal.SIGINT)
+        try:
+            served.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            served.proc.kill()
+            served.proc.wait(timeout=5)
+
+
+@contextlib.contextmanager
+def serving(*, config: Path, host: str = "127.0.0.1", extra: list[str] | None = None) -> Iterator[Served]:
+    served = start_serve(port=free_port(), config=config, host=host, extra=extra)
+    try:
+        yield served
+    finally:
+        stop_serve(served)

@@ -1,0 +1,121 @@
+"""The console with its 3D view, in headless Chromium against a real ``milr serve`` on the emulator.
+
+Debian's chromium via Playwright's ``executable_path``, WebGL through SwiftShader. Every effect is
+checked through the REST API, as a script would see it. One page is loaded for the whole module:
+software WebGL makes each load cost seconds of CPU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from playwright.sync_api import Browser, FrameLocator, Page, expect
+
+from tests.e2e.browser import PANEL_PX, VIEWPORT, PageErrors, ensure_idle, open_console
+from tests.e2e.serve import Served, serving
+from tests.e2e.stack import wait_until
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def served(config: Path) -> Iterator[Served]:
+    # Default deadman (0.5 s): the viser panel's heartbeat has to keep its lease.
+    with serving(config=config) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def console(browser: Browser, served: Served) -> Iterator[tuple[Page, FrameLocator]]:
+    """One console page on the shared server, with the 3D view loaded."""
+    context = browser.new_context(viewport=VIEWPORT)
+    p = context.new_page()
+    errs = PageErrors(p)
+    scene = open_console(p, served.page_url)
+    yield p, scene
+    context.close()
+    assert not errs.errors, f"uncaught errors in the page: {errs.errors}"
+
+
+def bluish_pixels(path: Path, *, crop_right: int) -> tuple[int, int]:
+    """(distinct colours, pixels of the blue module housings) in the 3D view, the panel cropped off."""
+    img = np.asarray(Image.open(path).convert("RGB"), dtype=np.int32)
+    img = img[:, : img.shape[1] - crop_right]
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    blue = int(np.count_nonzero((b > 110) & (b - r > 45) & (g > r)))
+    colours = len(np.unique(img.reshape(-1, 3), axis=0))
+    return colours, blue
+
+
+def test_the_console_shows_the_live_3d_scene(
+    console: tuple[Page, FrameLocator], served: Served, tmp_path: Path
+) -> None:
+    ensure_idle(served)
+    page, scene = console
+    expect(scene.locator("canvas[data-engine]")).to_be_visible()
+    page.wait_for_timeout(2500)  # let the meshes arrive and render
+    shot = tmp_path / "scene.png"
+    page.locator("#viser").screenshot(path=str(shot))
+    colours, blue = bluish_pixels(shot, crop_right=PANEL_PX)
+    assert colours > 200, f"the 3D view looks blank ({colours} colours)"
+    assert blue > 400, f"no robot in the 3D view ({blue} housing-blue pixels)"
+    # The page itself: the shortcut list and one health-table row per motor of the emulated robot.
+    expect(page.locator("#keys")).to_contain_text("E-STOP")
+    motors = served.state()["motors"]
+    assert len(motors) == 15
+    expect(page.locator("#motors tbody tr")).to_have_count(len(motors))
+    expect(page.locator("#motors tbody tr").first).to_contain_text(motors[0]["model"])
+
+
+def test_estop_from_the_button_the_space_bar_and_inside_the_3d_view(
+    console: tuple[Page, FrameLocator], served: Served
+) -> None:
+    ensure_idle(served)
+    page, scene = console
+    page.locator("body").click(position={"x": 5, "y": 200})
+    page.keyboard.press("Space")
+    wait_until(lambda: served.state()["mode"] == "estop", what="space to e-stop the robot")
+    expect(page.locator("#mode")).to_have_text("mode: estop")
+    expect(page.locator("#estop-banner")).to_be_visible()
+    expect(page.locator("button[data-action=run]")).to_be_disabled()
+    expect(page.locator("#log")).to_contain_text("→ estop")
+
+    ensure_idle(served)
+    expect(page.locator("#mode")).to_have_text("mode: idle")
+    page.locator("#estop").click()
+    wait_until(lambda: served.state()["mode"] == "estop", what="the E-STOP button to e-stop the robot")
+
+    ensure_idle(served)
+    expect(page.locator("#mode")).to_have_text("mode: idle")
+    scene.locator("canvas[data-engine]").click()  # focus inside the viser iframe
+    page.keyboard.press("Space")
+    wait_until(lambda: served.state()["mode"] == "estop", what="space inside the 3D view to e-stop")
+    ensure_idle(served)
+
+
+def test_a_viser_slider_changes_the_gait_parameter(
+    console: tuple[Page, FrameLocator], served: Served
+) -> None:
+    ensure_idle(served)
+    page, scene = console
+    scene.get_by_role("button", name="Take control").click()
+    wait_until(lambda: (served.state()["lease"] or {}).get("holder", "").startswith("viser client"),
+               what="the viser panel to take the lease")
+    before = served.state()["gait"]["A_deg"]
+    uuid = scene.locator("label", has_text="amplitude A (deg)").get_attribute("for")
+    thumb = scene.locator(f'[id="{uuid}"] [role="slider"]')
+    thumb.focus()
+    for _ in range(5):
+        thumb.press("ArrowRight")
+    wait_until(lambda: served.state()["gait"]["A_deg"] == pytest.approx(before + 5.0),
+               what=f"A_deg to go from {before} to {before + 5}")
+    # ...and the page's status block, fed by /ws, shows the new value too.
+    expect(page.locator("#st-gait")).to_contain_text(f"A_deg={before + 5:.0f}")
+    scene.get_by_role("button", name="Release control").click()
+    wait_until(lambda: served.state()["lease"] is None, what="the viser panel to release the lease")
+
+

@@ -13,7 +13,7 @@ class Faults:
     * :meth:`corrupt_crc_every`: flip the CRC of every k-th reply (noise on the line).
     * :meth:`set_hardware_error`: raise Hardware Error Status bits on a motor, as a real shutdown
       (torque off, alert bit on its every status until a Reboot).
-    * :attr:`latency_s`: extra delay before every reply (a slow adapter or a loaded hub).
+    * :attr:`latency_s`: extra delay before the replies to each instruction (USB or hub latency).
     """
 
     def __init__(self, *, on_hardware_error: Callable[[int, int], None]) -> None:

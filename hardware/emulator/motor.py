@@ -197,19 +197,18 @@ class EmulatedMotor:
             return None
         return last_rx + wd * BUS_WATCHDOG_UNIT_S
 
-    def advance(self, now: float, *, last_rx: float | None = None, hold: bool = False) -> None:
+    def advance(self, now: float, *, last_rx: float | None = None) -> None:
         """Integrate the motor to ``now``. ``last_rx``: when the bus last carried an instruction
-        (for the Bus Watchdog). ``hold``: the plant keeps this motor where it is (cable motors
-        with torque off)."""
+        (for the Bus Watchdog). With torque off the motor holds where it is."""
         if self._last_t is None:
             self._last_t = now
             self._boot_t = now
         deadline = self._watchdog_deadline(last_rx)
         if deadline is not None and deadline < now:
-            self._integrate(max(deadline, self._last_t), hold=hold)
+            self._integrate(max(deadline, self._last_t))
             self._watchdog_fired = True
             self._set("Bus_Watchdog", -1)
-        self._integrate(now, hold=hold)
+        self._integrate(now)
         # The present-value registers are rebuilt only when something reads them.
         self._dirty = True
 
@@ -217,12 +216,12 @@ class EmulatedMotor:
         if self._dirty:
             self._refresh_present(self._last_t if self._last_t is not None else 0.0)
 
-    def _integrate(self, t: float, *, hold: bool) -> None:
+    def _integrate(self, t: float) -> None:
         dt = t - (self._last_t or t)
         self._last_t = max(t, self._last_t or t)
         if dt <= 0:
             return
-        active = self.torque_on and not self._watchdog_fired and not hold
+        active = self.torque_on and not self._watchdog_fired
         mode = self._get("Operating_Mode")
         if not active:
             self.velocity = 0.0

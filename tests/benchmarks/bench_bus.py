@@ -12,15 +12,12 @@ Prints figures; it is not a pass/fail test.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import platform
 import statistics
-import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +29,7 @@ from dynamixel_sdk.robotis_def import COMM_RX_TIMEOUT, COMM_SUCCESS
 from hardware import protocol
 from hardware.bus import STATE_ADDRESS, STATE_LENGTH, DynamixelBus
 from hardware.config import load_config
+from hardware.emulator import EmulatorProcess
 from hardware.errors import CommError, MotorTimeoutError
 from hardware.factory import EMULATOR_MARGIN_MS, emulator_bus_options
 from hardware.port import sdk_packet_timeout_ms
@@ -112,45 +110,6 @@ def wire_bytes(*, fast_roll: bool) -> int:
     return write + sync_read(CABLE_IDS, False) + sync_read(ROLL_IDS, fast_roll)
 
 
-@dataclass
-class _Emu:
-    device_path: str
-    banner: str
-
-
-@contextlib.contextmanager
-def emulator_process(*extra: str) -> Iterator[_Emu]:
-    """`python -m hardware.emulator` in a subprocess, paced (the same process EmulatorProcess runs).
-
-    Reads the child's lines with a plain blocking readline: EmulatorProcess.start() select()s on a
-    buffered text pipe, which can miss a DEVICE= line that arrived together with the banner.
-    """
-    root = Path(__file__).resolve().parents[2]
-    env = dict(os.environ, PYTHONPATH=str(root), PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "hardware.emulator", "--baud", str(BAUD), *extra],
-                            stdout=subprocess.PIPE, text=True, env=env, cwd=root)
-    try:
-        assert proc.stdout is not None
-        lines = []
-        while not (lines and lines[-1].startswith("DEVICE=")):
-            line = proc.stdout.readline()
-            if not line:
-                raise RuntimeError(f"emulator exited with {proc.wait()}: {lines}")
-            lines.append(line.rstrip("\n"))
-        # Keep draining its stdout so a chatty child can never block on a full pipe.
-        drain = threading.Thread(target=lambda: [print("emulator:", ln.rstrip()) for ln in proc.stdout],
-                                 daemon=True)
-        drain.start()
-        yield _Emu(lines[-1].removeprefix("DEVICE="), lines[0])
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 # --- the loops ---------------------------------------------------------------------------------------
 
 def ours_step(bus: DynamixelBus, goals: dict[int, int]) -> Callable[[], bool]:
@@ -225,7 +184,7 @@ class PlainSdk:
 def missing_motor_figures(rounds: int) -> list[str]:
     """Elapsed time to a timeout for a dropped motor: our bus vs the stock SDK (same emulator)."""
     lines = []
-    with emulator_process("--drop-motor", "5") as emu:
+    with EmulatorProcess(baud=BAUD, extra_args=("--drop-motor", "5")) as emu:
         bus = make_bus(CONFIG, device=emu.device_path, baud=BAUD)
         bus.open()
         bus.retries = 0
@@ -293,7 +252,7 @@ def main() -> int:
     ours_wire = wire_bytes(fast_roll=True)
     sdk_wire = wire_bytes(fast_roll=False)
     results: dict[str, list[Result]] = {"ours": [], "robot": [], "sdk": []}
-    with emulator_process() as emu:
+    with EmulatorProcess(baud=BAUD) as emu:
         print(f"emulator: {emu.banner}")
         # The emulator's slack (a Python process on a shared, loaded box); it only matters when a
         # reply is late, so it does not change the throughput figures.

@@ -51,13 +51,21 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
                 print(f"milr emulate: {flag} {mid}: no such motor ID (IDs {known})", file=sys.stderr)
                 return 2
     stop = stop_event or threading.Event()
-    toggle = threading.Event()
+
+    def toggle_port(*_: object) -> None:
+        # Runs in the main thread, which is only waiting on `stop`: safe to pull or replug here.
+        if emulator.port_open:
+            emulator.pull_port()
+            print("PULLED (port closed; SIGUSR1 plugs a new one in)", flush=True)
+        else:
+            print(f"DEVICE={emulator.replug()}", flush=True)
+
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: stop.set())
         # SIGUSR1 pulls the port (the pty vanishes); the next SIGUSR1 plugs a new one in.
-        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, lambda *_: toggle.set())
+        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, toggle_port)
     try:
         emulator.start()
         for mid in drop_motor:
@@ -70,15 +78,7 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
         print(f"MILR emulator: {len(known)} motors on {path} at {baud} baud"
               f"{'' if not no_pacing else ' (no pacing)'}; stable link {emulator.stable_path}; Ctrl-C stops")
         print(f"DEVICE={path}", flush=True)
-        while not stop.is_set():
-            if not toggle.wait(0.2):
-                continue
-            toggle.clear()
-            if emulator.port_open:
-                emulator.pull_port()
-                print("PULLED (port closed; SIGUSR1 plugs a new one in)", flush=True)
-            else:
-                print(f"DEVICE={emulator.replug()}", flush=True)
+        stop.wait()  # signals interrupt the wait and run their handlers here
     finally:
         emulator.stop()
         for sig, handler in previous.items():

@@ -70,6 +70,7 @@ def cpu_figures(seconds: float = 3.0) -> None:
     with EmulatorProcess(baud=BAUD) as proc:
         assert proc.proc is not None
         child = psutil.Process(proc.proc.pid)
+        time.sleep(1.0)  # let start-up finish
         child.cpu_percent(None)
         time.sleep(seconds)
         print(f"  idle:                          {child.cpu_percent(None):5.1f} %")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -258,10 +259,13 @@ def test_milr_scan_command_line(emulator: Emulator, capsys: pytest.CaptureFixtur
 def test_clear_multi_turn_brings_the_position_within_one_turn(bus: DynamixelBus, emulator: Emulator) -> None:
     bus.torque_on([11])
     bus.write_goals({11: 3 * 4096 + 100})
-    for _ in range(2000):  # bounded wait for the move (no wall-clock assertion)
+    # A generous deadline to finish the ~2.5 s move, not a timing claim: loaded CI boxes stall threads.
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
         s = bus.read_state()[11]
         if s.position == 3 * 4096 + 100 and s.velocity == 0:
             break
+        time.sleep(0.02)
     assert bus.read_state()[11].position == 3 * 4096 + 100
     bus.torque_off([11])
     bus.clear_multi_turn(11)

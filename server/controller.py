@@ -167,6 +167,18 @@ def measured_alpha(
     return out, tuple(sides)
 
 
+def _name_os_thread(name: str) -> None:
+    """Name the OS thread (Linux prctl PR_SET_NAME) so top/psutil/the benchmark can tell it apart."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(15, name.encode()[:15], 0, 0, 0)
+    except (OSError, AttributeError) as exc:  # cosmetic only; say so and carry on
+        log.debug("could not name the gait thread: %r", exc)
+
+
 @dataclass
 class _Queued:
     seq: int
@@ -368,6 +380,7 @@ class Controller:
     # ------------------------------------------------------------------ the gait thread
 
     def _thread_main(self) -> None:
+        _name_os_thread("milr-gait")
         try:
             self.robot.connect()
             meas = self.robot.read()

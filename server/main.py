@@ -84,7 +84,10 @@ def serve(
         print(f"milr: open {url}", flush=True)
         if token and host in ("0.0.0.0", "::"):
             print("milr: (from another machine use this machine's address in place of 127.0.0.1)", flush=True)
-        server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="info", lifespan="on"))
+        # permessage-deflate would compress every snapshot once per client: CPU for little gain on
+        # a LAN, and it grows with the number of watchers.
+        server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="info", lifespan="on",
+                                               ws_per_message_deflate=False))
         # uvicorn stops gracefully on SIGINT/SIGTERM, then re-raises the signal with the previous
         # handler: make SIGTERM (docker stop, systemd) raise like Ctrl-C so the finally below runs.
         signal.signal(signal.SIGTERM, _raise_interrupt)

@@ -87,6 +87,28 @@ async def ws_client(url: str, *, delay_s: float, counts: list[int], idx: int, st
                 await asyncio.sleep(delay_s)
 
 
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds per thread group of the server: the gait thread (named milr-gait), the main
+    thread (uvicorn's event loop) and everything else (the in-process emulator, viser, pools)."""
+    out = {"gait thread (host bus I/O + kinematics)": 0.0, "event loop (HTTP, WS)": 0.0,
+           "other (in-process emulator, ...)": 0.0}
+    tick = os.sysconf("SC_CLK_TCK")
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            comm = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        secs = (int(fields[11]) + int(fields[12])) / tick
+        if comm == "milr-gait":
+            out["gait thread (host bus I/O + kinematics)"] += secs
+        elif task.name == str(pid):
+            out["event loop (HTTP, WS)"] += secs
+        else:
+            out["other (in-process emulator, ...)"] += secs
+    return out
+
+
 def bus_io_baseline(n: int = 300) -> tuple[float, float]:
     """Time robot.command + robot.read on the paced emulator in this process, without any server."""
     from hardware.config import config_from_dict
@@ -144,6 +166,7 @@ async def run(args: argparse.Namespace) -> None:
             await asyncio.sleep(3.0)  # settle: ramp done, clients connected
             before = (await http.get("/api/state")).json()["loop"]
             cpu0 = ps.cpu_times()
+            threads0 = thread_cpu(proc.pid)
             wall0 = time.monotonic()
             counts0 = list(counts)
 
@@ -169,6 +192,7 @@ async def run(args: argparse.Namespace) -> None:
 
             wall = time.monotonic() - wall0
             cpu1 = ps.cpu_times()
+            threads1 = thread_cpu(proc.pid)
             state = (await http.get("/api/state")).json()
             loop = state["loop"]
             received = [c - c0 for c, c0 in zip(counts, counts0, strict=True)]
@@ -200,6 +224,11 @@ async def run(args: argparse.Namespace) -> None:
     print(f"  lateness max       {loop['lateness_max_ms']:8.3f} ms  (since server start)")
     print(f"  skipped periods    {overruns:8d}     (in the window)")
     print(f"  server CPU         {cpu:8.1f} %  of one core (target < 30 %)")
+    split = {name: (threads1.get(name, 0.0) - threads0.get(name, 0.0)) / wall * 100 for name in threads1}
+    ranked = sorted(split.items(), key=lambda kv: -kv[1])
+    print("    by thread: " + ", ".join(f"{k} {v:.1f} %" for k, v in ranked))
+    own = sum(v for k, v in split.items() if not k.startswith("other"))
+    print(f"    server without the emulator stand-in: {own:.1f} % (on hardware the servos cost no host CPU)")
     if lat.size:
         p50, p95 = np.percentile(lat, [50, 95])
         print(f"  PATCH->bus latency p50 {p50:6.2f} ms  p95 {p95:6.2f} ms  max {lat.max():6.2f} ms  "

@@ -609,7 +609,8 @@ class Controller:
             self._envelope = 0.0
 
     def _current_plane_target(self) -> np.ndarray:
-        return self._trans_target if self._mode == "transitioning" else self._morph_beta
+        # Where the planes are, or are going: twisting moves them away from the morphology.
+        return self._trans_target if self._mode == "transitioning" else self._beta_cmd
 
     def _do_run(self) -> None:
         if self._mode == "running":
@@ -718,7 +719,12 @@ class Controller:
         mode = self._mode
         limit = float(self.geometry.bend_limit_rad)
         G_override = cfg.transition_G if mode == "transitioning" else None
-        self._eff = slew_gait(self._eff, self._target, dt=dt, config=cfg, G_target=G_override)
+        target = self._target
+        if mode == "stopping":
+            # A new gait chosen during a stop takes effect at the next run: switching the wave's
+            # shape mid-stop would jump the body.
+            target = replace(target, name=self._eff.name)
+        self._eff = slew_gait(self._eff, target, dt=dt, config=cfg, G_target=G_override)
         if mode == "transitioning":
             self._trans_elapsed += dt
             tr = self._transition
@@ -742,7 +748,8 @@ class Controller:
                 self._envelope = max(0.0, self._envelope - step)
             e = self._envelope
             self._phase = (self._phase + 2.0 * math.pi * self._eff.omega * dt) % (2.0 * math.pi)
-            self._roll_angle += e * self._eff.roll_speed * dt
+            if self._eff.name == "twisting":
+                self._roll_angle += e * self._eff.roll_speed * dt
             alpha_w, beta = kin.gait_angles(
                 self._eff.name, self._phase, to_params(self._eff), n_joints=self.n_joints,
                 beta0=self._morph_beta, roll_angle=self._roll_angle,

@@ -31,7 +31,6 @@ from server.scene_cables import (
     CableStyle,
     cable_polylines,
     load_colors,
-    rolling_base_frames,
     segment_colors,
     segments_from_polylines,
 )
@@ -107,32 +106,50 @@ def pose_from_state(state: Any) -> RobotPose:
 
 
 class _BodyNodes:
-    """The nodes of one body drawing: a group, N+1 module frames and N rolling-base frames."""
+    """The nodes of one body drawing, nested as the kinematic chain of ``kinematics.forward``.
+
+    ``m0`` is the head frame; rolling base ``b<i>`` is a child of module i at Trans(l, 0, 0) Rx(beta_rel_i),
+    and module i+1 is a child of that base at Rz(alpha_i). So a tick only turns N modules about z
+    (and the bases when beta moves): no positions change and no world frames are sent.
+    """
 
     def __init__(self, scene: viser.SceneApi, root: str, geometry: kin.RobotGeometry, *, ghost: bool) -> None:
         n = geometry.n_joints
         self.group = scene.add_frame(root, show_axes=False)
         self.modules: list[viser.FrameHandle] = []
         self.bases: list[viser.FrameHandle] = []
-        for k in range(n + 1):
-            node = scene.add_frame(f"{root}/module_{k}", show_axes=False)
-            _add_parts(scene, f"{root}/module_{k}", module_parts(geometry, k), ghost=ghost)
-            self.modules.append(node)
         base_parts = rolling_base_parts(geometry)
-        for i in range(n):
-            node = scene.add_frame(f"{root}/base_{i}", show_axes=False)
-            _add_parts(scene, f"{root}/base_{i}", base_parts, ghost=ghost)
-            self.bases.append(node)
+        parent = root
+        for k in range(n + 1):
+            if k > 0:
+                parent = f"{parent}/b{k - 1}"
+                base = scene.add_frame(parent, show_axes=False, position=(geometry.module_length_m, 0.0, 0.0))
+                _add_parts(scene, parent, base_parts, ghost=ghost)
+                self.bases.append(base)
+            parent = f"{parent}/m{k}"
+            self.modules.append(scene.add_frame(parent, show_axes=False))
+            _add_parts(scene, parent, module_parts(geometry, k), ghost=ghost)
+        self._beta_rel: FloatArray | None = None
 
-    def set_frames(self, frames: FloatArray, bases: FloatArray) -> None:
-        quats = wxyz_from_matrix(frames[:, :3, :3])
-        for node, q, f in zip(self.modules, quats, frames, strict=True):
-            node.wxyz = q
-            node.position = f[:3, 3]
-        quats = wxyz_from_matrix(bases[:, :3, :3])
-        for node, q, f in zip(self.bases, quats, bases, strict=True):
-            node.wxyz = q
-            node.position = f[:3, 3]
+    def set_joints(self, alpha: FloatArray, beta: FloatArray) -> None:
+        """Turn the chain to bends ``alpha`` and absolute planes ``beta`` (rad)."""
+        half = 0.5 * np.asarray(alpha, dtype=np.float64)
+        for node, c, s in zip(self.modules[1:], np.cos(half), np.sin(half), strict=True):
+            node.wxyz = (c, 0.0, 0.0, s)  # Rz(alpha_i)
+        beta_rel = kin.relative_roll(beta)
+        if self._beta_rel is None or not np.array_equal(beta_rel, self._beta_rel):
+            self._beta_rel = beta_rel
+            half = 0.5 * beta_rel
+            for node, c, s in zip(self.bases, np.cos(half), np.sin(half), strict=True):
+                node.wxyz = (c, s, 0.0, 0.0)  # Rx(beta_rel_i)
+
+    def module_frames(self) -> FloatArray:
+        """(N+1, 4, 4) module frames in the head frame, composed from the nodes' local poses."""
+        out = [pose_matrix(self.modules[0].wxyz, self.modules[0].position)]
+        for base, module in zip(self.bases, self.modules[1:], strict=True):
+            local = pose_matrix(base.wxyz, base.position) @ pose_matrix(module.wxyz, module.position)
+            out.append(out[-1] @ local)
+        return np.stack(out)
 
 
 def _add_parts(scene: viser.SceneApi, parent: str, parts: list[Any], *, ghost: bool) -> None:
@@ -220,14 +237,14 @@ class RobotView:
     def draw(self, pose: RobotPose) -> None:
         """Move every node to ``pose``, in one atomic batch for the clients."""
         g = self.geometry
-        frames_cmd = kin.forward_kinematics(pose.alpha_cmd, pose.beta_cmd, g)
         has_meas = pose.alpha_meas is not None and pose.beta_meas is not None
+        # The nodes only need the joint angles; FK is for placing the body and drawing the cables.
         if has_meas:
             alpha_m = np.asarray(pose.alpha_meas)
             frames_meas = kin.forward_kinematics(alpha_m, pose.beta_meas, g)
         else:
             alpha_m = np.asarray(pose.alpha_cmd)
-            frames_meas = frames_cmd
+            frames_meas = kin.forward_kinematics(pose.alpha_cmd, pose.beta_cmd, g)
         # The display frame: virtual chassis at the origin, lowest backbone point on the ground.
         chassis = kin.body_frame(frames_meas, geometry=g, previous=self._previous_body)
         self._previous_body = chassis
@@ -254,9 +271,9 @@ class RobotView:
             self.root.wxyz = wxyz_from_matrix(root[:3, :3])
             self.root.position = root[:3, 3]
             self.body_frame_axes.position = (0.0, 0.0, lift)
-            self.bodies["commanded"].set_frames(frames_cmd, rolling_base_frames(frames_cmd, pose.alpha_cmd))
+            self.bodies["commanded"].set_joints(pose.alpha_cmd, pose.beta_cmd)
             if has_meas:
-                self.bodies["measured"].set_frames(frames_meas, rolling_base_frames(frames_meas, alpha_m))
+                self.bodies["measured"].set_joints(alpha_m, np.asarray(pose.beta_meas))
             if cable_points is not None and colors is not None:
                 self.cables.points = cable_points
                 self.cables.colors = colors
@@ -271,9 +288,9 @@ class RobotView:
     # ----------------------------------------------------------------- reading back (tests, tools)
 
     def module_poses(self, body: Body = "measured") -> FloatArray:
-        """(N+1, 4, 4) module frames as the scene holds them, in the head frame (the ``/robot`` node)."""
+        """(N+1, 4, 4) module frames as the scene nodes hold them, in the head frame (the ``/robot`` node)."""
         with self._draw_lock:
-            return np.stack([pose_matrix(n.wxyz, n.position) for n in self.bodies[body].modules])
+            return self.bodies[body].module_frames()
 
     def root_pose(self) -> FloatArray:
         """4x4 pose of ``/robot`` (head frame) in the world."""

@@ -117,6 +117,7 @@ class ViserWireClient:
         )
         self.frames_received = 0
         self.binary_frames = 0
+        self.bytes_received = 0
         self._closed = threading.Event()
         # viser streams the whole scene at us; drain it so the server never blocks on this client.
         self._reader = threading.Thread(target=self._drain, name="viser-wire-reader", daemon=True)
@@ -130,6 +131,7 @@ class ViserWireClient:
         with contextlib.suppress(ConnectionClosed):  # the iterator ends (or raises) when the socket closes
             for frame in self.ws:
                 self.frames_received += 1
+                self.bytes_received += len(frame)
                 if isinstance(frame, bytes):
                     self.binary_frames += 1
         self._closed.set()

@@ -1,0 +1,127 @@
+"""Cost of the live 3D scene: draw time per frame, and its effect on the gait loop on the emulator.
+
+    .venv/bin/python tests/benchmarks/bench_scene.py [seconds-per-phase]
+
+Phases (each running lateral undulation at 100 Hz on the in-process emulator):
+  1. no scene (baseline), 2. scene with no viewer, 3. scene + one viser client through the proxy.
+Prints the gait loop's achieved rate, lateness p50/p99, overruns, process CPU, frames drawn per second
+and the bytes per second one viewer receives.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+import viser
+
+import kinematics as kin
+from server.commands import Run
+from server.main import build
+from server.scene import RobotPose, RobotView
+from tests.e2e.stack import ViserWireClient, running_stack, wait_until
+
+
+def draw_cost(n: int = 400) -> None:
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        geom = kin.RobotGeometry()
+        view = RobotView(server, geom)
+        beta = np.radians(kin.MORPHOLOGIES["sidewinding"])
+        times = []
+        for k in range(n):
+            a = np.radians(30.0) * np.sin(np.arange(5) * 1.3 - k * 0.05)
+            left, right = kin.cable_lengths(a, geom)
+            pose = RobotPose(alpha_cmd=a, beta_cmd=beta, alpha_meas=0.95 * a, beta_meas=beta,
+                             cable_left_m=left + 0.001, cable_right_m=right, load_left=np.full(5, 10.0),
+                             load_right=np.full(5, 20.0))
+            t0 = time.perf_counter()
+            view.draw(pose)
+            times.append(time.perf_counter() - t0)
+        ms = np.array(times[20:]) * 1e3
+        print(f"draw (FK x2, body frame, cables, 23 node poses + cable buffer, no viewer): "
+              f"p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms "
+              f"-> {np.percentile(ms, 50) * 60 / 10:.1f} % of one core at 60 Hz")
+    finally:
+        server.stop()
+
+
+def run_phase(label: str, seconds: float, *, scene: bool, viewer: bool) -> None:
+    proc = psutil.Process(os.getpid())
+    lateness_p50: list[float] = []
+    lateness_p99: list[float] = []
+    if scene:
+        with running_stack() as stack:
+            c = stack.controller
+            lease = c.acquire_lease("bench")
+            c.submit(Run(), source="bench", lease_id=lease.lease_id)
+            client = ViserWireClient(f"{stack.ws_url}/viser") if viewer else None
+            try:
+                if client is not None:
+                    wait_until(lambda: len(stack.scene.server.get_clients()) == 1, what="the viewer")
+                time.sleep(1.5)  # past the start ramp and the initial scene download
+                frames0, overruns0 = stack.scene.frames_drawn, c.snapshot().loop.overruns
+                bytes0 = client.bytes_received if client else 0
+                cpu0, t0 = proc.cpu_times(), time.monotonic()
+                while time.monotonic() - t0 < seconds:
+                    time.sleep(0.5)
+                    loop = c.snapshot().loop
+                    lateness_p50.append(loop.lateness_p50_ms)
+                    lateness_p99.append(loop.lateness_p99_ms)
+                dt = time.monotonic() - t0
+                cpu1 = proc.cpu_times()
+                loop = c.snapshot().loop
+                fps = (stack.scene.frames_drawn - frames0) / dt
+                rx = ((client.bytes_received if client else 0) - bytes0) / dt
+                overruns = loop.overruns - overruns0
+            finally:
+                if client is not None:
+                    client.close()
+    else:
+        c, _app = build(backend="emulator", device=None, baud=None, rate_hz=100.0, config_path=None,
+                        deadman_s=0.0, token=None)
+        c.start()
+        try:
+            lease = c.acquire_lease("bench")
+            c.submit(Run(), source="bench", lease_id=lease.lease_id)
+            time.sleep(1.5)
+            overruns0 = c.snapshot().loop.overruns
+            cpu0, t0 = proc.cpu_times(), time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                time.sleep(0.5)
+                loop = c.snapshot().loop
+                lateness_p50.append(loop.lateness_p50_ms)
+                lateness_p99.append(loop.lateness_p99_ms)
+            dt = time.monotonic() - t0
+            cpu1 = proc.cpu_times()
+            loop = c.snapshot().loop
+            fps, rx, overruns = 0.0, 0.0, loop.overruns - overruns0
+        finally:
+            c.stop()
+    cpu = ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / dt * 100
+    print(f"{label:<34} loop {loop.rate_hz:6.1f} Hz  lateness p50 {statistics.median(lateness_p50):5.2f} ms "
+          f"p99 {statistics.median(lateness_p99):6.2f} ms  overruns {overruns / dt:5.2f}/s  "
+          f"CPU {cpu:5.1f} %  frames {fps:5.1f}/s  viewer rx {rx / 1024:7.1f} KiB/s")
+
+
+def main() -> int:
+    seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 6.0
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
+    draw_cost()
+    run_phase("no scene (baseline)", seconds, scene=False, viewer=False)
+    run_phase("scene, no viewer", seconds, scene=True, viewer=False)
+    run_phase("scene + 1 viewer via the proxy", seconds, scene=True, viewer=True)
+    print(f"load average {os.getloadavg()[0]:.2f} at end")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

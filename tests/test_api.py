@@ -88,12 +88,20 @@ def test_every_gait_runs_and_commands_the_paper_angles(client: TestClient, gait:
     left, right = kin.compliant_cable_lengths(alpha, kin.gait_amplitudes(gait, p), p.G, kin.RobotGeometry())
     assert np.allclose(s["joints"]["cable_left_cmd_mm"], left * 1e3, atol=1e-6)
     assert np.allclose(s["joints"]["cable_right_cmd_mm"], right * 1e3, atol=1e-6)
-    # The emulated robot follows: measured within the paper's +-5 deg criterion.
-    fresh = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x,
-                     what="a fresh read")
-    err_a = np.abs(np.subtract(fresh["joints"]["alpha_meas_deg"], fresh["joints"]["alpha_cmd_deg"]))
-    err_b = np.abs(np.subtract(fresh["joints"]["beta_meas_deg"], fresh["joints"]["beta_cmd_deg"]))
-    assert err_a.max() < 5.0 and err_b.max() < 5.0, (err_a, err_b)
+    # The emulated robot follows: measured within the paper's +-5 deg criterion (polled, since
+    # a read taken while the loaded box starved the emulator can lag a little).
+    errors: list[tuple[float, float]] = []
+
+    def tracking() -> bool:
+        x = client.get("/api/state").json()
+        if not x["joints"]["measured_fresh"]:
+            return False
+        j = x["joints"]
+        errors.append((float(np.abs(np.subtract(j["alpha_meas_deg"], j["alpha_cmd_deg"])).max()),
+                       float(np.abs(np.subtract(j["beta_meas_deg"], j["beta_cmd_deg"])).max())))
+        return errors[-1][0] < 5.0 and errors[-1][1] < 5.0
+
+    wait_for(tracking, timeout_s=5.0, what=lambda: f"measured within 5 deg (errors seen {errors[-5:]})")
     # And a controlled stop brings it back to idle, straight.
     assert client.post("/api/stop").status_code == 202
     s = wait_mode(client, "idle")

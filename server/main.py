@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 from pathlib import Path
 from typing import Any
 
 import uvicorn
 
 from hardware.config import load_config
+from hardware.errors import HardwareError
 from hardware.factory import make_robot
 from server.app import create_app
 from server.auth import is_loopback, new_token
@@ -64,10 +66,14 @@ def serve(
 ) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     token = None if is_loopback(host) else new_token()
-    controller, app = build(
-        backend=backend, device=device, baud=baud, rate_hz=rate_hz, config_path=config_path,
-        deadman_s=deadman_s, token=token,
-    )
+    try:
+        controller, app = build(
+            backend=backend, device=device, baud=baud, rate_hz=rate_hz, config_path=config_path,
+            deadman_s=deadman_s, token=token,
+        )
+    except (ValueError, HardwareError) as exc:  # ConfigError is a ValueError
+        print(f"milr serve: {exc}", file=sys.stderr)
+        return 2
     controller.start()
     scene = None
     try:

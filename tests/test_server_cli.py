@@ -91,6 +91,22 @@ def test_serve_on_loopback_prints_a_plain_url_and_stops_on_sigterm(tmp_path: Pat
         wait_for(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
 
 
+def test_serve_refuses_bad_setup_with_a_clear_message(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "serve", "--headless", "--backend", "dynamixel"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "device" in proc.stderr and "Traceback" not in proc.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller]\nrat_hz = 50\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "serve", "--headless", "--config", str(bad)],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2 and "rat_hz" in proc.stderr, proc.stderr
+
+
 def _get(url: str, token: str | None) -> int:
     try:
         return httpx.get(url, params={"token": token} if token else None, timeout=2).status_code

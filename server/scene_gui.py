@@ -122,7 +122,12 @@ class ControlPanel:
             self.reset = gui.add_button("Reset e-stop / fault", visible=False)
             self.reset.on_click(lambda e: self._submit(e, Reset()))
 
-        with gui.add_folder("Gait"):
+        # Everything else sits in a tabbed panel docked under the main one, so the main panel stays
+        # short and the E-STOP never scrolls out of view.
+        self.tabs = gui.add_panel()
+        self.tabs.dock_below(gui.main_panel)
+
+        with self.tabs.add_tab("Gait", viser.Icon.WAVE_SINE):
             self.gait_buttons: dict[str, viser.GuiButtonHandle] = {}
             for name in GAIT_NAMES:
                 b = gui.add_button(_gait_label(name))
@@ -138,7 +143,7 @@ class ControlPanel:
                 s.on_update(self._slider_moved(key))
                 self.sliders[key] = s
 
-        with gui.add_folder("Plots"):
+        with self.tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plot_alpha = gui.add_uplot(
                 data=tuple(np.zeros(1) for _ in range(1 + 2 * self.n)),
                 series=(
@@ -185,7 +190,7 @@ class ControlPanel:
                 aspect=2.2,
             )
 
-        with gui.add_folder("Morphology", expand_by_default=False):
+        with self.tabs.add_tab("Morphology", viser.Icon.ROTATE_360):
             gui.add_markdown(
                 "β is the **absolute** bending-plane angle in the head frame; the rolling bases are "
                 "commanded relative: β_rel_i = β_i − β_(i−1)."
@@ -206,7 +211,7 @@ class ControlPanel:
             self.beta_apply = gui.add_button("Apply custom β")
             self.beta_apply.on_click(self._on_beta_apply)
 
-        with gui.add_folder("Display", expand_by_default=False):
+        with self.tabs.add_tab("Display", viser.Icon.EYE):
             self.layer_boxes = {}
             for layer, label in (("measured", "measured body"), ("commanded", "commanded ghost"),
                                  ("cables", "cables (colour = load, grey = slack)")):

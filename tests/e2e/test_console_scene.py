@@ -59,7 +59,11 @@ def test_the_console_shows_the_live_3d_scene(
     expect(scene.locator("canvas[data-engine]")).to_be_visible()
     page.wait_for_timeout(2500)  # let the meshes arrive and render
     shot = tmp_path / "scene.png"
-    page.locator("#viser").screenshot(path=str(shot))
+    # A page screenshot clipped to the iframe: an element screenshot waits for the element to be
+    # "stable" over animation frames, which software WebGL makes slow.
+    box = page.locator("#viser").bounding_box()
+    assert box is not None
+    page.screenshot(path=str(shot), clip=box)
     colours, blue = bluish_pixels(shot, crop_right=PANEL_PX)
     assert colours > 200, f"the 3D view looks blank ({colours} colours)"
     assert blue > 400, f"no robot in the 3D view ({blue} housing-blue pixels)"

@@ -285,7 +285,8 @@ class ControlPanel:
     def _beta_edited(self, i: int) -> Callable[[Any], None]:
         def cb(event: Any) -> None:
             if event.client is not None:
-                self._touched[f"beta{i}"] = time.monotonic() + 3600.0  # keep edits until applied
+                # Keep an edit on screen while the user types the other angles (up to a minute).
+                self._touched[f"beta{i}"] = time.monotonic() + 60.0
 
         return cb
 

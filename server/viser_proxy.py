@@ -84,7 +84,7 @@ def install_viser_proxy(app: FastAPI, *, viser_port: int, token: str | None) -> 
         query = request.url.query
         return RedirectResponse("/viser/" + (f"?{query}" if query else ""), status_code=307)
 
-    @app.get("/viser/{relpath:path}", include_in_schema=False)
+    @app.api_route("/viser/{relpath:path}", methods=["GET", "HEAD"], include_in_schema=False)
     async def viser_client(request: Request, relpath: str) -> Response:
         if not _authorised(request, token):
             raise HTTPException(status_code=401, detail="missing or wrong token")

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 
 import httpx
 import numpy as np
+import psutil
 import pytest
 import websockets
 from websockets.sync.client import connect
@@ -165,11 +166,21 @@ def test_estop_disables_the_motion_controls_and_shows_why(stack: Stack) -> None:
         assert not panel.reset.visible
 
 
+def test_viser_listens_on_loopback_only(stack: Stack) -> None:
+    listening = [
+        c.laddr for c in psutil.Process().net_connections(kind="tcp")
+        if c.status == psutil.CONN_LISTEN and c.laddr.port == stack.scene.port
+    ]
+    assert listening, "viser's port is not listening"
+    assert {addr.ip for addr in listening} == {"127.0.0.1"}
+
+
 def test_the_proxy_serves_the_viser_client_and_bridges_its_socket(stack: Stack) -> None:
     with stack.http() as http:
         page = http.get("/viser/")
         assert page.status_code == 200
         assert page.content == (VISER_CLIENT_DIR / "index.html").read_bytes()
+        assert http.head("/viser/").status_code == 200
         assert http.get("/viser/..%2f..%2fpyproject.toml").status_code == 404
         assert http.get("/viser", follow_redirects=False).headers["location"] == "/viser/"
     with connect(f"{stack.ws_url}/viser", subprotocols=[VISER_SUBPROTOCOL], max_size=None) as ws:

@@ -7,10 +7,12 @@ callbacks can be driven through the real WebSocket path, proxy included, without
 from __future__ import annotations
 
 import contextlib
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -26,6 +28,7 @@ from server.controller import Controller
 from server.main import build
 from server.scene import SceneServer, start_scene
 from server.viser_proxy import install_viser_proxy
+from tests.e2e.serve import write_test_config
 
 VISER_SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 
@@ -74,10 +77,13 @@ class Stack:
 @contextlib.contextmanager
 def running_stack(*, token: str | None = None, deadman_s: float = 0.0) -> Iterator[Stack]:
     """Start everything; tear it all down (server, scene, controller, emulator) on exit."""
-    controller, app = build(
-        backend="emulator", device=None, baud=None, rate_hz=100.0, config_path=None,
-        deadman_s=deadman_s, token=token,
-    )
+    with tempfile.TemporaryDirectory() as tmp:
+        # The emulator shares this process (and two cores) with viser and uvicorn: widen its reply margin.
+        config_path = write_test_config(Path(tmp))
+        controller, app = build(
+            backend="emulator", device=None, baud=None, rate_hz=100.0, config_path=config_path,
+            deadman_s=deadman_s, token=token,
+        )
     controller.start()
     scene: SceneServer | None = None
     server: uvicorn.Server | None = None

@@ -223,7 +223,9 @@ def test_lease_conflicts_give_409_naming_the_holder(client: TestClient) -> None:
     assert r.status_code == 409 and "alice" in r.json()["detail"] and r.json()["holder"] == "alice"
     for method, path, body in (("post", "/api/run", None), ("put", "/api/gait", {"name": "sidewinding"}),
                                ("patch", "/api/gait", {"A_deg": 10}), ("post", "/api/home", None),
-                               ("put", "/api/morphology", {"name": "sidewinding"})):
+                               ("put", "/api/morphology", {"name": "sidewinding"}),
+                               ("post", "/api/reset", None), ("post", "/api/motors/3/reboot", None),
+                               ("post", "/api/reconnect", None)):
         r = client.request(method, path, json=body, headers={"X-Lease": "bogus"})
         assert r.status_code == 409 and "alice" in r.json()["detail"], (path, r.text)
     assert client.get("/api/state").json()["mode"] == "idle"

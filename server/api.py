@@ -15,7 +15,7 @@ import math
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import JSONResponse
+from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
 import kinematics as kin
@@ -100,8 +100,8 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
 
     @api.get("/state", summary="Latest state snapshot (same JSON as the WebSocket)",
              responses={200: {"model": State, "description": "The State snapshot"}})
-    async def state() -> JSONResponse:
-        return JSONResponse(json.loads(encode_state(controller.snapshot())))
+    async def state() -> Response:
+        return Response(content=encode_state(controller.snapshot()), media_type="application/json")
 
     @api.get("/limits", summary="Parameter bounds in API units (for sliders)")
     async def limits() -> dict[str, Any]:

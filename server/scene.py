@@ -34,6 +34,7 @@ from server.scene_cables import (
     segment_colors,
     segments_from_polylines,
 )
+from server.scene_gui import ControlPanel
 from server.scene_meshes import GHOST_OPACITY, ghost_parts, module_parts, rolling_base_parts
 
 log = logging.getLogger(__name__)
@@ -326,8 +327,6 @@ class SceneServer:
         plot_window_s: float = 10.0,
         heartbeat_s: float = 0.2,
     ) -> None:
-        from server.scene_gui import ControlPanel  # the panel imports this module's types
-
         if max_rate_hz <= 0 or gui_rate_hz <= 0:
             raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
         self.controller = controller

@@ -15,7 +15,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
@@ -35,7 +35,9 @@ from server.commands import (
 )
 from server.errors import CommandRejected
 from server.limits import BETA_BOUND, GAIT_NAMES, PARAM_BOUNDS
-from server.scene import RobotView
+
+if TYPE_CHECKING:
+    from server.scene import RobotView
 
 log = logging.getLogger(__name__)
 

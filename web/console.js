@@ -313,7 +313,7 @@ function onStatus(status, detail) {
   if (wasConnected && !ui.connected) log("error", `connection lost: ${detail}`);
   if (!wasConnected && ui.connected) {
     log("info", "connected to the server");
-    reloadSceneIfStale();
+    loadSceneOnce();
   }
   document.body.dataset.conn = status;
   renderLease();
@@ -323,7 +323,7 @@ function onStatus(status, detail) {
 // ?scene=off leaves it out (a low-power status console: software WebGL costs a whole CPU core).
 const SCENE_ON = new URLSearchParams(window.location.search).get("scene") !== "off";
 let sceneLoadedOnce = false;
-function reloadSceneIfStale() {
+function loadSceneOnce() {
   if (!SCENE_ON || sceneLoadedOnce) return;
   $("viser").src = withToken("/viser/");
   sceneLoadedOnce = true;

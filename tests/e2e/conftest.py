@@ -1,4 +1,4 @@
-"""Fixtures of the browser tests: one headless Debian Chromium per session, fresh profiles per page."""
+"""Fixtures of the browser tests: one headless Debian Chromium per module, fresh profiles per page."""
 
 from __future__ import annotations
 
@@ -17,13 +17,15 @@ def config(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_test_config(tmp_path_factory.mktemp("e2e-config"))
 
 
-@pytest.fixture(scope="session")
+# Module scope, not session: the sync Playwright API keeps an asyncio loop running on the main thread
+# while it is open, and tests of other modules call asyncio.run().
+@pytest.fixture(scope="module")
 def playwright() -> Iterator[Playwright]:
     with sync_playwright() as p:
         yield p
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser(playwright: Playwright) -> Iterator[Browser]:
     b = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
     yield b

@@ -8,6 +8,11 @@ checked (the SDK's GroupSyncRead drops it): an alert bit becomes :class:`Hardwar
 decoded Hardware Error Status, any other error a :class:`CommError`. A failed exchange is retried a
 bounded number of times, then raised as a typed error naming the motor.
 
+The slow-rate health reads rotate over Hardware Error Status (70), voltage + temperature (144..146)
+and Bus Watchdog (98): a fired watchdog (98 reads -1) is the one failure no status packet shows, since
+the goal Sync Writes it refuses get no reply. :meth:`DynamixelBus.check_watchdog` turns it into
+:class:`BusWatchdogError`; :meth:`DynamixelBus.set_watchdog` re-arms it.
+
 Only the thread that owns the bus may call it (the SDK's port is not thread-safe).
 """
 
@@ -36,6 +41,7 @@ from hardware.control_table import (
     describe_hardware_error,
 )
 from hardware.errors import (
+    BusWatchdogError,
     CommError,
     HardwareAlertError,
     HardwareError,
@@ -80,6 +86,8 @@ class MotorHealth:
     """Present Input Voltage (144), volts."""
     temperature_c: float | None = None
     """Present Temperature (146), degrees Celsius."""
+    watchdog: int | None = None
+    """Bus Watchdog (98), signed 20 ms units: 0 off, -1 fired (the motor ignores goals); None until read."""
 
 
 @dataclass(frozen=True)
@@ -194,6 +202,7 @@ class DynamixelBus:
         self.retries = retries
         self.fast_sync_read: FastSyncRead = fast_sync_read
         self.watchdog_ms = watchdog_ms
+        self._armed_ms = watchdog_ms  # the last non-zero watchdog armed: what a fired one was set to
         self.port = BlockingPortHandler(device, margin_s=margin_s)
         self.ph = StuffingPacketHandler()
         self.firmware: dict[int, int] = {}
@@ -412,6 +421,7 @@ class DynamixelBus:
             self._groups.append(group)
             self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 70, 1, ids_t)))
             self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 144, 3, ids_t)))
+            self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 98, 1, ids_t)))
         self._goal = sdk.GroupSyncWrite(self.port, self.ph, 116, 4)
         for mid in self.motors:
             self._goal.addParam(mid, [0, 0, 0, 0])
@@ -460,10 +470,40 @@ class DynamixelBus:
                             motor_id=still[0], attempted="torque off")
 
     def set_watchdog(self, ms: int | None = None) -> None:
-        """Bus Watchdog (98) on every motor; 0 turns it off (and clears a fired watchdog)."""
+        """Bus Watchdog (98) on every motor; 0 turns it off. Writes 0 first: a fired watchdog (-1)
+        only clears on 0, and only then accepts goals and a new value (re-arm)."""
         ms = self.watchdog_ms if ms is None else ms
         units = round(ms / (BUS_WATCHDOG_UNIT_S * 1000))
-        self.sync_write(98, 1, dict.fromkeys(self.motors, units))
+        self.sync_write(98, 1, dict.fromkeys(self.motors, 0))
+        if units:
+            self.sync_write(98, 1, dict.fromkeys(self.motors, units))
+        self._armed_ms = ms or self._armed_ms
+        for mid in self.motors:
+            self._set_health(mid, watchdog=units)
+
+    def check_watchdog(self) -> None:
+        """BusWatchdogError if the health reads found a fired Bus Watchdog (98 = -1) on any motor.
+
+        Only one group's 98 is read per rotation step, so on a hit every motor's 98 is read now and
+        the error lists them all. Costs nothing (no transaction) while no watchdog has fired.
+        """
+        if not any(h.watchdog == -1 for h in self.health.values()):
+            return
+        for mid, raw in self.sync_read_values(98, 1, self.motors).items():
+            self._set_health(mid, watchdog=raw - 256 if raw >= 128 else raw)
+        tripped = tuple(sorted(mid for mid, h in self.health.items() if h.watchdog == -1))
+        if not tripped:
+            return
+        first = tripped[0]
+        ms = self._armed_ms
+        units = round(ms / (BUS_WATCHDOG_UNIT_S * 1000))
+        raise BusWatchdogError(
+            f"{self.describe(first)}: Bus Watchdog fired: the host sent nothing for longer than the "
+            f"watchdog ({units} x 20 ms = {ms} ms), so the motor stopped following goal "
+            f"positions (watchdog fired on motors {list(tripped)}); reset to re-arm it",
+            motor_id=first, tripped=tripped, watchdog_ms=ms,
+            attempted="Bus Watchdog check (98)",
+        )
 
     def reboot(self, motor_id: int, *, wait_s: float = 2.0) -> None:
         """Reboot one motor (clears a latched hardware error) and wait until it answers again."""
@@ -575,7 +615,8 @@ class DynamixelBus:
         return out
 
     def health_step(self) -> None:
-        """One slow-rate transaction, rotating over (group x {error status, voltage+temperature})."""
+        """One slow-rate transaction, rotating over (group x {error status, voltage+temperature,
+        Bus Watchdog})."""
         if not self._health_reads:
             return
         group, reader = self._health_reads[self._health_next % len(self._health_reads)]
@@ -585,6 +626,10 @@ class DynamixelBus:
                              known_bits=lambda mid: reader.block(mid)[0])
             for mid in group.ids:
                 self._set_health(mid, error_bits=reader.block(mid)[0])
+        elif reader.start_address == 98:
+            self._read_group(group, reader, "sync read of Bus Watchdog (98)")
+            for mid in group.ids:
+                self._set_health(mid, watchdog=int.from_bytes(reader.block(mid)[0:1], "little", signed=True))
         else:
             self._read_group(group, reader, "sync read of voltage and temperature (144..146)")
             for mid in group.ids:
@@ -604,4 +649,5 @@ class DynamixelBus:
             error_bits=int(changes["error_bits"]) if "error_bits" in changes else h.error_bits,
             voltage_v=float(changes["voltage_v"]) if "voltage_v" in changes else h.voltage_v,
             temperature_c=float(changes["temperature_c"]) if "temperature_c" in changes else h.temperature_c,
+            watchdog=int(changes["watchdog"]) if "watchdog" in changes else h.watchdog,
         )

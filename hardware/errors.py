@@ -59,3 +59,18 @@ class NotCalibratedError(HardwareError):
     """The config holds no calibration zeros, so the backend refuses to move."""
 
     code = "not_calibrated"
+
+
+class BusWatchdogError(HardwareError):
+    """A motor's Bus Watchdog (98) fired: the host sent nothing for longer than the watchdog, so the
+    motor stopped following goal positions (98 reads -1) until it is re-armed by a reset."""
+
+    code = "bus_watchdog"
+
+    def __init__(self, message: str, *, motor_id: int, tripped: tuple[int, ...], watchdog_ms: int,
+                 attempted: str | None = None) -> None:
+        super().__init__(message, motor_id=motor_id, attempted=attempted)
+        self.tripped = tripped
+        """Every motor whose watchdog read -1, ascending (``motor_id`` is the first)."""
+        self.watchdog_ms = watchdog_ms
+        """The watchdog that was armed, ms."""

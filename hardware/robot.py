@@ -73,6 +73,8 @@ class MilrRobot:
         self._map = MotorMap(config)
         self._estopped = False
         self._reads = 0
+        # Goals were written since the last read(): the host is driving, so a fired watchdog matters.
+        self._commanded = False
         self.connected = False
         """True between a successful connect() and close()."""
         self.ignored_commands = 0
@@ -99,6 +101,7 @@ class MilrRobot:
         bus.torque_on(ids)
         bus.set_watchdog()
         self._reads = 0
+        self._commanded = False
         self.connected = True
 
     def close(self) -> None:
@@ -137,6 +140,7 @@ class MilrRobot:
         if shift:
             goals = {mid: t + shift.get(mid, 0) for mid, t in goals.items()}
         self.bus.write_goals(goals)
+        self._commanded = True
 
     def estop(self) -> None:
         """Cable torque off at once: one Sync Write (the worm-geared rolling bases hold by themselves)."""
@@ -144,9 +148,17 @@ class MilrRobot:
         self.bus.torque_off(self.config.cable_ids)
 
     def enable(self) -> None:
-        """After an e-stop reset: hold present positions and torque every motor on again."""
-        self.bus.torque_on(self.config.all_ids)
-        self.bus.set_watchdog()
+        """After an e-stop or fault reset: hold present positions, torque every motor on, re-arm the watchdog.
+
+        A fired Bus Watchdog (98 = -1) refuses goals until 0 is written, and once cleared the motor
+        runs to its stale pre-fault goal: so the clear and the hold goal go out back to back.
+        """
+        bus = self.bus
+        present = bus.read_state()
+        bus.set_watchdog(0)
+        bus.write_goals({mid: s.position for mid, s in present.items()})
+        bus.torque_on(self.config.all_ids)
+        bus.set_watchdog()
         self._estopped = False
 
     def reboot(self, motor_id: int) -> None:
@@ -174,12 +186,20 @@ class MilrRobot:
 
     # --- sensing -----------------------------------------------------------------------------------
     def read(self) -> MeasuredState:
-        """Every motor's state, fresh: a failed read raises a typed error, never returns old values."""
+        """Every motor's state, fresh: a failed read raises a typed error, never returns old values.
+
+        Every ``health_every`` reads one slow-rate health transaction runs; if goals were written
+        since the last read and a motor's Bus Watchdog has fired, BusWatchdogError. (A controller in
+        fault or e-stop only reads; its reset calls :meth:`enable`, which re-arms the watchdog.)
+        """
         samples = self.bus.read_state()
         self._reads += 1
+        driving, self._commanded = self._commanded, False
         every = self.config.bus.health_every
         if every and self._reads % every == 0:
             self.bus.health_step()
+            if driving:
+                self.bus.check_watchdog()
         stamp = time.monotonic()
         shift = self._turn_shift
         positions = {mid: s.position - shift.get(mid, 0) for mid, s in samples.items()}

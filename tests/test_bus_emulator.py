@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import dynamixel_sdk as sdk
@@ -17,6 +17,7 @@ from hardware.config import RobotConfig, load_config
 from hardware.control_table import XL2430_W250
 from hardware.emulator.core import Emulator
 from hardware.errors import (
+    BusWatchdogError,
     CommError,
     HardwareAlertError,
     ModelMismatchError,
@@ -187,6 +188,38 @@ def test_health_reads_voltage_temperature_and_errors(bus: DynamixelBus, emulator
         assert h.voltage_v == pytest.approx(m.read_item("Present_Input_Voltage") / 10)
         assert h.temperature_c == m.read_item("Present_Temperature")
         assert h.error_bits == 0
+
+
+def _wait_until(predicate: Callable[[], bool], *, what: str, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out after {timeout_s} s waiting for {what}"
+        time.sleep(0.01)
+
+
+def test_fired_watchdog_is_read_by_health_raised_and_rearmed(
+    bus: DynamixelBus, emulator: Emulator
+) -> None:
+    bus.torque_on(CONFIG.all_ids)
+    bus.set_watchdog(100)
+    # The host goes quiet (only the test peeks at the emulator's registers, off the bus).
+    _wait_until(lambda: all(m.read_item("Bus_Watchdog") == -1 for m in emulator.motors.values()),
+                what="every motor's watchdog to fire")
+    bus.check_watchdog()  # nothing read yet: nothing known to raise
+    health = bus.read_health()
+    assert all(h.watchdog == -1 for h in health.values())
+    with pytest.raises(BusWatchdogError) as info:
+        bus.check_watchdog()
+    err = info.value
+    assert err.code == "bus_watchdog" and err.motor_id == 1 and err.tripped == tuple(CONFIG.all_ids)
+    assert "motor 1 (2XL430-W250, joint 0 left cable)" in str(err) and "100 ms" in str(err), str(err)
+    # Re-arm: 0 clears the fired state, then the configured value (200 ms) is armed again.
+    bus.set_watchdog()
+    bus.read_state()
+    assert all(m.read_item("Bus_Watchdog") == 10 and not m.watchdog_fired for m in emulator.motors.values())
+    bus.check_watchdog()
+    assert all(h.watchdog == 10 for h in bus.read_health().values())
+    bus.set_watchdog(0)
 
 
 def test_goal_with_header_bytes_reaches_the_servo(bus: DynamixelBus, emulator: Emulator) -> None:

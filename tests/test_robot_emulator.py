@@ -11,7 +11,13 @@ import pytest
 
 from hardware.config import load_config
 from hardware.control_table import RAD_PER_TICK
-from hardware.errors import HardwareAlertError, MotorTimeoutError, NotCalibratedError, PortLostError
+from hardware.errors import (
+    BusWatchdogError,
+    HardwareAlertError,
+    MotorTimeoutError,
+    NotCalibratedError,
+    PortLostError,
+)
 from hardware.factory import make_robot
 from hardware.interface import MeasuredState, Robot
 from hardware.robot import MilrRobot
@@ -137,6 +143,46 @@ def test_overload_alert_then_reboot(robot: MilrRobot) -> None:
     assert emu.motors[3].read_item("Torque_Enable") == 0  # nothing moves before the reset
     robot.enable()
     assert emu.motors[3].read_item("Torque_Enable") == 1
+
+
+def test_host_gone_quiet_trips_the_watchdog_raises_and_enable_rearms(robot: MilrRobot) -> None:
+    emu = robot.emulator
+    assert emu is not None
+    straight = cable_lengths(np.zeros(5), CONFIG.geometry)
+    # A long roll of base 0 (ID 11), then silence: it stops part-way, short of its goal.
+    far = np.radians([90.0, 0.0, 0.0, 0.0, 0.0])
+    robot.command(straight[0], straight[1], far)
+    m11 = emu.motors[11]
+    deadline = time.monotonic() + 10.0
+    while not all(m.read_item("Bus_Watchdog") == -1 for m in emu.motors.values()):
+        assert time.monotonic() < deadline, "the 200 ms watchdog never fired"
+        time.sleep(0.01)
+    stale_goal = m11.read_item("Goal_Position")
+    stopped_at = m11.read_item("Present_Position")
+    assert stale_goal != stopped_at
+    # Driving on: goals are refused in silence (Sync Write has no reply); a health read names it.
+    err: BusWatchdogError | None = None
+    for _ in range(10 * CONFIG.bus.health_every * 6):  # bounded by reads: a full health rotation is 6
+        robot.command(straight[0], straight[1], np.zeros(5))
+        try:
+            robot.read()
+        except BusWatchdogError as exc:
+            err = exc
+            break
+    assert err is not None, "no BusWatchdogError within ten health rotations"
+    assert err.motor_id == 1 and err.tripped == tuple(CONFIG.all_ids) and err.code == "bus_watchdog"
+    assert "motor 1 (2XL430-W250, joint 0 left cable)" in str(err) and "200 ms" in str(err)
+    assert m11.read_item("Present_Position") == stopped_at  # it really did not follow
+    # Re-arm: the hold goal is the present position (not the stale one), then goals are followed.
+    robot.enable()
+    robot.read()
+    assert all(m.read_item("Bus_Watchdog") == 10 and not m.watchdog_fired for m in emu.motors.values())
+    hold = m11.read_item("Goal_Position")
+    assert abs(hold - stopped_at) < 0.1 * abs(stale_goal - stopped_at), (hold, stopped_at, stale_goal)
+    robot.command(straight[0], straight[1], np.zeros(5))
+    state = _settle(robot)
+    assert state.roll_rel_rad[0] == pytest.approx(0.0, abs=ROLL_TICK_RAD)
+    assert np.allclose(state.cable_left_m, straight[0], atol=CABLE_TICK_M)
 
 
 def test_dynamixel_backend_without_calibration_refuses_and_says_how() -> None:

@@ -145,7 +145,7 @@ function renderLease() {
       ? `control: ${holder}`
       : "control: free";
   $("lease-box").dataset.mine = String(mine);
-  $("lease-take").disabled = mine || !ui.connected;
+  $("lease-take").disabled = mine || !ui.connected || Boolean(holder);
   $("lease-release").disabled = !mine;
 }
 

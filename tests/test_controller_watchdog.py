@@ -1,0 +1,71 @@
+"""A starved gait thread trips the servos' Bus Watchdog: the controller shows `fault` with code
+`bus_watchdog` naming the motor, and POST /api/reset re-arms the watchdog so the robot follows again.
+Real MilrRobot + dynamixel-sdk + emulator; the stall is a state subscriber that blocks the gait thread
+(subscribers run on it), which is exactly how a starved or stuck loop silences the bus."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from fastapi.testclient import TestClient
+
+from tests.conftest import take_lease, wait_for, wait_mode
+
+
+def _stall_gait_thread_until_watchdog_fires(controller: Any, emu: Any) -> None:
+    """Block the gait thread once, until every servo's watchdog has fired (bounded)."""
+    stalled = threading.Event()
+    done = threading.Event()
+
+    def stall(_state: Any) -> None:
+        if stalled.is_set():
+            return
+        stalled.set()
+        try:
+            # Polls the emulator's registers directly: nothing goes over the bus meanwhile.
+            wait_for(lambda: all(m.read_item("Bus_Watchdog") == -1 for m in emu.motors.values()),
+                     timeout_s=30.0, what="every servo's Bus Watchdog to fire")
+        finally:
+            done.set()
+
+    unsubscribe = controller.subscribe(stall)
+    try:
+        assert done.wait(40.0), "the gait thread never ran the stalling subscriber"
+    finally:
+        unsubscribe()
+
+
+def test_starved_gait_thread_faults_with_bus_watchdog_then_reset_rearms(client: TestClient) -> None:
+    controller = client.app.state.controller
+    emu = controller.robot.emulator
+    assert emu is not None
+    lease = take_lease(client)
+    assert client.post("/api/run", headers=lease).status_code == 202
+    wait_mode(client, "running")
+
+    _stall_gait_thread_until_watchdog_fires(controller, emu)
+    s = wait_mode(client, "fault", timeout_s=15)
+    s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+        f["code"] == "bus_watchdog" for f in x["faults"]) and x, what="a bus_watchdog fault")
+    fault = next(f for f in s["faults"] if f["code"] == "bus_watchdog")
+    mid = fault["motor_id"]
+    assert mid in controller.robot.config.all_ids
+    assert f"motor {mid}" in fault["message"] and "Bus Watchdog" in fault["message"], fault
+    assert "2000 ms" in fault["message"], fault  # the test stack's watchdog (tests/conftest.py)
+    # While in fault the servos still refuse goals: the watchdog stays fired until the reset.
+    assert emu.motors[mid].watchdog_fired
+
+    r = client.post("/api/reset", headers=lease)
+    assert r.status_code == 200, r.text
+    s = wait_mode(client, "idle")
+    assert s["faults"] == []
+    assert all(m.read_item("Bus_Watchdog") == 100 and not m.watchdog_fired for m in emu.motors.values())
+    # The robot follows goals again: a running wave moves the cable motors.
+    cable = controller.robot.config.cable_left_ids[0]
+    start = emu.motors[cable].read_item("Present_Position")
+    assert client.post("/api/run", headers=lease).status_code == 202
+    wait_mode(client, "running")
+    wait_for(lambda: abs(emu.motors[cable].read_item("Present_Position") - start) > 20,
+             timeout_s=15, what=f"motor {cable} to follow the running gait")
+    assert client.get("/api/state").json()["mode"] == "running"

@@ -24,6 +24,11 @@ from server.controller import Controller
 
 log = logging.getLogger("milr.serve")
 
+WS_PING_INTERVAL_S = 0.5
+"""How often uvicorn pings each WebSocket client, s."""
+WS_PING_TIMEOUT_S = 1.0
+"""A client that has not answered a ping within this long is dropped, s."""
+
 
 def build(
     *,
@@ -92,8 +97,12 @@ def serve(
             print("milr: (from another machine use this machine's address in place of 127.0.0.1)", flush=True)
         # permessage-deflate would compress every snapshot once per client: CPU for little gain on
         # a LAN, and it grows with the number of watchers.
+        # Fast WebSocket pings: the viser panel's lease lives as long as its socket, so a laptop that
+        # drops off the network must be noticed in about a second, not after uvicorn's default 40 s.
         server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="info", lifespan="on",
-                                               ws_per_message_deflate=False))
+                                               ws_per_message_deflate=False,
+                                               ws_ping_interval=WS_PING_INTERVAL_S,
+                                               ws_ping_timeout=WS_PING_TIMEOUT_S))
         # uvicorn stops gracefully on SIGINT/SIGTERM, then re-raises the signal with the previous
         # handler: make SIGTERM (docker stop, systemd) raise like Ctrl-C so the finally below runs.
         signal.signal(signal.SIGTERM, _raise_interrupt)

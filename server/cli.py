@@ -92,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     scan.add_argument("--baud", type=int, default=DEFAULT_BAUD)
     scan.set_defaults(func=_scan)
 
-    calibrate = sub.add_parser("calibrate", help="store present positions as zeros (robot straight, planes aligned)")
+    calibrate = sub.add_parser(
+        "calibrate", help="store present positions as zeros (robot straight, planes aligned)"
+    )
     calibrate.add_argument("--device", required=True)
     calibrate.add_argument("--baud", type=int, default=DEFAULT_BAUD)
     calibrate.add_argument("--config", type=Path, required=True)

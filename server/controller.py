@@ -8,6 +8,7 @@ it to the subscribers, which must not block (the WebSocket hub only schedules on
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import queue
@@ -210,7 +211,9 @@ class Controller:
         # Serialises submit's validation: a PATCH is checked against the target left by the
         # previous accepted command, so two concurrent PATCHes cannot both pass on stale data.
         self._submit_lock = threading.Lock()
-        self._seq = 0
+        # Sequence numbers come from submit (any thread), the deadman and shutdown: next() on an
+        # itertools.count is atomic under the GIL, so no two commands share an id.
+        self._seq = itertools.count(1)
         # Guards the subscriber list (subscribe/unsubscribe from any thread; the gait thread copies it).
         self._subs_lock = threading.Lock()
         self._subscribers: list[Callable[[State], None]] = []
@@ -286,6 +289,12 @@ class Controller:
         ``State.last_command``). Motion commands need ``lease_id`` of the current holder.
         """
         kind = command_kind(command)
+        if isinstance(command, EStop | Stop):
+            # Accepted in every mode with nothing to validate: never wait for the submit lock,
+            # which a concurrent gait request holds through its feasibility check.
+            seq = self._next_seq()
+            self._queue.put(_Queued(seq, command, source, time.monotonic()))
+            return seq
         if isinstance(command, MOTION_COMMANDS):
             self._leases.check(lease_id, action=kind)
         with self._submit_lock:
@@ -342,8 +351,7 @@ class Controller:
     # ------------------------------------------------------------------ validation (submit side)
 
     def _next_seq(self) -> int:
-        self._seq += 1
-        return self._seq
+        return next(self._seq)
 
     def _validate(self, command: Command) -> GaitSetting | None:
         """State-dependent checks (422); returns the new gait target for gait commands."""

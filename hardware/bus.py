@@ -52,6 +52,27 @@ from hardware.errors import (
 from hardware.port import DEFAULT_MARGIN_S, BlockingPortHandler, StuffingPacketHandler
 from hardware.protocol import ALERT_BIT, describe_status_error
 
+
+def _shared_address(name: str) -> int:
+    """Address of a control-table item that every known model has at the same place, so one Sync Write
+    or Sync Read reaches a mixed bus. The control tables are the one source of the number."""
+    addresses = {m.item(name).address for m in MODELS_BY_NUMBER.values()}
+    if len(addresses) != 1:
+        raise RuntimeError(f"control table item {name} sits at different addresses {sorted(addresses)}")
+    return addresses.pop()
+
+
+TORQUE_ENABLE = _shared_address("Torque_Enable")
+STATUS_RETURN_LEVEL = _shared_address("Status_Return_Level")
+HARDWARE_ERROR_STATUS = _shared_address("Hardware_Error_Status")
+BUS_WATCHDOG = _shared_address("Bus_Watchdog")
+GOAL_POSITION = _shared_address("Goal_Position")
+PRESENT_INPUT_VOLTAGE = _shared_address("Present_Input_Voltage")
+"""First of the voltage (2 bytes) + temperature (1 byte) health block, 144..146."""
+
+_HEALTH_BLOCKS = ((HARDWARE_ERROR_STATUS, 1), (PRESENT_INPUT_VOLTAGE, 3), (BUS_WATCHDOG, 1))
+"""(address, length) of the slow-rate reads :meth:`DynamixelBus.health_step` rotates over."""
+
 STATE_ADDRESS = LOAD_OR_CURRENT_ADDRESS
 """First address of the per-cycle state block: 126 load/current, 128 velocity, 132 position."""
 STATE_LENGTH = 10
@@ -301,7 +322,9 @@ class DynamixelBus:
             raise CommError(f"{self.describe(motor_id)} refused {what}: {describe_status_error(error)}",
                             motor_id=motor_id, attempted=what)
         if error & ALERT_BIT and not alert_ok:
-            bits = known_bits if known_bits is not None else self.read_item(motor_id, 70, 1, alert_ok=True)
+            bits = known_bits
+            if bits is None:
+                bits = self.read_item(motor_id, HARDWARE_ERROR_STATUS, 1, alert_ok=True)
             self._set_health(motor_id, error_bits=bits)
             raise HardwareAlertError(
                 f"{self.describe(motor_id)} reports a hardware error during {what}: "
@@ -419,10 +442,10 @@ class DynamixelBus:
             state = _CheckedSyncRead(self.port, self.ph, STATE_ADDRESS, STATE_LENGTH, ids_t)
             group = _Group(model, ids_t, fast, state)
             self._groups.append(group)
-            self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 70, 1, ids_t)))
-            self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 144, 3, ids_t)))
-            self._health_reads.append((group, _CheckedSyncRead(self.port, self.ph, 98, 1, ids_t)))
-        self._goal = sdk.GroupSyncWrite(self.port, self.ph, 116, 4)
+            for address, length in _HEALTH_BLOCKS:
+                reader = _CheckedSyncRead(self.port, self.ph, address, length, ids_t)
+                self._health_reads.append((group, reader))
+        self._goal = sdk.GroupSyncWrite(self.port, self.ph, GOAL_POSITION, 4)
         for mid in self.motors:
             self._goal.addParam(mid, [0, 0, 0, 0])
 
@@ -437,9 +460,9 @@ class DynamixelBus:
         EEPROM items are only written when they differ (EEPROM has limited write cycles).
         """
         ids = list(self.motors)
-        self.sync_write(64, 1, dict.fromkeys(ids, 0))
-        self.sync_write(98, 1, dict.fromkeys(ids, 0))
-        self.sync_write(68, 1, dict.fromkeys(ids, 2))  # status return level: answer every instruction
+        self.sync_write(TORQUE_ENABLE, 1, dict.fromkeys(ids, 0))
+        self.sync_write(BUS_WATCHDOG, 1, dict.fromkeys(ids, 0))
+        self.sync_write(STATUS_RETURN_LEVEL, 1, dict.fromkeys(ids, 2))  # 2: answer every instruction
         for mid in ids:
             self.configure_motor(mid)
 
@@ -460,11 +483,11 @@ class DynamixelBus:
 
     def torque_off(self, ids: Iterable[int]) -> None:
         """Torque off at once: one Sync Write, no replies to wait for."""
-        self.sync_write(64, 1, dict.fromkeys(ids, 0))
+        self.sync_write(TORQUE_ENABLE, 1, dict.fromkeys(ids, 0))
 
     def check_torque_off(self, ids: Iterable[int]) -> None:
         """Read Torque Enable back; CommError naming any motor that still holds torque."""
-        still = sorted(mid for mid, v in self.sync_read_values(64, 1, ids).items() if v)
+        still = sorted(mid for mid, v in self.sync_read_values(TORQUE_ENABLE, 1, ids).items() if v)
         if still:
             raise CommError(f"{self.describe(still[0])} still has torque on (motors {still})",
                             motor_id=still[0], attempted="torque off")
@@ -474,9 +497,9 @@ class DynamixelBus:
         only clears on 0, and only then accepts goals and a new value (re-arm)."""
         ms = self.watchdog_ms if ms is None else ms
         units = round(ms / (BUS_WATCHDOG_UNIT_S * 1000))
-        self.sync_write(98, 1, dict.fromkeys(self.motors, 0))
+        self.sync_write(BUS_WATCHDOG, 1, dict.fromkeys(self.motors, 0))
         if units:
-            self.sync_write(98, 1, dict.fromkeys(self.motors, units))
+            self.sync_write(BUS_WATCHDOG, 1, dict.fromkeys(self.motors, units))
         self._armed_ms = ms or self._armed_ms
         for mid in self.motors:
             self._set_health(mid, watchdog=units)
@@ -489,7 +512,7 @@ class DynamixelBus:
         """
         if not any(h.watchdog == -1 for h in self.health.values()):
             return
-        for mid, raw in self.sync_read_values(98, 1, self.motors).items():
+        for mid, raw in self.sync_read_values(BUS_WATCHDOG, 1, self.motors).items():
             self._set_health(mid, watchdog=raw - 256 if raw >= 128 else raw)
         tripped = tuple(sorted(mid for mid, h in self.health.items() if h.watchdog == -1))
         if not tripped:
@@ -621,12 +644,12 @@ class DynamixelBus:
             return
         group, reader = self._health_reads[self._health_next % len(self._health_reads)]
         self._health_next += 1
-        if reader.start_address == 70:
+        if reader.start_address == HARDWARE_ERROR_STATUS:
             self._read_group(group, reader, "sync read of Hardware Error Status (70)",
                              known_bits=lambda mid: reader.block(mid)[0])
             for mid in group.ids:
                 self._set_health(mid, error_bits=reader.block(mid)[0])
-        elif reader.start_address == 98:
+        elif reader.start_address == BUS_WATCHDOG:
             self._read_group(group, reader, "sync read of Bus Watchdog (98)")
             for mid in group.ids:
                 self._set_health(mid, watchdog=int.from_bytes(reader.block(mid)[0:1], "little", signed=True))

@@ -70,6 +70,23 @@ GOAL_POSITION = _shared_address("Goal_Position")
 PRESENT_INPUT_VOLTAGE = _shared_address("Present_Input_Voltage")
 """First of the voltage (2 bytes) + temperature (1 byte) health block, 144..146."""
 
+_WATCHDOG_STEP_MS = round(BUS_WATCHDOG_UNIT_S * 1000)
+_WATCHDOG_MAX_UNITS = max(m.item("Bus_Watchdog").max or 0 for m in MODELS_BY_NUMBER.values())
+
+
+def watchdog_units(ms: float, *, field: str = "watchdog_ms") -> int:
+    """Bus Watchdog (98) register value for a timeout of ``ms``: 20 ms units, 0 (off) to 127.
+
+    ValueError names ``field``, the bound and the value for anything the register cannot hold exactly
+    (rounding 10 ms to 0 would silently switch the watchdog off).
+    """
+    top = _WATCHDOG_MAX_UNITS * _WATCHDOG_STEP_MS
+    number = isinstance(ms, int | float) and not isinstance(ms, bool)
+    if not number or ms % _WATCHDOG_STEP_MS or not 0 <= ms <= top:
+        raise ValueError(f"{field}: must be a multiple of {_WATCHDOG_STEP_MS} ms in 0..{top}, got {ms!r}")
+    return int(ms // _WATCHDOG_STEP_MS)
+
+
 _HEALTH_BLOCKS = ((HARDWARE_ERROR_STATUS, 1), (PRESENT_INPUT_VOLTAGE, 3), (BUS_WATCHDOG, 1))
 """(address, length) of the slow-rate reads :meth:`DynamixelBus.health_step` rotates over."""
 
@@ -214,6 +231,7 @@ class DynamixelBus:
     ) -> None:
         if not 0 <= retries <= 5:
             raise ValueError(f"retries: must be in 0..5, got {retries}")
+        watchdog_units(watchdog_ms)
         self.device = device
         self.baud = baud
         self.motors = dict(motors or {})
@@ -496,7 +514,7 @@ class DynamixelBus:
         """Bus Watchdog (98) on every motor; 0 turns it off. Writes 0 first: a fired watchdog (-1)
         only clears on 0, and only then accepts goals and a new value (re-arm)."""
         ms = self.watchdog_ms if ms is None else ms
-        units = round(ms / (BUS_WATCHDOG_UNIT_S * 1000))
+        units = watchdog_units(ms, field="ms")
         self.sync_write(BUS_WATCHDOG, 1, dict.fromkeys(self.motors, 0))
         if units:
             self.sync_write(BUS_WATCHDOG, 1, dict.fromkeys(self.motors, units))
@@ -519,7 +537,7 @@ class DynamixelBus:
             return
         first = tripped[0]
         ms = self._armed_ms
-        units = round(ms / (BUS_WATCHDOG_UNIT_S * 1000))
+        units = watchdog_units(ms)
         raise BusWatchdogError(
             f"{self.describe(first)}: Bus Watchdog fired: the host sent nothing for longer than the "
             f"watchdog ({units} x 20 ms = {ms} ms), so the motor stopped following goal "

@@ -144,3 +144,10 @@ def test_unsupported_baud_is_refused(port: BlockingPortHandler) -> None:
     with pytest.raises(PortLostError) as info:
         bus.open()
     assert "123456" in str(info.value)
+
+
+@pytest.mark.parametrize("ms", [10, 30, -20, 2560])
+def test_watchdog_the_register_cannot_hold_is_refused_naming_bound_and_value(ms: int) -> None:
+    # 10 ms would round to 0 (watchdog off) and 2560 ms overflows the 127-unit register.
+    with pytest.raises(ValueError, match=rf"watchdog_ms: must be a multiple of 20 ms in 0\.\.2540, got {ms}"):
+        DynamixelBus(device="/dev/null", baud=1_000_000, watchdog_ms=ms)

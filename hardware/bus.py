@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal, TypeVar
 
 import dynamixel_sdk as sdk
@@ -684,11 +684,5 @@ class DynamixelBus:
             self.health_step()
         return dict(self.health)
 
-    def _set_health(self, motor_id: int, **changes: float | int) -> None:
-        h = self.health.get(motor_id, MotorHealth())
-        self.health[motor_id] = MotorHealth(
-            error_bits=int(changes["error_bits"]) if "error_bits" in changes else h.error_bits,
-            voltage_v=float(changes["voltage_v"]) if "voltage_v" in changes else h.voltage_v,
-            temperature_c=float(changes["temperature_c"]) if "temperature_c" in changes else h.temperature_c,
-            watchdog=int(changes["watchdog"]) if "watchdog" in changes else h.watchdog,
-        )
+    def _set_health(self, motor_id: int, **changes: float | int | None) -> None:
+        self.health[motor_id] = replace(self.health.get(motor_id, MotorHealth()), **changes)

@@ -15,6 +15,7 @@ import math
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Request, WebSocket, WebSocketDisconnect
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
@@ -87,6 +88,12 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
     def accepted(seq: int) -> Accepted:
         return Accepted(command_id=seq, mode=controller.snapshot().mode)
 
+    async def submit(command: Any, request: Request, lease_id: str | None) -> int:
+        # Off the event loop: submit takes the submit lock and runs the motor-speed feasibility
+        # check (milliseconds of numpy), which would stall every WebSocket meanwhile. Stop and
+        # e-stop are lock-free and are submitted directly, so a busy thread pool never delays them.
+        return await run_in_threadpool(controller.submit, command, source=_source(request), lease_id=lease_id)
+
     async def wait(seq: int, done: Any) -> Done:
         try:
             mode = await asyncio.wait_for(asyncio.wrap_future(done), controller.config.command_timeout_s)
@@ -114,11 +121,11 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
 
     @api.put("/gait", status_code=202, response_model=Accepted, summary="Set the whole gait")
     async def put_gait(body: GaitRequest, request: Request, x_lease: LeaseHeader = None) -> Accepted:
-        return accepted(controller.submit(body.to_command(), source=_source(request), lease_id=x_lease))
+        return accepted(await submit(body.to_command(), request, x_lease))
 
     @api.patch("/gait", status_code=202, response_model=Accepted, summary="Change gait parameters live")
     async def patch_gait(body: GaitPatch, request: Request, x_lease: LeaseHeader = None) -> Accepted:
-        return accepted(controller.submit(body.to_command(), source=_source(request), lease_id=x_lease))
+        return accepted(await submit(body.to_command(), request, x_lease))
 
     @api.put("/morphology", status_code=202, response_model=Accepted, summary="Move the bending planes")
     async def put_morphology(
@@ -134,11 +141,11 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
         else:
             assert body.beta_deg is not None
             cmd = SetMorphology(name="custom", beta=tuple(math.radians(b) for b in body.beta_deg))
-        return accepted(controller.submit(cmd, source=_source(request), lease_id=x_lease))
+        return accepted(await submit(cmd, request, x_lease))
 
     @api.post("/run", status_code=202, response_model=Accepted, summary="Start or resume the gait")
     async def run(request: Request, x_lease: LeaseHeader = None) -> Accepted:
-        return accepted(controller.submit(Run(), source=_source(request), lease_id=x_lease))
+        return accepted(await submit(Run(), request, x_lease))
 
     @api.post("/stop", status_code=202, response_model=Accepted, summary="Controlled stop (no lease needed)")
     async def stop(request: Request) -> Accepted:
@@ -151,24 +158,24 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
 
     @api.post("/home", status_code=202, response_model=Accepted, summary="Straight joints, aligned planes")
     async def home(request: Request, x_lease: LeaseHeader = None) -> Accepted:
-        return accepted(controller.submit(Home(), source=_source(request), lease_id=x_lease))
+        return accepted(await submit(Home(), request, x_lease))
 
     @api.post("/reset", response_model=Done, summary="Leave estop/fault: torque on, hold the measured pose")
     async def reset(request: Request, x_lease: LeaseHeader = None) -> Done:
         cmd = Reset()
-        seq = controller.submit(cmd, source=_source(request), lease_id=x_lease)
+        seq = await submit(cmd, request, x_lease)
         return await wait(seq, cmd.done)
 
     @api.post("/motors/{motor_id}/reboot", response_model=Done, summary="Reboot one motor")
     async def reboot(motor_id: int, request: Request, x_lease: LeaseHeader = None) -> Done:
         cmd = RebootMotor(motor_id=motor_id)
-        seq = controller.submit(cmd, source=_source(request), lease_id=x_lease)
+        seq = await submit(cmd, request, x_lease)
         return await wait(seq, cmd.done)
 
     @api.post("/reconnect", response_model=Done, summary="Close and reopen the port")
     async def reconnect(request: Request, x_lease: LeaseHeader = None) -> Done:
         cmd = Reconnect()
-        seq = controller.submit(cmd, source=_source(request), lease_id=x_lease)
+        seq = await submit(cmd, request, x_lease)
         return await wait(seq, cmd.done)
 
     @api.post("/lease", response_model=LeaseGranted, summary="Take the control lease (409 naming the holder)")

@@ -1,9 +1,11 @@
 """Controller.submit under concurrency: the e-stop never queues behind a gait request's
-validation, and command ids stay unique across threads. Real MilrRobot + dynamixel-sdk + emulator;
-only the feasibility check is replaced, by one that blocks until the test lets it go."""
+validation, command ids stay unique across threads, and the API validates off the event loop.
+Real MilrRobot + dynamixel-sdk + emulator; only the feasibility check is wrapped (a blocking
+stand-in, or a spy that calls through)."""
 
 from __future__ import annotations
 
+import asyncio
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -13,7 +15,7 @@ import pytest
 import server.controller as controller_mod
 from server.commands import EStop, PatchGait, Stop
 from server.errors import CommandRejected
-from tests.conftest import wait_for
+from tests.conftest import take_lease, wait_for
 
 
 def test_estop_is_queued_while_a_gait_request_holds_the_submit_lock(
@@ -76,3 +78,27 @@ def test_command_ids_are_unique_across_threads(controller_app: tuple[Any, Any]) 
         t.join(30.0)
     flat = [i for out in ids for i in out]
     assert len(flat) == 1200 and len(set(flat)) == 1200
+
+
+def test_api_validates_gait_requests_off_the_event_loop(
+    client: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The feasibility check costs milliseconds of numpy: the handlers must run it in the thread
+    pool, where no asyncio loop is running, never on the loop that serves every WebSocket."""
+    on_loop: list[bool] = []
+    real = controller_mod.check_feasible
+
+    def spy(*args: Any, **kwargs: Any) -> str | None:
+        try:
+            asyncio.get_running_loop()
+            on_loop.append(True)
+        except RuntimeError:
+            on_loop.append(False)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(controller_mod, "check_feasible", spy)
+    headers = take_lease(client)
+    r = client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 20}, headers=headers)
+    assert r.status_code == 202, r.text
+    assert client.patch("/api/gait", json={"A_deg": 25}, headers=headers).status_code == 202
+    assert on_loop == [False, False]

@@ -157,16 +157,16 @@ class BlockingPortHandler(sdk.PortHandler):
     def writePort(self, packet: list[int] | bytes) -> int:
         data = bytes(packet)
         view = memoryview(data)
-        try:
-            while view:
+        while view:
+            try:
                 n = os.write(self._fd, view)
-                view = view[n:]
-        except BlockingIOError:
-            # Output queue full (can only happen far above any real packet size): wait and retry.
-            select.select([], [self._fd], [], 0.1)
-            return len(data) - len(view) + self.writePort(view.tobytes())
-        except OSError as exc:
-            raise PortLostError(f"{self.port_name} is gone: {exc}", attempted="write packet") from exc
+            except BlockingIOError:
+                # Output queue full (only far above any real packet size): wait until it drains.
+                select.select([], [self._fd], [], 0.1)
+                continue
+            except OSError as exc:
+                raise PortLostError(f"{self.port_name} is gone: {exc}", attempted="write packet") from exc
+            view = view[n:]
         self._last_tx_len = len(data)
         if self.on_write is not None:
             self.on_write(data)

@@ -151,3 +151,30 @@ def test_watchdog_the_register_cannot_hold_is_refused_naming_bound_and_value(ms:
     # 10 ms would round to 0 (watchdog off) and 2560 ms overflows the 127-unit register.
     with pytest.raises(ValueError, match=rf"watchdog_ms: must be a multiple of 20 ms in 0\.\.2540, got {ms}"):
         DynamixelBus(device="/dev/null", baud=1_000_000, watchdog_ms=ms)
+
+
+def test_write_larger_than_the_output_queue_is_sent_whole(pty_pair: Pty, port: BlockingPortHandler) -> None:
+    # The pty's queue holds a few kB: the write must wait for the reader and report the packet once,
+    # whole, so the next deadline counts every byte written.
+    master, _ = pty_pair
+    data = bytes(range(256)) * 256  # 64 KiB
+    written: list[bytes] = []
+    port.on_write = written.append
+    received = bytearray()
+
+    def drain() -> None:
+        while len(received) < len(data):
+            received.extend(os.read(master, 65536))
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    assert port.writePort(data) == len(data)
+    reader.join(timeout=10)
+    assert not reader.is_alive()
+    assert bytes(received) == data
+    assert written == [data]
+    assert port.timeout_ms_for(tx_bytes=len(data), rx_bytes=0) == pytest.approx(
+        port.extra_latency_ms() + len(data) * 10 / 1000.0
+    )
+    port.setPacketTimeout(0)
+    assert port.last_timeout_ms == pytest.approx(port.timeout_ms_for(tx_bytes=len(data), rx_bytes=0))

@@ -599,6 +599,11 @@ class Controller:
             done.set_exception(exc)
         except ValueError as exc:  # e.g. a motor ID outside the plan
             done.set_exception(CommandRejected(422, str(exc)))
+        except Exception as exc:
+            # A bug: answer the waiting request now (not after its timeout), then let the loop's
+            # handler log it and fault the controller.
+            done.set_exception(exc)
+            raise
 
     def _set_gait(self, gait: GaitSetting) -> None:
         old_name = self._target.name

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import pytest
 from fastapi.testclient import TestClient
 
 from tests.conftest import take_lease, wait_for, wait_mode
@@ -125,3 +126,20 @@ def test_estop_then_reset_holds_the_measured_pose(client: TestClient) -> None:
     for a_cmd, a_meas in zip(s["joints"]["alpha_cmd_deg"], s["joints"]["alpha_meas_deg"], strict=True):
         assert abs(a_cmd - a_meas) < 5.0
     assert all(emu.motors[i].torque_on for i in cable_ids)
+
+
+def test_a_bug_in_a_waited_command_answers_at_once_and_faults_naming_it(client: TestClient) -> None:
+    """A non-hardware exception in reboot is a bug: the request gets it (not a 504 after the
+    command timeout) and the controller faults with internal_error naming it. The exception is
+    injected by replacing the robot's reboot; everything else is the real stack."""
+    lease = take_lease(client)
+    robot = client.app.state.controller.robot
+
+    def broken_reboot(motor_id: int) -> None:
+        raise RuntimeError(f"bug while rebooting {motor_id}")
+
+    robot.reboot = broken_reboot
+    with pytest.raises(RuntimeError, match="bug while rebooting 3"):
+        client.post("/api/motors/3/reboot", headers=lease)
+    s = wait_mode(client, "fault")
+    assert any(f["code"] == "internal_error" and "bug while rebooting 3" in f["message"] for f in s["faults"])

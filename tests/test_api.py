@@ -193,7 +193,7 @@ def test_estop_from_a_non_holder_latches_until_reset(client: TestClient) -> None
     wait_mode(client, "running")
     r = client.post("/api/estop")  # no lease: anyone watching may e-stop
     assert r.status_code == 202
-    s = wait_mode(client, "estop", timeout_s=2)
+    s = wait_mode(client, "estop")
     assert s["last_command"]["kind"] == "EStop"
     # Run while in estop is impossible: 409 with the reason, mode unchanged.
     r = client.post("/api/run", headers=lease)

@@ -521,3 +521,27 @@ def test_motor_at_another_baud_rate_does_not_hear_the_bus(bus: Bus) -> None:
     assert bus.ph.write1ByteTxRx(bus.port, 1, 8, 1) == (COMM_SUCCESS, 0)  # 57600: takes effect at once
     assert bus.ph.ping(bus.port, 1)[1] == COMM_RX_TIMEOUT
     assert bus.ph.ping(bus.port, 2)[1] == COMM_SUCCESS
+
+
+def test_replies_to_a_host_that_stops_reading_are_dropped_and_counted() -> None:
+    # 300 reads of 140 bytes ask for ~45 kB of replies, more than a pty queues: the rest is lost, as on
+    # a bus nobody listens to, counted, and no error.
+    n_reads, size = 300, 140
+    reply_len = len(p.encode_status(1, 0, bytes(size)))
+    with Emulator([EmulatedMotor(XL2430_W250, 1)], pacing=False) as emu:
+        port = open_port(emu.device_path)
+        try:
+            read = p.encode_instruction(1, Instruction.READ, p.read_params(0, size))
+            for _ in range(n_reads):
+                port.writePort(read)
+            stats = emu.stats
+            deadline = time.monotonic() + 5.0
+            # packets counts on arrival, before the reply is written: wait for the bytes themselves.
+            while stats.bytes_out + stats.bytes_dropped < n_reads * reply_len and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert stats.packets == n_reads
+            assert stats.bytes_dropped > 0
+            assert stats.bytes_out + stats.bytes_dropped == n_reads * reply_len
+        finally:
+            port.closePort()
+    assert emu.errors == []

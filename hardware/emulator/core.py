@@ -71,6 +71,8 @@ class EmulatorStats:
     """Status packets (or fast-read packets) sent."""
     bytes_in: int = 0
     bytes_out: int = 0
+    bytes_dropped: int = 0
+    """Reply bytes lost because the host left the pty's queue full (as on a bus nobody listens to)."""
     by_instruction: dict[int, int] = field(default_factory=dict)
     """Instruction byte -> count."""
 
@@ -341,13 +343,15 @@ class Emulator:
         if fd < 0:
             return
         try:
-            os.write(fd, data)
-            self.stats.bytes_out += len(data)
+            n = os.write(fd, data)
         except BlockingIOError:
-            # The host is not reading and the pty buffer is full: the bytes are lost, as on a bus.
-            pass
-        except OSError:
-            pass
+            n = 0  # the host is not reading and the pty buffer is full: the bytes are lost, as on a bus
+        except OSError as exc:
+            # The thread stops before the pty closes (pull_port, stop), so this is no unplug: report it.
+            self._record_error(exc, "writing to the pty")
+            return
+        self.stats.bytes_out += n
+        self.stats.bytes_dropped += len(data) - n
 
     # --- instruction dispatch ------------------------------------------------------------------
 

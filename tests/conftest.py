@@ -3,7 +3,6 @@ live uvicorn on a free port, and polling helpers (no wall-clock assertions anywh
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -11,6 +10,8 @@ from contextlib import contextmanager
 from typing import Any
 
 import pytest
+
+from tests.serve_process import free_port
 
 TEST_BUS_TOML = """\
 # The emulated servos run in the test process and share two noisy cores with everything else:
@@ -40,12 +41,6 @@ def wait_for(predicate: Callable[[], Any], *, timeout_s: float = 10.0, interval_
         time.sleep(interval_s)
     text = what() if callable(what) else what
     pytest.fail(f"timed out after {timeout_s} s waiting for {text} (last value: {last!r})")
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
 
 
 @contextmanager

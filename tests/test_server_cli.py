@@ -3,62 +3,41 @@ answers, and Ctrl-C (SIGINT) shuts down cleanly with exit code 0."""
 
 from __future__ import annotations
 
-import os
 import re
 import signal
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 
-from tests.conftest import TEST_BUS_TOML, free_port, wait_for
-
-ROOT = Path(__file__).resolve().parent.parent
+from tests.conftest import TEST_BUS_TOML, wait_for
+from tests.serve_process import ROOT, ServeProcess, free_port
+from tests.serve_process import milr_serve as _milr_serve
 
 
 @contextmanager
-def milr_serve(*args: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], list[str]]]:
+def milr_serve(*args: str, tmp_path: Path) -> Iterator[ServeProcess]:
     cfg = tmp_path / "robot.toml"
     cfg.write_text(TEST_BUS_TOML)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", "--headless", "--config", str(cfg), *args],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    lines: list[str] = []
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line.rstrip("\n"))
-
-    reader = threading.Thread(target=pump, daemon=True)
-    reader.start()
-    try:
-        yield proc, lines
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=10)
-        reader.join(timeout=5)
+    # The tests signal the server themselves; whatever is still running at the end is killed.
+    with _milr_serve(["--headless", *args], config=cfg, kill=True) as served:
+        yield served
 
 
-def _url(lines: list[str]) -> str:
-    def found() -> str | None:
-        return next((m.group(1) for ln in lines if (m := re.search(r"open (http://\S+)", ln))), None)
-
-    return wait_for(found, timeout_s=30, what=lambda: f"the URL line; output so far: {lines}")
+def _url(served: ServeProcess) -> str:
+    return wait_for(served.printed_url, timeout_s=30,
+                    what=lambda: f"the URL line; output so far: {served.output}")
 
 
 def test_serve_on_all_interfaces_requires_the_printed_token_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     port = free_port()
     args = ("--host", "0.0.0.0", "--port", str(port), "--deadman-s", "0")
-    with milr_serve(*args, tmp_path=tmp_path) as (p, lines):
-        url = _url(lines)
+    with milr_serve(*args, tmp_path=tmp_path) as served:
+        p, lines = served.proc, served.output
+        url = _url(served)
         m = re.fullmatch(rf"http://127\.0\.0\.1:{port}/\?token=([\w-]+)", url)
         assert m, url
         token = m.group(1)
@@ -79,8 +58,9 @@ def test_serve_on_all_interfaces_requires_the_printed_token_and_stops_on_ctrl_c(
 
 def test_serve_on_loopback_prints_a_plain_url_and_stops_on_sigterm(tmp_path: Path) -> None:
     port = free_port()
-    with milr_serve("--port", str(port), "--rate", "50", tmp_path=tmp_path) as (p, lines):
-        url = _url(lines)
+    with milr_serve("--port", str(port), "--rate", "50", tmp_path=tmp_path) as served:
+        p, lines = served.proc, served.output
+        url = _url(served)
         assert url == f"http://127.0.0.1:{port}/"
         wait_for(lambda: _get(f"{url}api/health", None) == 200, timeout_s=20, what="the server to answer")
         s = httpx.get(f"{url}api/state").json()

@@ -25,11 +25,8 @@ import asyncio
 import json
 import os
 import signal
-import socket
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -41,33 +38,16 @@ import websockets
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.serve_process import ServeProcess, free_port, start_milr_serve  # noqa: E402 (needs the path above)
 
 
-def start_server(port: int, rate: float) -> tuple[subprocess.Popen[str], list[str]]:
+def start_server(port: int, rate: float) -> ServeProcess:
     cfg = Path(tempfile.mkdtemp()) / "robot.toml"
     # 1 Mbps, paced emulator. The emulated servos share the server process and a noisy 2-core
     # machine, so (as in the tests) their replies get a wider timeout than a real bus needs.
     cfg.write_text("[bus]\ntimeout_margin_ms = 30.0\nretries = 2\n")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", "--headless", "--port", str(port), "--rate", str(rate),
-         "--deadman-s", "0", "--config", str(cfg)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    lines: list[str] = []
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line.rstrip())
-
-    threading.Thread(target=pump, daemon=True).start()
-    return proc, lines
+    args = ["--headless", "--port", str(port), "--rate", str(rate), "--deadman-s", "0"]
+    return start_milr_serve(args, config=cfg)
 
 
 async def ws_client(url: str, *, delay_s: float, counts: list[int], idx: int, stop: asyncio.Event,
@@ -136,7 +116,8 @@ def bus_io_baseline(n: int = 300) -> tuple[float, float]:
 async def run(args: argparse.Namespace) -> None:
     io = bus_io_baseline() if args.baseline else None
     port = free_port()
-    proc, lines = start_server(port, args.rate)
+    served = start_server(port, args.rate)
+    proc, lines = served.proc, served.output
     base = f"http://127.0.0.1:{port}"
     try:
         async with httpx.AsyncClient(base_url=base, timeout=5) as http:
@@ -199,11 +180,7 @@ async def run(args: argparse.Namespace) -> None:
             stop.set()
             await asyncio.gather(*tasks, return_exceptions=True)
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        served.stop(sig=signal.SIGINT, timeout_s=20.0)
 
     load = os.getloadavg()
     cpu = (cpu1.user - cpu0.user + cpu1.system - cpu0.system) / wall * 100.0

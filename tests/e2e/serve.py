@@ -3,13 +3,8 @@
 from __future__ import annotations
 
 import contextlib
-import os
-import re
 import signal
-import socket
 import subprocess
-import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -18,7 +13,8 @@ from typing import Any
 
 import httpx
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.serve_process import ServeProcess, free_port, start_milr_serve
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
     # WebGL without a GPU (DESIGN.md): SwiftShader through ANGLE.
@@ -39,12 +35,6 @@ CHROMIUM_ARGS = [
 TEST_CONFIG = "[bus]\ntimeout_margin_ms = 30.0\nretries = 3\n"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def write_test_config(directory: Path) -> Path:
     path = directory / "robot.toml"
     path.write_text(TEST_CONFIG)
@@ -58,7 +48,10 @@ class Served:
     proc: subprocess.Popen[str]
     port: int
     token: str | None
+    process: ServeProcess
+    """The subprocess handle (tests/serve_process.py) that owns the output reader."""
     output: list[str] = field(default_factory=list)
+    """The server's output lines (newline stripped), shared with ``process``."""
 
     @property
     def base_url(self) -> str:
@@ -79,38 +72,22 @@ class Served:
             return r.json()
 
     def log_tail(self, n: int = 40) -> str:
-        return "".join(self.output[-n:])
+        return "\n".join(self.output[-n:])
 
 
 def start_serve(
     *, port: int, config: Path, host: str = "127.0.0.1", extra: list[str] | None = None
 ) -> Served:
     """Start ``milr serve`` (``python -m server.cli``) and wait until /api/health answers."""
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--host", host, "--port", str(port),
-           "--config", str(config), *(extra or [])]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    served = Served(proc=proc, port=port, token=None)
-    token_seen = threading.Event()
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            served.output.append(line)
-            m = re.search(r"milr: open \S*\?token=(\S+)", line)
-            if m:
-                served.token = m.group(1)
-            if "milr: open" in line:
-                token_seen.set()
-
-    threading.Thread(target=pump, name=f"serve-{port}-output", daemon=True).start()
+    process = start_milr_serve(["--host", host, "--port", str(port), *(extra or [])], config=config)
+    served = Served(proc=process.proc, port=port, token=None, process=process, output=process.output)
     deadline = time.monotonic() + 30.0
     while True:
-        if proc.poll() is not None:
-            raise RuntimeError(f"milr serve exited with {proc.returncode}:\n{served.log_tail()}")
-        if token_seen.is_set():
+        if process.proc.poll() is not None:
+            process.stop()
+            raise RuntimeError(f"milr serve exited with {process.proc.returncode}:\n{served.log_tail()}")
+        if process.printed_url() is not None:
+            served.token = process.printed_token()
             with contextlib.suppress(httpx.TransportError):
                 headers = {"X-Token": served.token} if served.token else {}
                 health = httpx.get(f"{served.base_url}/api/health", headers=headers, timeout=2.0)
@@ -124,13 +101,7 @@ def start_serve(
 
 def stop_serve(served: Served) -> None:
     """SIGINT (a clean shutdown: controlled stop, torque off), then kill if it hangs."""
-    if served.proc.poll() is None:
-        served.proc.send_signal(signal.SIGINT)
-        try:
-            served.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            served.proc.kill()
-            served.proc.wait(timeout=5)
+    served.process.stop(sig=signal.SIGINT, timeout_s=15.0)
 
 
 @contextlib.contextmanager

@@ -1,0 +1,96 @@
+"""``milr serve`` as a real subprocess, the one way tests, browser tests and benchmarks start it.
+
+The server's output is pumped into ``ServeProcess.output`` (one entry per line, newline stripped)
+by a reader thread, so the pipe never fills and callers can wait for a line without blocking.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_URL = re.compile(r"milr: open (http://\S+)")
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` right now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class ServeProcess:
+    """A running ``python -m server.cli serve`` and its output so far."""
+
+    proc: subprocess.Popen[str]
+    """The server process (stdout and stderr merged into ``output``)."""
+    output: list[str] = field(default_factory=list)
+    """Lines printed so far, without the newline; appended by the reader thread."""
+    reader: threading.Thread | None = None
+    """The thread pumping the pipe into ``output``; ends when the process closes it."""
+
+    def printed_url(self) -> str | None:
+        """The ``milr: open <url>`` URL once the server printed it, else None (never blocks)."""
+        return next((m.group(1) for line in list(self.output) if (m := _URL.search(line))), None)
+
+    def printed_token(self) -> str | None:
+        """The ``?token=`` of the printed URL (None before it is printed or on a loopback bind)."""
+        url = self.printed_url()
+        m = re.search(r"\?token=([\w-]+)", url or "")
+        return m.group(1) if m else None
+
+    def stop(self, *, sig: int = signal.SIGINT, timeout_s: float = 15.0) -> int:
+        """Send ``sig`` (SIGINT: a clean shutdown), kill if it has not exited within ``timeout_s``;
+        wait for the reader. Returns the exit code; a no-op wait if the process already ended."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5.0)
+        if self.reader is not None:
+            self.reader.join(timeout=5.0)
+        return int(self.proc.returncode)
+
+
+def start_milr_serve(args: Sequence[str], *, config: Path) -> ServeProcess:
+    """Start ``milr serve <args> --config <config>`` from the repo root, output unbuffered."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "serve", *args, "--config", str(config)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    served = ServeProcess(proc=proc)
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            served.output.append(line.rstrip("\n"))
+
+    served.reader = threading.Thread(target=pump, name=f"milr-serve-{proc.pid}-output", daemon=True)
+    served.reader.start()
+    return served
+
+
+@contextmanager
+def milr_serve(args: Sequence[str], *, config: Path, kill: bool = False) -> Iterator[ServeProcess]:
+    """``start_milr_serve`` with cleanup: on exit a server still running is stopped with SIGINT
+    (or killed at once with ``kill=True``, for tests that signal it themselves)."""
+    served = start_milr_serve(args, config=config)
+    try:
+        yield served
+    finally:
+        served.stop(sig=signal.SIGKILL if kill else signal.SIGINT)

@@ -28,7 +28,7 @@ def straight_cable_length_m(geometry: RobotGeometry) -> float:
     return float(np.asarray(left, dtype=float)[0])
 
 
-def cable_ticks(length_m: FloatArray | float, *, zero: IntArray | int, sign: IntArray | int,
+def cable_ticks(length_m: FloatArray | float, *, zero: npt.ArrayLike, sign: npt.ArrayLike,
                 geometry: RobotGeometry, straight_m: float | None = None) -> IntArray:
     """Goal Position (rounded ticks) that makes each cable ``length_m`` long."""
     l0 = straight_cable_length_m(geometry) if straight_m is None else straight_m
@@ -36,7 +36,7 @@ def cable_ticks(length_m: FloatArray | float, *, zero: IntArray | int, sign: Int
     return np.asarray(np.rint(np.asarray(zero) + np.asarray(sign) * turns), dtype=np.int64)
 
 
-def cable_length_m(ticks: IntArray | int, *, zero: IntArray | int, sign: IntArray | int,
+def cable_length_m(ticks: npt.ArrayLike, *, zero: npt.ArrayLike, sign: npt.ArrayLike,
                    geometry: RobotGeometry, straight_m: float | None = None) -> FloatArray:
     """Cable length from Present Position ticks, metres."""
     l0 = straight_cable_length_m(geometry) if straight_m is None else straight_m
@@ -44,14 +44,14 @@ def cable_length_m(ticks: IntArray | int, *, zero: IntArray | int, sign: IntArra
     return l0 - delta * RAD_PER_TICK * geometry.pulley_radius_m
 
 
-def roll_ticks(roll_rel_rad: FloatArray | float, *, zero: IntArray | int, sign: IntArray | int,
+def roll_ticks(roll_rel_rad: FloatArray | float, *, zero: npt.ArrayLike, sign: npt.ArrayLike,
                geometry: RobotGeometry) -> IntArray:
     """Goal Position (rounded ticks) of each rolling-base motor for a relative roll angle."""
     turns = np.asarray(roll_rel_rad, dtype=float) * geometry.roll_gear_ratio / RAD_PER_TICK
     return np.asarray(np.rint(np.asarray(zero) + np.asarray(sign) * turns), dtype=np.int64)
 
 
-def roll_rel_rad(ticks: IntArray | int, *, zero: IntArray | int, sign: IntArray | int,
+def roll_rel_rad(ticks: npt.ArrayLike, *, zero: npt.ArrayLike, sign: npt.ArrayLike,
                  geometry: RobotGeometry) -> FloatArray:
     """Relative roll angle of each rolling base from Present Position ticks, radians."""
     delta = (np.asarray(ticks) - np.asarray(zero)) * np.asarray(sign)

@@ -1,6 +1,7 @@
 """The MILR plant: each joint's two cables bound its angle; the rolling bases turn through 1:13.
 
-Cable convention (shared with hardware/mapping.py): with calibration zero z and direction sign s,
+Cable convention (hardware/mapping.py, called here so both sides agree): with calibration zero z and
+direction sign s,
 
     cable length across joint i = L_exact(0) - s * (ticks - z) * (2 pi / 4096) * pulley_radius
 
@@ -21,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hardware.control_table import RAD_PER_TICK, XC330_T288, XL2430_W250
+from hardware.control_table import XC330_T288, XL2430_W250
 from hardware.emulator.motor import EmulatedMotor
+from hardware.mapping import cable_length_m, roll_rel_rad, straight_cable_length_m
 from kinematics import RobotGeometry, alpha_from_cable, cable_lengths
 
 TAUT_EPS_M = 1e-5
@@ -77,7 +79,7 @@ class MilrPlant:
         self.pretension_n = pretension_n
         self.roll_idle_ma = roll_idle_ma
         self.roll_moving_ma = roll_moving_ma
-        self._straight_m = float(np.asarray(cable_lengths(np.zeros(1), geometry)[0])[0])
+        self._straight_m = straight_cable_length_m(geometry)
         self._alpha = np.zeros(n)
         # Guards the disturbances, set from test threads and read by the emulator thread.
         self._disturbance_lock = threading.Lock()
@@ -113,9 +115,8 @@ class MilrPlant:
 
     def cable_length_m(self, motor_id: int, ticks: float) -> float:
         """Cable length for a cable motor whose shaft is at ``ticks`` (the shared convention)."""
-        return self._straight_m - self.signs[motor_id] * (ticks - self.zeros[motor_id]) * RAD_PER_TICK * (
-            self.geometry.pulley_radius_m
-        )
+        return float(cable_length_m(ticks, zero=self.zeros[motor_id], sign=self.signs[motor_id],
+                                    geometry=self.geometry, straight_m=self._straight_m))
 
     # --- the model ----------------------------------------------------------------------------
 
@@ -165,8 +166,8 @@ class MilrPlant:
         rolls = []
         for i in self.roll_ids:
             m = motors[i]
-            turns = (m.physical_position - self.zeros[i]) * RAD_PER_TICK
-            rolls.append(self.signs[i] * turns / g.roll_gear_ratio)
+            rolls.append(float(roll_rel_rad(m.physical_position, zero=self.zeros[i],
+                                            sign=self.signs[i], geometry=g)))
             moving = m.torque_on and abs(m.velocity) > 0
             m.external_load = self.roll_moving_ma if moving else self.roll_idle_ma
         self._state = PlantState(

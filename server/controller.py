@@ -494,16 +494,33 @@ class Controller:
         if lapsed is not None:
             msg = f"deadman: no heartbeat from lease holder {lapsed!r} for {dm:g} s"
             if self._mode in ("running", "transitioning"):
-                self._begin_stop()
-                msg += "; controlled stop, lease released"
+                msg += f"; {self._deadman_stop()}, lease released"
             else:
                 msg += "; lease released"
             self._warn("deadman", msg)
             self._record(CommandRecord(self._next_seq(), "Stop", "deadman", time.monotonic()))
         elif self._leases.holder() is None and self._mode in ("running", "transitioning"):
             # Released while moving: with the deadman on, motion needs a live operator.
-            self._begin_stop()
-            self._warn("deadman", "the lease was released while moving; controlled stop")
+            self._warn("deadman", f"the lease was released while moving; {self._deadman_stop()}")
+
+    def _deadman_stop(self) -> str:
+        """Stop for want of an operator; returns what was done, for the warning.
+
+        A running gait ramps down (``_begin_stop``). A transition is not finished, as an operator's
+        Stop would let it: that can take seconds of rolling with nobody watching. It halts at the
+        pose it reached, and the planes there become the morphology.
+        """
+        if self._mode == "transitioning":
+            self._transition = None
+            self._morph_beta = self._beta_cmd.copy()
+            self._morph_name = self._name_of(self._morph_beta)
+            self._roll_angle = 0.0
+            self._alpha_rest = self._alpha_cmd.copy()
+            self._envelope = 0.0
+            self._mode = "idle"
+            return "transition halted where it was"
+        self._begin_stop()
+        return "controlled stop"
 
     def _enter_fault(self, exc: HardwareError, *, attempted: str) -> None:
         what = getattr(exc, "attempted", None) or attempted

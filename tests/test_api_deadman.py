@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from fastapi.testclient import TestClient
 
 from tests.conftest import take_lease, wait_for, wait_mode
@@ -76,3 +77,29 @@ def test_idle_lease_lapses_too(make_controller: Callable[..., Any]) -> None:
         assert r.json()["holder"] == "bob"
         s = client.get("/api/state").json()
         assert any(w["code"] == "deadman" and "alice" in w["message"] for w in s["warnings"])
+
+
+def test_silence_during_a_transition_halts_it_where_it_is(make_controller: Callable[..., Any]) -> None:
+    """An operator's Stop lets a transition finish; a lapsed deadman must not: rolling the planes
+    for seconds with nobody watching is motion without a live operator."""
+    with _client(make_controller, deadman_s=0.3) as client:
+        lease = take_lease(client, "alice")
+        target = [90.0, -90.0, 90.0, -90.0, 90.0]  # several seconds of rolling at the worm gears
+        assert client.put("/api/morphology", json={"beta_deg": target}, headers=lease).status_code == 202
+        seen: list[str] = []
+
+        def idle() -> dict[str, Any] | None:
+            x = client.get("/api/state").json()
+            seen.append(x["mode"])
+            return x if x["mode"] == "idle" and "transitioning" in seen else None
+
+        s = wait_for(idle, timeout_s=10, what="the deadman to end the transition")
+        assert s["lease"] is None and s["transition"] is None
+        assert any(w["code"] == "deadman" and "transition halted" in w["message"] for w in s["warnings"])
+        # Halted short of the target, and the planes it reached are now the morphology.
+        assert not np.allclose(s["joints"]["beta_cmd_deg"], target, atol=1.0)
+        assert np.allclose(s["morphology"]["beta_deg"], s["joints"]["beta_cmd_deg"], atol=1e-9)
+        # Nothing moves afterwards.
+        later = wait_for(lambda: (x := client.get("/api/state").json())["tick"] > s["tick"] + 20 and x)
+        assert later["joints"]["alpha_cmd_deg"] == s["joints"]["alpha_cmd_deg"]
+        assert later["joints"]["beta_cmd_deg"] == s["joints"]["beta_cmd_deg"]

@@ -14,7 +14,7 @@ import logging
 import math
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Header, Path, Request, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
@@ -59,7 +59,7 @@ class Accepted(BaseModel):
 class Done(BaseModel):
     """A command the gait thread has executed."""
 
-    command_id: int
+    command_id: int = Field(description="Sequence number of the command (as in the state's last_command.id).")
     mode: str = Field(description="Mode after the command ran.")
 
 
@@ -72,8 +72,31 @@ class LeaseGranted(BaseModel):
 
 
 class Health(BaseModel):
-    status: str = Field(examples=["ok"])
-    backend: str = Field(examples=["emulator"])
+    status: str = Field(description="Always ok while the server answers.", examples=["ok"])
+    backend: str = Field(description="Robot backend: emulator or dynamixel.", examples=["emulator"])
+
+
+class Rejected(BaseModel):
+    """A command refused (409: conflict with the mode or the lease; 404, 504); nothing changed."""
+
+    detail: str = Field(description="Why, naming the mode, the lease holder or the motor.")
+    holder: str | None = Field(default=None, description="Current lease holder, on lease conflicts.")
+
+
+class FieldProblem(BaseModel):
+    """One invalid field of a 422."""
+
+    field: str = Field(description="The offending field, e.g. A_deg or beta_deg[4].")
+    message: str = Field(description="The field, the bound (with its reason) and the value sent.")
+
+
+class Invalid(BaseModel):
+    """A request refused as invalid (422); nothing changed."""
+
+    detail: str = Field(description="Every problem joined with '; ': field, bound and value.")
+    errors: list[FieldProblem] = Field(
+        default_factory=list, description="One entry per invalid field (absent for state-dependent checks)."
+    )
 
 
 def _source(request: Request) -> str:
@@ -82,7 +105,8 @@ def _source(request: Request) -> str:
 
 
 def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
-    api = APIRouter(prefix="/api")
+    # The error bodies our handlers really send (server/app.py), in place of FastAPI's default 422.
+    api = APIRouter(prefix="/api", responses={409: {"model": Rejected}, 422: {"model": Invalid}})
     ws_router = APIRouter()
 
     def accepted(seq: int) -> Accepted:
@@ -167,7 +191,10 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
         return await wait(seq, cmd.done)
 
     @api.post("/motors/{motor_id}/reboot", response_model=Done, summary="Reboot one motor")
-    async def reboot(motor_id: int, request: Request, x_lease: LeaseHeader = None) -> Done:
+    async def reboot(
+        motor_id: Annotated[int, Path(description="Dynamixel ID of the motor (1..15 by default).")],
+        request: Request, x_lease: LeaseHeader = None,
+    ) -> Done:
         cmd = RebootMotor(motor_id=motor_id)
         seq = await submit(cmd, request, x_lease)
         return await wait(seq, cmd.done)

@@ -287,6 +287,7 @@ class State:
     gait_effective: GaitState
     """The parameters actually commanded this tick (slew-limited, scaled by the start/stop ramp)."""
     morphology: MorphologyState
+    """The planes the gait runs in (the target of a transition only once it arrives)."""
     t: float
     """Gait-loop time, seconds since start (deadline time of this tick)."""
     tick: int

@@ -327,6 +327,19 @@ def test_openapi_documents_units(client: TestClient) -> None:
     assert "millimetres" in joints["cable_left_cmd_mm"]["description"]
     assert "degrees" in joints["alpha_meas_deg"]["description"]
     assert "ms" in schemas["LoopState"]["properties"]["lateness_p99_ms"]["description"]
+    undocumented = [f"{name}.{prop}" for name, sch in schemas.items()
+                    for prop, ps in sch.get("properties", {}).items() if not ps.get("description")]
+    assert undocumented == []
+    # The error bodies documented are the ones sent: {detail, errors[{field, message}]} and {detail, holder}.
+    patch = spec["paths"]["/api/gait"]["patch"]["responses"]
+    assert patch["422"]["content"]["application/json"]["schema"]["$ref"].endswith("/Invalid")
+    assert patch["409"]["content"]["application/json"]["schema"]["$ref"].endswith("/Rejected")
+    assert set(schemas["Invalid"]["properties"]) == {"detail", "errors"}
+    assert set(schemas["FieldProblem"]["properties"]) == {"field", "message"}
+    body = client.patch("/api/gait", json={"G": 7}).json()
+    assert set(body) == {"detail", "errors"} and set(body["errors"][0]) == {"field", "message"}
+    reboot = spec["paths"]["/api/motors/{motor_id}/reboot"]["post"]["parameters"]
+    assert all(p.get("description") for p in reboot)
 
 
 def test_console_page_is_served_at_root(client: TestClient) -> None:

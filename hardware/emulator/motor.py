@@ -18,6 +18,7 @@ from hardware.control_table import (
     BAUD_REGISTER_BY_RATE,
     BUS_WATCHDOG_UNIT_S,
     EXTENDED_POSITION_LIMIT,
+    RETURN_DELAY_UNIT_S,
     TICKS_PER_REV,
     VELOCITY_UNIT_RPM,
     ControlItem,
@@ -118,7 +119,7 @@ class EmulatedMotor:
 
     @property
     def return_delay_s(self) -> float:
-        return self._get("Return_Delay_Time") * 2e-6
+        return self._get("Return_Delay_Time") * RETURN_DELAY_UNIT_S
 
     @property
     def status_return_level(self) -> int:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import ipaddress
 import secrets
 from collections.abc import Mapping
-from http.cookies import SimpleCookie
+from http.cookies import CookieError, SimpleCookie
 from typing import Any
 from urllib.parse import parse_qs
 
@@ -62,7 +62,7 @@ def scope_parts(scope: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str
         jar: SimpleCookie = SimpleCookie()
         try:
             jar.load(headers["cookie"])
-        except Exception:  # a malformed cookie header simply carries no token
+        except CookieError:  # a malformed cookie header simply carries no token
             jar = SimpleCookie()
         cookies = {k: m.value for k, m in jar.items()}
     return headers, query, cookies

@@ -9,7 +9,7 @@ import pytest
 import websockets.sync.client as ws_client
 from websockets.exceptions import InvalidStatus
 
-from server.auth import is_loopback, token_ok
+from server.auth import is_loopback, scope_parts, token_ok
 from tests.conftest import emulator_controller, live_server, wait_for
 
 TOKEN = "test-token-123"
@@ -32,6 +32,14 @@ def test_token_ok_sources() -> None:
     assert token_ok({}, {"token": "t"}, {}, "t")
     assert token_ok({}, {}, {"milr_token": "t"}, "t")
     assert not token_ok({"x-token": "u"}, {"token": "v"}, {"milr_token": "w"}, "t")
+
+
+def test_a_malformed_cookie_header_carries_no_token_but_the_header_still_counts() -> None:
+    scope = {"headers": [(b"cookie", b"a,b=c; milr_token=t"), (b"x-token", b"t")], "query_string": b""}
+    headers, query, cookies = scope_parts(scope)
+    assert cookies == {} and token_ok(headers, query, cookies, "t")
+    good = {"headers": [(b"cookie", b"a=b; milr_token=t")], "query_string": b""}
+    assert scope_parts(good)[2] == {"a": "b", "milr_token": "t"}
 
 
 @pytest.fixture(scope="module")

@@ -41,8 +41,29 @@ def write_test_config(directory: Path) -> Path:
     return path
 
 
+class ConsoleAccess:
+    """HTTP access to a console on 127.0.0.1:``port`` (shared by ``Served`` and the in-process ``Stack``)."""
+
+    port: int
+    token: str | None
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def http(self, *, with_token: bool = True) -> httpx.Client:
+        headers = {"X-Token": self.token} if (with_token and self.token) else {}
+        return httpx.Client(base_url=self.base_url, headers=headers, timeout=10.0)
+
+    def state(self) -> dict[str, Any]:
+        with self.http() as c:
+            r = c.get("/api/state")
+            r.raise_for_status()
+            return r.json()
+
+
 @dataclass
-class Served:
+class Served(ConsoleAccess):
     """A running ``milr serve``: its URL, token and output."""
 
     proc: subprocess.Popen[str]
@@ -54,22 +75,8 @@ class Served:
     """The server's output lines (newline stripped), shared with ``process``."""
 
     @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    @property
     def page_url(self) -> str:
         return self.base_url + "/" + (f"?token={self.token}" if self.token else "")
-
-    def http(self) -> httpx.Client:
-        headers = {"X-Token": self.token} if self.token else {}
-        return httpx.Client(base_url=self.base_url, headers=headers, timeout=10.0)
-
-    def state(self) -> dict[str, Any]:
-        with self.http() as c:
-            r = c.get("/api/state")
-            r.raise_for_status()
-            return r.json()
 
     def log_tail(self, n: int = 40) -> str:
         return "\n".join(self.output[-n:])

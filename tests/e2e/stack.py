@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import httpx
 import msgspec
 import uvicorn
 import viser
@@ -28,7 +27,7 @@ from server.controller import Controller
 from server.main import build
 from server.scene import SceneServer, start_scene
 from server.viser_proxy import install_viser_proxy
-from tests.e2e.serve import write_test_config
+from tests.e2e.serve import ConsoleAccess, write_test_config
 
 VISER_SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 
@@ -46,7 +45,7 @@ def wait_until(predicate: Callable[[], Any], *, timeout_s: float = 10.0, what: s
 
 
 @dataclass
-class Stack:
+class Stack(ConsoleAccess):
     """A running console on the emulator, with the 3D scene and the proxy."""
 
     controller: Controller
@@ -56,22 +55,8 @@ class Stack:
     token: str | None
 
     @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    @property
     def ws_url(self) -> str:
         return f"ws://127.0.0.1:{self.port}"
-
-    def http(self, *, with_token: bool = True) -> httpx.Client:
-        headers = {"X-Token": self.token} if (with_token and self.token) else {}
-        return httpx.Client(base_url=self.base_url, headers=headers, timeout=10.0)
-
-    def state(self) -> dict[str, Any]:
-        with self.http() as c:
-            r = c.get("/api/state")
-            r.raise_for_status()
-            return r.json()
 
 
 @contextlib.contextmanager

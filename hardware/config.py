@@ -9,6 +9,7 @@ the file.
 from __future__ import annotations
 
 import dataclasses
+import operator
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -89,7 +90,12 @@ class RobotConfig:
     def __post_init__(self) -> None:
         n = self.geometry.n_joints
         for name in ("cable_left_ids", "cable_right_ids", "roll_ids"):
-            ids = tuple(int(i) for i in getattr(self, name))
+            try:
+                ids = tuple(operator.index(i) for i in getattr(self, name))
+            except TypeError:
+                raise ConfigError(
+                    f"motors.{name}: expected a list of integer motor IDs, got {getattr(self, name)!r}"
+                ) from None
             object.__setattr__(self, name, ids)
             if len(ids) != n:
                 raise ConfigError(f"motors.{name}: expected {n} IDs (one per joint), got {len(ids)}: {ids}")
@@ -237,9 +243,9 @@ def config_from_dict(data: Mapping[str, Any], *, source: Path | None = None) -> 
     try:
         return RobotConfig(
             geometry=geometry,
-            cable_left_ids=tuple(motors.get("cable_left_ids", left)),
-            cable_right_ids=tuple(motors.get("cable_right_ids", right)),
-            roll_ids=tuple(motors.get("roll_ids", roll)),
+            cable_left_ids=motors.get("cable_left_ids", left),
+            cable_right_ids=motors.get("cable_right_ids", right),
+            roll_ids=motors.get("roll_ids", roll),
             cable_model=motors.get("cable_model", XL2430_W250.number),
             roll_model=motors.get("roll_model", XC330_T288.number),
             signs=_id_map(motors.get("signs", {}), "motors.signs", src),
@@ -252,7 +258,17 @@ def config_from_dict(data: Mapping[str, Any], *, source: Path | None = None) -> 
         raise ConfigError(f"{src}: {exc}") from None
 
 
+_NUMBER_TYPES: Mapping[str, tuple[type, ...]] = {"int": (int,), "float": (int, float)}
+
+
 def _validate_bus(bus: BusOptions, src: str) -> None:
+    # TOML gives strings as easily as numbers: check the type first, so the bound checks below can compare.
+    for f in dataclasses.fields(BusOptions):
+        types = _NUMBER_TYPES.get(str(f.type))
+        value = getattr(bus, f.name)
+        if types is not None and (isinstance(value, bool) or not isinstance(value, types)):
+            kind = "a number" if float in types else "an integer"
+            raise ConfigError(f"{src}: bus.{f.name}: expected {kind}, got {value!r}")
     if bus.baud not in BAUD_REGISTER_BY_RATE:
         rates = list(BAUD_REGISTER_BY_RATE)
         raise ConfigError(f"{src}: bus.baud: {bus.baud} is not a Dynamixel rate {rates}")

@@ -68,6 +68,12 @@ def test_file_overrides_and_server_tables(tmp_path: Path) -> None:
         ("[bus]\nbaud = 12345\n", "bus.baud"),
         ("[bus]\nbaud = 4500000\n", "XC330-T288"),
         ("[bus]\nwatchdog_ms = 30\n", "bus.watchdog_ms"),
+        # Wrong types are named too (they used to escape as a bare TypeError from the bound checks).
+        ('[bus]\nretries = "1"\n', "bus.retries: expected an integer, got '1'"),
+        ('[bus]\ntimeout_margin_ms = "4"\n', "bus.timeout_margin_ms: expected a number"),
+        ("[bus]\nhealth_every = 1.5\n", "bus.health_every: expected an integer, got 1.5"),
+        ("[motors]\nroll_ids = 11\n", "motors.roll_ids: expected a list of integer motor IDs, got 11"),
+        ('[motors]\ncable_left_ids = ["a", 3, 5, 7, 9]\n', "motors.cable_left_ids"),
         ("[calibration.zeros]\n1 = 5\n", "calibration.zeros"),
     ],
 )

@@ -50,6 +50,7 @@ class RobotGeometry:
             "joint_offset_m",
             "pulley_radius_m",
             "slack_m_per_rad",
+            "bend_limit_rad",
             "roll_gear_ratio",
         ):
             value = getattr(self, name)

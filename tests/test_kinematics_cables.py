@@ -173,6 +173,7 @@ def test_compliant_lengths_broadcast_per_joint_amplitudes() -> None:
         ({"pulley_radius_m": 0.0}, "pulley_radius_m"),
         ({"n_joints": 0}, "n_joints"),
         ({"bend_limit_rad": 4.0}, "bend_limit_rad"),
+        ({"bend_limit_rad": "1.2"}, "bend_limit_rad"),  # a TOML string: named, not a bare TypeError
     ],
 )
 def test_geometry_rejects_bad_values_naming_the_field(kwargs: dict[str, float], field: str) -> None:

@@ -33,12 +33,12 @@ from dynamixel_sdk.robotis_def import (
 )
 
 from hardware.control_table import (
-    BUS_WATCHDOG_UNIT_S,
     LOAD_OR_CURRENT_ADDRESS,
     MODELS_BY_NUMBER,
     MotorModel,
     OperatingMode,
     describe_hardware_error,
+    watchdog_units,
 )
 from hardware.errors import (
     BusWatchdogError,
@@ -69,23 +69,6 @@ BUS_WATCHDOG = _shared_address("Bus_Watchdog")
 GOAL_POSITION = _shared_address("Goal_Position")
 PRESENT_INPUT_VOLTAGE = _shared_address("Present_Input_Voltage")
 """First of the voltage (2 bytes) + temperature (1 byte) health block, 144..146."""
-
-_WATCHDOG_STEP_MS = round(BUS_WATCHDOG_UNIT_S * 1000)
-_WATCHDOG_MAX_UNITS = max(m.item("Bus_Watchdog").max or 0 for m in MODELS_BY_NUMBER.values())
-
-
-def watchdog_units(ms: float, *, field: str = "watchdog_ms") -> int:
-    """Bus Watchdog (98) register value for a timeout of ``ms``: 20 ms units, 0 (off) to 127.
-
-    ValueError names ``field``, the bound and the value for anything the register cannot hold exactly
-    (rounding 10 ms to 0 would silently switch the watchdog off).
-    """
-    top = _WATCHDOG_MAX_UNITS * _WATCHDOG_STEP_MS
-    number = isinstance(ms, int | float) and not isinstance(ms, bool)
-    if not number or ms % _WATCHDOG_STEP_MS or not 0 <= ms <= top:
-        raise ValueError(f"{field}: must be a multiple of {_WATCHDOG_STEP_MS} ms in 0..{top}, got {ms!r}")
-    return int(ms // _WATCHDOG_STEP_MS)
-
 
 _HEALTH_BLOCKS = ((HARDWARE_ERROR_STATUS, 1), (PRESENT_INPUT_VOLTAGE, 3), (BUS_WATCHDOG, 1))
 """(address, length) of the slow-rate reads :meth:`DynamixelBus.health_step` rotates over."""

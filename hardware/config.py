@@ -26,6 +26,7 @@ from hardware.control_table import (
     XC330_T288,
     XL2430_W250,
     MotorModel,
+    watchdog_units,
 )
 from kinematics import RobotGeometry
 
@@ -276,10 +277,10 @@ def _validate_bus(bus: BusOptions, src: str) -> None:
         raise ConfigError(f"{src}: bus.timeout_margin_ms: must be in (0, 100], got {bus.timeout_margin_ms}")
     if not 0 <= bus.retries <= 5:
         raise ConfigError(f"{src}: bus.retries: must be in 0..5, got {bus.retries}")
-    if bus.watchdog_ms % 20 or not 0 <= bus.watchdog_ms <= 127 * 20:
-        raise ConfigError(
-            f"{src}: bus.watchdog_ms: must be a multiple of 20 in 0..2540, got {bus.watchdog_ms}"
-        )
+    try:
+        watchdog_units(bus.watchdog_ms, field="bus.watchdog_ms")
+    except ValueError as exc:
+        raise ConfigError(f"{src}: {exc}") from None
     if bus.health_every < 0:
         raise ConfigError(f"{src}: bus.health_every: must be >= 0, got {bus.health_every}")
     if bus.fast_sync_read not in ("auto", "on", "off"):

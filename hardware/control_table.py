@@ -417,3 +417,20 @@ def model_by_number(number: int) -> MotorModel:
     except KeyError:
         known = ", ".join(f"{m.number} ({m.name})" for m in MODELS_BY_NUMBER.values())
         raise KeyError(f"unknown Dynamixel model number {number}; known: {known}") from None
+
+
+_WATCHDOG_STEP_MS = round(BUS_WATCHDOG_UNIT_S * 1000)
+_WATCHDOG_MAX_UNITS = max(m.item("Bus_Watchdog").max or 0 for m in MODELS_BY_NUMBER.values())
+
+
+def watchdog_units(ms: float, *, field: str = "watchdog_ms") -> int:
+    """Bus Watchdog (98) register value for a timeout of ``ms``: 20 ms units, 0 (off) to 127.
+
+    ValueError names ``field``, the bound and the value for anything the register cannot hold exactly
+    (rounding 10 ms to 0 would silently switch the watchdog off).
+    """
+    top = _WATCHDOG_MAX_UNITS * _WATCHDOG_STEP_MS
+    number = isinstance(ms, int | float) and not isinstance(ms, bool)
+    if not number or ms % _WATCHDOG_STEP_MS or not 0 <= ms <= top:
+        raise ValueError(f"{field}: must be a multiple of {_WATCHDOG_STEP_MS} ms in 0..{top}, got {ms!r}")
+    return int(ms // _WATCHDOG_STEP_MS)

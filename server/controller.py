@@ -65,6 +65,7 @@ log = logging.getLogger(__name__)
 
 _DEG = math.pi / 180.0
 _MOVING = ("running", "transitioning", "stopping")
+_MAX_WARNINGS = 32  # distinct warnings kept in the snapshot (each lives warning_ttl_s)
 
 # Which modes accept which command (anything else is a 409 naming the mode).
 _ALLOWED: dict[type, tuple[str, ...]] = {
@@ -481,8 +482,9 @@ class Controller:
             try:
                 cb(state)
             except Exception as exc:  # a broken watcher must not stop the robot's loop
-                log.exception("state subscriber %r failed", cb)
-                self._warn("subscriber_error", f"state subscriber {cb!r} raised {exc!r}")
+                msg = f"state subscriber {cb!r} raised {exc!r}"
+                if self._warn("subscriber_error", msg, quiet=True):
+                    log.exception("%s", msg)  # the traceback once, not on every tick
 
     # --- safety
 
@@ -548,9 +550,20 @@ class Controller:
         self._transition = None
         self._envelope = 0.0
 
-    def _warn(self, code: str, message: str, motor_id: int | None = None) -> None:
-        log.warning("%s", message)
-        self._warnings.append((Issue(code, message, motor_id), time.monotonic() + self.config.warning_ttl_s))
+    def _warn(self, code: str, message: str, motor_id: int | None = None, *, quiet: bool = False) -> bool:
+        """Show a warning for ``warning_ttl_s`` (and log it, unless ``quiet``); True if it is new."""
+        issue = Issue(code, message, motor_id)
+        expiry = time.monotonic() + self.config.warning_ttl_s
+        # A lasting condition (clipping, a broken subscriber) warns every tick: keep one entry and
+        # refresh it, or the snapshot and the log would grow by the loop rate for warning_ttl_s.
+        for k, (w, _) in enumerate(self._warnings):
+            if w == issue:
+                self._warnings[k] = (w, expiry)
+                return False
+        if not quiet:
+            log.warning("%s", message)
+        self._warnings = [*self._warnings, (issue, expiry)][-_MAX_WARNINGS:]
+        return True
 
     # --- command application (gait thread)
 

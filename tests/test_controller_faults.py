@@ -143,3 +143,21 @@ def test_a_bug_in_a_waited_command_answers_at_once_and_faults_naming_it(client: 
         client.post("/api/motors/3/reboot", headers=lease)
     s = wait_mode(client, "fault")
     assert any(f["code"] == "internal_error" and "bug while rebooting 3" in f["message"] for f in s["faults"])
+
+
+def test_a_lasting_warning_is_one_entry_not_one_per_tick(controller_app: tuple[Any, Any]) -> None:
+    """A subscriber that raises on every tick is logged and shown once (refreshed), so the snapshot
+    every client receives does not grow by the loop rate; the loop keeps running."""
+    controller, _ = controller_app
+
+    def broken(state: Any) -> None:
+        raise ValueError("watcher bug")
+
+    unsubscribe = controller.subscribe(broken)
+    try:
+        t0 = controller.snapshot().tick
+        wait_for(lambda: controller.snapshot().tick > t0 + 50, what="50 ticks with a broken subscriber")
+        errors = [w for w in controller.snapshot().warnings if w.code == "subscriber_error"]
+        assert len(errors) == 1 and "watcher bug" in errors[0].message
+    finally:
+        unsubscribe()

@@ -554,12 +554,19 @@ class DynamixelBus:
         if group is None:
             raise PortLostError(f"{self.device}: bus not set up (call check_models first)",
                                 attempted="write goals")
-        # Rebuild the parameter list so only the motors given here are written.
-        group.clearParam()
+        # Checked in full before the group is touched: a bad goal changes nothing.
+        params: dict[int, list[int]] = {}
         for mid, ticks in goals.items():
             if mid not in self.motors:
                 raise ValueError(f"goal for motor {mid}, which is not on this bus {sorted(self.motors)}")
-            group.addParam(mid, list(int(ticks).to_bytes(4, "little", signed=True)))
+            try:
+                params[mid] = list(self.motors[mid].item("Goal_Position").to_bytes(int(ticks)))
+            except ValueError as exc:
+                raise ValueError(f"{self.describe(mid)}: {exc}") from None
+        # Rebuild the parameter list so only the motors given here are written.
+        group.clearParam()
+        for mid, data in params.items():
+            group.addParam(mid, data)
         group.is_param_changed = True
         self._send(group, "sync write of Goal Position")
 

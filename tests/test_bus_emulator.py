@@ -238,6 +238,22 @@ def test_goal_with_header_bytes_reaches_the_servo(bus: DynamixelBus, emulator: E
     assert b"\xff\xff\xfd\xfd" in sent[0][7:]
 
 
+def test_goal_that_does_not_fit_names_the_motor_and_sends_nothing(bus: DynamixelBus) -> None:
+    sent: list[bytes] = []
+    bus.port.on_write = sent.append
+    with pytest.raises(ValueError, match=r"motor 3 .*joint 1 left cable.*Goal_Position: value 2147483648"):
+        bus.write_goals({1: 100, 3: 2**31})
+    with pytest.raises(ValueError, match="motor 99"):
+        bus.write_goals({1: 100, 99: 0})
+    assert sent == []
+    # The group is intact: the next good write goes out with exactly its own motors.
+    bus.write_goals({1: 100})
+    assert sent == [protocol.encode_instruction(
+        protocol.BROADCAST_ID, protocol.Instruction.SYNC_WRITE,
+        protocol.sync_write_params(116, 4, {1: (100).to_bytes(4, "little", signed=True)}),
+    )]
+
+
 def test_corrupt_replies_are_retried_then_raised(bus: DynamixelBus, emulator: Emulator) -> None:
     emulator.faults.corrupt_crc_every(25)  # occasional noise: one retry absorbs it
     for _ in range(10):

@@ -130,14 +130,15 @@ def slew_gait(cur: GaitSetting, target: GaitSetting, *, dt: float, config: Serve
     return nxt
 
 
-def to_params(g: GaitSetting) -> Any:
+def to_params(g: GaitSetting) -> kin.GaitParams:
     """Our SI gait value as ``kinematics.GaitParams``."""
     return kin.GaitParams(A=g.A, xi=g.xi, omega=g.omega, G=g.G, A_h=g.A_h, A_v=g.A_v, roll_speed=g.roll_speed)
 
 
 def measured_alpha(
     left_m: np.ndarray, right_m: np.ndarray, load_left: np.ndarray, load_right: np.ndarray,
-    alpha_cmd: np.ndarray, *, geometry: Any, tol_rad: float = 0.5 * _DEG, load_margin: float = 2.0,
+    alpha_cmd: np.ndarray, *, geometry: kin.RobotGeometry, tol_rad: float = 0.5 * _DEG,
+    load_margin: float = 2.0,
 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Bend angle from the taut cable (``alpha_from_cable``), and which cable it came from.
 
@@ -181,12 +182,18 @@ def _name_os_thread(name: str) -> None:
         log.debug("could not name the gait thread: %r", exc)
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Queued:
+    """A command accepted by ``submit``, waiting for the next tick."""
+
     seq: int
+    """Sequence number returned to the caller."""
     command: Command
+    """The validated command (SI units)."""
     source: str
+    """Who sent it (``api:host:port``, ``viser:<client>``, ``deadman``, ``shutdown``)."""
     submitted_t: float
+    """``time.monotonic()`` when it was accepted."""
 
 
 class Controller:
@@ -196,7 +203,7 @@ class Controller:
         self,
         robot: Robot,
         *,
-        geometry: Any,
+        geometry: kin.RobotGeometry,
         config: ServerConfig | None = None,
         backend: str = "emulator",
     ) -> None:

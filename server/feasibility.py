@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
 
 import kinematics as kin
 from server.commands import GaitSetting
@@ -20,7 +19,7 @@ CABLE_MODEL = "2XL430-W250"
 ROLL_MODEL = "XC330-T288"
 
 
-def _peaks(g: GaitSetting, geometry: Any) -> tuple[float, float]:
+def _peaks(g: GaitSetting, geometry: kin.RobotGeometry) -> tuple[float, float]:
     from server.controller import to_params
 
     cable, roll = kin.peak_motor_speeds(g.name, to_params(g), geometry)
@@ -34,7 +33,7 @@ def max_speeds(margin: float) -> tuple[float, float]:
 
 
 def check_feasible(
-    g: GaitSetting, *, geometry: Any, margin: float
+    g: GaitSetting, *, geometry: kin.RobotGeometry, margin: float
 ) -> str | None:
     """None if every motor can follow ``g``; else the 422 message (field, bound, value)."""
     cable_max, roll_max = max_speeds(margin)

@@ -418,6 +418,23 @@ def test_bus_watchdog_stops_the_motor_until_cleared(bus: Bus) -> None:
     assert ph.write4ByteTxRx(port, 12, 116, 3000) == (COMM_SUCCESS, 0)
 
 
+def test_refused_group_and_broadcast_writes_change_nothing_and_are_counted(bus: Bus) -> None:
+    # Position mode (the factory default): Goal Position must stay in 0..4095. No status tells the host.
+    emu, ph, port = bus.emu, bus.ph, bus.port
+    before = emu.motors[1].read_item("Goal_Position")
+    group = GroupSyncWrite(port, ph, 116, 4)
+    group.addParam(1, le(5000))
+    group.addParam(2, le(2000))
+    assert group.txPacket() == COMM_SUCCESS
+    assert ph.write4ByteTxRx(port, 2, 116, 2000) == (COMM_SUCCESS, 0)  # a round trip: the sync write is done
+    assert emu.motors[1].read_item("Goal_Position") == before
+    assert emu.motors[2].read_item("Goal_Position") == 2000
+    assert emu.stats.silent_refusals == 1
+    assert ph.write4ByteTxOnly(port, p.BROADCAST_ID, 116, 5000) == COMM_SUCCESS
+    assert ph.ping(port, 1)[1] == COMM_SUCCESS
+    assert emu.stats.silent_refusals == 1 + len(emu.motors)
+
+
 # --- faults -----------------------------------------------------------------------------------
 
 

@@ -71,6 +71,9 @@ class EmulatorStats:
     """Status packets (or fast-read packets) sent."""
     bytes_in: int = 0
     bytes_out: int = 0
+    silent_refusals: int = 0
+    """Sync/Bulk Write entries and broadcast instructions a device refused (range, EEPROM lock, fired
+    watchdog): they get no status, so on a real bus the refusal is invisible; here it is counted."""
     bytes_dropped: int = 0
     """Reply bytes lost because the host left the pty's queue full (as on a bus nobody listens to)."""
     by_instruction: dict[int, int] = field(default_factory=dict)
@@ -418,8 +421,10 @@ class Emulator:
                 if inst == Instruction.FACTORY_RESET and pkt.params[:1] == b"\xff":
                     return []  # e-manual: broadcast Reset-All is ignored
                 for m in self._all_listening():
-                    with contextlib.suppress(DeviceStatusError, ProtocolError):
+                    try:
                         handler(self, m, pkt.params, now)
+                    except (DeviceStatusError, ProtocolError):
+                        self.stats.silent_refusals += 1  # a broadcast gets no status
                 return []
             motor = self._listening(pkt.id)
             if motor is None:
@@ -557,20 +562,23 @@ class Emulator:
 
     def _g_sync_write(self, params: bytes, now: float) -> list[_Reply]:
         address, _length, data_by_id = parse_sync_write_params(params)
-        for dxl_id, data in data_by_id.items():
-            m = self._listening(dxl_id)
-            if m is not None:
-                with contextlib.suppress(DeviceStatusError):
-                    m.write(address, data)
+        self._group_write((dxl_id, address, data) for dxl_id, data in data_by_id.items())
         return []
 
     def _g_bulk_write(self, params: bytes, now: float) -> list[_Reply]:
-        for dxl_id, address, data in parse_bulk_write_params(params):
-            m = self._listening(dxl_id)
-            if m is not None:
-                with contextlib.suppress(DeviceStatusError):
-                    m.write(address, data)
+        self._group_write(parse_bulk_write_params(params))
         return []
+
+    def _group_write(self, entries: Iterable[tuple[int, int, bytes]]) -> None:
+        for dxl_id, address, data in entries:
+            m = self._listening(dxl_id)
+            if m is None:
+                continue
+            try:
+                m.write(address, data)
+            except DeviceStatusError:
+                # The device changes nothing and, a group write having no status, tells no one.
+                self.stats.silent_refusals += 1
 
 
 _UNICAST_HANDLERS = {

@@ -193,6 +193,8 @@ class MilrRobot:
         fault or e-stop only reads; its reset calls :meth:`enable`, which re-arms the watchdog.)
         """
         samples = self.bus.read_state()
+        # Stamped when the samples arrived, before any health transaction delays the return.
+        stamp = time.monotonic()
         self._reads += 1
         driving, self._commanded = self._commanded, False
         every = self.config.bus.health_every
@@ -200,7 +202,6 @@ class MilrRobot:
             self.bus.health_step()
             if driving:
                 self.bus.check_watchdog()
-        stamp = time.monotonic()
         shift = self._turn_shift
         positions = {mid: s.position - shift.get(mid, 0) for mid, s in samples.items()}
         left, right, roll = self._map.decode(positions)

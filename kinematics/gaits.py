@@ -63,9 +63,11 @@ class GaitParams:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
 
-def _check_gait(gait: str) -> None:
+def _check_gait(gait: str, n_joints: int = 5) -> None:
     if gait not in GAITS:
         raise ValueError(f"gait must be one of {list(GAITS)}, got {gait!r}")
+    if n_joints < 1:
+        raise ValueError(f"n_joints must be >= 1, got {n_joints!r}")
 
 
 def gait_morphology(gait: str) -> str | None:
@@ -81,7 +83,7 @@ def gait_amplitudes(gait: str, params: GaitParams, *, n_joints: int = 5) -> Floa
     A for lateral undulation and rolling, A_h on odd / A_v on even joints for sidewinding (Eq. 6), and 0
     for twisting (Eq. 8: straight joints).
     """
-    _check_gait(gait)
+    _check_gait(gait, n_joints)
     if gait == "sidewinding":
         i = _constants(gait, n_joints)[0]
         return np.where(i % 2 == 1, params.A_h, params.A_v)
@@ -130,9 +132,7 @@ def gait_angles(
     ``beta0`` (absolute, radians; default zeros) is used by twisting only. ``phase`` and ``roll_angle`` may be
     arrays: the outputs then have shape ``phase.shape + (N,)``.
     """
-    _check_gait(gait)
-    if n_joints < 1:
-        raise ValueError(f"n_joints must be >= 1, got {n_joints!r}")
+    _check_gait(gait, n_joints)
     i, offsets, morph_beta = _constants(gait, n_joints)
     ph = np.asarray(phase, dtype=np.float64)[..., None]
     if gait == "twisting":
@@ -177,7 +177,7 @@ def gait_rates(
 
     d/dt of Eqs. 4, 6, 7 is -A 2 pi omega cos(2 pi xi i/N - phase [- pi/2]); Eq. 9 gives (i + 1) roll_speed.
     """
-    _check_gait(gait)
+    _check_gait(gait, n_joints)
     i = np.arange(n_joints)
     ph = np.asarray(phase, dtype=np.float64)[..., None]
     if gait == "twisting":

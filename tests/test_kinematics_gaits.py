@@ -154,3 +154,16 @@ def test_absolute_roll_inverts_relative_roll(beta: list[float]) -> None:
 def test_gait_params_reject_bad_values_naming_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):
         GaitParams(**{field: value})
+
+
+@pytest.mark.parametrize("gait", GAITS)
+def test_every_gait_function_refuses_zero_joints_naming_the_field(gait: str) -> None:
+    # gait_rates and gait_amplitudes used to divide by zero or return empty arrays instead.
+    params = GaitParams()
+    for call in (
+        lambda: gait_angles(gait, 0.0, params, n_joints=0),
+        lambda: gait_rates(gait, 0.0, params, n_joints=0),
+        lambda: gait_amplitudes(gait, params, n_joints=0),
+    ):
+        with pytest.raises(ValueError, match="n_joints must be >= 1, got 0"):
+            call()

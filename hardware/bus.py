@@ -242,6 +242,7 @@ class DynamixelBus:
 
     # --- naming ------------------------------------------------------------------------------------
     def describe(self, motor_id: int) -> str:
+        """How errors name a motor: ``motor 5 (2XL430-W250, joint 2 left cable)``."""
         model = self.motors.get(motor_id)
         what = f"motor {motor_id} ({model.name if model else 'not in the plan'}"
         label = self.labels.get(motor_id)
@@ -250,6 +251,7 @@ class DynamixelBus:
     # --- port --------------------------------------------------------------------------------------
     @property
     def is_open(self) -> bool:
+        """True while the serial port is open."""
         return bool(self.port.is_open)
 
     def open(self) -> None:
@@ -261,6 +263,7 @@ class DynamixelBus:
         self.port.setupPort(self.baud)
 
     def close(self) -> None:
+        """Close the port (safe to call twice)."""
         if self.port.is_open:
             self.port.closePort()
 
@@ -369,10 +372,12 @@ class DynamixelBus:
         return it.address, it.size, it.signed
 
     def read_named(self, motor_id: int, name: str, *, alert_ok: bool = False) -> int:
+        """Read a control-table item by name, at its model's address, size and sign."""
         address, size, signed = self.item(motor_id, name)
         return self.read_item(motor_id, address, size, signed=signed, alert_ok=alert_ok)
 
     def write_named(self, motor_id: int, name: str, value: int, *, alert_ok: bool = False) -> None:
+        """Write a control-table item by name, at its model's address, size and sign."""
         address, size, signed = self.item(motor_id, name)
         self.write_item(motor_id, address, size, value, signed=signed, alert_ok=alert_ok)
 

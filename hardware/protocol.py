@@ -312,6 +312,7 @@ def _get_u16(b: bytes, i: int) -> int:
 
 
 def read_params(address: int, length: int) -> bytes:
+    """Parameters of a Read: address and length, little endian."""
     return _u16(address) + _u16(length)
 
 
@@ -323,6 +324,7 @@ def parse_read_params(params: bytes) -> tuple[int, int]:
 
 
 def write_params(address: int, data: bytes | bytearray) -> bytes:
+    """Parameters of a Write or Reg Write: address, then the data."""
     return _u16(address) + bytes(data)
 
 
@@ -334,6 +336,7 @@ def parse_write_params(params: bytes) -> tuple[int, bytes]:
 
 
 def sync_read_params(address: int, length: int, ids: Iterable[int]) -> bytes:
+    """Parameters of a Sync Read or Fast Sync Read: address, length, then the IDs."""
     return _u16(address) + _u16(length) + bytes(ids)
 
 
@@ -345,6 +348,7 @@ def parse_sync_read_params(params: bytes) -> tuple[int, int, list[int]]:
 
 
 def sync_write_params(address: int, length: int, data_by_id: Mapping[int, bytes]) -> bytes:
+    """Parameters of a Sync Write; ProtocolError if any motor's data is not ``length`` bytes."""
     out = bytearray(_u16(address) + _u16(length))
     for dxl_id, data in data_by_id.items():
         if len(data) != length:

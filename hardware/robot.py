@@ -86,6 +86,7 @@ class MilrRobot:
 
     @property
     def estopped(self) -> bool:
+        """True from estop() until enable(): commands are ignored (and counted) meanwhile."""
         return self._estopped
 
     # --- lifecycle ---------------------------------------------------------------------------------

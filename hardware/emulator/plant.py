@@ -103,6 +103,7 @@ class MilrPlant:
             self._disturbance[joint] = float(torque_nm)
 
     def clear_disturbances(self) -> None:
+        """Remove every external torque."""
         with self._disturbance_lock:
             self._disturbance[:] = 0.0
 
@@ -121,6 +122,8 @@ class MilrPlant:
     # --- the model ----------------------------------------------------------------------------
 
     def update(self, motors: Mapping[int, EmulatedMotor], now: float) -> None:
+        """Recompute joint angles, cable tensions and loads from the motors' shaft positions (the
+        emulator calls it, with its state lock held, whenever it brings the motors up to ``now``)."""
         g = self.geometry
         n = g.n_joints
         if not all(i in motors for i in self.left_ids + self.right_ids + self.roll_ids):

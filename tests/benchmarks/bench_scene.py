@@ -13,7 +13,9 @@ from __future__ import annotations
 import os
 import statistics
 import sys
+import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +27,11 @@ import viser
 
 import kinematics as kin
 from server.commands import Run
+from server.controller import Controller
 from server.main import build
 from server.scene import RobotPose, RobotView
+from server.state import LoopState
+from tests.e2e.serve import write_test_config
 from tests.e2e.stack import ViserWireClient, running_stack, wait_until
 
 
@@ -54,62 +59,81 @@ def draw_cost(n: int = 400) -> None:
         server.stop()
 
 
-def run_phase(label: str, seconds: float, *, scene: bool, viewer: bool) -> None:
+@dataclass(frozen=True)
+class Window:
+    """The gait loop over one measurement window."""
+
+    dt: float
+    """Window length, s."""
+    cpu_pct: float
+    """Process CPU (user + system) over the window, % of one core."""
+    loop: LoopState
+    """The loop statistics at the end of the window."""
+    lateness_p50_ms: float
+    """Median over the window of the loop's lateness p50, ms."""
+    lateness_p99_ms: float
+    """Median over the window of the loop's lateness p99, ms."""
+    overruns_per_s: float
+    """Skipped periods per second during the window."""
+
+
+def start_gait(c: Controller) -> None:
+    """Lateral undulation, then past the start ramp (and the initial scene download)."""
+    lease = c.acquire_lease("bench")
+    c.submit(Run(), source="bench", lease_id=lease.lease_id)
+    time.sleep(1.5)
+
+
+def measure_loop(c: Controller, seconds: float) -> Window:
     proc = psutil.Process(os.getpid())
-    lateness_p50: list[float] = []
-    lateness_p99: list[float] = []
+    p50s: list[float] = []
+    p99s: list[float] = []
+    overruns0 = c.snapshot().loop.overruns
+    cpu0, t0 = proc.cpu_times(), time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        time.sleep(0.5)
+        loop = c.snapshot().loop
+        p50s.append(loop.lateness_p50_ms)
+        p99s.append(loop.lateness_p99_ms)
+    dt = time.monotonic() - t0
+    cpu1 = proc.cpu_times()
+    loop = c.snapshot().loop
+    cpu = ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / dt * 100
+    return Window(dt=dt, cpu_pct=cpu, loop=loop, lateness_p50_ms=statistics.median(p50s),
+                  lateness_p99_ms=statistics.median(p99s), overruns_per_s=(loop.overruns - overruns0) / dt)
+
+
+def run_phase(label: str, seconds: float, *, scene: bool, viewer: bool) -> None:
+    fps = rx = 0.0
     if scene:
         with running_stack() as stack:
-            c = stack.controller
-            lease = c.acquire_lease("bench")
-            c.submit(Run(), source="bench", lease_id=lease.lease_id)
             client = ViserWireClient(f"{stack.ws_url}/viser") if viewer else None
             try:
                 if client is not None:
                     wait_until(lambda: len(stack.scene.server.get_clients()) == 1, what="the viewer")
-                time.sleep(1.5)  # past the start ramp and the initial scene download
-                frames0, overruns0 = stack.scene.frames_drawn, c.snapshot().loop.overruns
+                start_gait(stack.controller)
+                frames0 = stack.scene.frames_drawn
                 bytes0 = client.bytes_received if client else 0
-                cpu0, t0 = proc.cpu_times(), time.monotonic()
-                while time.monotonic() - t0 < seconds:
-                    time.sleep(0.5)
-                    loop = c.snapshot().loop
-                    lateness_p50.append(loop.lateness_p50_ms)
-                    lateness_p99.append(loop.lateness_p99_ms)
-                dt = time.monotonic() - t0
-                cpu1 = proc.cpu_times()
-                loop = c.snapshot().loop
-                fps = (stack.scene.frames_drawn - frames0) / dt
-                rx = ((client.bytes_received if client else 0) - bytes0) / dt
-                overruns = loop.overruns - overruns0
+                w = measure_loop(stack.controller, seconds)
+                fps = (stack.scene.frames_drawn - frames0) / w.dt
+                rx = ((client.bytes_received if client else 0) - bytes0) / w.dt
             finally:
                 if client is not None:
                     client.close()
     else:
-        c, _app = build(backend="emulator", device=None, baud=None, rate_hz=100.0, config_path=None,
-                        deadman_s=0.0, token=None)
+        # The same bus settings as running_stack, so only the scene differs between the phases.
+        with tempfile.TemporaryDirectory() as tmp:
+            c, _app = build(backend="emulator", device=None, baud=None, rate_hz=100.0,
+                            config_path=write_test_config(Path(tmp)), deadman_s=0.0, token=None)
         c.start()
         try:
-            lease = c.acquire_lease("bench")
-            c.submit(Run(), source="bench", lease_id=lease.lease_id)
-            time.sleep(1.5)
-            overruns0 = c.snapshot().loop.overruns
-            cpu0, t0 = proc.cpu_times(), time.monotonic()
-            while time.monotonic() - t0 < seconds:
-                time.sleep(0.5)
-                loop = c.snapshot().loop
-                lateness_p50.append(loop.lateness_p50_ms)
-                lateness_p99.append(loop.lateness_p99_ms)
-            dt = time.monotonic() - t0
-            cpu1 = proc.cpu_times()
-            loop = c.snapshot().loop
-            fps, rx, overruns = 0.0, 0.0, loop.overruns - overruns0
+            start_gait(c)
+            w = measure_loop(c, seconds)
         finally:
             c.stop()
-    cpu = ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / dt * 100
-    print(f"{label:<34} loop {loop.rate_hz:6.1f} Hz  lateness p50 {statistics.median(lateness_p50):5.2f} ms "
-          f"p99 {statistics.median(lateness_p99):6.2f} ms  overruns {overruns / dt:5.2f}/s  "
-          f"CPU {cpu:5.1f} %  frames {fps:5.1f}/s  viewer rx {rx / 1024:7.1f} KiB/s")
+    print(f"{label:<34} loop {w.loop.rate_hz:6.1f} Hz  lateness p50 {w.lateness_p50_ms:5.2f} ms "
+          f"p99 {w.lateness_p99_ms:6.2f} ms  overruns {w.overruns_per_s:5.2f}/s  "
+          f"CPU {w.cpu_pct:5.1f} %  frames {fps:5.1f}/s  viewer rx {rx / 1024:7.1f} KiB/s")
 
 
 def main() -> int:

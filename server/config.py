@@ -63,6 +63,10 @@ class ServerConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown key(s) {unknown} in {source}; known: {sorted(known)}")
+        for k, v in values.items():
+            # float("fast") or float(True) would fail without the key, or pass a bool as 1.0.
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"{k} in {source} must be a number, got {v!r}")
         return replace(self, **{k: float(v) for k, v in values.items()})
 
 

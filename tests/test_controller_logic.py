@@ -146,3 +146,7 @@ def test_server_config_layers_and_rejects_unknown_keys() -> None:
         server_config_from({"controller": {"rat_hz": 50}})
     with pytest.raises(ValueError, match="deadman_s must be >= 0"):
         ServerConfig(deadman_s=-1)
+    with pytest.raises(ValueError, match=r"ramp_s in \[controller\] must be a number, got 'slow'"):
+        server_config_from({"controller": {"ramp_s": "slow"}})
+    with pytest.raises(ValueError, match=r"rate_hz in \[server\] must be a number, got True"):
+        server_config_from({"server": {"rate_hz": True}})

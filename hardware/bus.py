@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Literal, TypeVar
+from typing import Literal, TypeVar, get_args
 
 import dynamixel_sdk as sdk
 from dynamixel_sdk.robotis_def import (
@@ -215,6 +215,9 @@ class DynamixelBus:
         if not 0 <= retries <= 5:
             raise ValueError(f"retries: must be in 0..5, got {retries}")
         watchdog_units(watchdog_ms)
+        if fast_sync_read not in get_args(FastSyncRead):
+            choices = get_args(FastSyncRead)
+            raise ValueError(f"fast_sync_read: must be one of {choices}, got {fast_sync_read!r}")
         self.device = device
         self.baud = baud
         self.motors = dict(motors or {})

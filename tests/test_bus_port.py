@@ -178,3 +178,10 @@ def test_write_larger_than_the_output_queue_is_sent_whole(pty_pair: Pty, port: B
     )
     port.setPacketTimeout(0)
     assert port.last_timeout_ms == pytest.approx(port.timeout_ms_for(tx_bytes=len(data), rx_bytes=0))
+
+
+def test_unknown_fast_sync_read_option_is_refused() -> None:
+    # "yes" used to pass as "auto" without a word.
+    expected = r"fast_sync_read: must be one of \('auto', 'on', 'off'\), got 'yes'"
+    with pytest.raises(ValueError, match=expected):
+        DynamixelBus(device="/dev/null", baud=1_000_000, fast_sync_read="yes")  # type: ignore[arg-type]

@@ -21,6 +21,7 @@ _EXPORTS = {
     "ModelMismatchError": "hardware.errors",
     "PortLostError": "hardware.errors",
     "NotCalibratedError": "hardware.errors",
+    "BusWatchdogError": "hardware.errors",
     "RobotConfig": "hardware.config",
     "BusOptions": "hardware.config",
     "ConfigError": "hardware.config",

@@ -161,3 +161,26 @@ def test_a_lasting_warning_is_one_entry_not_one_per_tick(controller_app: tuple[A
         assert len(errors) == 1 and "watcher bug" in errors[0].message
     finally:
         unsubscribe()
+
+
+def test_estop_from_anyone_latches_during_a_transition_and_in_fault(client: TestClient) -> None:
+    """The e-stop needs no lease and works in every mode: mid-transition it abandons the move, and
+    in fault (a motor missing) it still turns the reachable cable motors' torque off."""
+    lease = take_lease(client)
+    emu = _emulator(client)
+    cable_ids = client.app.state.controller.robot.config.cable_ids
+    assert client.put("/api/morphology", json={"name": "sidewinding"}, headers=lease).status_code == 202
+    wait_mode(client, "transitioning")
+    assert client.post("/api/estop").status_code == 202
+    s = wait_mode(client, "estop")
+    assert s["transition"] is None and s["last_command"]["kind"] == "EStop"
+    wait_for(lambda: all(not emu.motors[i].torque_on for i in cable_ids), what="cable torque off")
+    assert client.post("/api/reset", headers=lease).status_code == 200
+    wait_for(lambda: all(emu.motors[i].torque_on for i in cable_ids), what="cable torque back on")
+    emu.faults.drop(7)
+    wait_mode(client, "fault")
+    assert client.post("/api/estop").status_code == 202
+    wait_mode(client, "estop")
+    wait_for(lambda: all(not emu.motors[i].torque_on for i in cable_ids if i != 7),
+             what="torque off on every reachable cable motor")
+    emu.faults.restore(7)

@@ -18,6 +18,9 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Literal
 
+# The no-load speeds (e-manual, 12 V) are kinematics' facts too (feasibility, transition limits): one copy.
+from kinematics.motors import MOTOR_NO_LOAD_RPM
+
 TICKS_PER_REV = 4096
 """Encoder ticks per output revolution (12-bit absolute encoder) on all three models."""
 
@@ -366,7 +369,8 @@ def _xc330(*, number: int, name: str, volt: tuple[int, int, int, int], current_l
 
 XC330_T288 = _xc330(
     number=1220, name="XC330-T288", volt=(140, 55, 55, 140), current_limit=910, velocity_limit=320,
-    gains=(1200, 40, 0, 0, 900), pwm_slope=255, no_load_rpm=71.0, rated_v=12.0, input_voltage=120,
+    gains=(1200, 40, 0, 0, 900), pwm_slope=255, no_load_rpm=MOTOR_NO_LOAD_RPM["XC330-T288"], rated_v=12.0,
+    input_voltage=120,
 )
 """XC330-T288-T: rolling-base motor (12 V, 71 rev/min no load)."""
 
@@ -393,7 +397,8 @@ def _xl2430() -> MotorModel:
     ]
     return MotorModel(
         number=number, name="2XL430-W250", table=_table(eeprom + ram), firmware_version=firmware,
-        fast_sync_read_min_firmware=None, no_load_speed_rpm=61.0, rated_voltage_v=12.0, max_baud_register=7,
+        fast_sync_read_min_firmware=None, no_load_speed_rpm=MOTOR_NO_LOAD_RPM["2XL430-W250"],
+        rated_voltage_v=12.0, max_baud_register=7,
         operating_modes=frozenset({1, 3, 4, 16}), has_current_sensor=False,
     )
 

@@ -119,10 +119,18 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
         return await run_in_threadpool(controller.submit, command, source=_source(request), lease_id=lease_id)
 
     async def wait(seq: int, done: Any) -> Done:
+        result = asyncio.wrap_future(done)
+        timeout_s = controller.config.command_timeout_s
         try:
-            mode = await asyncio.wait_for(asyncio.wrap_future(done), controller.config.command_timeout_s)
+            mode = await asyncio.wait_for(asyncio.shield(result), timeout_s)
         except TimeoutError as exc:
-            raise CommandRejected(504, "the gait thread did not execute the command in time") from exc
+            # Still queued: withdraw it, so it cannot run after we answered that it did not. If the
+            # gait thread has already started it, its answer is moments away: wait for that.
+            if done.cancel():
+                raise CommandRejected(
+                    504, f"the gait thread did not start the command within {timeout_s:g} s; withdrawn"
+                ) from exc
+            mode = await result
         return Done(command_id=seq, mode=mode)
 
     @api.get("/health", response_model=Health, summary="Liveness and backend")

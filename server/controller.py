@@ -589,11 +589,17 @@ class Controller:
     def _apply(self, item: _Queued) -> None:
         cmd = item.command
         kind = command_kind(cmd)
+        done: Future[str] | None = getattr(cmd, "done", None)
+        if done is not None and not done.set_running_or_notify_cancel():
+            # The caller gave up waiting (a 504 said it did not run) and withdrew it: running it now
+            # would contradict that answer, and resolving a cancelled future raises.
+            msg = f"{kind} from {item.source} withdrawn: its caller stopped waiting (the API answered 504)"
+            self._warn("command_withdrawn", msg)
+            return
         if self._mode not in _ALLOWED[type(cmd)]:
             # The mode changed between submit and this tick (e.g. an e-stop landed first).
             msg = f"{kind} from {item.source} dropped: not possible in mode {self._mode}"
             self._warn("command_dropped", msg)
-            done = getattr(cmd, "done", None)
             if done is not None:
                 done.set_exception(CommandRejected(409, msg))
             if isinstance(cmd, SetGait | PatchGait):

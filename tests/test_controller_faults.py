@@ -4,6 +4,8 @@ reboot / reconnect / reset bring the robot back. Real MilrRobot + dynamixel-sdk 
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -184,3 +186,37 @@ def test_estop_from_anyone_latches_during_a_transition_and_in_fault(client: Test
     wait_for(lambda: all(not emu.motors[i].torque_on for i in cable_ids if i != 7),
              what="torque off on every reachable cable motor")
     emu.faults.restore(7)
+
+
+def test_a_command_the_api_gave_up_on_is_withdrawn_not_run_later(
+    make_controller: Callable[..., tuple[Any, Any]]
+) -> None:
+    """A reset that the gait thread cannot reach within command_timeout_s answers 504 and is
+    withdrawn: when the thread gets to it, it does not run (the robot stays e-stopped, as the 504
+    said) and nothing faults. The stall is a state subscriber blocking the gait thread."""
+    controller, app = make_controller(command_timeout_s=0.3)
+    with TestClient(app) as client:
+        lease = take_lease(client)
+        assert client.post("/api/estop").status_code == 202
+        wait_mode(client, "estop")
+        stalled, release = threading.Event(), threading.Event()
+
+        def stall(_state: Any) -> None:
+            if not stalled.is_set():
+                stalled.set()
+                release.wait(30.0)
+
+        unsubscribe = controller.subscribe(stall)
+        try:
+            assert stalled.wait(10.0)
+            r = client.post("/api/reset", headers=lease)
+            assert r.status_code == 504 and "withdrawn" in r.json()["detail"], r.text
+        finally:
+            release.set()
+            unsubscribe()
+        s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+            w["code"] == "command_withdrawn" for w in x["warnings"]) and x, what="the withdrawn reset")
+        assert s["mode"] == "estop" and s["faults"] == [] and s["last_command"]["kind"] == "EStop"
+        # A reset that is waited for still works.
+        r = client.post("/api/reset", headers=lease)
+        assert r.status_code == 200 and r.json()["mode"] == "idle"

@@ -353,8 +353,20 @@ class Controller:
         return None if h is None else h[0]
 
     def wait_done(self, future: Future[str], *, timeout_s: float | None = None) -> str:
-        """Block (off the event loop!) until a reset/reboot/reconnect ran on the gait thread."""
-        return future.result(timeout=timeout_s or self.config.command_timeout_s)
+        """Block (off the event loop!) until a reset/reboot/reconnect ran on the gait thread.
+
+        Raises CommandRejected(504) and withdraws the command if the thread has not started it
+        within ``timeout_s`` (default ``command_timeout_s``), as the API does.
+        """
+        t = timeout_s or self.config.command_timeout_s
+        try:
+            return future.result(timeout=t)
+        except TimeoutError:
+            if future.cancel():
+                raise CommandRejected(
+                    504, f"the gait thread did not start the command within {t:g} s; withdrawn"
+                ) from None
+            return future.result()  # already running: its answer is moments away
 
     # ------------------------------------------------------------------ validation (submit side)
 

@@ -150,3 +150,18 @@ def test_server_config_layers_and_rejects_unknown_keys() -> None:
         server_config_from({"controller": {"ramp_s": "slow"}})
     with pytest.raises(ValueError, match=r"rate_hz in \[server\] must be a number, got True"):
         server_config_from({"server": {"rate_hz": True}})
+
+
+def test_wait_done_withdraws_a_command_not_started_in_time() -> None:
+    from concurrent.futures import Future
+
+    from server.controller import Controller
+
+    controller = Controller(None, geometry=kin.RobotGeometry())  # not started: nothing runs the queue
+    future: Future[str] = Future()
+    with pytest.raises(CommandRejected, match="withdrawn") as err:
+        controller.wait_done(future, timeout_s=0.01)
+    assert err.value.status_code == 504 and future.cancelled()
+    done: Future[str] = Future()
+    done.set_result("idle")
+    assert controller.wait_done(done, timeout_s=0.01) == "idle"

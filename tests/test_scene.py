@@ -155,15 +155,16 @@ def test_estop_disables_the_motion_controls_and_shows_why(stack: Stack) -> None:
     assert not panel.run.disabled
     with stack.http() as http:
         assert http.post("/api/estop").status_code in (200, 202)
-        wait_until(lambda: panel.run.disabled, what="Run to be disabled")
-        assert all(s.disabled for s in panel.sliders.values())
+        # sync() sets the widgets one after the other on the updater thread: wait for all of them.
+        wait_until(lambda: panel.run.disabled and all(s.disabled for s in panel.sliders.values())
+                   and panel.reset.visible and "E-STOP" in panel.status.content,
+                   what="Run and the sliders disabled, Reset shown, E-STOP in the status")
         assert not panel.estop.disabled and not panel.stop.disabled
-        assert panel.reset.visible
-        assert "E-STOP" in panel.status.content
         lease = http.post("/api/lease", json={"name": "op"}).json()["lease"]
         assert http.post("/api/reset", headers={"X-Lease": lease}).status_code in (200, 202)
-        wait_until(lambda: not panel.run.disabled, what="Run to be enabled after the reset")
-        assert not panel.reset.visible
+        wait_until(lambda: not panel.run.disabled and not panel.reset.visible,
+                   what="Run enabled and Reset hidden after the reset")
+        assert not panel.estop.disabled
 
 
 def test_viser_listens_on_loopback_only(stack: Stack) -> None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 
 RPM = 2.0 * math.pi / 60.0
 """One rev/min in rad/s."""
@@ -19,10 +21,12 @@ ROLL_MOTOR_MODEL = "XC330-T288"
 #     paper's "0.92 Nm" (e-manual X330 comparison table, https://emanual.robotis.com/docs/en/dxl/x/xl330-m288/).
 #     103 rpm is the XL330-M288 at 5 V, not the XC330-T288.
 # No-load speed is an upper bound: under load a servo is slower, so callers apply a margin.
-MOTOR_NO_LOAD_RPM: dict[str, float] = {"2XL430-W250": 61.0, "XC330-T288": 71.0}
+MOTOR_NO_LOAD_RPM: Mapping[str, float] = MappingProxyType({"2XL430-W250": 61.0, "XC330-T288": 71.0})
 """No-load speed at 12 V of each servo model's output shaft, rev/min (ROBOTIS e-manual)."""
 
-MOTOR_MAX_SPEED_RAD_S: dict[str, float] = {name: rpm * RPM for name, rpm in MOTOR_NO_LOAD_RPM.items()}
+MOTOR_MAX_SPEED_RAD_S: Mapping[str, float] = MappingProxyType(
+    {name: rpm * RPM for name, rpm in MOTOR_NO_LOAD_RPM.items()}
+)
 """No-load speed at 12 V of each servo model's output shaft, rad/s: about 6.39 (2XL430) and 7.44 (XC330)."""
 
 DEFAULT_SPEED_MARGIN = 0.5

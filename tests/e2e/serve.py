@@ -13,6 +13,7 @@ from typing import Any
 
 import httpx
 
+from tests.conftest import TEST_BUS_TOML
 from tests.serve_process import ServeProcess, free_port, start_milr_serve
 
 CHROMIUM = "/usr/bin/chromium"
@@ -30,9 +31,9 @@ CHROMIUM_ARGS = [
     "--disable-background-timer-throttling",
     "--disable-renderer-backgrounding",
 ]
-# A browser rendering WebGL in software shares this 2-core box with the emulator: give the emulated
-# bus a wider reply deadline than the real-hardware default, so CPU starvation is not read as a fault.
-TEST_CONFIG = "[bus]\ntimeout_margin_ms = 30.0\nretries = 3\n"
+# A browser rendering WebGL in software shares this 2-core box with the emulator: the emulated bus gets
+# the suite's widened reply deadline and 2 s Bus Watchdog, so CPU starvation is not read as a fault.
+TEST_CONFIG = TEST_BUS_TOML
 
 
 def write_test_config(directory: Path) -> Path:

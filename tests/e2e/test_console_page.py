@@ -36,7 +36,11 @@ def test_shortcuts_lease_and_heartbeat(page: Page, served: Served) -> None:
                what="L to take the lease")
     expect(page.locator("#lease-text")).to_contain_text("you hold control")
     page.keyboard.press("4")
-    wait_until(lambda: served.state()["gait"]["name"] == "twisting", what="4 to select twisting")
+    try:
+        wait_until(lambda: served.state()["gait"]["name"] == "twisting", what="4 to select twisting")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; page log: {page.locator('#log').inner_text()!r}; "
+                             f"server: {served.log_tail()}") from exc
     page.keyboard.press("r")
     wait_until(lambda: served.state()["mode"] == "running", what="R to run")
     # Three deadman periods later the page's heartbeat has kept the lease and the robot moving.

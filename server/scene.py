@@ -13,6 +13,8 @@ viser-held lease alive. Nothing here touches the bus or the controller's state: 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import threading
 import time
@@ -330,9 +332,14 @@ class SceneServer:
         if max_rate_hz <= 0 or gui_rate_hz <= 0:
             raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
         self.controller = controller
-        self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
+        # viser prints a banner advertising its own port even with verbose=False; users must open the
+        # console's port (the proxy), so keep that banner off the terminal and log the truth instead.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
         self.port: int = int(self.server.get_port())
         """The loopback port viser listens on (the FastAPI proxy connects here)."""
+        log.info("3D scene: viser on %s:%d (loopback only), reached through /viser on the console's port",
+                 host, self.port)
         self.server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
         # Docked, the panel leaves the 3D view its own (smaller) canvas instead of covering the robot.
         self.server.gui.main_panel.dock_right()

@@ -49,9 +49,15 @@ def test_commanded_angles_never_jump(make_controller: Callable[..., tuple[Any, A
     wait_for(lambda: mode_is("running"), timeout_s=30, what="running after the transition")
     time.sleep(0.3)
     submit(Stop())
-    wait_for(lambda: mode_is("stopping"), what="stopping")
+    def seen() -> str:
+        snap = controller.snapshot()
+        return f"mode {snap.mode}, faults {[f.message for f in snap.faults]}"
+
+    # The stop ramp lasts ramp_s (0.3 s): a starved test thread may only look again once it is over,
+    # so idle also ends the wait; the subscriber's record below must still contain "stopping".
+    wait_for(lambda: controller.snapshot().mode in ("stopping", "idle"), what=lambda: f"stopping ({seen()})")
     submit(_gait("rolling"))  # chosen mid-stop: must not reshape the wave while it stops
-    wait_for(lambda: mode_is("idle"), timeout_s=10, what="idle")
+    wait_for(lambda: mode_is("idle"), timeout_s=10, what=lambda: f"idle ({seen()})")
     unsubscribe()
 
     alpha = np.array([s.joints.alpha_cmd_deg for s in states]) * DEG

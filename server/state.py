@@ -8,7 +8,7 @@ a read that failed are never passed off as fresh: ``joints.measured_fresh`` is f
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, Literal
 
 from pydantic import ConfigDict
@@ -34,9 +34,6 @@ class Issue:
     motor_id: int | None = None
     """Dynamixel ID concerned, if any."""
 
-    def to_dict(self) -> dict[str, Any]:
-        return {"code": self.code, "message": self.message, "motor_id": self.motor_id}
-
 
 @dataclass(frozen=True)
 class GaitState:
@@ -61,18 +58,6 @@ class GaitState:
     roll_speed_deg_s: float
     """Twisting roll speed per joint, degrees per second."""
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "A_deg": self.A_deg,
-            "xi": self.xi,
-            "omega_hz": self.omega_hz,
-            "G": self.G,
-            "A_h_deg": self.A_h_deg,
-            "A_v_deg": self.A_v_deg,
-            "roll_speed_deg_s": self.roll_speed_deg_s,
-        }
-
 
 @dataclass(frozen=True)
 class MorphologyState:
@@ -84,9 +69,6 @@ class MorphologyState:
     """Named morphology, or ``"custom"``."""
     beta_deg: tuple[float, ...]
     """Absolute bending-plane angle per joint, degrees (bases are commanded relative)."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "beta_deg": list(self.beta_deg)}
 
 
 @dataclass(frozen=True)
@@ -122,26 +104,6 @@ class JointsState:
     measured_age_s: float | None = None
     """Age of the measured fields, seconds (None before the first good read)."""
 
-    def to_dict(self) -> dict[str, Any]:
-        def lst(v: tuple[Any, ...] | None) -> list[Any] | None:
-            return None if v is None else list(v)
-
-        return {
-            "alpha_cmd_deg": list(self.alpha_cmd_deg),
-            "alpha_meas_deg": lst(self.alpha_meas_deg),
-            "beta_cmd_deg": list(self.beta_cmd_deg),
-            "beta_meas_deg": lst(self.beta_meas_deg),
-            "cable_left_cmd_mm": list(self.cable_left_cmd_mm),
-            "cable_right_cmd_mm": list(self.cable_right_cmd_mm),
-            "cable_left_meas_mm": lst(self.cable_left_meas_mm),
-            "cable_right_meas_mm": lst(self.cable_right_meas_mm),
-            "load_left": lst(self.load_left),
-            "load_right": lst(self.load_right),
-            "taut_side": lst(self.taut_side),
-            "measured_fresh": self.measured_fresh,
-            "measured_age_s": self.measured_age_s,
-        }
-
 
 @dataclass(frozen=True)
 class MotorState:
@@ -159,15 +121,6 @@ class MotorState:
     """Present Input Voltage, volts."""
     error_bits: int
     """Hardware Error Status (70): 0x01 voltage, 0x04 overheat, 0x08 encoder, 0x10 shock, 0x20 overload."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "motor_id": self.motor_id,
-            "model": self.model,
-            "temperature_c": self.temperature_c,
-            "voltage_v": self.voltage_v,
-            "error_bits": self.error_bits,
-        }
 
 
 @dataclass(frozen=True)
@@ -189,16 +142,6 @@ class LoopState:
     overruns: int
     """Periods skipped since start because a tick ran past the next deadline."""
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "nominal_rate_hz": self.nominal_rate_hz,
-            "rate_hz": self.rate_hz,
-            "lateness_p50_ms": self.lateness_p50_ms,
-            "lateness_p99_ms": self.lateness_p99_ms,
-            "lateness_max_ms": self.lateness_max_ms,
-            "overruns": self.overruns,
-        }
-
 
 @dataclass(frozen=True)
 class LeaseState:
@@ -210,9 +153,6 @@ class LeaseState:
     """Name the holder gave."""
     heartbeat_age_s: float
     """Seconds since the holder's last heartbeat."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"holder": self.holder, "heartbeat_age_s": self.heartbeat_age_s}
 
 
 @dataclass(frozen=True)
@@ -231,15 +171,6 @@ class TransitionState:
     """Planes it goes to, absolute, degrees."""
     resume: bool
     """Whether the gait resumes (running) after it, or the robot idles."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "phase": self.phase,
-            "elapsed_s": self.elapsed_s,
-            "duration_s": self.duration_s,
-            "target_beta_deg": list(self.target_beta_deg),
-            "resume": self.resume,
-        }
 
 
 @dataclass(frozen=True)
@@ -260,16 +191,6 @@ class CommandRecord:
     """Tick at which the gait thread applied it."""
     written_t: float | None = None
     """time.monotonic() when the first goal write after applying it completed."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "kind": self.kind,
-            "source": self.source,
-            "submitted_t": self.submitted_t,
-            "applied_tick": self.applied_tick,
-            "written_t": self.written_t,
-        }
 
 
 @dataclass(frozen=True)
@@ -320,26 +241,14 @@ class State:
     """Ground-truth world pose from a physics backend; None on hardware and the emulator."""
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``/api/state`` JSON."""
-        return {
-            "mode": self.mode,
-            "backend": self.backend,
-            "gait": self.gait.to_dict(),
-            "gait_effective": self.gait_effective.to_dict(),
-            "morphology": self.morphology.to_dict(),
-            "t": self.t,
-            "tick": self.tick,
-            "joints": self.joints.to_dict(),
-            "motors": [m.to_dict() for m in self.motors],
-            "loop": self.loop.to_dict(),
-            "faults": [f.to_dict() for f in self.faults],
-            "warnings": [w.to_dict() for w in self.warnings],
-            "lease": None if self.lease is None else self.lease.to_dict(),
-            "transition": None if self.transition is None else self.transition.to_dict(),
-            "last_command": None if self.last_command is None else self.last_command.to_dict(),
-            "envelope": self.envelope,
-            "phase_rad": self.phase_rad,
-            "roll_angle_rad": self.roll_angle_rad,
-            "deadman_s": self.deadman_s,
-            "world": self.world,
-        }
+        """The ``/api/state`` JSON: every field, nested snapshots as objects, tuples as lists."""
+        return _plain(self)
+
+
+def _plain(value: Any) -> Any:
+    # Derived from the field lists, so the JSON can never drift from the documented schema.
+    if is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    return value

@@ -118,7 +118,10 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
         # e-stop are lock-free and are submitted directly, so a busy thread pool never delays them.
         return await run_in_threadpool(controller.submit, command, source=_source(request), lease_id=lease_id)
 
-    async def wait(seq: int, done: Any) -> Done:
+    async def submit_and_wait(command: Any, request: Request, lease_id: str | None) -> Done:
+        """Submit a command that reports back (reset, reboot, reconnect) and wait for its answer."""
+        seq = await submit(command, request, lease_id)
+        done = command.done
         result = asyncio.wrap_future(done)
         timeout_s = controller.config.command_timeout_s
         try:
@@ -194,24 +197,18 @@ def build_router(controller: Controller, hub: TelemetryHub) -> APIRouter:
 
     @api.post("/reset", response_model=Done, summary="Leave estop/fault: torque on, hold the measured pose")
     async def reset(request: Request, x_lease: LeaseHeader = None) -> Done:
-        cmd = Reset()
-        seq = await submit(cmd, request, x_lease)
-        return await wait(seq, cmd.done)
+        return await submit_and_wait(Reset(), request, x_lease)
 
     @api.post("/motors/{motor_id}/reboot", response_model=Done, summary="Reboot one motor")
     async def reboot(
         motor_id: Annotated[int, Path(description="Dynamixel ID of the motor (1..15 by default).")],
         request: Request, x_lease: LeaseHeader = None,
     ) -> Done:
-        cmd = RebootMotor(motor_id=motor_id)
-        seq = await submit(cmd, request, x_lease)
-        return await wait(seq, cmd.done)
+        return await submit_and_wait(RebootMotor(motor_id=motor_id), request, x_lease)
 
     @api.post("/reconnect", response_model=Done, summary="Close and reopen the port")
     async def reconnect(request: Request, x_lease: LeaseHeader = None) -> Done:
-        cmd = Reconnect()
-        seq = await submit(cmd, request, x_lease)
-        return await wait(seq, cmd.done)
+        return await submit_and_wait(Reconnect(), request, x_lease)
 
     @api.post("/lease", response_model=LeaseGranted, summary="Take the control lease (409 naming the holder)")
     async def take_lease(body: LeaseRequest) -> LeaseGranted:

@@ -1,33 +1,87 @@
 """`milr`: the console's command line (serve, emulate, scan, calibrate).
 
-Each subcommand parses its flags here and hands keyword arguments to the module that
-owns the work, imported lazily so `milr scan` does not pay for FastAPI or viser.
+Each subcommand parses its flags here and hands them to the module that owns the work,
+imported lazily so `milr scan` does not pay for FastAPI or viser. `serve` layers its flags
+over the robot TOML through `server.settings` and passes the resulting `Settings` on.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from hardware.control_table import BAUD_RATES
+
 DEFAULT_BAUD = 1_000_000
 
 
-def _serve(args: argparse.Namespace) -> int:
-    from server.main import serve
+def _number(text: str, kind: type[int] | type[float]) -> int | float:
+    try:
+        return kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected {'an integer' if kind is int else 'a number'}, got {text!r}"
+        ) from None
 
-    return serve(
-        backend=args.backend,
-        device=args.device,
-        baud=args.baud,
-        host=args.host,
-        port=args.port,
-        rate_hz=args.rate,
-        headless=args.headless,
-        config_path=args.config,
-        deadman_s=args.deadman_s,
-    )
+
+# argparse turns an ArgumentTypeError into "argument --flag: <message>" and exit status 2.
+def _port(text: str) -> int:
+    port = int(_number(text, int))
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"must be in 1..65535, got {port}")
+    return port
+
+
+def _rate(text: str) -> float:
+    rate = float(_number(text, float))
+    if not 0 < rate <= 1000:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be in (0, 1000] Hz, got {text}")
+    return rate
+
+
+def _deadman_s(text: str) -> float:
+    timeout = float(_number(text, float))
+    if not (math.isfinite(timeout) and timeout >= 0):
+        raise argparse.ArgumentTypeError(f"must be >= 0 and finite (0 turns the deadman off), got {text}")
+    return timeout
+
+
+def _baud(text: str) -> int:
+    baud = int(_number(text, int))
+    if baud not in BAUD_RATES.values():
+        rates = ", ".join(str(r) for r in BAUD_RATES.values())
+        raise argparse.ArgumentTypeError(f"must be one of the Dynamixel rates {rates}, got {baud}")
+    return baud
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from server.settings import format_settings, load_settings
+
+    flags = {
+        "backend": args.backend,
+        "device": args.device,
+        "config_path": args.config,
+        "bus.baud": args.baud,
+        "server.host": args.host,
+        "server.port": args.port,
+        "server.headless": args.headless,
+        "controller.rate_hz": args.rate,
+        "controller.deadman_s": args.deadman_s,
+    }
+    try:
+        settings = load_settings(flags=flags)
+    except ValueError as exc:  # ConfigError is a ValueError
+        print(f"milr serve: {exc}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(format_settings(settings))
+        return 0
+    from server.app import serve
+
+    return serve(settings)
 
 
 def _emulate(args: argparse.Namespace) -> int:
@@ -60,18 +114,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="milr", description="Morphing MILR console")
     sub = parser.add_subparsers(dest="command", required=True)
 
+    # No defaults here: a flag given overrides the robot TOML, one left out lets the file (or the
+    # settings' own default) decide. server.settings owns every default; --print-config shows them.
     serve = sub.add_parser("serve", help="run the console (emulated robot by default)")
-    serve.add_argument("--backend", choices=("emulator", "dynamixel"), default="emulator")
-    serve.add_argument("--device", help="serial device of the U2D2 (dynamixel backend)")
-    serve.add_argument("--baud", type=int, default=DEFAULT_BAUD)
-    serve.add_argument("--host", default="127.0.0.1", help="bind address; non-loopback requires the token")
-    serve.add_argument("--port", type=int, default=8000)
-    serve.add_argument("--rate", type=float, default=100.0, help="gait loop rate, Hz")
-    serve.add_argument("--headless", action="store_true", help="API only, no 3D scene")
-    serve.add_argument("--config", type=Path, help="robot config TOML")
-    serve.add_argument(
-        "--deadman-s", type=float, default=0.5, help="heartbeat timeout, s; 0 turns the deadman off"
-    )
+    serve.add_argument("--backend", choices=("emulator", "dynamixel"), default=None)
+    serve.add_argument("--device", default=None, help="serial device of the U2D2 (dynamixel backend)")
+    serve.add_argument("--baud", type=_baud, default=None, help="bus baud rate, bits/s")
+    serve.add_argument("--host", default=None, help="bind address; non-loopback requires the token")
+    serve.add_argument("--port", type=_port, default=None, help="HTTP port")
+    serve.add_argument("--rate", type=_rate, default=None, help="gait loop rate, Hz")
+    serve.add_argument("--headless", action=argparse.BooleanOptionalAction, default=None,
+                       help="API only, no 3D scene")
+    serve.add_argument("--config", type=Path, default=None, help="robot config TOML")
+    serve.add_argument("--deadman-s", type=_deadman_s, default=None,
+                       help="heartbeat timeout, s; 0 turns the deadman off")
+    serve.add_argument("--print-config", action="store_true",
+                       help="print every effective setting and where it came from, then exit")
     serve.set_defaults(func=_serve)
 
     emulate = sub.add_parser("emulate", help="run the Protocol 2.0 servo emulator on a pty")

@@ -1,0 +1,326 @@
+"""The console's settings: one frozen tree, layered defaults -> robot TOML -> command-line flags -> overrides.
+
+Every value remembers where it came from (:attr:`Settings.sources`), so ``milr serve --print-config``
+can say why the gait loop runs at 50 Hz. The TOML tables the server owns are ``[controller]`` (any
+:class:`~server.core.config.ControllerConfig` field) and ``[server]`` (``host``, ``port``, ``headless``,
+and, as older files have them, controller fields); ``[bus]`` is parsed by the hardware layer.
+An unknown key or a wrong-typed value is refused with the file, the table, the key and the value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Literal, get_args
+
+from hardware.config import (
+    SERVER_TABLES,
+    BusOptions,
+    ConfigError,
+    RobotConfig,
+    config_from_dict,
+    default_config,
+    load_config,
+)
+from server.core.config import ControllerConfig
+
+Backend = Literal["emulator", "dynamixel"]
+BACKENDS: tuple[str, ...] = get_args(Backend)
+
+DEFAULT_SOURCE = "default"
+"""Source of a value nobody set."""
+OVERRIDE_SOURCE = "override"
+"""Source of a value from the programmatic ``overrides`` layer."""
+ARGUMENT_SOURCE = "argument"
+"""Source of ``config_path`` passed to :func:`load_settings` directly (not as the ``--config`` flag)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ServerOptions:
+    """How the console is served (``[server]`` table)."""
+
+    host: str = "127.0.0.1"
+    """Bind address; anything but loopback requires the token printed at start."""
+    port: int = 8000
+    """TCP port of the API and the web page."""
+    headless: bool = False
+    """API only, no 3D scene."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.host, str) or not self.host:
+            raise ValueError(f"host must be a non-empty string, got {self.host!r}")
+        if isinstance(self.port, bool) or not isinstance(self.port, int) or not 1 <= self.port <= 65535:
+            raise ValueError(f"port must be an integer in 1..65535, got {self.port!r}")
+        if not isinstance(self.headless, bool):
+            raise ValueError(f"headless must be true or false, got {self.headless!r}")
+
+
+_CONTROLLER_FIELDS = tuple(f.name for f in fields(ControllerConfig))
+_SERVER_FIELDS = tuple(f.name for f in fields(ServerOptions))
+_BUS_FIELDS = tuple(f.name for f in fields(BusOptions))
+_TOP_FIELDS = ("backend", "device", "config_path", "pacing")
+
+SETTING_NAMES: tuple[str, ...] = (
+    *_TOP_FIELDS,
+    *(f"server.{n}" for n in _SERVER_FIELDS),
+    *(f"bus.{n}" for n in _BUS_FIELDS),
+    *(f"controller.{n}" for n in _CONTROLLER_FIELDS),
+)
+"""Every dotted setting name, in the order :func:`format_settings` lists them (the keys of ``sources``)."""
+
+FLAG_NAMES: Mapping[str, str] = MappingProxyType(
+    {
+        "backend": "--backend",
+        "device": "--device",
+        "config_path": "--config",
+        "bus.baud": "--baud",
+        "server.host": "--host",
+        "server.port": "--port",
+        "server.headless": "--headless",
+        "controller.rate_hz": "--rate",
+        "controller.deadman_s": "--deadman-s",
+    }
+)
+"""Dotted setting name -> the ``milr serve`` flag that sets it (the keys ``flags`` may hold)."""
+
+_SETTABLE = frozenset(
+    {"backend", "device", "pacing", "bus.baud",
+     *(n for n in SETTING_NAMES if n.startswith(("server.", "controller.")))}
+)
+"""Names the flag and override layers may set; the other bus options come from the TOML only."""
+
+
+def _check_top(name: str, value: Any) -> Any:
+    if name == "backend" and value not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {value!r}")
+    if name == "device" and value is not None and (not isinstance(value, str) or not value):
+        raise ValueError(f"device must be a serial device path, got {value!r}")
+    if name == "config_path" and value is not None and not isinstance(value, Path):
+        raise ValueError(f"config_path must be a Path, got {value!r}")
+    if name == "pacing" and not isinstance(value, bool):
+        raise ValueError(f"pacing must be true or false, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True, kw_only=True)
+class Settings:
+    """Everything ``milr serve`` needs, and where each value came from.
+
+    Build it with :func:`load_settings`; ``dataclasses.replace`` on it keeps the old ``sources``.
+    """
+
+    backend: Backend = "emulator"
+    """Which robot: the in-process Protocol 2.0 emulator, or real servos behind a U2D2."""
+    device: str | None = None
+    """Serial device of the U2D2 (dynamixel backend only)."""
+    config_path: Path | None = None
+    """The robot TOML the values were read from; None for the built-in defaults."""
+    pacing: bool = True
+    """Emulator replies at wire speed (tests turn it off to run faster)."""
+    robot: RobotConfig = field(default_factory=default_config)
+    """Geometry, motor plan, calibration and bus options (the baud rate is ``robot.bus.baud``)."""
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    """Gait loop, safety layer and telemetry tunables."""
+    server: ServerOptions = field(default_factory=ServerOptions)
+    """Bind address, port and whether to run the 3D scene."""
+    sources: Mapping[str, str] = field(default_factory=dict)
+    """Dotted setting name (see :data:`SETTING_NAMES`) -> ``"default"``, ``"file <path>"``,
+    ``"flag --name"``, ``"override"`` or (``config_path`` only) ``"argument"``."""
+
+    def __post_init__(self) -> None:
+        for name in _TOP_FIELDS:
+            _check_top(name, getattr(self, name))
+        for name, kind in (("robot", RobotConfig), ("controller", ControllerConfig),
+                           ("server", ServerOptions)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
+        if self.backend == "dynamixel" and self.device is None:
+            raise ValueError("device: the dynamixel backend needs --device (the U2D2's serial port)")
+        unknown = sorted(set(self.sources) - set(SETTING_NAMES))
+        if unknown:
+            raise ValueError(f"sources: unknown setting names {unknown}; known: {list(SETTING_NAMES)}")
+        object.__setattr__(self, "sources", MappingProxyType(dict(self.sources)))
+
+
+def _validator(name: str) -> Callable[[Any], Any]:
+    """A function that checks one value of ``name`` and returns it normalised; ValueError names it."""
+    group, _, key = name.rpartition(".")
+    if group == "controller":
+        # Each ControllerConfig bound concerns one field, so a one-field instance checks a value alone
+        # and its error can be blamed on the layer that brought the value in.
+        return lambda v: float(getattr(ControllerConfig(**{key: v}), key))
+    if group == "server":
+        return lambda v: getattr(ServerOptions(**{key: v}), key)
+    return lambda v: _check_top(name, v)
+
+
+def _read_robot(path: Path | None) -> tuple[RobotConfig, Mapping[str, Any]]:
+    """The robot config and the raw TOML it came from (empty when there is no file)."""
+    if path is None:
+        return default_config(), {}
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        # The hardware layer's rule: a config that does not exist yet means the defaults.
+        return load_config(path), {}
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config: {exc.strerror or exc}") from exc
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    return config_from_dict(raw, source=path), raw
+
+
+def _with_baud(robot: RobotConfig, baud: Any, where: str) -> RobotConfig:
+    if isinstance(baud, bool) or not isinstance(baud, int):
+        raise ValueError(f"{where}: baud must be an integer, got {baud!r}")
+    try:
+        # RobotConfig checks the rate is a Dynamixel one and within what its motor models accept.
+        return dataclasses.replace(robot, bus=dataclasses.replace(robot.bus, baud=baud))
+    except ConfigError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def _flag_label(name: str, value: Any) -> str:
+    flag = FLAG_NAMES[name]
+    return f"--no-{flag[2:]}" if value is False else flag
+
+
+def load_settings(
+    *,
+    config_path: Path | None = None,
+    flags: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> Settings:
+    """Defaults, then the robot TOML at ``config_path``, then ``flags``, then ``overrides``.
+
+    ``flags`` are the command-line values keyed by dotted name (the keys of :data:`FLAG_NAMES`, which
+    include ``config_path`` for ``--config``); a None flag was not given and overrides nothing.
+    ``overrides`` (tests, benchmarks) may set any settable name, a ControllerConfig field also by its
+    bare name (``{"ramp_s": 0.3}``). Raises :class:`~hardware.config.ConfigError` for a bad file and
+    ValueError for a bad flag or override, naming the key and the value.
+    """
+    sources = dict.fromkeys(SETTING_NAMES, DEFAULT_SOURCE)
+    flags = dict(flags or {})
+    unknown = sorted(set(flags) - set(FLAG_NAMES))
+    if unknown:
+        raise ValueError(f"flags: unknown setting names {unknown}; known: {list(FLAG_NAMES)}")
+
+    flag_path = flags.pop("config_path", None)
+    if flag_path is not None and config_path is not None:
+        raise ValueError("config_path: given both as an argument and as the --config flag")
+    if flag_path is not None:
+        config_path, sources["config_path"] = flag_path, f"flag {FLAG_NAMES['config_path']}"
+    elif config_path is not None:
+        sources["config_path"] = ARGUMENT_SOURCE
+    path = None if config_path is None else Path(config_path)
+
+    robot, raw = _read_robot(path)
+    values: dict[str, Any] = {}
+    file_source = f"file {path}"
+    bus_table = raw.get("bus", {})
+    for key in _BUS_FIELDS:
+        if key in bus_table:
+            sources[f"bus.{key}"] = file_source
+
+    for table in SERVER_TABLES:
+        entries = robot.extra.get(table, {})
+        if not isinstance(entries, Mapping):
+            raise ConfigError(f"{path}: [{table}] must be a table, got {entries!r}")
+        known = (*_SERVER_FIELDS, *_CONTROLLER_FIELDS) if table == "server" else _CONTROLLER_FIELDS
+        for key, value in entries.items():
+            if key not in known:
+                raise ConfigError(
+                    f"{path}: unknown key {key!r} in [{table}]; known keys: {', '.join(known)}"
+                )
+            name = f"server.{key}" if table == "server" and key in _SERVER_FIELDS else f"controller.{key}"
+            if name in values:
+                raise ConfigError(f"{path}: {key!r} is set in both [controller] and [server]; keep one")
+            try:
+                values[name] = _validator(name)(value)
+            except ValueError as exc:
+                raise ConfigError(f"{path}: [{table}] {exc}") from None
+            sources[name] = file_source
+
+    for name, value in flags.items():
+        if value is None:
+            continue
+        label = f"flag {_flag_label(name, value)}"
+        if name == "bus.baud":
+            robot = _with_baud(robot, value, label)
+        else:
+            try:
+                values[name] = _validator(name)(value)
+            except ValueError as exc:
+                raise ValueError(f"{label}: {exc}") from None
+        sources[name] = label
+
+    seen: set[str] = set()
+    for key, value in (overrides or {}).items():
+        name = f"controller.{key}" if key in _CONTROLLER_FIELDS else key
+        if name not in _SETTABLE:
+            raise ValueError(f"overrides: unknown setting {key!r}; known: {sorted(_SETTABLE)} "
+                             f"(or a controller field by its bare name)")
+        if name in seen:
+            raise ValueError(f"overrides: {name} is given twice (by its bare and its dotted name)")
+        seen.add(name)
+        where = f"override {name}"
+        if name == "bus.baud":
+            robot = _with_baud(robot, value, where)
+        else:
+            try:
+                values[name] = _validator(name)(value)
+            except ValueError as exc:
+                raise ValueError(f"{where}: {exc}") from None
+        sources[name] = OVERRIDE_SOURCE
+
+    def group(prefix: str) -> dict[str, Any]:
+        return {k.removeprefix(prefix): v for k, v in values.items() if k.startswith(prefix)}
+
+    return Settings(
+        **{k: v for k, v in values.items() if "." not in k},
+        config_path=path,
+        robot=robot,
+        controller=ControllerConfig(**group("controller.")),
+        server=ServerOptions(**group("server.")),
+        sources=sources,
+    )
+
+
+def _show(value: Any) -> str:
+    if value is None:
+        return "(none)"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def setting_values(settings: Settings) -> dict[str, Any]:
+    """Dotted setting name -> effective value, in :data:`SETTING_NAMES` order."""
+    groups: Mapping[str, Any] = {"server": settings.server, "bus": settings.robot.bus,
+                                 "controller": settings.controller}
+    out: dict[str, Any] = {}
+    for name in SETTING_NAMES:
+        group, _, key = name.rpartition(".")
+        out[name] = getattr(groups[group] if group else settings, key)
+    return out
+
+
+def format_settings(settings: Settings) -> str:
+    """A table of every setting, one line each: dotted name, effective value, where it came from."""
+    rows = [("setting", "value", "source")]
+    for name, value in setting_values(settings).items():
+        shown = _show(value)
+        if name == "config_path" and value is not None and not value.exists():
+            shown += " (not found: robot defaults)"
+        rows.append((name, shown, settings.sources.get(name, "unrecorded")))
+    w_name = max(len(r[0]) for r in rows)
+    w_value = max(len(r[1]) for r in rows)
+    return "\n".join(f"{n:<{w_name}}  {v:<{w_value}}  {s}" for n, v, s in rows)

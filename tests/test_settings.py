@@ -1,0 +1,244 @@
+"""The settings tree: defaults -> robot TOML -> command-line flags -> overrides, each value with its source,
+and `milr serve --print-config` / out-of-range flags as a real subprocess."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hardware.config import DEFAULT_BAUD, ConfigError
+from server.core.config import ControllerConfig
+from server.settings import SETTING_NAMES, ServerOptions, Settings, format_settings, load_settings
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _toml(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "robot.toml"
+    path.write_text(text)
+    return path
+
+
+def _milr_serve(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "server.cli", "serve", *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+
+def test_defaults_when_nothing_is_given() -> None:
+    s = load_settings()
+    assert s.controller == ControllerConfig() and s.server == ServerOptions()
+    assert (s.backend, s.device, s.config_path, s.pacing) == ("emulator", None, None, True)
+    assert s.robot.bus.baud == DEFAULT_BAUD
+    assert set(s.sources) == set(SETTING_NAMES)
+    assert set(s.sources.values()) == {"default"}
+    for name in ("controller.rate_hz", "controller.deadman_s", "server.host", "server.port",
+                 "server.headless", "bus.baud", "backend", "device"):
+        assert name in s.sources
+
+
+def test_controller_table_values_are_used_with_the_file_as_source(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[controller]\nrate_hz = 50\ndeadman_s = 2\n")
+    s = load_settings(config_path=path)
+    assert s.controller.rate_hz == 50.0 and s.controller.deadman_s == 2.0
+    # TOML integers become the dataclass's floats, so arithmetic downstream never sees an int surprise.
+    assert isinstance(s.controller.rate_hz, float)
+    assert s.sources["controller.rate_hz"] == f"file {path}"
+    assert s.sources["controller.deadman_s"] == f"file {path}"
+    assert s.sources["controller.ramp_s"] == "default" and s.controller.ramp_s == ControllerConfig().ramp_s
+    assert s.config_path == path and s.sources["config_path"] == "argument"
+
+
+def test_a_flag_overrides_the_file_and_a_none_flag_does_not(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[controller]\nrate_hz = 50\ndeadman_s = 2\n")
+    s = load_settings(flags={"config_path": path, "controller.rate_hz": 75.0, "controller.deadman_s": None,
+                             "server.port": None})
+    assert s.controller.rate_hz == 75.0 and s.sources["controller.rate_hz"] == "flag --rate"
+    assert s.controller.deadman_s == 2.0 and s.sources["controller.deadman_s"] == f"file {path}"
+    assert s.server.port == 8000 and s.sources["server.port"] == "default"
+    assert s.sources["config_path"] == "flag --config"
+
+
+def test_server_and_bus_tables_are_honoured_and_baud_flag_overrides(tmp_path: Path) -> None:
+    path = _toml(tmp_path, '[server]\nhost = "0.0.0.0"\nport = 9001\nheadless = true\n[bus]\nbaud = 57600\n')
+    s = load_settings(config_path=path)
+    assert (s.server.host, s.server.port, s.server.headless) == ("0.0.0.0", 9001, True)
+    assert s.robot.bus.baud == 57600
+    for name in ("server.host", "server.port", "server.headless", "bus.baud"):
+        assert s.sources[name] == f"file {path}", name
+    assert s.sources["bus.retries"] == "default"
+
+    s = load_settings(config_path=path, flags={"bus.baud": 2_000_000, "server.headless": False,
+                                               "server.port": 9100})
+    assert s.robot.bus.baud == 2_000_000 and s.sources["bus.baud"] == "flag --baud"
+    assert s.server.headless is False and s.sources["server.headless"] == "flag --no-headless"
+    assert s.server.port == 9100 and s.sources["server.port"] == "flag --port"
+    assert s.server.host == "0.0.0.0"
+    # The rest of the robot config survives the baud change.
+    assert s.robot.source == path and s.robot.all_ids == load_settings().robot.all_ids
+
+
+def test_server_table_may_hold_controller_fields_but_not_the_same_one_twice(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[server]\nramp_s = 0.25\nport = 8123\n")
+    s = load_settings(config_path=path)
+    assert s.controller.ramp_s == 0.25 and s.sources["controller.ramp_s"] == f"file {path}"
+    assert s.server.port == 8123
+
+    path = _toml(tmp_path, "[controller]\nramp_s = 0.25\n[server]\nramp_s = 0.5\n")
+    with pytest.raises(ConfigError, match=r"'ramp_s' is set in both \[controller\] and \[server\]"):
+        load_settings(config_path=path)
+
+
+@pytest.mark.parametrize("table", ["controller", "server"])
+def test_an_unknown_key_is_refused_naming_it_the_table_and_the_file(tmp_path: Path, table: str) -> None:
+    path = _toml(tmp_path, f"[{table}]\nrat_hz = 50\n")
+    with pytest.raises(ConfigError) as info:
+        load_settings(config_path=path)
+    msg = str(info.value)
+    assert "'rat_hz'" in msg and f"[{table}]" in msg and str(path) in msg
+    assert "rate_hz" in msg  # the known keys are listed
+    if table == "server":
+        assert "host" in msg and "port" in msg
+
+
+def test_host_in_controller_table_is_unknown(tmp_path: Path) -> None:
+    path = _toml(tmp_path, '[controller]\nhost = "0.0.0.0"\n')
+    with pytest.raises(ConfigError, match=r"unknown key 'host' in \[controller\]"):
+        load_settings(config_path=path)
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "shown"),
+    [
+        ('[controller]\nrate_hz = "fast"\n', "rate_hz", "'fast'"),
+        ("[controller]\ndeadman_s = true\n", "deadman_s", "True"),
+        ('[server]\nport = "8000"\n', "port", "'8000'"),
+        ("[server]\nport = 8000.0\n", "port", "8000.0"),
+        ("[server]\nheadless = 1\n", "headless", "1"),
+        ("[server]\nhost = 5\n", "host", "5"),
+        ('[server]\nramp_s = "slow"\n', "ramp_s", "'slow'"),
+    ],
+)
+def test_a_wrong_typed_value_is_refused_naming_key_and_value(
+    tmp_path: Path, text: str, key: str, shown: str
+) -> None:
+    path = _toml(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_settings(config_path=path)
+    msg = str(info.value)
+    assert key in msg and shown in msg and str(path) in msg
+
+
+def test_an_out_of_range_file_value_is_refused_even_when_a_flag_overrides_it(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[controller]\nrate_hz = 5000\n")
+    with pytest.raises(ConfigError, match=r"\[controller\] rate_hz must be in \(0, 1000\], got 5000") as info:
+        load_settings(config_path=path, flags={"controller.rate_hz": 50.0})
+    assert str(path) in str(info.value)
+
+
+def test_bad_flag_and_override_values_name_their_layer() -> None:
+    with pytest.raises(ValueError, match=r"flag --rate: rate_hz must be in \(0, 1000\], got 0"):
+        load_settings(flags={"controller.rate_hz": 0.0})
+    with pytest.raises(ValueError, match=r"flag --baud: bus\.baud: 12345 is not a Dynamixel rate"):
+        load_settings(flags={"bus.baud": 12345})
+    margin = r"override controller\.speed_margin: speed_margin must be in \(0, 1\]"
+    with pytest.raises(ValueError, match=margin):
+        load_settings(overrides={"speed_margin": 2.0})
+    with pytest.raises(ValueError, match=r"override server\.port: port must be an integer in 1\.\.65535"):
+        load_settings(overrides={"server.port": True})
+
+
+def test_unknown_flag_and_override_names_are_refused() -> None:
+    with pytest.raises(ValueError, match=r"'controller\.ramp_s'"):
+        load_settings(flags={"controller.ramp_s": 0.3})  # no command-line flag sets it
+    with pytest.raises(ValueError, match="'token'"):
+        load_settings(overrides={"token": "x"})
+    with pytest.raises(ValueError, match="given twice"):
+        load_settings(overrides={"ramp_s": 0.3, "controller.ramp_s": 0.4})
+    with pytest.raises(ValueError, match="both as an argument and as the --config flag"):
+        load_settings(config_path=Path("a.toml"), flags={"config_path": Path("b.toml")})
+
+
+def test_overrides_accept_bare_controller_names_and_come_after_flags(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[controller]\nramp_s = 2.0\nrate_hz = 50\n")
+    overrides = {"speed_margin": 1.0, "ramp_s": 0.3, "controller.rate_hz": 80, "pacing": False}
+    s = load_settings(config_path=path, flags={"controller.rate_hz": 60.0}, overrides=overrides)
+    assert s.controller.speed_margin == 1.0 and s.controller.ramp_s == 0.3 and s.controller.rate_hz == 80.0
+    assert s.pacing is False
+    for name in ("controller.speed_margin", "controller.ramp_s", "controller.rate_hz", "pacing"):
+        assert s.sources[name] == "override", name
+
+
+def test_the_dynamixel_backend_needs_a_device() -> None:
+    with pytest.raises(ValueError, match="device"):
+        load_settings(flags={"backend": "dynamixel"})
+    s = load_settings(flags={"backend": "dynamixel", "device": "/dev/ttyUSB0"})
+    assert (s.backend, s.device) == ("dynamixel", "/dev/ttyUSB0")
+    assert s.sources["backend"] == "flag --backend" and s.sources["device"] == "flag --device"
+    with pytest.raises(ValueError, match="backend must be one of emulator, dynamixel, got 'sim'"):
+        Settings(backend="sim")  # type: ignore[arg-type]
+
+
+def test_format_settings_lists_every_setting_with_value_and_source(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[controller]\nrate_hz = 50\n[bus]\nbaud = 2000000\n")
+    s = load_settings(config_path=path, flags={"server.port": 8123})
+    lines = format_settings(s).splitlines()
+    rows = {line.split()[0]: line.split(maxsplit=2)[1:] for line in lines[1:]}
+    assert list(rows) == list(SETTING_NAMES)
+    assert rows["controller.rate_hz"] == ["50", f"file {path}"]
+    assert rows["bus.baud"] == ["2000000", f"file {path}"]
+    assert rows["server.port"] == ["8123", "flag --port"]
+    assert rows["controller.deadman_s"] == ["0.5", "default"]
+    assert rows["device"] == ["(none)", "default"]
+    assert rows["config_path"] == [str(path), "argument"]
+
+
+def test_print_config_reports_a_missing_file(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.toml"
+    text = format_settings(load_settings(config_path=missing))
+    assert re.search(rf"^config_path\s+{re.escape(str(missing))} \(not found: robot defaults\)\s+argument$",
+                     text, re.MULTILINE)
+
+
+def test_milr_serve_print_config_shows_effective_values_and_sources(tmp_path: Path) -> None:
+    path = _toml(tmp_path, '[controller]\nrate_hz = 50\ndeadman_s = 2\n[server]\nport = 9002\n')
+    proc = _milr_serve("--print-config", "--config", str(path), "--rate", "75")
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    src = re.escape(f"file {path}")
+    assert re.search(r"^controller\.rate_hz\s+75\s+flag --rate$", out, re.MULTILINE), out
+    assert re.search(rf"^controller\.deadman_s\s+2\s+{src}$", out, re.MULTILINE), out
+    assert re.search(rf"^server\.port\s+9002\s+{src}$", out, re.MULTILINE), out
+    assert re.search(r"^server\.host\s+127\.0\.0\.1\s+default$", out, re.MULTILINE), out
+    assert re.search(r"^bus\.baud\s+1000000\s+default$", out, re.MULTILINE), out
+    assert "milr: open" not in out  # nothing was served
+
+
+@pytest.mark.parametrize(
+    ("args", "flag", "bound", "value"),
+    [
+        (("--port", "70000"), "--port", "1..65535", "70000"),
+        (("--rate", "0"), "--rate", "(0, 1000]", "0"),
+        (("--deadman-s", "-1"), "--deadman-s", ">= 0", "-1"),
+        (("--deadman-s", "inf"), "--deadman-s", "finite", "inf"),
+        (("--baud", "12345"), "--baud", "1000000", "12345"),
+    ],
+)
+def test_out_of_range_flags_exit_2_naming_flag_bound_and_value(
+    args: tuple[str, str], flag: str, bound: str, value: str
+) -> None:
+    proc = _milr_serve("--print-config", *args)
+    assert proc.returncode == 2
+    assert f"argument {flag}:" in proc.stderr and bound in proc.stderr and value in proc.stderr, proc.stderr
+    assert proc.stdout == ""
+
+
+def test_a_bad_toml_exits_2_with_a_one_line_message(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[controller]\nrat_hz = 50\n")
+    proc = _milr_serve("--print-config", "--config", str(path))
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("milr serve: ") and "'rat_hz'" in proc.stderr and str(path) in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""

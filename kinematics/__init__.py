@@ -24,10 +24,12 @@ from kinematics.gaits import (
     gait_amplitudes,
     gait_angles,
     gait_morphology,
+    gait_peak_bends,
     gait_rates,
     joint_angles,
 )
 from kinematics.geometry import DEG, RobotGeometry
+from kinematics.measured import AlphaEstimate, estimate_alpha
 from kinematics.morphology import MORPHOLOGIES, absolute_roll, morphology_beta, relative_roll
 from kinematics.motors import (
     CABLE_MOTOR_MODEL,
@@ -59,6 +61,7 @@ __all__ = [
     "MOTOR_NO_LOAD_RPM",
     "PHASE_NAMES",
     "ROLL_MOTOR_MODEL",
+    "AlphaEstimate",
     "GaitName",
     "GaitParams",
     "RobotGeometry",
@@ -76,6 +79,7 @@ __all__ = [
     "cable_lengths",
     "compliant_cable_lengths",
     "compliant_cable_slopes",
+    "estimate_alpha",
     "fit_gait_wave",
     "fit_roll_speeds",
     "fit_sinusoid",
@@ -83,6 +87,7 @@ __all__ = [
     "gait_amplitudes",
     "gait_angles",
     "gait_morphology",
+    "gait_peak_bends",
     "gait_rates",
     "joint_angles",
     "max_bend_rate",

@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from kinematics.cables import compliant_cable_slopes
-from kinematics.gaits import GaitParams, gait_amplitudes, gait_angles, gait_rates
+from kinematics.gaits import GaitParams, gait_angles, gait_peak_bends, gait_rates
 from kinematics.geometry import RobotGeometry
 from kinematics.motors import CABLE_MOTOR_MODEL, MOTOR_MAX_SPEED_RAD_S, ROLL_MOTOR_MODEL
 
@@ -38,7 +38,7 @@ def peak_motor_speeds(
     phase = np.linspace(0.0, 2.0 * math.pi, _SAMPLES, endpoint=False)
     alpha, _ = gait_angles(gait, phase, params, n_joints=n)
     dalpha, _ = gait_rates(gait, phase, params, n_joints=n)
-    amps = gait_amplitudes(gait, params, n_joints=n)
+    amps = gait_peak_bends(gait, params, n_joints=n)
     slope_l, slope_r = compliant_cable_slopes(alpha, amps, params.G, geometry)
     speed = np.maximum(np.abs(slope_l * dalpha), np.abs(slope_r * dalpha)) / geometry.pulley_radius_m
     return float(speed.max(initial=0.0)), float(roll)

@@ -34,8 +34,14 @@ _MORPHOLOGY_OF: dict[str, str | None] = {
 
 @dataclass(frozen=True)
 class GaitParams:
-    """Gait parameters of the paper's templates (Eqs. 4, 6, 7, 9). Radians, Hz and rad/s."""
+    """One gait: its name and the parameters of the paper's templates (Eqs. 4, 6, 7, 9). Radians, Hz, rad/s.
 
+    The one SI gait value of the whole console: the controller's target, the state's snapshot and the
+    commands all carry it.
+    """
+
+    name: GaitName = "lateral_undulation"
+    """Which template (Sec. III-B): lateral_undulation, sidewinding, rolling or twisting."""
     A: float = 60.0 * DEG
     """Wave amplitude of lateral undulation (Eq. 4) and rolling (Eq. 7), radians."""
     xi: float = 1.1
@@ -52,9 +58,14 @@ class GaitParams:
     roll_speed: float = 10.0 * DEG
     """Twisting: speed of each rolling base relative to its predecessor, rad/s (Eq. 9's omega; paper trials
     5.6 to 22.5 deg/s)."""
+    offset: float = 0.0
+    """Turning offset of lateral undulation, radians: added to every bend angle (alpha_i = Eq. 4 + offset),
+    the standard way to steer a serpenoid. Not in the paper's templates; the other gaits ignore it."""
 
     def __post_init__(self) -> None:
-        for name in ("A", "xi", "omega", "G", "A_h", "A_v", "roll_speed"):
+        if self.name not in GAITS:
+            raise ValueError(f"name must be one of {list(GAITS)}, got {self.name!r}")
+        for name in ("A", "xi", "omega", "G", "A_h", "A_v", "roll_speed", "offset"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value)):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
@@ -92,6 +103,16 @@ def gait_amplitudes(gait: str, params: GaitParams, *, n_joints: int = 5) -> Floa
     return np.full(n_joints, float(params.A))
 
 
+def gait_peak_bends(gait: str, params: GaitParams, *, n_joints: int = 5) -> FloatArray:
+    """Largest |alpha_i| the gait's wave reaches per joint, shape (n_joints,): the amplitude of
+    :func:`gait_amplitudes` plus |offset| for lateral undulation. Eq. 2's compliance band is laid over this
+    range, so an offset wave keeps its cables exact at G = 0."""
+    amps = gait_amplitudes(gait, params, n_joints=n_joints)
+    if gait == "lateral_undulation":
+        return amps + abs(float(params.offset))
+    return amps
+
+
 @functools.lru_cache(maxsize=64)
 def _constants(gait: str, n_joints: int) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Per-gait constants, cached because the real-time loop asks every tick: joint indices i, the extra
@@ -123,7 +144,8 @@ def gait_angles(
 ) -> tuple[FloatArray, FloatArray]:
     """Bend angles alpha[N] and absolute plane angles beta[N] at wave phase ``phase`` (radians).
 
-    - lateral undulation (Eq. 4): alpha_i = A sin(2 pi xi i/N - phase), beta = planar (Eq. 3);
+    - lateral undulation (Eq. 4): alpha_i = A sin(2 pi xi i/N - phase) + offset, beta = planar (Eq. 3);
+      the turning offset (not in the paper; 0 by default) steers;
     - sidewinding (Eq. 6): odd i A_h sin(2 pi xi i/N - phase), even i A_v sin(2 pi xi i/N - phase - pi/2),
       beta = sidewinding morphology (Eq. 5);
     - rolling (Eq. 7): as sidewinding with one amplitude A;
@@ -144,6 +166,8 @@ def gait_angles(
         return np.zeros(beta.shape), beta
     spatial = (2.0 * math.pi * params.xi / n_joints) * i
     alpha = gait_amplitudes(gait, params, n_joints=n_joints) * np.sin(spatial - ph + offsets)
+    if gait == "lateral_undulation" and params.offset != 0.0:
+        alpha = alpha + params.offset
     if alpha.ndim == 1:
         return alpha, morph_beta.copy()
     return alpha, np.broadcast_to(morph_beta, alpha.shape).copy()

@@ -1,0 +1,63 @@
+"""The controller's tunables: one frozen value, filled in by ``server.settings`` (defaults, TOML, flags)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Every tunable of the gait loop, its safety layer and the telemetry stream."""
+
+    rate_hz: float = 100.0
+    """Gait-loop rate, Hz (absolute deadlines t0 + k/rate)."""
+    deadman_s: float = 0.5
+    """Longest gap between the lease holder's heartbeats before a controlled stop, s; 0 turns it off."""
+    transition_G: float = 1.0
+    """Compliance G held during a morphology transition (restored by the slew limiter afterwards)."""
+    ws_rate_hz: float = 20.0
+    """State snapshots per second streamed to each WebSocket client."""
+    amplitude_slew_deg_s: float = 60.0
+    """Largest rate of change of A, A_H, A_V and the turning offset, deg/s."""
+    xi_slew_per_s: float = 1.0
+    """Largest rate of change of the spatial frequency xi, 1/s."""
+    G_slew_per_s: float = 2.0
+    """Largest rate of change of the compliance G, 1/s."""
+    roll_speed_slew_deg_s2: float = 60.0
+    """Largest rate of change of the twisting roll speed, deg/s^2."""
+    ramp_s: float = 1.0
+    """Duration of the start ramp and of a controlled stop (the wave's envelope 0 <-> 1), s."""
+    speed_margin: float = 0.5
+    """Fraction of each motor's no-load speed a gait may ask for (feasibility check)."""
+    fault_retry_s: float = 0.5
+    """While in fault, how often a failed read is retried, s (a dead motor costs a timeout per try)."""
+    warning_ttl_s: float = 10.0
+    """How long a warning stays in the published state, s."""
+    command_timeout_s: float = 5.0
+    """How long a caller waits for the gait thread to execute reset/reboot/reconnect, s."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)):
+                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+        if self.rate_hz <= 0 or self.rate_hz > 1000:
+            raise ValueError(f"rate_hz must be in (0, 1000], got {self.rate_hz:g}")
+        if self.deadman_s < 0:
+            raise ValueError(f"deadman_s must be >= 0 (0 turns it off), got {self.deadman_s:g}")
+        if not 0 < self.speed_margin <= 1:
+            raise ValueError(f"speed_margin must be in (0, 1], got {self.speed_margin:g}")
+        for name in (
+            "ws_rate_hz",
+            "amplitude_slew_deg_s",
+            "xi_slew_per_s",
+            "G_slew_per_s",
+            "roll_speed_slew_deg_s2",
+            "ramp_s",
+            "fault_retry_s",
+            "warning_ttl_s",
+            "command_timeout_s",
+        ):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name):g}")

@@ -1,0 +1,350 @@
+"""The motion planner: a pure function of (plan, command) and (plan, dt). No clock, no I/O, no threads.
+
+:class:`Plan` is everything the body's motion depends on: the gait target and its slewed, effective
+value, the wave phase, the start/stop envelope, the planes and a transition in progress. The gait thread
+applies queued commands with :func:`apply` and advances time with :func:`step`; each returns a new Plan.
+Because nothing here reads a clock, the ramps, phase continuity and transitions are tested tick by tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+import kinematics as kin
+from server.core.commands import Home, PatchGait, Run, SetGait, SetMorphology, Stop
+from server.core.config import ControllerConfig
+from server.core.modes import Motion
+
+FloatArray = npt.NDArray[np.float64]
+_DEG = math.pi / 180.0
+_AMPLITUDES = ("A", "A_h", "A_v", "offset")
+
+
+def _frozen(a: npt.ArrayLike) -> FloatArray:
+    out = np.array(a, dtype=np.float64)
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The body's motion state. Arrays are per joint and read-only."""
+
+    target: kin.GaitParams
+    """The gait the operator asked for."""
+    eff: kin.GaitParams
+    """The slew-limited gait actually followed (before the start/stop envelope)."""
+    motion: Motion = "idle"
+    morph_name: str = "planar"
+    """The planes the gait runs in (the target of a transition once it arrives)."""
+    morph_beta: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
+    phase: float = 0.0
+    """Wave phase accumulator phi, radians in [0, 2 pi)."""
+    roll_angle: float = 0.0
+    """Twisting: integrated relative roll of each base since the gait started, radians."""
+    envelope: float = 0.0
+    """Start/stop ramp 0..1: the share of the wave in the command."""
+    alpha_rest: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
+    """The pose the envelope blends from (the body when the gait started or stops)."""
+    alpha_cmd: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
+    beta_cmd: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
+    cable_left: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
+    """Commanded cable lengths (paper Eq. 2), m."""
+    cable_right: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
+    transition: kin.Transition | None = None
+    trans_elapsed: float = 0.0
+    trans_name: str = "planar"
+    trans_beta: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
+    trans_resume: bool = False
+    """Whether the gait runs once the transition is over (else the robot idles)."""
+
+
+@dataclass(frozen=True)
+class PlanContext:
+    """The fixed inputs of the planner."""
+
+    config: ControllerConfig
+    geometry: kin.RobotGeometry
+
+    @property
+    def n(self) -> int:
+        return int(self.geometry.n_joints)
+
+
+def _slew(cur: float, target: float, max_step: float) -> float:
+    d = target - cur
+    return target if abs(d) <= max_step else cur + math.copysign(max_step, d)
+
+
+def slew_gait(
+    cur: kin.GaitParams,
+    target: kin.GaitParams,
+    *,
+    dt: float,
+    config: ControllerConfig,
+    G_target: float | None = None,
+) -> kin.GaitParams:
+    """One tick of the slew limiter: A, A_H, A_V, offset, xi, G and the roll speed ramp; the name follows at
+    once, and omega too (the phase accumulator keeps an omega change continuous) except that a faster omega
+    waits until the ramps are done.
+
+    Why the wait: feasibility passed the old and the new parameter sets, and spool speed grows with both
+    |omega| and the amplitudes. Raising omega at once while a large amplitude is still ramping down would
+    pass through (new omega, old amplitude), which may be infeasible; keeping the old omega until then, or
+    lowering omega at once, never exceeds either checked set.
+    """
+    amp = config.amplitude_slew_deg_s * _DEG * dt
+    G_goal = target.G if G_target is None else G_target
+    nxt = replace(
+        target,
+        **{a: _slew(getattr(cur, a), getattr(target, a), amp) for a in _AMPLITUDES},
+        xi=_slew(cur.xi, target.xi, config.xi_slew_per_s * dt),
+        G=_slew(cur.G, G_goal, config.G_slew_per_s * dt),
+        roll_speed=_slew(cur.roll_speed, target.roll_speed, config.roll_speed_slew_deg_s2 * _DEG * dt),
+    )
+    ramping = any(getattr(nxt, a) != getattr(target, a) for a in (*_AMPLITUDES, "xi")) or G_goal != nxt.G
+    if ramping and abs(target.omega) > abs(cur.omega):
+        nxt = replace(nxt, omega=cur.omega)
+    return nxt
+
+
+def at_rest(gait: kin.GaitParams) -> kin.GaitParams:
+    """``gait`` with no wave: the effective gait of a body that holds still."""
+    return replace(gait, A=0.0, A_h=0.0, A_v=0.0, offset=0.0, roll_speed=0.0)
+
+
+def cables(
+    eff: kin.GaitParams, alpha: FloatArray, geometry: kin.RobotGeometry
+) -> tuple[FloatArray, FloatArray]:
+    """Commanded cable lengths for bends ``alpha`` under ``eff``'s compliance (paper Eq. 2)."""
+    peak = kin.gait_peak_bends(eff.name, eff, n_joints=int(geometry.n_joints))
+    left, right = kin.compliant_cable_lengths(alpha, peak, eff.G, geometry)
+    return _frozen(left), _frozen(right)
+
+
+def morphology_name(beta: FloatArray, n: int) -> str:
+    """The named morphology whose planes ``beta`` are (within 1 deg, modulo a turn), else ``"custom"``."""
+    for name in kin.MORPHOLOGIES:
+        ref = np.asarray(kin.morphology_beta(name, n))
+        if np.allclose(np.angle(np.exp(1j * (beta - ref))), 0.0, atol=1 * _DEG):
+            return name
+    return "custom"
+
+
+def gait_planes(gait: str, n: int) -> tuple[str, FloatArray] | None:
+    """The morphology a gait needs, or None when it runs in any (twisting)."""
+    want = kin.gait_morphology(gait)
+    if want is None:
+        return None
+    return want, _frozen(kin.morphology_beta(want, n))
+
+
+def initial(target: kin.GaitParams, *, alpha: npt.ArrayLike, beta: npt.ArrayLike, ctx: PlanContext) -> Plan:
+    """A plan that holds the body where it is (after connect, reset or reconnect), idle."""
+    limit = float(ctx.geometry.bend_limit_rad)
+    a = _frozen(np.clip(np.asarray(alpha, dtype=np.float64), -limit, limit))
+    b = _frozen(beta)
+    eff = at_rest(target)
+    left, right = cables(eff, a, ctx.geometry)
+    return Plan(
+        target=target,
+        eff=eff,
+        morph_name=morphology_name(b, ctx.n),
+        morph_beta=b,
+        alpha_rest=a,
+        alpha_cmd=a,
+        beta_cmd=b,
+        cable_left=left,
+        cable_right=right,
+        trans_beta=b,
+    )
+
+
+def hold(plan: Plan, *, alpha: npt.ArrayLike, beta: npt.ArrayLike, ctx: PlanContext) -> Plan:
+    """``plan`` holding the measured pose: torque-on after an e-stop must not snap the body."""
+    fresh = initial(plan.target, alpha=alpha, beta=beta, ctx=ctx)
+    if np.allclose(fresh.beta_cmd, plan.morph_beta, atol=2 * _DEG):
+        fresh = replace(fresh, morph_name=plan.morph_name, morph_beta=plan.morph_beta)
+    return fresh
+
+
+def halt(plan: Plan) -> Plan:
+    """Motion ends where it is (e-stop, fault): no transition, no envelope, idle."""
+    return replace(
+        plan, motion="idle", transition=None, envelope=0.0, eff=at_rest(plan.eff), alpha_rest=plan.alpha_cmd
+    )
+
+
+def _begin_transition(plan: Plan, name: str, beta: FloatArray, *, resume: bool, ctx: PlanContext) -> Plan:
+    limits = kin.TransitionLimits.from_motors(ctx.geometry, margin=ctx.config.speed_margin)
+    tr = kin.plan_transition(plan.alpha_cmd, plan.beta_cmd, beta, limits)
+    return replace(
+        plan,
+        motion="transitioning",
+        transition=tr,
+        trans_elapsed=0.0,
+        trans_name=name,
+        trans_beta=_frozen(beta),
+        trans_resume=resume,
+    )
+
+
+def _set_gait(plan: Plan, gait: kin.GaitParams, ctx: PlanContext) -> Plan:
+    old = plan.target.name
+    plan = replace(plan, target=gait)
+    if gait.name == old:
+        return plan
+    want = gait_planes(gait.name, ctx.n)
+    if plan.motion in ("running", "transitioning") and want is not None:
+        planes = plan.trans_beta if plan.motion == "transitioning" else plan.beta_cmd
+        if not np.allclose(want[1], planes, atol=1e-6):
+            return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx)
+    if plan.motion == "running":
+        # Same planes, new wave: restart the envelope so the new shape fades in from rest.
+        return replace(plan, alpha_rest=plan.alpha_cmd, envelope=0.0)
+    return plan
+
+
+def _run(plan: Plan, ctx: PlanContext) -> Plan:
+    if plan.motion == "running":
+        return plan
+    if plan.motion == "transitioning":
+        return replace(plan, trans_resume=True)
+    want = gait_planes(plan.target.name, ctx.n)
+    if want is not None and not np.allclose(want[1], plan.morph_beta, atol=1e-6):
+        return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx)
+    if plan.motion == "idle":
+        plan = replace(plan, alpha_rest=plan.alpha_cmd, envelope=0.0)
+    return replace(plan, motion="running")
+
+
+def _stop(plan: Plan) -> Plan:
+    if plan.motion == "transitioning":
+        return replace(plan, trans_resume=False)  # finish moving the planes, then hold
+    if plan.motion == "running":
+        return replace(plan, alpha_rest=_frozen(np.zeros(len(plan.alpha_cmd))), motion="stopping")
+    return plan
+
+
+def apply(
+    plan: Plan, command: SetGait | PatchGait | SetMorphology | Run | Stop | Home, *, ctx: PlanContext
+) -> Plan:
+    """The plan after a validated motion command (applied at a tick boundary)."""
+    if isinstance(command, SetGait):
+        return _set_gait(plan, command.gait, ctx)
+    if isinstance(command, PatchGait):
+        return replace(plan, target=replace(plan.target, **dict(command.changes)))
+    if isinstance(command, SetMorphology):
+        assert command.beta is not None, "validate() resolves the planes"
+        resume = plan.motion == "running" or (plan.motion == "transitioning" and plan.trans_resume)
+        return _begin_transition(plan, command.name, _frozen(command.beta), resume=resume, ctx=ctx)
+    if isinstance(command, Run):
+        return _run(plan, ctx)
+    if isinstance(command, Stop):
+        return _stop(plan)
+    if isinstance(command, Home):
+        return _begin_transition(plan, "planar", _frozen(np.zeros(ctx.n)), resume=False, ctx=ctx)
+    raise TypeError(f"not a motion command: {command!r}")
+
+
+def halt_unattended(plan: Plan) -> tuple[Plan, str]:
+    """Stop for want of an operator; returns the plan and what was done, for the warning.
+
+    A running gait ramps down. A transition is not finished, as an operator's Stop would let it: that can
+    take seconds of rolling with nobody watching. It halts at the pose it reached, and the planes there
+    become the morphology.
+    """
+    if plan.motion == "transitioning":
+        halted = replace(
+            plan,
+            motion="idle",
+            transition=None,
+            morph_beta=plan.beta_cmd,
+            morph_name=morphology_name(plan.beta_cmd, len(plan.beta_cmd)),
+            roll_angle=0.0,
+            alpha_rest=plan.alpha_cmd,
+            envelope=0.0,
+        )
+        return halted, "transition halted where it was"
+    return _stop(plan), "controlled stop"
+
+
+def step(plan: Plan, dt: float, *, ctx: PlanContext) -> tuple[Plan, tuple[str, ...]]:
+    """Advance ``plan`` by ``dt`` seconds; returns the new plan and warnings (e.g. bend-limit clipping)."""
+    cfg = ctx.config
+    limit = float(ctx.geometry.bend_limit_rad)
+    warnings: tuple[str, ...] = ()
+    target = plan.target
+    if plan.motion == "stopping":
+        # A new gait chosen during a stop takes effect at the next run: switching the wave's shape mid-stop
+        # would jump the body.
+        target = replace(target, name=plan.eff.name)
+    G_override = cfg.transition_G if plan.motion == "transitioning" else None
+    eff = slew_gait(plan.eff, target, dt=dt, config=cfg, G_target=G_override)
+    plan = replace(plan, eff=eff)
+    if plan.motion == "transitioning" and plan.transition is not None:
+        tr = plan.transition
+        elapsed = plan.trans_elapsed + dt
+        alpha, beta = tr.sample(min(elapsed, tr.duration))
+        plan = replace(
+            plan,
+            trans_elapsed=elapsed,
+            alpha_cmd=_frozen(np.clip(alpha, -limit, limit)),
+            beta_cmd=_frozen(beta),
+        )
+        if elapsed >= tr.duration:
+            plan = replace(
+                plan,
+                morph_beta=plan.trans_beta,
+                morph_name=plan.trans_name,
+                beta_cmd=plan.trans_beta,
+                transition=None,
+                roll_angle=0.0,
+                alpha_rest=plan.alpha_cmd,
+                envelope=0.0,
+                motion="running" if plan.trans_resume else "idle",
+            )
+    elif plan.motion in ("running", "stopping"):
+        ramp = dt / cfg.ramp_s
+        e = min(1.0, plan.envelope + ramp) if plan.motion == "running" else max(0.0, plan.envelope - ramp)
+        phase = (plan.phase + 2.0 * math.pi * eff.omega * dt) % (2.0 * math.pi)
+        roll = plan.roll_angle + (e * eff.roll_speed * dt if eff.name == "twisting" else 0.0)
+        alpha_w, beta = kin.gait_angles(
+            eff.name, phase, eff, n_joints=ctx.n, beta0=plan.morph_beta, roll_angle=roll
+        )
+        alpha = e * np.asarray(alpha_w) + (1.0 - e) * plan.alpha_rest
+        if np.any(np.abs(alpha) > limit + 1e-9):
+            warnings = (f"commanded alpha clipped to ±{math.degrees(limit):g} deg",)
+        plan = replace(
+            plan,
+            envelope=e,
+            phase=phase,
+            roll_angle=roll,
+            alpha_cmd=_frozen(np.clip(alpha, -limit, limit)),
+            beta_cmd=_frozen(beta),
+        )
+        if plan.motion == "stopping" and e <= 0.0:
+            plan = replace(plan, motion="idle")
+            if plan.roll_angle != 0.0:
+                # Twisting leaves the planes where they stopped: that is the new morphology.
+                plan = replace(
+                    plan,
+                    morph_beta=plan.beta_cmd,
+                    morph_name=morphology_name(plan.beta_cmd, ctx.n),
+                    roll_angle=0.0,
+                )
+    left, right = cables(plan.eff, plan.alpha_cmd, ctx.geometry)
+    return replace(plan, cable_left=left, cable_right=right), warnings
+
+
+def effective_shown(plan: Plan) -> kin.GaitParams:
+    """The gait as commanded this tick: wave amplitudes scaled by the envelope (0 when not waving)."""
+    e = plan.envelope if plan.motion in ("running", "stopping") else 0.0
+    g = plan.eff
+    return replace(
+        g, A=g.A * e, A_h=g.A_h * e, A_v=g.A_v * e, offset=g.offset * e, roll_speed=g.roll_speed * e
+    )

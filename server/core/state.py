@@ -1,0 +1,238 @@
+"""The immutable State snapshot, in SI units: everything one tick knows, handed to every watcher.
+
+Values are SI (radians, metres, seconds). Each field that has another unit at the edge carries it in
+its metadata (``user`` name and ``scale``), so :func:`user_dict` turns a snapshot into the JSON of
+``GET /api/state`` and the WebSocket (degrees, millimetres, milliseconds, unit in every name) without
+a second, hand-kept list of fields. Measured values from a read that failed are never passed off as
+fresh: ``joints.measured_fresh`` is false and ``joints.measured_age_s`` says how old the last good read is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any
+
+import kinematics as kin
+from server.core.bounds import gait_to_user
+
+_DEG = math.pi / 180.0
+_MM = 1e-3
+_MS = 1e-3
+
+
+def _unit(user: str, scale: float, **kw: Any) -> Any:
+    """A dataclass field whose user-facing name is ``user`` and whose user value is SI / ``scale``."""
+    return field(metadata={"user": user, "scale": scale}, **kw)
+
+
+@dataclass(frozen=True)
+class Issue:
+    """A fault or a warning shown to the user."""
+
+    code: str
+    """Machine-readable code, e.g. ``motor_timeout``, ``hardware_alert``, ``deadman``."""
+    message: str
+    """What happened, naming the motor and what was attempted."""
+    motor_id: int | None = None
+    """Dynamixel ID concerned, if any."""
+
+
+@dataclass(frozen=True)
+class MorphologyState:
+    """Bending-plane angles, absolute in the head frame."""
+
+    name: str
+    """Named morphology, or ``"custom"``."""
+    beta: tuple[float, ...] = _unit("beta_deg", _DEG)
+    """Absolute bending-plane angle per joint, rad (bases are commanded relative)."""
+
+
+@dataclass(frozen=True)
+class JointsState:
+    """Per-joint commanded and measured values, i = 0..N-1 from the head, and the motor ID plan."""
+
+    alpha_cmd: tuple[float, ...] = _unit("alpha_cmd_deg", _DEG)
+    """Commanded bend angle, rad."""
+    beta_cmd: tuple[float, ...] = _unit("beta_cmd_deg", _DEG)
+    """Commanded absolute bending-plane angle, rad."""
+    cable_left_cmd: tuple[float, ...] = _unit("cable_left_cmd_mm", _MM)
+    """Commanded left cable length (paper Eq. 2), m."""
+    cable_right_cmd: tuple[float, ...] = _unit("cable_right_cmd_mm", _MM)
+    """Commanded right cable length, m."""
+    alpha_meas: tuple[float, ...] | None = _unit("alpha_meas_deg", _DEG, default=None)
+    """Bend angle from the taut cable's encoder, rad (None before the first read)."""
+    beta_meas: tuple[float, ...] | None = _unit("beta_meas_deg", _DEG, default=None)
+    """Absolute bending-plane angle from the rolling-base encoders, rad."""
+    cable_left_meas: tuple[float, ...] | None = _unit("cable_left_meas_mm", _MM, default=None)
+    """Left cable length from the spool encoder, m."""
+    cable_right_meas: tuple[float, ...] | None = _unit("cable_right_meas_mm", _MM, default=None)
+    """Right cable length from the spool encoder, m."""
+    load_left: tuple[float, ...] | None = None
+    """Present Load of each left spool motor, percent of max torque (+ = reel-in)."""
+    load_right: tuple[float, ...] | None = None
+    """Present Load of each right spool motor, percent of max torque (+ = reel-in)."""
+    taut_side: tuple[str, ...] | None = None
+    """Which cable the measured alpha came from per joint: ``left``, ``right``, ``both`` or ``band``."""
+    measured_fresh: bool = False
+    """True when this tick's read succeeded; false means the measured fields are the last good read."""
+    measured_age_s: float | None = None
+    """Age of the measured fields, s (None before the first good read)."""
+    cable_left_ids: tuple[int, ...] = ()
+    """Motor ID spooling joint i's left cable."""
+    cable_right_ids: tuple[int, ...] = ()
+    """Motor ID spooling joint i's right cable."""
+    roll_ids: tuple[int, ...] = ()
+    """Motor ID of joint i's rolling base."""
+
+
+@dataclass(frozen=True)
+class MotorState:
+    """Slow-rate health of one motor."""
+
+    motor_id: int
+    """Dynamixel ID."""
+    model: str
+    """Model name, e.g. 2XL430-W250."""
+    temperature_c: float | None
+    """Present Temperature, degrees Celsius."""
+    voltage_v: float | None
+    """Present Input Voltage, volts."""
+    error_bits: int
+    """Hardware Error Status (70): 0x01 voltage, 0x04 overheat, 0x08 encoder, 0x10 shock, 0x20 overload."""
+    alert: bool = False
+    """The alert bit of the motor's last status packet (a hardware error is latched)."""
+
+
+@dataclass(frozen=True)
+class LoopState:
+    """Gait-loop timing statistics (over the last few seconds)."""
+
+    nominal_rate_hz: float
+    """Configured loop rate, Hz."""
+    rate_hz: float
+    """Achieved tick rate, Hz."""
+    lateness_p50: float = _unit("lateness_p50_ms", _MS)
+    """Tick start minus its deadline, median, s."""
+    lateness_p99: float = _unit("lateness_p99_ms", _MS)
+    """Tick lateness, 99th percentile, s."""
+    lateness_max: float = _unit("lateness_max_ms", _MS)
+    """Largest tick lateness since start, s."""
+    overruns: int = 0
+    """Periods skipped since start because a tick ran past the next deadline."""
+
+
+@dataclass(frozen=True)
+class LeaseState:
+    """Who holds the control lease (the id is never published)."""
+
+    holder: str
+    """Name the holder gave."""
+    heartbeat_age_s: float
+    """Seconds since the holder's last heartbeat."""
+
+
+@dataclass(frozen=True)
+class TransitionState:
+    """Progress of a morphology transition."""
+
+    phase: str
+    """Current phase of the plan (e.g. ``straighten``, ``roll``, ``settle``)."""
+    elapsed_s: float
+    """Time since the transition started, s."""
+    duration_s: float
+    """Planned length, s."""
+    target_beta: tuple[float, ...] = _unit("target_beta_deg", _DEG)
+    """Planes it goes to, absolute, rad."""
+    resume: bool = False
+    """Whether the gait resumes (running) after it, or the robot idles."""
+
+
+@dataclass(frozen=True)
+class CommandRecord:
+    """Where the last applied command came from, and when its effect reached the bus."""
+
+    id: int
+    """Sequence number returned by ``Controller.submit``."""
+    kind: str
+    """Command type, e.g. SetGait, PatchGait, EStop."""
+    source: str
+    """Who sent it: ``api:<client>``, ``viser:<client>``, ``script``, ``deadman``, ..."""
+    submitted_t: float
+    """Controller clock (time.monotonic() in the server: comparable across processes) at submit, s."""
+    applied_tick: int | None = None
+    """Tick at which the gait thread applied it."""
+    written_t: float | None = None
+    """Controller clock when the first goal write after applying it completed, s."""
+
+
+@dataclass(frozen=True)
+class State:
+    """One tick's complete, immutable snapshot."""
+
+    mode: str
+    """The display mode: ``safety`` when it is not ok, else ``motion``."""
+    motion: str
+    """What the body does: idle, running, transitioning or stopping."""
+    safety: str
+    """Whether it may move: ok, estop (latched) or fault. Faults are listed even during an e-stop."""
+    backend: str
+    """emulator or dynamixel."""
+    gait: kin.GaitParams
+    """The gait the operator asked for (targets)."""
+    gait_effective: kin.GaitParams
+    """The parameters actually commanded this tick (slew-limited, scaled by the start/stop ramp)."""
+    morphology: MorphologyState
+    """The planes the gait runs in (the target of a transition only once it arrives)."""
+    t: float
+    """Gait-loop time, s since start (deadline time of this tick)."""
+    tick: int
+    """Tick index since start (skipped periods count)."""
+    joints: JointsState
+    """Per-joint commanded and measured values."""
+    motors: tuple[MotorState, ...]
+    """Health of every motor (slow rate)."""
+    loop: LoopState
+    """Gait-loop timing."""
+    faults: tuple[Issue, ...]
+    """Why the controller is in fault (cleared by reset)."""
+    warnings: tuple[Issue, ...]
+    """Recent warnings (deadman, dropped commands, reboots), kept warning_ttl_s."""
+    lease: LeaseState | None
+    """Who holds the control lease, or null."""
+    transition: TransitionState | None = None
+    """Progress of a morphology transition, or null."""
+    last_command: CommandRecord | None = None
+    """The last applied command, where it came from and when it reached the bus."""
+    envelope: float = 0.0
+    """Start/stop ramp, 0..1: the share of the gait wave in the command."""
+    phase_rad: float = 0.0
+    """Wave phase accumulator phi (phi += 2 pi omega dt), radians in [0, 2 pi)."""
+    roll_angle_rad: float = 0.0
+    """Twisting: integrated relative roll of each base since the gait started, radians."""
+    deadman_s: float = 0.0
+    """Heartbeat timeout, s (0: off)."""
+    world: dict[str, Any] | None = None
+    """Ground-truth world pose from a physics backend; None on hardware and the emulator."""
+
+
+def user_dict(value: Any) -> Any:
+    """A snapshot (or any part of one) as plain JSON values in user units and names.
+
+    Driven by the dataclass fields and their unit metadata, so the JSON cannot drift from the State.
+    A gait becomes ``{"name", "A_deg", ...}`` through the bounds table.
+    """
+    if isinstance(value, kin.GaitParams):
+        return gait_to_user(value)
+    if is_dataclass(value) and not isinstance(value, type):
+        out: dict[str, Any] = {}
+        for f in fields(value):
+            v = getattr(value, f.name)
+            scale = f.metadata.get("scale")
+            if scale is not None and v is not None:
+                v = tuple(x / scale for x in v) if isinstance(v, tuple) else v / scale
+            out[f.metadata.get("user", f.name)] = user_dict(v)
+        return out
+    if isinstance(value, tuple | list):
+        return [user_dict(v) for v in value]
+    return value

@@ -1,0 +1,77 @@
+"""Gait-loop timing: absolute deadlines, skipped periods, and lateness statistics."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+
+def sleep_until(deadline: float) -> None:
+    """Sleep until ``time.monotonic() >= deadline``.
+
+    Linux hrtimers wake a plain sleep within tens of microseconds, so there is no busy final wait (a spin
+    would cost CPU on a 2-core machine).
+    """
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return
+        time.sleep(remaining)
+
+
+def next_tick(k: int, *, t0: float, period: float, now: float) -> tuple[int, int]:
+    """Index of the next tick to run after tick ``k`` finished at ``now``, and how many were skipped.
+
+    A tick that ends past the next deadline does not bunch the missed ones up: every deadline already in
+    the past is skipped (and counted), and the loop waits for the first deadline still ahead.
+    """
+    nxt = k + 1
+    if now > t0 + nxt * period:
+        first_ahead = math.floor((now - t0) / period) + 1
+        return first_ahead, first_ahead - nxt
+    return nxt, 0
+
+
+class LoopStats:
+    """Ring buffers of tick start times and lateness; cheap to update every tick."""
+
+    def __init__(self, *, nominal_rate_hz: float, window: int = 1000) -> None:
+        self.nominal_rate_hz = nominal_rate_hz
+        self._lateness = np.zeros(window)
+        self._starts = np.zeros(window)
+        self._n = 0
+        self._window = window
+        self.overruns = 0
+        self.lateness_max_s = 0.0
+        # Percentiles cost ~20 us on 1000 samples: recompute a few times a second, not every tick.
+        self._cached: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._last_compute_n = 0
+
+    def record(self, *, start: float, lateness: float, skipped: int) -> None:
+        i = self._n % self._window
+        self._lateness[i] = lateness
+        self._starts[i] = start
+        self._n += 1
+        self.overruns += skipped
+        self.lateness_max_s = max(self.lateness_max_s, lateness)
+
+    @property
+    def count(self) -> int:
+        return self._n
+
+    def summary(self) -> tuple[float, float, float]:
+        """(achieved rate Hz, lateness p50 s, lateness p99 s) over the window."""
+        if self._n - self._last_compute_n >= 20 or self._last_compute_n == 0:
+            n = min(self._n, self._window)
+            if n >= 2:
+                lat = self._lateness[:n] if self._n <= self._window else self._lateness
+                p50, p99 = np.percentile(lat, [50, 99])
+                newest = self._starts[(self._n - 1) % self._window]
+                oldest = self._starts[self._n % self._window] if self._n > self._window else self._starts[0]
+                span = newest - oldest
+                rate = (n - 1) / span if span > 0 else 0.0
+                self._cached = (float(rate), float(p50), float(p99))
+                self._last_compute_n = self._n
+        return self._cached

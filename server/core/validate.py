@@ -1,0 +1,154 @@
+"""Every check a command passes before it is queued, the same for every front end.
+
+Types, finiteness and bounds (``server.core.bounds``), the bend limit of the configured geometry, motor
+speed feasibility (``server.core.feasibility``), names and list lengths, the mode (``server.core.modes``)
+and the lease. A refused command raises :class:`Rejected` naming the field, the bound and the value,
+and nothing changes. A valid command comes back normalised (a named morphology with its planes).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from numbers import Real
+
+import kinematics as kin
+from server.core.bounds import BETA_BOUND, BY_ATTR, GAIT_NAMES, PARAM_BOUNDS
+from server.core.commands import Command, PatchGait, RebootMotor, SetGait, SetMorphology
+from server.core.errors import Rejected
+from server.core.feasibility import feasibility_problem
+from server.core.modes import Motion, Safety, check_allowed
+
+
+@dataclass(frozen=True)
+class Context:
+    """What validation needs to know of the controller at the moment of the command."""
+
+    motion: Motion
+    safety: Safety
+    target: kin.GaitParams
+    """The gait target left by the last accepted command (a patch applies to it)."""
+    geometry: kin.RobotGeometry
+    speed_margin: float
+    motor_ids: frozenset[int]
+    """Motors of the ID plan (empty: unknown, any ID is tried)."""
+
+
+def _number(value: object, *, field: str) -> float:
+    # bool is an int in Python; a checkbox value must not pass as 1.0.
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise Rejected("invalid", f"{field} must be a number, got {value!r}", field=field)
+    return float(value)
+
+
+def check_gait(gait: kin.GaitParams, *, geometry: kin.RobotGeometry, speed_margin: float) -> None:
+    """Refuse a gait out of bounds, past the bend limit, or faster than the motors (Rejected)."""
+    if gait.name not in GAIT_NAMES:
+        raise Rejected(
+            "invalid", f"name must be one of {', '.join(GAIT_NAMES)}, got {gait.name!r}", field="name"
+        )
+    for b in PARAM_BOUNDS.values():
+        value = _number(getattr(gait, b.attr), field=b.field)
+        problem = b.problem(b.from_si(value) if math.isfinite(value) else value)
+        if problem is not None:
+            raise Rejected("invalid", problem, field=b.field)
+    limit = math.degrees(float(geometry.bend_limit_rad))
+    for attr in ("A", "A_h", "A_v"):
+        b = BY_ATTR[attr]
+        if b.from_si(getattr(gait, attr)) > limit + 1e-9:
+            raise Rejected(
+                "invalid",
+                f"{b.field} must be <= {limit:g} (bend limit of this robot), "
+                f"got {b.from_si(getattr(gait, attr)):g}",
+                field=b.field,
+            )
+    if gait.name == "lateral_undulation":
+        a, off = BY_ATTR["A"].from_si(gait.A), BY_ATTR["offset"].from_si(gait.offset)
+        if abs(a) + abs(off) > limit + 1e-9:
+            raise Rejected(
+                "invalid",
+                f"offset_deg must keep |A_deg| + |offset_deg| <= {limit:g} (bend limit), "
+                f"got |{a:g}| + |{off:g}| = {abs(a) + abs(off):g}",
+                field="offset_deg",
+            )
+    problem = feasibility_problem(gait, geometry=geometry, margin=speed_margin)
+    if problem is not None:
+        raise Rejected("invalid", problem[1], field=problem[0])
+
+
+def patched(target: kin.GaitParams, changes: tuple[tuple[str, float], ...]) -> kin.GaitParams:
+    """``target`` with the patch applied, after checking each key and value (``Rejected("invalid")``)."""
+    if not changes:
+        raise Rejected("invalid", f"a patch must set at least one of {', '.join(PARAM_BOUNDS)}", field="body")
+    values: dict[str, float] = {}
+    for attr, value in changes:
+        b = BY_ATTR.get(attr)
+        if b is None:
+            raise Rejected(
+                "invalid",
+                f"{attr} is not a gait parameter; known: {', '.join(PARAM_BOUNDS)}",
+                field=str(attr),
+            )
+        v = _number(value, field=b.field)
+        problem = b.problem(b.from_si(v) if math.isfinite(v) else v)
+        if problem is not None:
+            raise Rejected("invalid", problem, field=b.field)
+        values[attr] = v
+    return replace(target, **values)
+
+
+def morphology(command: SetMorphology, *, n_joints: int) -> SetMorphology:
+    """The morphology command with its planes resolved and checked (``Rejected("invalid")``)."""
+    if command.name != "custom":
+        if command.name not in kin.MORPHOLOGIES:
+            raise Rejected(
+                "invalid",
+                f"name must be one of {', '.join(kin.MORPHOLOGIES)} (or custom with "
+                f"beta_deg), got {command.name!r}",
+                field="name",
+            )
+        beta = tuple(float(b) for b in kin.morphology_beta(command.name, n_joints))
+        return SetMorphology(name=command.name, beta=beta)
+    if command.beta is None or len(command.beta) != n_joints:
+        got = "none" if command.beta is None else len(command.beta)
+        raise Rejected(
+            "invalid",
+            f"beta_deg must have exactly {n_joints} entries (one per joint), got {got}",
+            field="beta_deg",
+        )
+    for i, value in enumerate(command.beta):
+        v = _number(value, field=f"beta_deg[{i}]")
+        problem = BETA_BOUND.problem(BETA_BOUND.from_si(v) if math.isfinite(v) else v, name=f"beta_deg[{i}]")
+        if problem is not None:
+            raise Rejected("invalid", problem, field=f"beta_deg[{i}]")
+    return SetMorphology(name="custom", beta=tuple(float(b) for b in command.beta))
+
+
+def validate(command: Command, ctx: Context) -> Command:
+    """The command as it will be applied, or ``Rejected`` (mode first, then values)."""
+    check_allowed(command, motion=ctx.motion, safety=ctx.safety)
+    if isinstance(command, SetGait):
+        if not isinstance(command.gait, kin.GaitParams):
+            raise Rejected(
+                "invalid", f"gait must be a GaitParams, got {type(command.gait).__name__}", field="body"
+            )
+        check_gait(command.gait, geometry=ctx.geometry, speed_margin=ctx.speed_margin)
+        return command
+    if isinstance(command, PatchGait):
+        target = patched(ctx.target, command.changes)
+        check_gait(target, geometry=ctx.geometry, speed_margin=ctx.speed_margin)
+        return command
+    if isinstance(command, SetMorphology):
+        return morphology(command, n_joints=ctx.geometry.n_joints)
+    if isinstance(command, RebootMotor):
+        if isinstance(command.motor_id, bool) or not isinstance(command.motor_id, int):
+            raise Rejected(
+                "invalid", f"motor_id must be an integer, got {command.motor_id!r}", field="motor_id"
+            )
+        if ctx.motor_ids and command.motor_id not in ctx.motor_ids:
+            raise Rejected(
+                "not_found",
+                f"motor_id must be one of {sorted(ctx.motor_ids)}, got {command.motor_id}",
+                field="motor_id",
+            )
+    return command

@@ -1,123 +1,132 @@
-"""The FastAPI application: /api and /ws routes, error shapes, token auth, the web/ folder at /."""
+"""The one wiring: settings -> robot -> controller -> API (+ the 3D scene and its proxy) -> uvicorn.
+
+``build`` is used by the CLI, the tests and the benchmarks alike, so what runs in a test is what runs
+for a researcher. Shutdown (Ctrl-C or SIGTERM): uvicorn stops serving, then the controller makes a
+controlled stop, turns cable torque off and closes the port.
+"""
 
 from __future__ import annotations
 
-import asyncio
-import os
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+import logging
+import signal
+import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from fastapi.staticfiles import StaticFiles
+import uvicorn
+from fastapi import FastAPI
 
-from server.api import build_router
-from server.auth import TokenAuthMiddleware
-from server.controller import Controller
-from server.errors import CommandRejected
-from server.limits import BETA_BOUND, PARAM_BOUNDS
-from server.telemetry import TelemetryHub
+from hardware.errors import HardwareError
+from hardware.factory import make_robot
+from server.api import create_app
+from server.api.auth import is_loopback, new_token
+from server.core import Controller, MotorIds
+from server.settings import Settings
 
+log = logging.getLogger("milr.serve")
 
-def web_dir() -> Path:
-    """The console page folder: $MILR_WEB_DIR, else the repo's web/, else ./web (installed wheels)."""
-    env = os.environ.get("MILR_WEB_DIR")
-    if env:
-        return Path(env)
-    repo = Path(__file__).resolve().parent.parent / "web"
-    return repo if repo.is_dir() else Path.cwd() / "web"
-
-_DESCRIPTION = """Morphing MILR console API. Units are in every field name: degrees (`_deg`), Hz
-(`_hz`), millimetres (`_mm`), seconds (`_s`), milliseconds (`_ms`). Beta is the absolute
-bending-plane angle in the head frame; the rolling bases are commanded relative
-(beta_rel_i = beta_i - beta_(i-1)). Motion commands need the lease id in `X-Lease`;
-stop and e-stop need none. See docs/api.md for the safety semantics."""
+WS_PING_INTERVAL_S = 0.5
+"""How often uvicorn pings each WebSocket client, s."""
+WS_PING_TIMEOUT_S = 1.0
+"""A client that has not answered a ping within this long is dropped, s."""
 
 
-def _field_name(loc: tuple[Any, ...]) -> str:
-    parts = [str(p) for p in loc if p not in ("body", "query", "path", "header")]
-    if not parts:
-        return "body"
-    name = parts[0]
-    for p in parts[1:]:
-        name += f"[{p}]" if p.isdigit() else f".{p}"
-    return name
+@dataclass
+class Console:
+    """A built console: the controller (not started until :meth:`start`), its app and its scene."""
+
+    settings: Settings
+    controller: Controller
+    app: FastAPI
+    token: str | None
+    """The access token (None on a loopback bind: no token needed)."""
+    scene: Any = None
+    """The viser ``SceneServer`` (None when headless)."""
+    _started: bool = field(default=False, repr=False)
+
+    def start(self) -> None:
+        """Start the gait thread (the scene, when there is one, already draws from the snapshot)."""
+        self.controller.start()
+        self._started = True
+
+    def stop(self) -> None:
+        """Stop the scene, then the controller (controlled stop, torque off, port closed)."""
+        if self.scene is not None:
+            self.scene.stop()
+            self.scene = None
+        if self._started:
+            self.controller.stop()
+            self._started = False
+        else:
+            # Never started: the robot was made (an emulator may be running) but never connected.
+            self.controller.robot.close()
 
 
-def validation_message(err: dict[str, Any]) -> str:
-    """One pydantic error as "field must be <= bound (why), got value"."""
-    loc = tuple(err.get("loc", ()))
-    field = _field_name(loc)
-    base = next((str(p) for p in loc if p not in ("body",)), field)
-    bound = PARAM_BOUNDS.get(base) or (BETA_BOUND if base == "beta_deg" else None)
-    ctx = err.get("ctx") or {}
-    typ = err.get("type", "")
-    value = err.get("input")
-    if typ in ("less_than_equal", "less_than") and bound is not None:
-        return f"{field} must be <= {ctx.get('le', ctx.get('lt'))} ({bound.why_hi}), got {value}"
-    if typ in ("greater_than_equal", "greater_than") and bound is not None:
-        return f"{field} must be >= {ctx.get('ge', ctx.get('gt'))} ({bound.why_lo}), got {value}"
-    if typ == "finite_number":
-        return f"{field} must be a finite number, got {value}"
-    if typ == "missing":
-        return f"{field} is required"
-    if typ == "extra_forbidden":
-        return f"{field} is not a known field"
-    msg = str(err.get("msg", "invalid"))
-    if msg.startswith("Value error, "):
-        return msg[len("Value error, "):]
-    if field == "body" and typ == "model_attributes_type":
-        return f"body must be a JSON object, got {value!r}"
-    return f"{field}: {msg}, got {value!r}"
-
-
-def create_app(controller: Controller, *, token: str | None, web_root: Path | None = None) -> FastAPI:
-    """The app over ``controller``. ``token`` None means no auth (loopback bind)."""
-    hub = TelemetryHub(
-        subscribe=controller.subscribe,
-        loop_rate_hz=controller.config.rate_hz,
-        ws_rate_hz=controller.config.ws_rate_hz,
+def build(settings: Settings, *, token: str | None = None, scene: bool | None = None,
+          web_root: Path | None = None) -> Console:
+    """The console for ``settings``: the gait thread not yet started, the 3D scene (``scene``, by default
+    unless headless) already listening on loopback behind the app's ``/viser`` proxy."""
+    robot_cfg = settings.robot
+    if settings.backend == "emulator":
+        robot = make_robot(backend="emulator", config=robot_cfg, pacing=settings.pacing)
+    else:
+        robot = make_robot(backend="dynamixel", config=robot_cfg, device=settings.device)
+    controller = Controller(
+        robot, geometry=robot_cfg.geometry, config=settings.controller, backend=settings.backend,
+        motor_ids=MotorIds(robot_cfg.cable_left_ids, robot_cfg.cable_right_ids, robot_cfg.roll_ids),
     )
+    routers = []
+    scene_server = None
+    if (not settings.server.headless) if scene is None else scene:
+        from server.api.viser_proxy import viser_proxy_router
+        from server.scene import start_scene
 
-    @asynccontextmanager
-    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        hub.attach(asyncio.get_running_loop())
+        scene_server = start_scene(controller)
+        routers.append(viser_proxy_router(viser_port=scene_server.port, token=token))
+    app = create_app(controller, token=token, web_root=web_root, routers=routers)
+    return Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def serve(settings: Settings) -> int:
+    """``milr serve``: build, start, serve until Ctrl-C or SIGTERM, shut down cleanly."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    host, port = settings.server.host, settings.server.port
+    token = None if is_loopback(host) else new_token()
+    try:
+        console = build(settings, token=token)
+    except (ValueError, HardwareError) as exc:  # ConfigError is a ValueError
+        print(f"milr serve: {exc}", file=sys.stderr)
+        return 2
+    try:
+        console.start()
+        cfg = console.controller.config
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+        url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
+        print(f"milr: {settings.backend} robot, gait loop {cfg.rate_hz:g} Hz, deadman {cfg.deadman_s:g} s",
+              flush=True)
+        print(f"milr: open {url}", flush=True)
+        if token and host in ("0.0.0.0", "::"):
+            print("milr: (from another machine use this machine's address in place of 127.0.0.1)", flush=True)
+        # permessage-deflate would compress every snapshot once per client: CPU for little gain on a LAN.
+        # Fast pings: the viser panel's lease lives as long as its socket, so a laptop that drops off the
+        # network must be noticed in about a second, not after uvicorn's default 40 s.
+        server = uvicorn.Server(uvicorn.Config(
+            console.app, host=host, port=port, log_level="info", lifespan="on", ws_per_message_deflate=False,
+            ws_ping_interval=WS_PING_INTERVAL_S, ws_ping_timeout=WS_PING_TIMEOUT_S,
+        ))
+        # uvicorn stops gracefully on SIGINT/SIGTERM and then re-raises the signal with the previous handler:
+        # make SIGTERM (docker stop, systemd) raise like Ctrl-C so the finally below runs.
+        signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
-            yield
-        finally:
-            hub.detach()
-
-    app = FastAPI(title="Morphing MILR console", version="0.1.0", description=_DESCRIPTION, lifespan=lifespan)
-    app.state.controller = controller
-    app.state.hub = hub
-    app.state.token = token
-
-    @app.exception_handler(CommandRejected)
-    async def rejected(_: Request, exc: CommandRejected) -> JSONResponse:
-        body: dict[str, Any] = {"detail": exc.message}
-        if exc.holder is not None:
-            body["holder"] = exc.holder
-        return JSONResponse(status_code=exc.status_code, content=body)
-
-    @app.exception_handler(RequestValidationError)
-    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [
-            {"field": _field_name(tuple(e.get("loc", ()))), "message": validation_message(e)}
-            for e in exc.errors()
-        ]
-        return JSONResponse(
-            status_code=422, content={"detail": "; ".join(e["message"] for e in errors), "errors": errors}
-        )
-
-    app.include_router(build_router(controller, hub))
-    # Last: the console page. SCN's viser proxy routes are installed later under /viser;
-    # a mount at "/" only answers what no route above matched.
-    web = web_root or web_dir()
-    if web.is_dir():
-        app.mount("/", StaticFiles(directory=web, html=True), name="web")
-    if token is not None:
-        app.add_middleware(TokenAuthMiddleware, token=token)
-    return app
+            server.run()
+        except KeyboardInterrupt:
+            log.info("interrupted")
+    finally:
+        console.stop()
+        log.info("shut down: controlled stop, cable torque off, port closed")
+    return 0

@@ -45,38 +45,38 @@ def wait_for(predicate: Callable[[], Any], *, timeout_s: float = 10.0, interval_
 
 @contextmanager
 def emulator_controller(**overrides: Any) -> Iterator[Any]:
-    """A started Controller on ``make_robot(backend="emulator")`` (the real MilrRobot, dynamixel-sdk
-    and Protocol 2.0 emulator on a pty), with its app; stopped and closed afterwards.
+    """A started Controller on the emulator backend (the real MilrRobot, dynamixel-sdk and Protocol 2.0
+    emulator on a pty), with its app, built by ``server.app.build`` like ``milr serve``; stopped and closed
+    afterwards. ``token`` turns auth on; every other keyword is a settings override (``deadman_s``,
+    ``rate_hz``, ``pacing``, ``config_path``, any controller setting).
 
-    The emulator answers at once (``pacing=False``) unless asked: paced replies need several
-    wake-ups of the emulator thread per exchange, and on a loaded 2-core box those wake-ups can
-    starve past any timeout, turning load into spurious motor faults. Timing is measured paced in
-    tests/benchmarks/bench_server.py instead."""
+    The emulator answers at once (``pacing=False``) unless asked: paced replies need several wake-ups of
+    the emulator thread per exchange, and on a loaded 2-core box those wake-ups can starve past any
+    timeout, turning load into spurious motor faults. Timing is measured paced in the benchmarks."""
     import tempfile
     from pathlib import Path
 
-    from server.main import build
+    from server.app import build
+    from server.settings import load_settings
 
     config_path = overrides.pop("config_path", None)
+    token = overrides.pop("token", None)
     tmp = None
     if config_path is None:
         tmp = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)  # noqa: SIM115
         tmp.write(TEST_BUS_TOML)
         tmp.close()
         config_path = Path(tmp.name)
-    rate = overrides.pop("rate_hz", 100.0)
-    deadman = overrides.pop("deadman_s", 0.0)
-    token = overrides.pop("token", None)
-    pacing = overrides.pop("pacing", False)
-    controller, app = build(
-        backend="emulator", device=None, baud=None, rate_hz=rate, config_path=config_path, deadman_s=deadman,
-        token=token, pacing=pacing, overrides={**FAST, **overrides},
+    settings = load_settings(
+        config_path=config_path,
+        overrides={"deadman_s": 0.0, "pacing": False, **FAST, **overrides},
     )
+    console = build(settings, token=token, scene=False)
     try:
-        controller.start()
-        yield controller, app
+        console.start()
+        yield console.controller, console.app
     finally:
-        controller.stop()
+        console.stop()
         if tmp is not None:
             Path(tmp.name).unlink()
 

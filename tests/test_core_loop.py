@@ -1,0 +1,223 @@
+"""The controller's logic ticked by hand on an injected clock: the deadman, the allowed-command table,
+a fault during an e-stop, the single command path. No gait thread and no sleeps, so no flakes.
+
+The robot is the real one of ``make_robot(backend="emulator")``: MilrRobot and dynamixel-sdk talking
+Protocol 2.0 to the emulator on a pty (replying at once). Only the clock is ours."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+
+import pytest
+
+from hardware.config import load_config
+from hardware.factory import make_robot
+from server.core import (
+    Controller,
+    ControllerConfig,
+    EStop,
+    Home,
+    MotorIds,
+    PatchGait,
+    RebootMotor,
+    Reconnect,
+    Rejected,
+    Reset,
+    Run,
+    SetGait,
+    SetMorphology,
+    Stop,
+)
+from server.core.modes import ALLOWED, MOTIONS, SAFETIES, check_allowed
+from tests.conftest import TEST_BUS_TOML
+
+DEG = math.pi / 180
+DT = 0.01
+
+
+@dataclass
+class FakeClock:
+    """The controller's clock, advanced by the test."""
+
+    now: float = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+Rig = tuple[Controller, FakeClock]
+
+
+@pytest.fixture
+def rig(tmp_path: object) -> Iterator[Rig]:
+    from pathlib import Path
+
+    path = Path(str(tmp_path)) / "robot.toml"
+    path.write_text(TEST_BUS_TOML)
+    cfg = load_config(path)
+    robot = make_robot(backend="emulator", config=cfg, pacing=False)
+    clock = FakeClock()
+    controller = Controller(
+        robot, geometry=cfg.geometry, config=ControllerConfig(deadman_s=0.5, ramp_s=0.3, speed_margin=1.0),
+        motor_ids=MotorIds(cfg.cable_left_ids, cfg.cable_right_ids, cfg.roll_ids), clock=clock,
+    )
+    controller.loop.connect()
+    try:
+        yield controller, clock
+    finally:
+        robot.close()
+
+
+def _tick(controller: Controller, clock: FakeClock, seconds: float = DT) -> None:
+    for _ in range(max(1, round(seconds / DT))):
+        clock.now += DT
+        controller.loop.tick(t=clock.now, dt=DT)
+
+
+def test_heartbeats_keep_it_running_and_silence_makes_a_controlled_stop(rig: Rig) -> None:
+    c, clock = rig
+    grant = c.acquire_lease("alice")
+    c.submit(Run(), source="test", lease_id=grant.lease_id)
+    for _ in range(10):  # 2 s with a heartbeat every 0.2 s
+        _tick(c, clock, 0.2)
+        c.heartbeat(grant.lease_id)
+    assert c.snapshot().motion == "running" and c.lease_holder() == "alice"
+    _tick(c, clock, 0.4)
+    assert c.snapshot().motion == "running"  # 0.4 s of silence is inside the 0.5 s deadman
+    _tick(c, clock, 0.2)
+    s = c.snapshot()
+    assert s.motion == "stopping" and s.lease is None
+    assert any(w.code == "deadman" and "alice" in w.message for w in s.warnings)
+    assert s.last_command is not None and s.last_command.source == "deadman"
+    _tick(c, clock, 0.5)
+    assert c.snapshot().motion == "idle"
+
+
+def test_releasing_the_lease_while_moving_stops(rig: Rig) -> None:
+    c, clock = rig
+    grant = c.acquire_lease("bob")
+    c.submit(Run(), source="test", lease_id=grant.lease_id)
+    _tick(c, clock, 0.1)
+    c.release_lease(grant.lease_id)
+    _tick(c, clock)
+    assert c.snapshot().motion == "stopping"
+
+
+@pytest.mark.parametrize("command", [SetGait, PatchGait, SetMorphology, Run, Home, Reset, RebootMotor,
+                                     Reconnect, Stop, EStop], ids=lambda t: t.__name__)
+def test_allowed_command_table(command: type) -> None:
+    examples = {SetGait: None, PatchGait: PatchGait((("A", 0.1),)), SetMorphology: SetMorphology("planar"),
+                RebootMotor: RebootMotor(1)}
+    # The table looks at the command's type only, so SetGait needs no real gait here.
+    cmd = examples.get(command) or (command() if command is not SetGait else SetGait(None))  # type: ignore
+    motions, safeties = ALLOWED[command]
+    for motion in MOTIONS:
+        for safety in SAFETIES:
+            if motion in motions and safety in safeties:
+                check_allowed(cmd, motion=motion, safety=safety)
+            else:
+                with pytest.raises(Rejected) as err:
+                    check_allowed(cmd, motion=motion, safety=safety)
+                assert err.value.kind == "conflict" and command.__name__ in err.value.message
+                assert "/api" not in err.value.message and "409" not in err.value.message
+    if command in (Stop, EStop):
+        assert motions == set(MOTIONS) and safeties == set(SAFETIES)  # never refused
+
+
+def test_motion_is_refused_in_estop_with_the_reason_and_nothing_changes(rig: Rig) -> None:
+    c, clock = rig
+    grant = c.acquire_lease("carol")
+    c.submit(EStop(), source="test")
+    _tick(c, clock)
+    before = c.snapshot()
+    assert before.mode == "estop" and before.safety == "estop"
+    with pytest.raises(Rejected, match="e-stop is latched; reset it first") as err:
+        c.submit(Run(), source="test", lease_id=grant.lease_id)
+    assert err.value.kind == "conflict"
+    _tick(c, clock)
+    after = c.snapshot()
+    assert (after.mode, after.gait, after.morphology) == (before.mode, before.gait, before.morphology)
+
+
+def test_a_fault_during_an_estop_is_shown_and_both_clear_on_reset(rig: Rig) -> None:
+    c, clock = rig
+    grant = c.acquire_lease("dave")
+    c.submit(Run(), source="test", lease_id=grant.lease_id)
+    _tick(c, clock, 0.1)
+    c.heartbeat(grant.lease_id)
+    c.submit(EStop(), source="test")
+    _tick(c, clock)
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    emu.pull_port()
+    _tick(c, clock)
+    s = c.snapshot()
+    assert s.mode == "estop" and s.safety == "estop" and s.motion == "idle"
+    assert s.faults, "the lost port must be listed while the e-stop is latched"
+    c.heartbeat(grant.lease_id)
+    # Reset while unplugged fails, and the e-stop stays latched.
+    reset = Reset()
+    c.submit(reset, source="test", lease_id=grant.lease_id)
+    _tick(c, clock)
+    with pytest.raises(Rejected, match="failed"):
+        c.wait_done(reset, timeout_s=1.0)
+    assert c.snapshot().safety == "estop"
+    emu.replug()
+    for cmd in (Reconnect(), Reset()):
+        c.heartbeat(grant.lease_id)
+        c.submit(cmd, source="test", lease_id=grant.lease_id)
+        _tick(c, clock)
+        c.wait_done(cmd, timeout_s=1.0)
+    s = c.snapshot()
+    assert (s.mode, s.safety, s.faults) == ("idle", "ok", ())
+
+
+def test_one_command_path_names_field_bound_and_value(rig: Rig) -> None:
+    c, clock = rig
+    grant = c.acquire_lease("erin")
+    before = c.snapshot()
+    cases = {
+        PatchGait((("G", 1000.0),)): ("G", "G must be <= 3"),
+        PatchGait((("xi", -7.0),)): ("xi", "xi must be >= 0"),
+        PatchGait((("G", math.nan),)): ("G", "G must be a finite number"),
+        PatchGait((("A", True),)): ("A_deg", "A_deg must be a number"),
+        SetMorphology("custom", (36000 * DEG, 0.0, 0.0, 0.0, 0.0)): ("beta_deg[0]", "must be <= 180"),
+        SetMorphology("custom", (math.nan,) * 5): ("beta_deg[0]", "must be a finite number"),
+        SetMorphology("custom", (0.0,) * 4): ("beta_deg", "exactly 5 entries"),
+        SetMorphology("nope"): ("name", "name must be one of"),
+        PatchGait((("offset", 50 * DEG),)): ("offset_deg", "|A_deg| + |offset_deg| <= 70"),
+        SetGait(replace(before.gait, name="rolling", A=60 * DEG, omega=4.0)): ("omega_hz", "must be <="),
+        RebootMotor(99): ("motor_id", "motor_id must be one of"),
+    }
+    for cmd, (field, text) in cases.items():
+        with pytest.raises(Rejected) as err:
+            c.submit(cmd, source="test", lease_id=grant.lease_id)
+        assert err.value.field == field and text in err.value.message, (cmd, err.value)
+        assert err.value.kind in ("invalid", "not_found")
+    _tick(c, clock)
+    after = c.snapshot()
+    assert (after.gait, after.morphology, after.motion) == (before.gait, before.morphology, before.motion)
+    assert after.last_command is None  # nothing was queued
+
+
+def test_a_patch_is_checked_against_the_previous_accepted_one(rig: Rig) -> None:
+    c, clock = rig
+    grant = c.acquire_lease("fay")
+    c.submit(PatchGait((("A", 40 * DEG),)), source="test", lease_id=grant.lease_id)
+    # Not yet applied by a tick, but 40 + 35 already passes the bend limit: refused.
+    with pytest.raises(Rejected, match=r"\|40\| \+ \|35\| = 75"):
+        c.submit(PatchGait((("offset", 35 * DEG),)), source="test", lease_id=grant.lease_id)
+    _tick(c, clock)
+    assert pytest.approx(40 * DEG) == c.snapshot().gait.A
+
+
+def test_same_operator_gets_the_same_lease_others_conflict(rig: Rig) -> None:
+    c, _ = rig
+    page = c.acquire_lease("page", owner="session-1")
+    panel = c.acquire_lease("viser client 3", owner="session-1")
+    assert panel == page and c.lease_for("session-1") == page
+    assert c.lease_for("session-2") is None and c.lease_for(None) is None
+    with pytest.raises(Rejected, match="held by 'page'") as err:
+        c.acquire_lease("intruder", owner="session-2")
+    assert err.value.kind == "conflict" and err.value.holder == "page"

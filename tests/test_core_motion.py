@@ -1,0 +1,170 @@
+"""The motion planner, tick by tick, with no thread and no clock: ramps, phase continuity, transitions.
+
+``server.core.motion`` is a pure function of (plan, command) and (plan, dt), so these run the same on a
+loaded machine as on a quiet one."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import kinematics as kin
+from server.core import motion
+from server.core.bounds import default_gait
+from server.core.commands import Home, PatchGait, Run, SetGait, SetMorphology, Stop
+from server.core.config import ControllerConfig
+
+DEG = math.pi / 180
+DT = 0.01
+CTX = motion.PlanContext(config=ControllerConfig(ramp_s=0.5), geometry=kin.RobotGeometry())
+
+
+def _plan(**target: float | str) -> motion.Plan:
+    gait = replace(default_gait(), **target)  # type: ignore[arg-type]
+    return motion.initial(gait, alpha=np.zeros(5), beta=np.zeros(5), ctx=CTX)
+
+
+def _run(plan: motion.Plan, seconds: float) -> tuple[motion.Plan, list[motion.Plan]]:
+    seen = []
+    for _ in range(round(seconds / DT)):
+        plan, _ = motion.step(plan, DT, ctx=CTX)
+        seen.append(plan)
+    return plan, seen
+
+
+def _max_jump(plans: list[motion.Plan]) -> float:
+    a = np.array([p.alpha_cmd for p in plans])
+    return float(np.abs(np.diff(a, axis=0)).max())
+
+
+def test_slew_limits_amplitude_and_G_but_not_omega() -> None:
+    cfg = ControllerConfig(amplitude_slew_deg_s=60.0, G_slew_per_s=2.0)
+    cur = replace(default_gait(), A=0.0, G=0.0, omega=0.1)
+    target = replace(cur, A=60 * DEG, G=1.0, omega=0.05)
+    nxt = motion.slew_gait(cur, target, dt=0.01, config=cfg)
+    assert pytest.approx(0.6 * DEG) == nxt.A  # 60 deg/s x 10 ms
+    assert pytest.approx(0.02) == nxt.G
+    assert nxt.omega == 0.05  # slower omega at once: the phase accumulator keeps it continuous
+    for _ in range(200):
+        nxt = motion.slew_gait(nxt, target, dt=0.01, config=cfg)
+    assert nxt.A == target.A and nxt.G == target.G  # reaches the target exactly
+
+
+def test_offset_slews_like_the_amplitude() -> None:
+    cfg = ControllerConfig(amplitude_slew_deg_s=60.0)
+    cur = replace(default_gait(), offset=0.0)
+    nxt = motion.slew_gait(cur, replace(cur, offset=20 * DEG), dt=0.01, config=cfg)
+    assert nxt.offset == pytest.approx(0.6 * DEG)
+
+
+def test_faster_omega_waits_for_the_amplitude_ramp() -> None:
+    cfg = ControllerConfig(amplitude_slew_deg_s=60.0)
+    cur = replace(default_gait(), A=60 * DEG, omega=0.05)
+    target = replace(cur, A=10 * DEG, omega=0.3)  # both ends feasible; (0.3 Hz, 60 deg) would not be
+    g, seen = cur, []
+    for _ in range(200):
+        g = motion.slew_gait(g, target, dt=0.01, config=cfg)
+        seen.append((g.A, g.omega))
+    assert all(om == 0.05 for a, om in seen if a > 10 * DEG + 1e-12)
+    assert g.omega == 0.3 and g.A == target.A
+
+
+def test_run_ramps_in_over_ramp_s_and_stop_ramps_out_to_idle() -> None:
+    plan = motion.apply(_plan(A=30 * DEG), Run(), ctx=CTX)
+    assert plan.motion == "running" and plan.envelope == 0.0
+    plan, seen = _run(plan, 0.25)
+    assert seen[-1].envelope == pytest.approx(0.5)  # half of the 0.5 s ramp
+    plan, _ = _run(plan, 0.5)
+    assert plan.envelope == 1.0
+    plan = motion.apply(plan, Stop(), ctx=CTX)
+    assert plan.motion == "stopping"
+    plan, seen = _run(plan, 0.6)
+    assert plan.motion == "idle" and plan.envelope == 0.0
+    assert np.allclose(plan.alpha_cmd, 0.0, atol=1e-9)  # a controlled stop ends straight
+    assert all(p.envelope >= q.envelope for p, q in itertools.pairwise(seen))
+
+
+def test_an_omega_change_keeps_the_phase_continuous() -> None:
+    plan = motion.apply(_plan(A=30 * DEG, omega=0.2), Run(), ctx=CTX)
+    plan, _ = _run(plan, 1.0)
+    before = plan.phase
+    plan = motion.apply(plan, PatchGait((("omega", 0.05),)), ctx=CTX)
+    plan, seen = _run(plan, 0.5)
+    step0 = seen[0].phase - before
+    assert step0 == pytest.approx(2 * math.pi * 0.05 * DT)  # the phase advances at the new rate, no jump
+    # The commanded body moves by no more than the wave's own per-tick change at either rate.
+    bound = 30 * DEG * 2 * math.pi * 0.2 * DT * 1.5 + 60 * DEG * DT
+    assert _max_jump(seen) < bound
+
+
+def test_commanded_angles_never_jump_across_gait_changes() -> None:
+    plan = motion.apply(_plan(A=25 * DEG, omega=0.2), Run(), ctx=CTX)
+    plan, a = _run(plan, 1.0)
+    plan = motion.apply(plan, PatchGait((("A", 40 * DEG), ("omega", 0.1))), ctx=CTX)
+    plan, b = _run(plan, 1.0)
+    plan = motion.apply(plan, Stop(), ctx=CTX)
+    plan = motion.apply(plan, SetGait(replace(plan.target, name="twisting")), ctx=CTX)  # chosen mid-stop
+    plan, c = _run(plan, 1.0)
+    seen = a + b + c
+    # 60 deg/s amplitude slew + the wave's own speed at 40 deg and 0.2 Hz, per 10 ms tick, with margin.
+    bound = (60 * DEG + 40 * DEG * 2 * math.pi * 0.2) * DT * 1.5
+    assert _max_jump(seen) < bound
+    # The wave keeps its shape while it ramps out; the new gait is only taken up once the body is still.
+    assert all(p.eff.name == "lateral_undulation" for p in c if p.motion == "stopping")
+    assert c[-1].motion == "idle" and c[-1].target.name == "twisting"
+
+
+def test_turning_offset_shifts_every_bend_of_lateral_undulation() -> None:
+    plan = motion.apply(_plan(A=20 * DEG, offset=15 * DEG, omega=0.1), Run(), ctx=CTX)
+    plan, seen = _run(plan, 3.0)
+    alpha = np.array([p.alpha_cmd for p in seen[-100:]])
+    want, _ = kin.gait_angles("lateral_undulation", plan.phase, plan.eff, n_joints=5)
+    assert np.allclose(plan.alpha_cmd, want)
+    assert alpha.mean() == pytest.approx(15 * DEG, abs=3 * DEG)  # the wave is centred on the offset
+
+
+def test_a_gait_needing_other_planes_transitions_then_runs_there() -> None:
+    plan = motion.apply(_plan(A=20 * DEG), Run(), ctx=CTX)
+    plan, _ = _run(plan, 0.6)
+    plan = motion.apply(plan, SetGait(replace(plan.target, name="sidewinding")), ctx=CTX)
+    assert plan.motion == "transitioning" and plan.trans_name == "sidewinding" and plan.trans_resume
+    assert plan.transition is not None
+    duration = plan.transition.duration
+    plan, seen = _run(plan, duration + 0.05)
+    during = [p for p in seen if p.motion == "transitioning"]
+    assert all(pytest.approx(min(CTX.config.transition_G, p.eff.G)) == p.eff.G for p in during)
+    assert max(p.eff.G for p in during) > 0.5  # compliance is raised while the planes move
+    assert plan.motion == "running" and plan.morph_name == "sidewinding"
+    assert np.allclose(plan.morph_beta, kin.morphology_beta("sidewinding", 5))
+
+
+def test_stop_during_a_transition_finishes_it_then_idles_and_home_goes_planar() -> None:
+    plan = motion.apply(_plan(), SetMorphology("sidewinding", tuple(kin.morphology_beta("sidewinding", 5))),
+                        ctx=CTX)
+    assert plan.motion == "transitioning" and not plan.trans_resume
+    plan = motion.apply(plan, Stop(), ctx=CTX)
+    assert plan.motion == "transitioning"
+    assert plan.transition is not None
+    plan, _ = _run(plan, plan.transition.duration + 0.05)
+    assert plan.motion == "idle" and plan.morph_name == "sidewinding"
+    plan = motion.apply(plan, Home(), ctx=CTX)
+    assert plan.transition is not None
+    plan, _ = _run(plan, plan.transition.duration + 0.05)
+    assert plan.motion == "idle" and plan.morph_name == "planar" and np.allclose(plan.beta_cmd, 0.0)
+
+
+def test_unattended_halt_stops_a_transition_where_it_is() -> None:
+    plan = motion.apply(_plan(), SetMorphology("sidewinding", tuple(kin.morphology_beta("sidewinding", 5))),
+                        ctx=CTX)
+    assert plan.transition is not None
+    plan, _ = _run(plan, plan.transition.duration / 2)
+    halted, what = motion.halt_unattended(plan)
+    assert what == "transition halted where it was" and halted.motion == "idle"
+    assert np.array_equal(halted.morph_beta, plan.beta_cmd)  # the planes it reached become the morphology
+    running = motion.apply(_plan(), Run(), ctx=CTX)
+    stopped, what = motion.halt_unattended(running)
+    assert what == "controlled stop" and stopped.motion == "stopping"

@@ -1,6 +1,6 @@
 """Controller.submit under concurrency: the e-stop never queues behind a gait request's
 validation, command ids stay unique across threads, and the API validates off the event loop.
-Real MilrRobot + dynamixel-sdk + emulator; only the feasibility check is wrapped (a blocking
+Real MilrRobot + dynamixel-sdk + emulator; only the core's feasibility check is wrapped (a blocking
 stand-in, or a spy that calls through)."""
 
 from __future__ import annotations
@@ -12,9 +12,8 @@ from typing import Any
 
 import pytest
 
-import server.controller as controller_mod
-from server.commands import EStop, PatchGait, Stop
-from server.errors import CommandRejected
+import server.core.validate as validate_mod
+from server.core import EStop, PatchGait, Rejected, Stop
 from tests.conftest import take_lease, wait_for
 
 
@@ -24,12 +23,12 @@ def test_estop_is_queued_while_a_gait_request_holds_the_submit_lock(
     controller, _ = controller_app
     entered, release = threading.Event(), threading.Event()
 
-    def slow_check(*args: Any, **kwargs: Any) -> str | None:
+    def slow_check(*args: Any, **kwargs: Any) -> tuple[str, str] | None:
         entered.set()
         release.wait(30.0)
         return None
 
-    monkeypatch.setattr(controller_mod, "check_feasible", slow_check)
+    monkeypatch.setattr(validate_mod, "feasibility_problem", slow_check)
     lease = controller.acquire_lease("alice").lease_id
     before = controller.snapshot().gait
     patch_result: list[Any] = []
@@ -37,7 +36,7 @@ def test_estop_is_queued_while_a_gait_request_holds_the_submit_lock(
     def patch() -> None:
         try:
             patch_result.append(controller.submit(PatchGait((("A", 0.1),)), source="test", lease_id=lease))
-        except CommandRejected as exc:
+        except Rejected as exc:
             patch_result.append(exc)
 
     patcher = threading.Thread(target=patch, name="slow-patch")
@@ -86,9 +85,9 @@ def test_api_validates_gait_requests_off_the_event_loop(
     """The feasibility check costs milliseconds of numpy: the handlers must run it in the thread
     pool, where no asyncio loop is running, never on the loop that serves every WebSocket."""
     on_loop: list[bool] = []
-    real = controller_mod.check_feasible
+    real = validate_mod.feasibility_problem
 
-    def spy(*args: Any, **kwargs: Any) -> str | None:
+    def spy(*args: Any, **kwargs: Any) -> tuple[str, str] | None:
         try:
             asyncio.get_running_loop()
             on_loop.append(True)
@@ -96,7 +95,7 @@ def test_api_validates_gait_requests_off_the_event_loop(
             on_loop.append(False)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(controller_mod, "check_feasible", spy)
+    monkeypatch.setattr(validate_mod, "feasibility_problem", spy)
     headers = take_lease(client)
     r = client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 20}, headers=headers)
     assert r.status_code == 202, r.text

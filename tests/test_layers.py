@@ -73,7 +73,9 @@ def test_imports_flow_down(layer: str) -> None:
     files = [f for f in _files() if _under(_module(f), layer)]
     assert files, f"{layer} has no Python files"
     bad = {
-        str(f.relative_to(ROOT)): sorted(n for n in _imports(f) if any(_under(n, b) for b in FORBIDDEN[layer]))
+        str(f.relative_to(ROOT)): sorted(
+            n for n in _imports(f) if any(_under(n, b) for b in FORBIDDEN[layer])
+        )
         for f in files
     }
     assert not {k: v for k, v in bad.items() if v}, "imports against the layers"
@@ -106,7 +108,7 @@ def test_no_import_cycles() -> None:
         stack.append(node)
         for nxt in graph[node]:
             if seen.get(nxt) == 1:
-                cycle = stack[stack.index(nxt):] + [nxt]
+                cycle = [*stack[stack.index(nxt):], nxt]
                 pytest.fail(f"import cycle: {' -> '.join(cycle)}")
             if nxt not in seen:
                 visit(nxt)

@@ -1,4 +1,4 @@
-// The console's only way to the robot: the REST API and the /ws state stream.
+// The console's only way to the robot over HTTP. The /ws state stream lives in link.worker.js.
 
 const params = new URLSearchParams(window.location.search);
 
@@ -19,27 +19,29 @@ export function withToken(path) {
   return `${path}${sep}token=${encodeURIComponent(token)}`;
 }
 
-/** An HTTP error from the API, with the server's own message. */
-export class ApiError extends Error {
-  constructor(status, message) {
-    super(message);
-    this.status = status;
-  }
-}
-
-function describeDetail(detail) {
-  if (typeof detail === "string") return detail;
-  if (Array.isArray(detail)) {
-    // FastAPI/pydantic 422: [{loc, msg, ...}]
-    return detail
-      .map((d) => (d && d.msg ? `${(d.loc || []).slice(1).join(".") || "body"}: ${d.msg}` : JSON.stringify(d)))
-      .join("; ");
-  }
-  return JSON.stringify(detail);
+/** The absolute ws:// URL of a same-origin path, token included (a worker cannot read the page URL). */
+export function wsUrl(path) {
+  const proto = window.location.protocol === "https:" ? "wss:" : "ws:";
+  return `${proto}//${window.location.host}${withToken(path)}`;
 }
 
 /**
- * Call the API. `lease` adds X-Lease. Resolves to the parsed JSON body (or null), rejects with ApiError.
+ * An HTTP error from the API. `detail` is the server's own text, verbatim; `errors` the per-field
+ * list of a 422 ([{field, message}]), `holder` the lease holder of a 409 on POST /api/lease.
+ */
+export class ApiError extends Error {
+  constructor(status, detail, { errors = [], holder = null } = {}) {
+    super(detail);
+    this.status = status;
+    this.detail = detail;
+    this.errors = errors;
+    this.holder = holder;
+  }
+}
+
+/**
+ * Call the API. `lease` adds X-Lease (ids travel in that header only, never in a URL).
+ * Resolves to the parsed JSON body (or null), rejects with ApiError.
  */
 export async function api(method, path, { body, lease } = {}) {
   const headers = {};
@@ -67,92 +69,14 @@ export async function api(method, path, { body, lease } = {}) {
     }
   }
   if (!response.ok) {
-    const detail = data && typeof data === "object" && "detail" in data ? describeDetail(data.detail) : text;
-    throw new ApiError(response.status, `${method} ${path}: ${response.status} ${detail || response.statusText}`);
+    if (data && typeof data === "object" && typeof data.detail === "string") {
+      throw new ApiError(response.status, data.detail, {
+        errors: Array.isArray(data.errors) ? data.errors : [],
+        holder: data.holder ?? null,
+      });
+    }
+    // Not the API's error shape (a proxy, a crash page): show what came back.
+    throw new ApiError(response.status, `${response.status} ${text || response.statusText}`);
   }
   return data;
-}
-
-/**
- * The /ws state stream, reconnecting by itself with a capped backoff.
- * Callbacks: onState(state), onStatus(status, detail) with status connecting|connected|reconnecting|offline.
- */
-export class StateStream {
-  constructor({ onState, onStatus }) {
-    this.onState = onState;
-    this.onStatus = onStatus;
-    this.ws = null;
-    this.attempt = 0;
-    this.lastMessageAt = 0;
-    this.closedByUs = false;
-    this.watchdog = setInterval(() => this.checkStale(), 500);
-  }
-
-  url() {
-    const proto = window.location.protocol === "https:" ? "wss:" : "ws:";
-    return `${proto}//${window.location.host}${withToken("/ws")}`;
-  }
-
-  connect() {
-    this.onStatus(this.attempt === 0 ? "connecting" : "reconnecting", `attempt ${this.attempt + 1}`);
-    let ws;
-    try {
-      ws = new WebSocket(this.url());
-    } catch (err) {
-      this.scheduleReconnect(String(err));
-      return;
-    }
-    this.ws = ws;
-    ws.onopen = () => {
-      this.attempt = 0;
-      this.lastMessageAt = performance.now();
-      this.onStatus("connected", "");
-    };
-    ws.onmessage = (event) => {
-      this.lastMessageAt = performance.now();
-      let msg;
-      try {
-        msg = JSON.parse(event.data);
-      } catch (err) {
-        console.error("bad /ws message", err);
-        return;
-      }
-      // The stream sends bare state snapshots; accept a {type: "state", state} envelope too.
-      if (msg && msg.type === "state" && msg.state) msg = msg.state;
-      if (msg && msg.mode !== undefined) this.onState(msg);
-    };
-    ws.onclose = (event) => {
-      if (this.ws !== ws) return;
-      this.ws = null;
-      this.scheduleReconnect(`closed (${event.code}${event.reason ? ` ${event.reason}` : ""})`);
-    };
-    ws.onerror = () => {
-      // onclose follows and handles the reconnect.
-    };
-  }
-
-  scheduleReconnect(detail) {
-    this.attempt += 1;
-    const delay = Math.min(250 * 2 ** Math.min(this.attempt - 1, 4), 3000);
-    this.onStatus("offline", `${detail}; retry ${this.attempt} in ${(delay / 1000).toFixed(1)} s`);
-    setTimeout(() => this.connect(), delay);
-  }
-
-  // A half-open TCP connection never fires onclose; a 20 Hz stream silent for 3 s is dead.
-  checkStale() {
-    if (this.ws && this.ws.readyState === WebSocket.OPEN && performance.now() - this.lastMessageAt > 3000) {
-      const ws = this.ws;
-      this.ws = null;
-      ws.close();
-      this.scheduleReconnect("no state for 3 s");
-    }
-  }
-
-  send(obj) {
-    if (this.ws && this.ws.readyState === WebSocket.OPEN) {
-      this.ws.send(JSON.stringify(obj));
-      return true;
-    }
-    return false;
-  }
 }

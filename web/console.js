@@ -1,8 +1,9 @@
 // Morphing MILR operator console. Plain ES module: no build step, no CDN, REST + /ws only.
-import { api, ApiError, StateStream, withToken } from "./api.js";
+// Everything the page shows about gaits, parameters, ranges and motor IDs comes from the server
+// (GET /api/limits, the state stream): a parameter added to the server's table appears here unchanged.
+import { api, ApiError, withToken, wsUrl } from "./api.js";
 
 const $ = (id) => document.getElementById(id);
-const HEARTBEAT_MS = 200; // well inside the default 0.5 s deadman
 const LOG_MAX = 300;
 const MOTION_MODES_BLOCKED = new Set(["estop", "fault"]);
 const ERROR_BITS = [
@@ -16,18 +17,29 @@ const TEMP_WARN_C = 60;
 const TEMP_BAD_C = 70;
 const VOLT_RANGE_V = [9.5, 12.8]; // 12 V supply; both servo models stop below ~9.5 V in practice
 const LOAD_WARN_PCT = 80;
+const STEER_FIELD = "offset_deg";
+// What a joint's three motors drive, keyed to the ID plan and loads of the state's `joints`.
+const DRIVES = [
+  { role: "left", label: "L cable", ids: "cable_left_ids", load: "load_left" },
+  { role: "right", label: "R cable", ids: "cable_right_ids", load: "load_right" },
+  { role: "roll", label: "roll base", ids: "roll_ids", load: null },
+];
+const BASE_TITLE = document.title;
 
 const ui = {
   state: null,
-  gaits: ["lateral_undulation", "sidewinding", "rolling", "twisting"],
-  lease: sessionStorage.getItem("milr_lease"),
-  heartbeatTimer: null,
+  limits: null,
+  lease: null,
+  deadmanS: null,
+  worker: null,
   lastMode: null,
   lastFaults: new Set(),
   lastWarnings: new Set(),
   lastHolder: undefined,
   renderPending: false,
   connected: false,
+  leaseSync: { busy: false, again: false, taking: false },
+  steer: { target: null, sending: false, sentAt: 0, refused: false },
 };
 
 // ---------- event log ----------
@@ -43,86 +55,187 @@ function log(kind, text) {
   while (list.children.length > LOG_MAX) list.lastElementChild.remove();
 }
 
-async function command(label, method, path, { body, needsLease = true } = {}) {
+/** The server's detail verbatim, plus any 422 field error it does not already spell out. */
+function describeError(err) {
+  if (!(err instanceof ApiError)) return String((err && err.message) || err);
+  const extra = err.errors
+    .filter((e) => e && typeof e.message === "string" && !err.detail.includes(e.message))
+    .map((e) => `${e.field}: ${e.message}`);
+  return extra.length ? `${err.detail} (${extra.join("; ")})` : err.detail;
+}
+
+async function command(label, method, path, { body, needsLease = true, quiet = false } = {}) {
   try {
     const result = await api(method, path, { body, lease: needsLease ? ui.lease : undefined });
-    log("info", `${label}: ok`);
-    return result;
+    if (!quiet) log("info", `${label}: ok`);
+    return { ok: true, result };
   } catch (err) {
-    const hint = err instanceof ApiError && needsLease && !ui.lease ? " (take control first: L)" : "";
-    log("error", `${label} refused: ${err.message}${hint}`);
-    $("controls-hint").textContent = `${label} refused: ${err.message}`;
-    return null;
+    const text = describeError(err);
+    const hint = err instanceof ApiError && err.status !== 0 && needsLease && !ui.lease ? " (take control first: L)" : "";
+    log("error", `${label} refused: ${text}${hint}`);
+    $("controls-hint").textContent = `${label} refused: ${text}`;
+    return { ok: false, error: err };
   }
 }
 
 // ---------- actions ----------
-const GAIT_KEYS = ["A_deg", "xi", "omega_hz", "G", "A_h_deg", "A_v_deg", "roll_speed_deg_s"];
-function gaitParams() {
-  const gait = (ui.state && ui.state.gait) || {};
-  return Object.fromEntries(GAIT_KEYS.filter((k) => typeof gait[k] === "number").map((k) => [k, gait[k]]));
+function paramList() {
+  return ui.limits ? Object.values(ui.limits.params) : [];
+}
+
+/** PUT replaces the whole gait: every parameter of the table, at its current target, under `name`. */
+function wholeGait(name) {
+  const gait = ui.state ? ui.state.gait : {};
+  return { name, ...Object.fromEntries(paramList().map((p) => [p.field, gait[p.field]])) };
 }
 
 const actions = {
   estop: () => command("E-STOP", "POST", "/api/estop", { needsLease: false }),
   run: () => command("Run", "POST", "/api/run"),
-  stop: () => command("Stop", "POST", "/api/stop"),
+  stop: () => command("Stop", "POST", "/api/stop", { needsLease: false }),
   home: () => command("Home", "POST", "/api/home"),
   reset: () => command("Reset", "POST", "/api/reset"),
-  // PUT replaces the whole gait: carry the current parameters over so only the template changes.
-  gait: (name) => command(`Gait ${name}`, "PUT", "/api/gait", { body: { ...gaitParams(), name } }),
+  gait: (name) => command(`Gait ${name}`, "PUT", "/api/gait", { body: wholeGait(name) }),
+  morphology: (name) => command(`Morphology ${name}`, "PUT", "/api/morphology", { body: { name } }),
+  param: (field, value) => {
+    if (field === STEER_FIELD) ui.steer.target = null; // a typed offset replaces any steering in flight
+    return command(`${field}=${value}`, "PATCH", "/api/gait", { body: { [field]: value } });
+  },
+  steer: (direction) => steerBy(direction),
   take: takeLease,
   release: releaseLease,
 };
 
-// ---------- lease and heartbeat ----------
+// ---------- lease (the heartbeat itself is the link worker's) ----------
 function setLease(id) {
-  ui.lease = id;
-  if (id) sessionStorage.setItem("milr_lease", id);
-  else sessionStorage.removeItem("milr_lease");
-  clearInterval(ui.heartbeatTimer);
-  ui.heartbeatTimer = id ? setInterval(heartbeat, HEARTBEAT_MS) : null;
+  ui.lease = id || null;
+  ui.worker.postMessage({ type: "lease", lease: ui.lease });
   renderLease();
+  renderBackgroundNotice();
 }
 
 async function takeLease() {
   const name = $("lease-name").value.trim() || "console";
+  ui.leaseSync.taking = true;
   try {
     const result = await api("POST", "/api/lease", { body: { name } });
+    ui.deadmanS = result.deadman_s;
     setLease(result.lease);
-    log("info", `took control as ${result.holder ?? name}`);
+    log("info", `took control as ${result.holder}`);
   } catch (err) {
-    log("error", `take control refused: ${err.message}`);
+    const holder = err instanceof ApiError && err.holder && !err.detail.includes(err.holder) ? ` (held by ${err.holder})` : "";
+    log("error", `take control refused: ${describeError(err)}${holder}`);
+  } finally {
+    ui.leaseSync.taking = false;
   }
 }
 
 async function releaseLease() {
   if (!ui.lease) return;
   const id = ui.lease;
-  setLease(null);
+  setLease(null); // stop the heartbeats first: a beat after the DELETE would only earn an error
   try {
     await api("DELETE", "/api/lease", { lease: id });
     log("info", "released control");
   } catch (err) {
-    log("error", `release failed: ${err.message}`);
+    log("error", `release failed: ${describeError(err)}`);
   }
 }
 
-let heartbeatInFlight = false;
-async function heartbeat() {
-  if (!ui.lease || heartbeatInFlight) return;
-  heartbeatInFlight = true;
+/**
+ * The page and the embedded 3D panel are one operator (one session cookie): if the lease is this
+ * browser session's, GET /api/lease hands its id to the page, which then heartbeats and commands with it.
+ */
+async function adoptSessionLease() {
+  const sync = ui.leaseSync;
+  // The stream can show our own new holder before the POST answers: that take is not an adoption.
+  if (sync.taking) return;
+  if (sync.busy) {
+    sync.again = true;
+    return;
+  }
+  sync.busy = true;
   try {
-    await api("POST", "/api/lease/heartbeat", { lease: ui.lease });
-  } catch (err) {
-    // 0 = network error: keep the lease and keep trying; the server's deadman decides.
-    if (err instanceof ApiError && err.status !== 0) {
-      log("warning", `lost control: ${err.message}`);
-      setLease(null);
+    do {
+      sync.again = false;
+      if (ui.lease) break;
+      let r;
+      try {
+        r = await api("GET", "/api/lease");
+      } catch (err) {
+        log("warning", `could not read the lease: ${describeError(err)}`);
+        break;
+      }
+      ui.deadmanS = r.deadman_s;
+      // A take of our own may have finished while the GET was out; that id is the newer one.
+      if (!ui.lease && !sync.taking && r.yours && r.lease) {
+        setLease(r.lease);
+        log("info", `this browser holds control (${r.holder}): the page commands with it too`);
+      }
+    } while (sync.again);
+  } finally {
+    sync.busy = false;
+  }
+}
+
+// ---------- steering ----------
+function decimals(step) {
+  if (!(step > 0)) return 0;
+  const s = String(step);
+  if (s.includes("e")) return Math.max(0, Math.ceil(-Math.log10(step)));
+  const dot = s.indexOf(".");
+  return dot < 0 ? 0 : s.length - dot - 1;
+}
+
+function fmtParam(p, value) {
+  return typeof value === "number" && Number.isFinite(value) ? value.toFixed(decimals(p.step)) : "–";
+}
+
+/**
+ * One step of the turning offset. Presses that come faster than the state stream build on the
+ * value last sent, not on a state that has not caught up yet; held keys send one PATCH at a time.
+ */
+function steerBy(direction, { repeat = false } = {}) {
+  const p = ui.limits && ui.limits.params[STEER_FIELD];
+  if (!p || !ui.state) return;
+  const steer = ui.steer;
+  if (repeat && steer.refused) return; // one refusal per press, not one per auto-repeat
+  steer.refused = false;
+  const base = steer.target ?? ui.state.gait[STEER_FIELD];
+  if (typeof base !== "number") return;
+  const next = Math.min(p.hi, Math.max(p.lo, base + direction * p.step));
+  steer.target = Number(next.toFixed(decimals(p.step)));
+  if (!steer.sending) sendSteer(p);
+}
+
+async function sendSteer(p) {
+  const steer = ui.steer;
+  steer.sending = true;
+  let sent = null;
+  try {
+    while (steer.target !== null && steer.target !== sent) {
+      sent = steer.target;
+      const { ok } = await command(`Steer ${p.label} ${fmtParam(p, sent)} ${p.unit}`.trim(), "PATCH", "/api/gait", {
+        body: { [p.field]: sent },
+        quiet: true,
+      });
+      steer.sentAt = performance.now();
+      if (!ok) {
+        steer.target = null;
+        steer.refused = true;
+      }
     }
   } finally {
-    heartbeatInFlight = false;
+    steer.sending = false;
   }
+}
+
+function settleSteer(state) {
+  const steer = ui.steer;
+  if (steer.sending || steer.target === null) return;
+  // Once the stream carries the last PATCH (or has had time to), the server's value is the base
+  // again: it may since have been changed from the parameter field, the 3D panel or a script.
+  if (state.gait[STEER_FIELD] === steer.target || performance.now() - steer.sentAt > 300) steer.target = null;
 }
 
 // ---------- rendering ----------
@@ -130,23 +243,42 @@ function fmt(x, digits = 1) {
   return typeof x === "number" && Number.isFinite(x) ? x.toFixed(digits) : "–";
 }
 
-function holderOf(lease) {
-  if (!lease) return null;
-  if (typeof lease === "string") return lease;
-  return lease.holder ?? lease.name ?? null;
+function secs(x) {
+  return String(Number(x.toFixed(2)));
+}
+
+function holderOf(state) {
+  return state && state.lease ? state.lease.holder : null;
 }
 
 function renderLease() {
-  const holder = ui.state ? holderOf(ui.state.lease) : null;
+  const holder = holderOf(ui.state);
   const mine = Boolean(ui.lease);
   $("lease-text").textContent = mine
     ? `you hold control${holder ? ` (${holder})` : ""}`
     : holder
       ? `control: ${holder}`
       : "control: free";
+  const age = ui.state && ui.state.lease ? ui.state.lease.heartbeat_age_s : null;
+  $("lease-text").title = typeof age === "number" ? `last heartbeat ${fmt(age, 2)} s ago (deadman ${ui.deadmanS} s)` : "";
   $("lease-box").dataset.mine = String(mine);
   $("lease-take").disabled = mine || !ui.connected || Boolean(holder);
   $("lease-release").disabled = !mine;
+}
+
+/** The holder's tab in the background: say, in the page and in the tab strip, what a stall would do. */
+function renderBackgroundNotice() {
+  const banner = $("background-banner");
+  const show = document.visibilityState === "hidden" && Boolean(ui.lease) && ui.deadmanS > 0;
+  const title = show ? `⚠ robot stops within ${secs(ui.deadmanS)} s if heartbeats stop – ${BASE_TITLE}` : BASE_TITLE;
+  if (show) {
+    const text =
+      `This tab is in the background and holds control. If the browser stops its heartbeats, ` +
+      `the deadman makes a controlled stop of the robot within ${secs(ui.deadmanS)} s.`;
+    if (banner.textContent !== text) banner.textContent = text;
+  }
+  banner.hidden = !show;
+  if (document.title !== title) document.title = title;
 }
 
 function problemKey(p) {
@@ -154,61 +286,72 @@ function problemKey(p) {
 }
 
 function describeProblem(p) {
-  return `${p.code}${p.motor_id != null ? ` (motor ${p.motor_id})` : ""}: ${p.message}`;
+  return `${p.code}${p.motor_id !== null ? ` (motor ${p.motor_id})` : ""}: ${p.message}`;
 }
 
-function motorList(motors) {
-  if (!motors) return [];
-  if (Array.isArray(motors)) return motors;
-  return Object.entries(motors).map(([id, m]) => ({ motor_id: Number(id), ...m }));
-}
-
-function motorLoad(m, joints) {
-  if (typeof m.load === "number") return m.load;
-  if (typeof m.load_pct === "number") return m.load_pct;
-  if (!joints) return null;
-  // Default ID plan (docs/hardware.md): joint i has left cable motor 2i+1 and right cable motor 2i+2.
-  const id = m.motor_id ?? m.id;
-  const n = (joints.load_left || []).length;
-  if (id >= 1 && id <= 2 * n) {
-    const i = Math.floor((id - 1) / 2);
-    return (id % 2 === 1 ? joints.load_left : joints.load_right)[i];
+/** One row per motor, joint by joint from the state's ID plan; motors outside the plan last. */
+function motorRows(state) {
+  const joints = state.joints;
+  const byId = new Map(state.motors.map((m) => [m.motor_id, m]));
+  const planned = new Set();
+  const rows = [];
+  joints.cable_left_ids.forEach((_, i) => {
+    for (const d of DRIVES) {
+      const id = joints[d.ids][i];
+      planned.add(id);
+      const loads = d.load ? joints[d.load] : null;
+      rows.push({ joint: i, drive: d, id, motor: byId.get(id) ?? null, load: loads ? loads[i] : null });
+    }
+  });
+  for (const m of state.motors) {
+    if (!planned.has(m.motor_id)) rows.push({ joint: null, drive: null, id: m.motor_id, motor: m, load: null });
   }
-  return null;
+  return rows;
 }
+
+const MOTOR_COLS = 8;
 
 function renderMotors(state) {
   const body = $("motors").tBodies[0];
-  const rows = motorList(state.motors);
+  const rows = motorRows(state);
   while (body.rows.length > rows.length) body.deleteRow(-1);
   while (body.rows.length < rows.length) {
     const tr = body.insertRow();
-    for (let c = 0; c < 6; c++) tr.insertCell();
+    for (let c = 0; c < MOTOR_COLS; c++) tr.insertCell();
   }
-  rows.forEach((m, k) => {
+  rows.forEach((row, k) => {
     const tr = body.rows[k];
-    const id = m.motor_id ?? m.id;
-    const temp = m.temperature_c ?? m.temperature;
-    const volt = m.voltage_v ?? m.voltage;
-    const bits = m.error_bits ?? 0;
-    const load = motorLoad(m, state.joints);
+    const m = row.motor;
+    const temp = m ? m.temperature_c : null;
+    const volt = m ? m.voltage_v : null;
+    const bits = m ? m.error_bits : 0;
     const names = ERROR_BITS.filter(([b]) => bits & b).map(([, n]) => n);
-    if (m.alert && names.length === 0) names.push("alert");
-    const bad = bits !== 0 || m.alert || (typeof temp === "number" && temp >= TEMP_BAD_C);
+    if (m && m.alert && names.length === 0) names.push("alert");
+    const bad = !m || bits !== 0 || m.alert || (typeof temp === "number" && temp >= TEMP_BAD_C);
     const warn =
       !bad &&
       ((typeof temp === "number" && temp >= TEMP_WARN_C) ||
         (typeof volt === "number" && (volt < VOLT_RANGE_V[0] || volt > VOLT_RANGE_V[1])) ||
-        (typeof load === "number" && Math.abs(load) >= LOAD_WARN_PCT));
-    tr.className = bad ? "bad" : warn ? "warn" : "";
-    tr.dataset.motorId = String(id);
+        (typeof row.load === "number" && Math.abs(row.load) >= LOAD_WARN_PCT));
+    const firstOfJoint = row.joint !== null && (k === 0 || rows[k - 1].joint !== row.joint);
+    tr.className = [bad ? "bad" : warn ? "warn" : "", firstOfJoint ? "joint-start" : ""].filter(Boolean).join(" ");
+    tr.dataset.motorId = String(row.id);
+    tr.dataset.joint = row.joint === null ? "" : String(row.joint);
+    tr.dataset.drive = row.drive ? row.drive.role : "";
+    const errors = !m
+      ? "no report"
+      : names.length
+        ? `${names.join(", ")} (0x${bits.toString(16).padStart(2, "0")})`
+        : "ok";
     const cells = [
-      String(id),
-      m.model ?? "–",
+      row.joint === null ? "–" : firstOfJoint ? String(row.joint) : "",
+      row.drive ? row.drive.label : "not in ID plan",
+      String(row.id),
+      m ? m.model : "–",
       fmt(temp, 0),
       fmt(volt, 1),
-      fmt(load, 1),
-      names.length ? `${names.join(", ")} (0x${bits.toString(16).padStart(2, "0")})` : "ok",
+      fmt(row.load, 1),
+      errors,
     ];
     cells.forEach((text, c) => {
       if (tr.cells[c].textContent !== text) tr.cells[c].textContent = text;
@@ -216,35 +359,67 @@ function renderMotors(state) {
   });
 }
 
+function appliesTo(p, gaitName) {
+  return p.gaits.includes(gaitName);
+}
+
+function renderParams(state) {
+  const blocked = MOTION_MODES_BLOCKED.has(state.mode);
+  for (const p of paramList()) {
+    const row = document.querySelector(`#params .param[data-field="${CSS.escape(p.field)}"]`);
+    if (!row) continue;
+    const input = row.querySelector("input");
+    const applies = appliesTo(p, state.gait.name);
+    row.classList.toggle("unused", !applies);
+    row.title = applies ? "" : `not used by ${state.gait.name.replace(/_/g, " ")}`;
+    input.disabled = blocked;
+    // Leave a field alone while the operator edits it or its PATCH is out; the echo follows after.
+    if (document.activeElement !== input && !input.dataset.pending) {
+      const text = fmtParam(p, state.gait[p.field]);
+      if (input.value !== text && text !== "–") input.value = text;
+    }
+    const eff = row.querySelector(".eff");
+    const now = fmtParam(p, state.gait_effective[p.field]);
+    if (eff.textContent !== now) eff.textContent = now;
+  }
+}
+
 function renderStatus(state) {
-  const mode = state.mode ?? "unknown";
+  const mode = state.mode;
   const modeEl = $("mode");
   modeEl.textContent = `mode: ${mode}`;
   modeEl.dataset.mode = mode;
+  modeEl.title = `motion: ${state.motion}, safety: ${state.safety}`;
 
-  const gait = state.gait || {};
-  const p = (k, d = 1, u = "") => (typeof gait[k] === "number" ? `${k}=${gait[k].toFixed(d)}${u}` : null);
-  $("st-gait").textContent = [gait.name, p("A_deg", 0), p("xi", 2), p("omega_hz", 2), p("G", 2)]
-    .filter(Boolean)
-    .join("  ");
-  const morph = state.morphology || {};
-  const betas = Array.isArray(morph.beta_deg) ? ` β=[${morph.beta_deg.map((b) => b.toFixed(0)).join(", ")}]°` : "";
-  $("st-morph").textContent = `${morph.name ?? "–"}${betas} (absolute, head frame)`;
-  $("st-time").textContent = `${fmt(state.t, 2)} s / ${state.tick ?? "–"}`;
-  const loop = state.loop || {};
+  const gait = state.gait;
+  const shown = paramList()
+    .filter((p) => appliesTo(p, gait.name))
+    .map((p) => `${p.field}=${fmtParam(p, gait[p.field])}`);
+  $("st-gait").textContent = [gait.name, ...shown].join("  ");
+  const morph = state.morphology;
+  const betas = ` β=[${morph.beta_deg.map((b) => b.toFixed(0)).join(", ")}]°`;
+  const tr = state.transition;
+  const moving = tr
+    ? `; transition: ${tr.phase} ${fmt(tr.elapsed_s, 1)}/${fmt(tr.duration_s, 1)} s to β=[${tr.target_beta_deg
+        .map((b) => b.toFixed(0))
+        .join(", ")}]°`
+    : "";
+  $("st-morph").textContent = `${morph.name}${betas} (absolute, head frame)${moving}`;
+  $("st-time").textContent = `${fmt(state.t, 2)} s / ${state.tick}`;
+  const loop = state.loop;
   $("st-loop").textContent =
-    `${fmt(loop.rate_hz, 1)} Hz, lateness p50 ${fmt(loop.lateness_p50_ms, 2)} / p99 ${fmt(loop.lateness_p99_ms, 2)} ms, ` +
-    `overruns ${loop.overruns ?? "–"}`;
+    `${fmt(loop.rate_hz, 1)} of ${fmt(loop.nominal_rate_hz, 0)} Hz, lateness p50 ${fmt(loop.lateness_p50_ms, 2)} / ` +
+    `p99 ${fmt(loop.lateness_p99_ms, 2)} / max ${fmt(loop.lateness_max_ms, 1)} ms, overruns ${loop.overruns}`;
 
   const list = $("problems");
   list.replaceChildren();
-  for (const f of state.faults || []) {
+  for (const f of state.faults) {
     const li = document.createElement("li");
     li.className = "fault";
     li.textContent = `FAULT ${describeProblem(f)}`;
     list.append(li);
   }
-  for (const w of state.warnings || []) {
+  for (const w of state.warnings) {
     const li = document.createElement("li");
     li.className = "warning";
     li.textContent = `warning ${describeProblem(w)}`;
@@ -253,10 +428,12 @@ function renderStatus(state) {
 
   // Motion controls are off in estop and fault, with the reason on the page.
   const blocked = MOTION_MODES_BLOCKED.has(mode);
-  for (const b of document.querySelectorAll("button.motion, #gait-buttons button")) b.disabled = blocked;
+  for (const b of document.querySelectorAll("button.motion, #gait-buttons button, #morph-buttons button")) {
+    b.disabled = blocked;
+  }
   const banner = $("estop-banner");
   if (blocked) {
-    const reasons = (state.faults || []).map(describeProblem);
+    const reasons = state.faults.map(describeProblem);
     banner.textContent =
       mode === "estop"
         ? "E-STOP latched: cable torque is off. Motion controls are disabled until Reset (Shift+X)."
@@ -268,6 +445,9 @@ function renderStatus(state) {
   for (const b of document.querySelectorAll("#gait-buttons button")) {
     b.classList.toggle("active", b.dataset.gait === gait.name);
   }
+  for (const b of document.querySelectorAll("#morph-buttons button")) {
+    b.classList.toggle("active", b.dataset.morphology === morph.name);
+  }
 }
 
 function logChanges(state) {
@@ -275,28 +455,34 @@ function logChanges(state) {
     log(state.mode === "estop" || state.mode === "fault" ? "fault" : "info", `mode ${ui.lastMode ?? "–"} → ${state.mode}`);
     ui.lastMode = state.mode;
   }
-  const faults = new Map((state.faults || []).map((f) => [problemKey(f), f]));
+  const faults = new Map(state.faults.map((f) => [problemKey(f), f]));
   for (const [k, f] of faults) if (!ui.lastFaults.has(k)) log("fault", `fault ${describeProblem(f)}`);
   for (const k of ui.lastFaults) if (!faults.has(k)) log("info", `fault cleared: ${k.split("|")[0]}`);
   ui.lastFaults = new Set(faults.keys());
-  const warnings = new Map((state.warnings || []).map((w) => [problemKey(w), w]));
+  const warnings = new Map(state.warnings.map((w) => [problemKey(w), w]));
   for (const [k, w] of warnings) if (!ui.lastWarnings.has(k)) log("warning", `warning ${describeProblem(w)}`);
   ui.lastWarnings = new Set(warnings.keys());
-  const holder = holderOf(state.lease);
+  const holder = holderOf(state);
   if (holder !== ui.lastHolder) {
     if (ui.lastHolder !== undefined) log("info", holder ? `control taken by ${holder}` : "control released");
     ui.lastHolder = holder;
+    if (holder && !ui.lease) adoptSessionLease();
   }
 }
 
 function onState(state) {
   ui.state = state;
+  settleSteer(state);
+  ui.deadmanS = state.deadman_s;
   logChanges(state);
+  // Not deferred to an animation frame: a hidden tab runs none, and that is when this notice matters.
+  renderBackgroundNotice();
   if (ui.renderPending) return;
   ui.renderPending = true;
   requestAnimationFrame(() => {
     ui.renderPending = false;
     renderStatus(ui.state);
+    renderParams(ui.state);
     renderMotors(ui.state);
     renderLease();
   });
@@ -305,7 +491,7 @@ function onState(state) {
 function onStatus(status, detail) {
   const el = $("conn");
   el.dataset.state = status;
-  el.textContent = status === "connected" ? "connected" : status;
+  el.textContent = status;
   const wasConnected = ui.connected;
   ui.connected = status === "connected";
   $("offline").hidden = status !== "offline" && status !== "reconnecting";
@@ -314,9 +500,42 @@ function onStatus(status, detail) {
   if (!wasConnected && ui.connected) {
     log("info", "connected to the server");
     loadSceneOnce();
+    adoptSessionLease();
   }
   document.body.dataset.conn = status;
   renderLease();
+}
+
+// ---------- the link worker ----------
+function onWorkerMessage(event) {
+  const msg = event.data;
+  if (msg.type === "state") {
+    onState(msg.state);
+  } else if (msg.type === "link") {
+    const status =
+      msg.state === "open" ? "connected" : msg.state === "closed" ? "offline" : msg.attempt === 0 ? "connecting" : "reconnecting";
+    onStatus(status, msg.detail);
+  } else if (msg.type === "error") {
+    // The worker tags each error with the lease it was heartbeating; an error about an id the page
+    // has since dropped or replaced must not cost the current one.
+    if (msg.lease && msg.lease === ui.lease) {
+      setLease(null);
+      log("warning", `lost control: ${msg.detail}`);
+    } else {
+      log("warning", `server: ${msg.detail}`);
+    }
+  }
+}
+
+function startLink() {
+  const worker = new Worker(new URL(withToken("link.worker.js"), import.meta.url), { type: "module" });
+  worker.addEventListener("message", onWorkerMessage);
+  worker.addEventListener("error", (event) => {
+    log("error", `state link worker failed: ${event.message || "could not load link.worker.js"}`);
+    onStatus("offline", "the state link worker failed; reload the page");
+  });
+  worker.postMessage({ type: "connect", url: wsUrl("/ws") });
+  ui.worker = worker;
 }
 
 // The 3D view loads once the server answers; viser's client reconnects its own socket after that.
@@ -330,14 +549,16 @@ function loadSceneOnce() {
 }
 
 // ---------- keyboard ----------
+// {key, shows, what, run, repeat, pageOnly}: `shows` is the key as printed in the help table;
+// `pageOnly` keys are left to the 3D view inside it (viser's sliders and camera use the arrows).
 const KEYS = [
-  ["Space", "E-STOP (no lease needed)", () => actions.estop()],
-  ["R", "Run", () => actions.run()],
-  ["S", "Stop (controlled)", () => actions.stop()],
-  ["H", "Home (straight, planes aligned)", () => actions.home()],
-  ["Shift+X", "Reset after e-stop / fault", () => actions.reset()],
-  ["L", "Take control (lease)", () => actions.take()],
-  ["Shift+L", "Release control", () => actions.release()],
+  { key: "Space", what: "E-STOP (no lease needed)", run: () => actions.estop() },
+  { key: "R", what: "Run", run: () => actions.run() },
+  { key: "S", what: "Stop (controlled)", run: () => actions.stop() },
+  { key: "H", what: "Home (straight, planes aligned)", run: () => actions.home() },
+  { key: "Shift+X", what: "Reset after e-stop / fault", run: () => actions.reset() },
+  { key: "L", what: "Take control (lease)", run: () => actions.take() },
+  { key: "Shift+L", what: "Release control", run: () => actions.release() },
 ];
 
 function keyName(event) {
@@ -349,34 +570,36 @@ function keyName(event) {
 function isTyping(target) {
   if (!target || !target.tagName) return false;
   const tag = target.tagName.toLowerCase();
-  if (tag === "textarea" || target.isContentEditable) return true;
+  if (tag === "textarea" || tag === "select" || target.isContentEditable) return true;
   if (tag !== "input") return false;
   return !["button", "checkbox", "radio", "range", "submit"].includes((target.type || "").toLowerCase());
 }
 
-function onKeyDown(event) {
-  if (event.ctrlKey || event.metaKey || event.altKey) return;
-  const name = keyName(event);
-  // E-STOP wins everywhere except while typing into a text field.
-  if (name === "Space" && !isTyping(event.target)) {
+function keyHandlers({ inFrame }) {
+  function onKeyDown(event) {
+    if (event.ctrlKey || event.metaKey || event.altKey) return;
+    const name = keyName(event);
+    // E-STOP wins everywhere except while typing into a text field.
+    if (name === "Space" && !isTyping(event.target)) {
+      event.preventDefault();
+      if (!event.repeat) actions.estop();
+      return;
+    }
+    if (isTyping(event.target)) return;
+    const entry = KEYS.find((k) => k.key === name && !(inFrame && k.pageOnly));
+    if (!entry || (event.repeat && !entry.repeat)) return;
     event.preventDefault();
-    if (!event.repeat) actions.estop();
-    return;
+    entry.run(event);
   }
-  if (isTyping(event.target) || event.repeat) return;
-  const entry = KEYS.find(([k]) => k === name);
-  if (entry) {
-    event.preventDefault();
-    entry[2]();
+  // A space on a focused button would also "click" it on keyup; the E-STOP already fired on keydown.
+  function onKeyUp(event) {
+    if (event.code === "Space" && !isTyping(event.target)) event.preventDefault();
   }
+  return { onKeyDown, onKeyUp };
 }
 
-// A space on a focused button would also "click" it on keyup; the E-STOP already fired on keydown.
-function onKeyUp(event) {
-  if (event.code === "Space" && !isTyping(event.target)) event.preventDefault();
-}
-
-function attachKeys(win) {
+function attachKeys(win, { inFrame = false } = {}) {
+  const { onKeyDown, onKeyUp } = keyHandlers({ inFrame });
   win.addEventListener("keydown", onKeyDown, true);
   win.addEventListener("keyup", onKeyUp, true);
 }
@@ -384,39 +607,146 @@ function attachKeys(win) {
 function renderKeys() {
   const table = $("keys");
   table.replaceChildren();
-  for (const [k, what] of KEYS) {
+  for (const k of KEYS) {
     const tr = table.insertRow();
     const kbd = document.createElement("kbd");
-    kbd.textContent = k;
+    kbd.textContent = k.shows ?? k.key;
     tr.insertCell().append(kbd);
-    tr.insertCell().textContent = what;
+    tr.insertCell().textContent = k.what;
   }
+}
+
+// ---------- controls built from /api/limits ----------
+function gaitLabel(name) {
+  return name.replace(/_/g, " ");
 }
 
 function buildGaitButtons() {
   const row = $("gait-buttons");
   row.replaceChildren();
-  ui.gaits.forEach((name, k) => {
+  ui.limits.gaits.forEach((name, k) => {
     const b = document.createElement("button");
     b.type = "button";
     b.dataset.gait = name;
-    b.innerHTML = `${name.replace(/_/g, " ")} <kbd>${k + 1}</kbd>`;
+    b.append(`${gaitLabel(name)} `);
+    if (k < 9) {
+      const kbd = document.createElement("kbd");
+      kbd.textContent = String(k + 1);
+      b.append(kbd);
+      KEYS.push({ key: String(k + 1), what: `Gait: ${gaitLabel(name)}`, run: () => actions.gait(name) });
+    }
     b.addEventListener("click", () => actions.gait(name));
     row.append(b);
-    KEYS.push([String(k + 1), `Gait: ${name.replace(/_/g, " ")}`, () => actions.gait(name)]);
   });
 }
 
-async function loadLimits() {
-  try {
-    const limits = await api("GET", "/api/limits");
-    if (limits && Array.isArray(limits.gaits) && limits.gaits.length) ui.gaits = limits.gaits;
-  } catch (err) {
-    log("warning", `could not read /api/limits, using the built-in gait list: ${err.message}`);
+function buildMorphologyButtons() {
+  const row = $("morph-buttons");
+  row.replaceChildren();
+  for (const [name, beta] of Object.entries(ui.limits.morphologies)) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.dataset.morphology = name;
+    b.textContent = `planes: ${gaitLabel(name)}`;
+    b.title = `β = [${beta.join(", ")}]° (absolute, head frame)`;
+    b.addEventListener("click", () => actions.morphology(name));
+    row.append(b);
   }
 }
 
-async function main() {
+function buildParams() {
+  const box = $("params");
+  box.replaceChildren();
+  for (const p of paramList()) {
+    const row = document.createElement("div");
+    row.className = "param";
+    row.dataset.field = p.field;
+    const label = document.createElement("label");
+    label.htmlFor = `param-${p.field}`;
+    const range = document.createElement("small");
+    range.textContent = `${p.lo}…${p.hi}`;
+    label.append(`${p.label} `, range);
+    label.title = `${p.field}: ${p.description}\nbelow ${p.lo}: ${p.why_lo}\nabove ${p.hi}: ${p.why_hi}`;
+    const input = document.createElement("input");
+    input.type = "number";
+    input.id = `param-${p.field}`;
+    input.dataset.field = p.field;
+    input.min = String(p.lo);
+    input.max = String(p.hi);
+    input.step = String(p.step);
+    input.title = label.title;
+    const unit = document.createElement("span");
+    unit.className = "unit";
+    unit.textContent = p.unit;
+    const eff = document.createElement("span");
+    eff.className = "eff";
+    eff.title = "commanded now (slew-limited, start/stop ramp)";
+    eff.textContent = "–";
+    input.addEventListener("change", () => commitParam(p, input));
+    input.addEventListener("keydown", (event) => {
+      if (event.key === "Enter") input.blur();
+      if (event.key === "Escape") {
+        input.value = ui.state ? fmtParam(p, ui.state.gait[p.field]) : "";
+        input.blur();
+      }
+    });
+    row.append(label, input, unit, eff);
+    box.append(row);
+  }
+}
+
+async function commitParam(p, input) {
+  const value = input.valueAsNumber;
+  if (!Number.isFinite(value)) {
+    log("error", `${p.field}: "${input.value}" is not a number`);
+    return;
+  }
+  // Out-of-range values go to the server as typed: its 422 names the bound and the reason.
+  input.dataset.pending = "1";
+  try {
+    await actions.param(p.field, value);
+  } finally {
+    delete input.dataset.pending;
+  }
+}
+
+function buildLimitKeys() {
+  const p = ui.limits.params[STEER_FIELD];
+  if (!p) return;
+  const step = `${p.step}${p.unit ? ` ${p.unit}` : ""}`;
+  // Held arrows auto-repeat (steering by holding); steerBy stops a refused direction until a fresh press.
+  KEYS.push(
+    {
+      key: "ArrowLeft", shows: "←", what: `Steer: ${p.label} −${step}`,
+      run: (event) => steerBy(-1, { repeat: event.repeat }), repeat: true, pageOnly: true,
+    },
+    {
+      key: "ArrowRight", shows: "→", what: `Steer: ${p.label} +${step}`,
+      run: (event) => steerBy(+1, { repeat: event.repeat }), repeat: true, pageOnly: true,
+    },
+  );
+}
+
+/** The page has no gaits or parameters of its own: it waits for the server's table. */
+async function loadLimits() {
+  for (let attempt = 0; ; attempt++) {
+    try {
+      ui.limits = await api("GET", "/api/limits");
+      break;
+    } catch (err) {
+      if (attempt === 0) log("warning", `waiting for /api/limits to build the gait controls: ${describeError(err)}`);
+      await new Promise((resolve) => setTimeout(resolve, Math.min(500 * (attempt + 1), 3000)));
+    }
+  }
+  buildGaitButtons();
+  buildParams();
+  buildMorphologyButtons();
+  buildLimitKeys();
+  renderKeys();
+  if (ui.state) onState(ui.state);
+}
+
+function main() {
   $("estop").addEventListener("click", () => actions.estop());
   $("lease-take").addEventListener("click", () => actions.take());
   $("lease-release").addEventListener("click", () => actions.release());
@@ -428,7 +758,7 @@ async function main() {
   $("viser").addEventListener("load", () => {
     try {
       const win = $("viser").contentWindow;
-      if (win && win.location.href !== "about:blank") attachKeys(win);
+      if (win && win.location.href !== "about:blank") attachKeys(win, { inFrame: true });
     } catch (err) {
       console.warn("cannot attach shortcuts to the 3D view", err);
     }
@@ -437,13 +767,12 @@ async function main() {
     $("scene-pane").classList.add("off");
     $("scene-pane").dataset.note = "3D view off (?scene=off)";
   }
-  await loadLimits();
-  buildGaitButtons();
+  document.addEventListener("visibilitychange", renderBackgroundNotice);
   renderKeys();
-  if (ui.lease) setLease(ui.lease); // resume the heartbeat after a reload; the server refuses a stale id
-  const stream = new StateStream({ onState, onStatus });
-  stream.connect();
-  window.milrConsole = { ui, actions, stream }; // for the browser tests and the devtools console
+  startLink();
+  adoptSessionLease();
+  loadLimits();
+  window.milrConsole = { ui, actions, worker: ui.worker }; // for the browser tests and the devtools console
 }
 
 main();

@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -11,6 +13,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 import kinematics as kin
+from server.api.auth import SESSION_COOKIE
+from server.core.bounds import PARAM_BOUNDS
 from tests.conftest import take_lease, wait_for, wait_mode
 
 DEG = math.pi / 180
@@ -18,9 +22,14 @@ DEG = math.pi / 180
 
 def _params(g: dict[str, Any]) -> Any:
     return kin.GaitParams(
-        A=g["A_deg"] * DEG, xi=g["xi"], omega=g["omega_hz"], G=g["G"], A_h=g["A_h_deg"] * DEG,
-        A_v=g["A_v_deg"] * DEG, roll_speed=g["roll_speed_deg_s"] * DEG,
+        name=g["name"], A=g["A_deg"] * DEG, xi=g["xi"], omega=g["omega_hz"], G=g["G"], A_h=g["A_h_deg"] * DEG,
+        A_v=g["A_v_deg"] * DEG, roll_speed=g["roll_speed_deg_s"] * DEG, offset=g["offset_deg"] * DEG,
     )
+
+
+def _raw(client: TestClient, method: str, path: str, body: bytes, lease: dict[str, str]) -> Any:
+    """A request with a literal JSON body (NaN is not something ``json=`` would send)."""
+    return client.request(method, path, content=body, headers={**lease, "content-type": "application/json"})
 
 
 def _settled(client: TestClient, gait: str) -> dict[str, Any]:
@@ -40,16 +49,19 @@ def test_health(client: TestClient) -> None:
 
 def test_state_has_every_documented_field(client: TestClient) -> None:
     s = client.get("/api/state").json()
-    assert s["mode"] == "idle"
+    assert s["mode"] == "idle" and s["motion"] == "idle" and s["safety"] == "ok"
     assert set(s["gait"]) == {"name", "A_deg", "xi", "omega_hz", "G", "A_h_deg", "A_v_deg",
-                              "roll_speed_deg_s"}
+                              "roll_speed_deg_s", "offset_deg"}
+    assert set(s["gait_effective"]) == set(s["gait"])
     assert set(s["morphology"]) == {"name", "beta_deg"} and len(s["morphology"]["beta_deg"]) == 5
     for key in ("alpha_cmd_deg", "alpha_meas_deg", "beta_cmd_deg", "beta_meas_deg", "cable_left_cmd_mm",
                 "cable_right_cmd_mm", "cable_left_meas_mm", "cable_right_meas_mm", "load_left", "load_right"):
         assert len(s["joints"][key]) == 5, key
     assert s["joints"]["measured_fresh"] is True
+    ids = s["joints"]["cable_left_ids"] + s["joints"]["cable_right_ids"] + s["joints"]["roll_ids"]
+    assert sorted(ids) == list(range(1, 16))
     assert sorted(m["motor_id"] for m in s["motors"]) == list(range(1, 16))
-    assert {"motor_id", "model", "temperature_c", "voltage_v", "error_bits"} <= set(s["motors"][0])
+    assert {"motor_id", "model", "temperature_c", "voltage_v", "error_bits", "alert"} <= set(s["motors"][0])
     assert {"rate_hz", "lateness_p50_ms", "lateness_p99_ms", "overruns"} <= set(s["loop"])
     assert s["faults"] == [] and s["lease"] is None and s["world"] is None
     assert isinstance(s["t"], float) and isinstance(s["tick"], int)
@@ -215,11 +227,14 @@ def test_stop_needs_no_lease(client: TestClient) -> None:
     wait_mode(client, "idle")
 
 
-def test_lease_conflicts_give_409_naming_the_holder(client: TestClient) -> None:
+def test_lease_conflicts_give_409_naming_the_holder(
+    client: TestClient, controller_app: tuple[Any, Any]
+) -> None:
     r = client.post("/api/run")
     assert r.status_code == 409 and "nobody" in r.json()["detail"]
     lease = take_lease(client, "alice")
-    r = client.post("/api/lease", json={"name": "bob"})
+    bob = TestClient(controller_app[1])  # another browser: its own cookie jar, so its own session
+    r = bob.post("/api/lease", json={"name": "bob"})
     assert r.status_code == 409 and "alice" in r.json()["detail"] and r.json()["holder"] == "alice"
     for method, path, body in (("post", "/api/run", None), ("put", "/api/gait", {"name": "sidewinding"}),
                                ("patch", "/api/gait", {"A_deg": 10}), ("post", "/api/home", None),
@@ -230,38 +245,55 @@ def test_lease_conflicts_give_409_naming_the_holder(client: TestClient) -> None:
         assert r.status_code == 409 and "alice" in r.json()["detail"], (path, r.text)
     assert client.get("/api/state").json()["mode"] == "idle"
     assert client.get("/api/state").json()["lease"]["holder"] == "alice"
-    assert client.request("DELETE", "/api/lease", headers=lease).status_code == 200
+    assert client.request("DELETE", "/api/lease", headers=lease).json() == {"released": "alice"}
     wait_for(lambda: client.get("/api/state").json()["lease"] is None, what="the lease to show as free")
-    take_lease(client, "bob")
+    take_lease(bob, "bob")
 
 
 BAD_INPUTS = [
-    ("put", "/api/gait", {"name": "lateral_undulation", "A_deg": 85}, ["A_deg", "70", "85", "bend limit"]),
-    ("patch", "/api/gait", {"A_deg": 85}, ["A_deg", "70", "85"]),
-    ("patch", "/api/gait", {"xi": -0.5}, ["xi", ">= 0", "-0.5"]),
-    ("patch", "/api/gait", {"G": 7}, ["G", "<= 3", "7"]),
-    ("patch", "/api/gait", {"G": -1}, ["G", ">= 0", "-1"]),
-    ("patch", "/api/gait", {"A_deg": "lots"}, ["A_deg", "lots"]),
-    ("patch", "/api/gait", {}, ["at least one"]),
-    ("patch", "/api/gait", {"name": "sidewinding"}, ["name", "not a known field"]),
-    ("put", "/api/gait", {"name": "slithering"}, ["name", "slithering", "sidewinding"]),
-    ("put", "/api/gait", {"A_deg": 20}, ["name", "required"]),
-    ("put", "/api/morphology", {"beta_deg": [0, 0, 0]}, ["beta_deg", "5", "got 3"]),
-    ("put", "/api/morphology", {"beta_deg": [0, 0, 0, 0, 400]}, ["beta_deg[4]", "180", "400"]),
-    ("put", "/api/morphology", {"name": "pretzel"}, ["name", "pretzel", "planar"]),
-    ("put", "/api/morphology", {}, ["exactly one of name or beta_deg"]),
+    ("put", "/api/gait", {"name": "lateral_undulation", "A_deg": 85}, "A_deg",
+     ["A_deg", "70", "85", "bend limit"]),
+    ("put", "/api/gait", {"name": "lateral_undulation", "A_deg": 80}, "A_deg", ["A_deg", "<= 70", "got 80"]),
+    # A negative amplitude cannot even be built into a gait value: still the bound's message.
+    ("put", "/api/gait", {"name": "rolling", "A_deg": -7}, "A_deg", ["A_deg", ">= 0", "magnitude", "got -7"]),
+    ("patch", "/api/gait", {"A_deg": 85}, "A_deg", ["A_deg", "70", "85"]),
+    ("patch", "/api/gait", {"xi": -0.5}, "xi", ["xi", ">= 0", "-0.5"]),
+    ("patch", "/api/gait", {"xi": -7}, "xi", ["xi", ">= 0", "got -7"]),
+    ("patch", "/api/gait", {"G": 7}, "G", ["G", "<= 3", "7"]),
+    ("patch", "/api/gait", {"G": 1000}, "G", ["G", "<= 3", "got 1000"]),
+    ("patch", "/api/gait", {"G": -1}, "G", ["G", ">= 0", "-1"]),
+    ("patch", "/api/gait", {"offset_deg": 71}, "offset_deg", ["offset_deg", "<= 70", "got 71"]),
+    # The turning offset shares the bend limit with the amplitude (default A 30 deg).
+    ("patch", "/api/gait", {"offset_deg": 50}, "offset_deg", ["|A_deg| + |offset_deg|", "70", "80"]),
+    ("patch", "/api/gait", {"A_deg": 40, "offset_deg": -40}, "offset_deg", ["offset_deg", "70", "80"]),
+    # Strict types: a string or a bool is not a number, even one that looks like it.
+    ("patch", "/api/gait", {"A_deg": "lots"}, "A_deg", ["A_deg", "lots"]),
+    ("patch", "/api/gait", {"A_deg": "20"}, "A_deg", ["A_deg", "valid number", "'20'"]),
+    ("patch", "/api/gait", {"G": True}, "G", ["G", "valid number", "True"]),
+    ("put", "/api/morphology", {"beta_deg": [0, 0, "0", 0, 0]}, "beta_deg[2]", ["beta_deg[2]", "'0'"]),
+    ("patch", "/api/gait", {}, "body", ["at least one"]),
+    ("patch", "/api/gait", {"name": "sidewinding"}, "name", ["name", "not a known field"]),
+    ("put", "/api/gait", {"name": "slithering"}, "name", ["name", "slithering", "sidewinding"]),
+    ("put", "/api/gait", {"A_deg": 20}, "name", ["name", "required"]),
+    ("put", "/api/morphology", {"beta_deg": [0, 0, 0]}, "beta_deg", ["beta_deg", "5", "got 3"]),
+    ("put", "/api/morphology", {"beta_deg": [0, 0, 0, 0, 0, 0]}, "beta_deg", ["beta_deg", "5", "got 6"]),
+    ("put", "/api/morphology", {"beta_deg": [0, 0, 0, 0, 400]}, "beta_deg[4]", ["beta_deg[4]", "180", "400"]),
+    ("put", "/api/morphology", {"name": "pretzel"}, "name", ["name", "pretzel", "planar"]),
+    ("put", "/api/morphology", {}, "body", ["exactly one of name or beta_deg"]),
+    ("put", "/api/morphology", {"name": "planar", "beta_deg": [0, 0, 0, 0, 0]}, "body", ["exactly one of"]),
     # The paper's "4 Hz" at 60 deg is beyond the spool motors: refused, naming the feasible bound.
-    ("put", "/api/gait", {"name": "rolling", "A_deg": 60, "xi": 1.2, "omega_hz": 4},
+    ("put", "/api/gait", {"name": "rolling", "A_deg": 60, "xi": 1.2, "omega_hz": 4}, "omega_hz",
      ["omega_hz must be <=", "got 4", "2XL430"]),
-    ("patch", "/api/gait", {"omega_hz": 4.5}, ["omega_hz", "got 4.5"]),
-    ("patch", "/api/gait", {"omega_hz": 9}, ["omega_hz", "<= 5", "9"]),
-    ("patch", "/api/gait", {"roll_speed_deg_s": 59}, []),  # twisting is not running: only bounds apply
+    ("patch", "/api/gait", {"omega_hz": 4.5}, "omega_hz", ["omega_hz", "got 4.5"]),
+    ("patch", "/api/gait", {"omega_hz": 9}, "omega_hz", ["omega_hz", "<= 5", "9"]),
+    ("patch", "/api/gait", {"roll_speed_deg_s": 59}, None, []),  # twisting is not running: only bounds apply
+    ("patch", "/api/gait", {"A_deg": 20, "G": 1}, None, []),  # JSON integers are numbers
 ]
 
 
-@pytest.mark.parametrize(("method", "path", "body", "needles"), BAD_INPUTS)
+@pytest.mark.parametrize(("method", "path", "body", "field", "needles"), BAD_INPUTS)
 def test_bad_input_gets_422_naming_field_bound_value_and_changes_nothing(
-    client: TestClient, method: str, path: str, body: dict[str, Any], needles: list[str]
+    client: TestClient, method: str, path: str, body: dict[str, Any], field: str | None, needles: list[str]
 ) -> None:
     lease = take_lease(client)
     before = client.get("/api/state").json()
@@ -273,21 +305,114 @@ def test_bad_input_gets_422_naming_field_bound_value_and_changes_nothing(
     detail = r.json()["detail"]
     for needle in needles:
         assert needle in detail, (needle, detail)
+    assert r.json()["errors"][0]["field"] == field, r.json()
+    assert "/api" not in detail and "422" not in detail  # plain words, no URL, no status code
     after = client.get("/api/state").json()
     assert after["gait"] == before["gait"] and after["morphology"] == before["morphology"]
     assert after["mode"] == before["mode"] and after["last_command"] == before["last_command"]
 
 
-def test_nan_is_rejected(client: TestClient) -> None:
+@pytest.mark.parametrize(("method", "path", "body", "field"), [
+    ("patch", "/api/gait", b'{"G": NaN}', "G"),
+    ("patch", "/api/gait", b'{"A_deg": NaN}', "A_deg"),
+    ("patch", "/api/gait", b'{"omega_hz": Infinity}', "omega_hz"),
+    ("put", "/api/gait", b'{"name": "sidewinding", "A_v_deg": NaN}', "A_v_deg"),
+    ("put", "/api/morphology", b'{"beta_deg": [0, 0, NaN, 0, 0]}', "beta_deg[2]"),
+])
+def test_non_finite_values_are_refused_by_the_core(
+    client: TestClient, method: str, path: str, body: bytes, field: str
+) -> None:
     lease = take_lease(client)
-    before = client.get("/api/state").json()["gait"]
-    r = client.patch("/api/gait", content=b'{"A_deg": NaN}',
-                     headers={**lease, "content-type": "application/json"})
-    assert r.status_code == 422 and "A_deg" in r.json()["detail"] and "finite" in r.json()["detail"]
-    r = client.put("/api/morphology", content=b'{"beta_deg": [0, 0, NaN, 0, 0]}',
-                   headers={**lease, "content-type": "application/json"})
-    assert r.status_code == 422 and "beta_deg[2]" in r.json()["detail"]
-    assert client.get("/api/state").json()["gait"] == before
+    before = client.get("/api/state").json()
+    r = _raw(client, method, path, body, lease)
+    assert r.status_code == 422, r.text
+    assert r.json()["errors"] == [{"field": field, "message": r.json()["detail"]}]
+    assert r.json()["detail"].startswith(f"{field} must be a finite number")
+    after = client.get("/api/state").json()
+    assert after["gait"] == before["gait"] and after["morphology"] == before["morphology"]
+    assert after["last_command"] == before["last_command"]
+
+
+def test_malformed_bodies_get_422_on_the_body(client: TestClient) -> None:
+    lease = take_lease(client)
+    for body, needle in ((b"{bad", "not valid JSON"), (b"[1, 2]", "JSON object")):
+        r = _raw(client, "patch", "/api/gait", body, lease)
+        assert r.status_code == 422, r.text
+        assert r.json()["errors"][0]["field"] == "body" and needle in r.json()["detail"]
+
+
+def test_offset_is_patched_live_and_shows_in_the_state(client: TestClient) -> None:
+    lease = take_lease(client)
+    assert client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 20, "omega_hz": 0.1},
+                      headers=lease).status_code == 202
+    assert client.post("/api/run", headers=lease).status_code == 202
+    _settled(client, "lateral_undulation")
+    assert client.patch("/api/gait", json={"offset_deg": 15}, headers=lease).status_code == 202
+    s = wait_for(lambda: (x := client.get("/api/state").json())["gait"]["offset_deg"] == 15 and x)
+    assert s["gait"]["A_deg"] == 20  # a patch changes only what it names
+    s = _settled(client, "lateral_undulation")
+    assert s["gait_effective"]["offset_deg"] == 15
+    # The wave is Eq. 4 plus the offset on every joint.
+    p = _params(s["gait"])
+    t = s["phase_rad"] / (2 * math.pi * p.omega)
+    straight, _ = kin.joint_angles("lateral_undulation", t, replace(p, offset=0.0), 5)
+    assert np.allclose(np.subtract(s["joints"]["alpha_cmd_deg"], np.degrees(straight)), 15.0, atol=1e-6)
+
+
+def test_put_leaves_out_parameters_at_their_defaults(client: TestClient) -> None:
+    lease = take_lease(client)
+    assert client.patch("/api/gait", json={"offset_deg": 10, "G": 1.5}, headers=lease).status_code == 202
+    assert client.put("/api/gait", json={"name": "sidewinding"}, headers=lease).status_code == 202
+    g = wait_for(lambda: (x := client.get("/api/state").json()["gait"])["name"] == "sidewinding" and x)
+    assert g == {"name": "sidewinding", **{k: b.default for k, b in PARAM_BOUNDS.items()}}
+
+
+def test_limits_come_from_the_bounds_table(client: TestClient) -> None:
+    limits = client.get("/api/limits").json()
+    assert list(limits["params"]) == list(PARAM_BOUNDS)
+    off = limits["params"]["offset_deg"]
+    assert (off["lo"], off["hi"], off["default"], off["unit"]) == (-70, 70, 0, "deg")
+    assert off["gaits"] == ["lateral_undulation"]
+    assert limits["beta_deg"]["lo"] == -180 and limits["bend_limit_deg"] == 70
+    assert limits["morphologies"]["sidewinding"] == [90.0, 0.0, -90.0, 0.0, 90.0]
+    assert set(limits["gaits"]) == set(kin.GAITS)
+
+
+@pytest.mark.parametrize(("name", "needle"), [("", "1 to 64"), ("x" * 65, "1 to 64"), (3, "valid string")])
+def test_a_bad_operator_name_gets_no_lease(client: TestClient, name: Any, needle: str) -> None:
+    r = client.post("/api/lease", json={"name": name})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "name" and needle in r.json()["detail"]
+    assert client.get("/api/lease").json()["holder"] is None
+
+
+def test_session_cookie_ties_the_lease_to_one_browser(
+    client: TestClient, controller_app: tuple[Any, Any]
+) -> None:
+    r = client.get("/api/health")
+    cookie = r.headers["set-cookie"]
+    assert cookie.startswith(f"{SESSION_COOKIE}=") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    session = client.cookies[SESSION_COOKIE]
+    assert "set-cookie" not in client.get("/api/health").headers  # set once, then carried
+    free = {"holder": None, "yours": False, "lease": None, "deadman_s": 0.0}
+    assert client.get("/api/lease").json() == free
+    lease = take_lease(client, "alice")["X-Lease"]
+    other = TestClient(controller_app[1])  # another browser: its own cookie jar
+    assert client.get("/api/lease").json() == {"holder": "alice", "yours": True, "lease": lease,
+                                               "deadman_s": 0.0}
+    assert other.get("/api/lease").json() == {"holder": "alice", "yours": False, "lease": None,
+                                              "deadman_s": 0.0}
+    assert other.cookies[SESSION_COOKIE] != session
+    # The same session asking again gets its own grant back (the page and the 3D panel are one operator).
+    r = client.post("/api/lease", json={"name": "alice"})
+    assert r.status_code == 200 and r.json()["lease"] == lease
+    r = other.post("/api/lease", json={"name": "bob"})
+    assert r.status_code == 409 and r.json()["holder"] == "alice"
+    # A cookie that is not a session id the server issued is replaced, never trusted.
+    forged = TestClient(controller_app[1])
+    assert forged.get("/api/lease", headers={"cookie": f"{SESSION_COOKIE}=x"}).json()["yours"] is False
+    assert forged.cookies[SESSION_COOKIE] not in ("x", session)
+    client.request("DELETE", "/api/lease", headers={"X-Lease": lease})
+    assert client.get("/api/lease").json()["lease"] is None
 
 
 def test_commands_impossible_in_the_mode_get_409(client: TestClient) -> None:
@@ -306,6 +431,7 @@ def test_websocket_streams_state_and_accepts_heartbeats(client: TestClient) -> N
     with client.websocket_connect("/ws") as ws:
         first = ws.receive_json()
         assert first["mode"] == "idle" and "joints" in first
+        assert set(first) == set(client.get("/api/state").json())  # the same JSON as GET /api/state
         ticks = [ws.receive_json()["tick"] for _ in range(5)]
         assert ticks == sorted(ticks) and ticks[-1] > first["tick"]
         ws.send_json({"type": "heartbeat", "lease": lease["X-Lease"]})
@@ -313,6 +439,31 @@ def test_websocket_streams_state_and_accepts_heartbeats(client: TestClient) -> N
         msgs = [ws.receive_json() for _ in range(30)]
         errors = [m for m in msgs if m.get("type") == "error"]
         assert len(errors) == 1 and "tester" in errors[0]["detail"]
+
+
+def test_websocket_answers_bad_messages_and_stays_open(client: TestClient) -> None:
+    lease = take_lease(client)
+    with client.websocket_connect(f"/ws?lease={lease['X-Lease']}") as ws:
+        ws.receive_json()
+        bad: list[tuple[str | bytes, str]] = [
+            ("not json", "not JSON"),
+            (json.dumps([1, 2]), "unknown message"),
+            (json.dumps({"type": "dance"}), "unknown message"),
+            # The lease comes from the message, never from the URL.
+            (json.dumps({"type": "heartbeat"}), "lease"),
+            (json.dumps({"type": "heartbeat", "lease": 7}), "lease"),
+            (b"\x00binary", "text frame"),
+        ]
+        for frame, needle in bad:
+            if isinstance(frame, bytes):
+                ws.send_bytes(frame)
+            else:
+                ws.send_text(frame)
+            error = wait_for(lambda: (m := ws.receive_json()).get("type") == "error" and m,
+                             what=f"the error answer to {frame!r}")
+            assert needle in error["detail"], (frame, error)
+        # Still open and streaming.
+        assert "tick" in ws.receive_json()
 
 
 def test_openapi_documents_units(client: TestClient) -> None:
@@ -336,8 +487,25 @@ def test_openapi_documents_units(client: TestClient) -> None:
     assert patch["409"]["content"]["application/json"]["schema"]["$ref"].endswith("/Rejected")
     assert set(schemas["Invalid"]["properties"]) == {"detail", "errors"}
     assert set(schemas["FieldProblem"]["properties"]) == {"field", "message"}
-    body = client.patch("/api/gait", json={"G": 7}).json()
+    body = client.patch("/api/gait", json={"G": 7}, headers=take_lease(client)).json()
     assert set(body) == {"detail", "errors"} and set(body["errors"][0]) == {"field", "message"}
+    # The generated gait bodies follow the bounds table, ranges documented but left to the core.
+    for name in ("GaitRequest", "GaitPatch"):
+        props = schemas[name]["properties"]
+        for key, b in PARAM_BOUNDS.items():
+            assert (props[key]["minimum"], props[key]["maximum"]) == (b.lo, b.hi), (name, key)
+            assert b.description in props[key]["description"]
+    assert schemas["GaitRequest"]["properties"]["offset_deg"]["default"] == 0
+    assert schemas["GaitRequest"]["required"] == ["name"]
+    assert "offset_deg" in schemas["GaitState"]["properties"]
+    # The State schema describes the JSON actually sent, field for field.
+    state = client.get("/api/state").json()
+    assert set(schemas["State"]["properties"]) == set(state)
+    assert set(schemas["JointsState"]["properties"]) == set(state["joints"])
+    assert set(schemas["MotorState"]["properties"]) == set(state["motors"][0])
+    assert set(schemas["LoopState"]["properties"]) == set(state["loop"])
+    state_ref = spec["paths"]["/api/state"]["get"]["responses"]["200"]["content"]["application/json"]
+    assert state_ref["schema"]["$ref"].endswith("/State")
     reboot = spec["paths"]["/api/motors/{motor_id}/reboot"]["post"]["parameters"]
     assert all(p.get("description") for p in reboot)
 

@@ -18,6 +18,11 @@ def _client(make_controller: Callable[..., tuple[Any, Any]], **kw: Any) -> TestC
     return TestClient(app)
 
 
+def _other_browser(client: TestClient) -> TestClient:
+    """A second client of the same app with its own cookie jar (its own console session)."""
+    return TestClient(client.app)
+
+
 def test_heartbeats_keep_it_running_and_silence_stops_it(make_controller: Callable[..., Any]) -> None:
     with _client(make_controller, deadman_s=0.3) as client:
         lease = take_lease(client, "alice")
@@ -48,13 +53,29 @@ def test_heartbeats_keep_it_running_and_silence_stops_it(make_controller: Callab
 def test_websocket_heartbeats_count(make_controller: Callable[..., Any]) -> None:
     with _client(make_controller, deadman_s=0.3) as client:
         lease = take_lease(client, "alice")
-        with client.websocket_connect(f"/ws?lease={lease['X-Lease']}") as ws:
+        with client.websocket_connect("/ws") as ws:
             client.post("/api/run", headers=lease)
+            wait_mode(client, "running")
             for _ in range(10):
-                ws.send_json({"type": "heartbeat"})
+                ws.send_json({"type": "heartbeat", "lease": lease["X-Lease"]})
                 time.sleep(0.1)
             assert client.get("/api/state").json()["mode"] == "running"
         wait_mode(client, "idle", timeout_s=10)
+
+
+def test_a_lease_in_the_websocket_url_is_not_a_heartbeat(make_controller: Callable[..., Any]) -> None:
+    """The lease id is a secret: it travels in the message, never in a URL that lands in logs."""
+    with _client(make_controller, deadman_s=0.3) as client:
+        lease = take_lease(client, "alice")
+        with client.websocket_connect(f"/ws?lease={lease['X-Lease']}") as ws:
+            client.post("/api/run", headers=lease)
+            wait_mode(client, "running")
+            ws.send_json({"type": "heartbeat"})
+            error = wait_for(lambda: (m := ws.receive_json()).get("type") == "error" and m,
+                             what="the error answer to a heartbeat without a lease")
+            assert "lease" in error["detail"]
+            s = wait_mode(client, "idle", timeout_s=10)
+            assert s["lease"] is None
 
 
 def test_deadman_zero_is_off(make_controller: Callable[..., Any]) -> None:
@@ -70,9 +91,10 @@ def test_deadman_zero_is_off(make_controller: Callable[..., Any]) -> None:
 def test_idle_lease_lapses_too(make_controller: Callable[..., Any]) -> None:
     with _client(make_controller, deadman_s=0.2) as client:
         take_lease(client, "alice")
-        r = client.post("/api/lease", json={"name": "bob"})
+        bob = _other_browser(client)
+        r = bob.post("/api/lease", json={"name": "bob"})
         assert r.status_code == 409 and r.json()["holder"] == "alice"
-        r = wait_for(lambda: (x := client.post("/api/lease", json={"name": "bob"})).status_code == 200 and x,
+        r = wait_for(lambda: (x := bob.post("/api/lease", json={"name": "bob"})).status_code == 200 and x,
                      what="the lease to lapse")
         assert r.json()["holder"] == "bob"
         s = client.get("/api/state").json()

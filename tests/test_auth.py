@@ -9,7 +9,7 @@ import pytest
 import websockets.sync.client as ws_client
 from websockets.exceptions import InvalidStatus
 
-from server.auth import is_loopback, scope_parts, token_ok
+from server.api.auth import SESSION_COOKIE, is_loopback, scope_parts, token_ok
 from tests.conftest import emulator_controller, live_server, wait_for
 
 TOKEN = "test-token-123"
@@ -56,6 +56,7 @@ def test_without_token_everything_is_401_and_nothing_moves(secured: str) -> None
         r = httpx.request(method, f"{secured}{path}", json={"name": "x"} if path == "/api/lease" else None)
         assert r.status_code == 401, (path, r.status_code)
         assert "token" in r.json()["detail"]
+        assert "set-cookie" not in r.headers  # no session (nor token cookie) for a refused request
     r = httpx.post(f"{secured}/api/estop", headers={"X-Token": "wrong"})
     assert r.status_code == 401
     after = httpx.get(f"{secured}/api/state", headers=ok).json()
@@ -75,7 +76,15 @@ def test_page_opened_with_token_sets_the_cookie(secured: str) -> None:
         r = c.get("/api/health", params={"token": TOKEN})
         assert r.status_code == 200
         assert c.cookies.get("milr_token") == TOKEN
+        session = c.cookies.get(SESSION_COOKIE)
+        assert session  # the console session comes with the first authorised answer
         assert c.get("/api/state").status_code == 200  # the cookie alone now suffices
+        assert c.get("/api/lease").json()["yours"] is False
+        lease = c.post("/api/lease", json={"name": "remote"}).json()["lease"]
+        assert c.get("/api/lease").json() == {"holder": "remote", "yours": True, "lease": lease,
+                                              "deadman_s": 0.0}
+        assert c.cookies.get(SESSION_COOKIE) == session
+        assert c.request("DELETE", "/api/lease", headers={"X-Lease": lease}).status_code == 200
 
 
 def test_websocket_needs_the_token(secured: str) -> None:

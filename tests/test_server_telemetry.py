@@ -10,8 +10,10 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
-from server.state import State
-from server.telemetry import TelemetryHub
+import pytest
+
+from server.api.telemetry import TelemetryHub, encode_state
+from server.core.state import State, user_dict
 
 
 def _run_hub(make_controller: Callable[..., tuple[Any, Any]]) -> None:
@@ -63,3 +65,14 @@ def _run_hub(make_controller: Callable[..., tuple[Any, Any]]) -> None:
 
 def test_slow_client_keeps_only_the_latest(make_controller: Callable[..., tuple[Any, Any]]) -> None:
     _run_hub(make_controller)
+
+
+def test_state_is_encoded_once_compact_in_user_units(make_controller: Callable[..., tuple[Any, Any]]) -> None:
+    controller, _ = make_controller()
+    state: State = controller.snapshot()
+    text = encode_state(state)
+    assert json.loads(text) == user_dict(state) and ", " not in text and ": " not in text
+    assert json.loads(text)["gait"]["A_deg"] == pytest.approx(state.gait.A * 180 / 3.141592653589793)
+    # NaN is not JSON: a broken value fails loudly instead of reaching the page as a bare NaN.
+    with pytest.raises(ValueError):
+        encode_state(replace(state, envelope=float("nan")))

@@ -14,7 +14,7 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
-from server.state import State
+from server.core.state import State, user_dict
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,8 @@ class TelemetryHub:
 
 
 def encode_state(state: State) -> str:
-    return json.dumps(state.to_dict(), separators=(",", ":"), allow_nan=False, default=_default)
+    """The state JSON of ``GET /api/state`` and the WebSocket: user units, compact, no NaN."""
+    return json.dumps(user_dict(state), separators=(",", ":"), allow_nan=False, default=_default)
 
 
 def _default(o: Any) -> Any:

@@ -1,14 +1,19 @@
-"""Token auth for non-loopback binds: one token per server start, checked on every request.
+"""Token auth for non-loopback binds, and the console session cookie.
 
-The token may come as ``Authorization: Bearer <t>``, ``X-Token: <t>``, the query ``?token=<t>``
-or the cookie ``milr_token``. A page opened with ``?token=`` gets the cookie set, so the page's
-own fetches, its WebSocket and the proxied viser socket carry it without further work.
+The token (one per server start) may come as ``Authorization: Bearer <t>``, ``X-Token: <t>``, the
+query ``?token=<t>`` or the cookie ``milr_token``. A page opened with ``?token=`` gets the cookie set,
+so the page's own fetches, its WebSocket and the proxied viser socket carry it without further work.
 Loopback binds (127.0.0.0/8, ::1, localhost) need no token.
+
+The console session is an opaque random id in the ``milr_session`` cookie, set on the first response
+to a browser without one. It is not a credential: it only tells the server that the page and the
+embedded 3D panel of one browser are one operator, so both may act under the same lease.
 """
 
 from __future__ import annotations
 
 import ipaddress
+import re
 import secrets
 from collections.abc import Mapping
 from http.cookies import CookieError, SimpleCookie
@@ -18,6 +23,13 @@ from urllib.parse import parse_qs
 COOKIE_NAME = "milr_token"
 HEADER_NAME = "x-token"
 QUERY_NAME = "token"
+
+SESSION_COOKIE = "milr_session"
+"""Cookie holding the console session id (HttpOnly, SameSite=Strict)."""
+SESSION_ID_RE = re.compile(r"[A-Za-z0-9_-]{16,128}")
+"""What a session id looks like (``secrets.token_urlsafe``); a cookie that does not is replaced."""
+SESSION_SCOPE_KEY = "milr_session"
+"""ASGI scope key where :class:`SessionMiddleware` leaves the request's session id."""
 
 
 def is_loopback(host: str) -> bool:
@@ -32,6 +44,10 @@ def is_loopback(host: str) -> bool:
 
 def new_token() -> str:
     return secrets.token_urlsafe(24)
+
+
+def new_session_id() -> str:
+    return secrets.token_urlsafe(18)
 
 
 def token_ok(
@@ -113,3 +129,37 @@ async def _deny(scope: dict[str, Any], receive: Any, send: Any) -> None:
         await send({"type": "websocket.http.response.body", "body": _BODY})
     else:
         await send({"type": "websocket.close", "code": 1008})
+
+
+class SessionMiddleware:
+    """Pure ASGI middleware: every request gets a console session id in its scope.
+
+    A request without the ``milr_session`` cookie gets a fresh id, and its HTTP response sets the
+    cookie, so the browser's next requests (and its WebSockets) carry the same id.
+    """
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        session = scope_parts(scope)[2].get(SESSION_COOKIE)
+        if session is not None and SESSION_ID_RE.fullmatch(session):
+            scope[SESSION_SCOPE_KEY] = session
+            await self.app(scope, receive, send)
+            return
+        session = new_session_id()
+        scope[SESSION_SCOPE_KEY] = session
+        if scope["type"] != "http":  # a WebSocket handshake cannot set cookies through Starlette
+            await self.app(scope, receive, send)
+            return
+        cookie = f"{SESSION_COOKIE}={session}; Path=/; HttpOnly; SameSite=Strict".encode("latin-1")
+
+        async def send_with_cookie(message: dict[str, Any]) -> None:
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), (b"set-cookie", cookie)]}
+            await send(message)
+
+        await self.app(scope, receive, send_with_cookie)

@@ -1,0 +1,107 @@
+"""FastAPI dependencies: the controller, the lease header, the console session and command sending.
+
+Routes declare what they need (``Leased`` for a motion command, ``Unleased`` for stop and e-stop,
+``Session`` for the lease routes) instead of reading headers and cookies themselves.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Header
+from fastapi.concurrency import run_in_threadpool
+from starlette.requests import HTTPConnection
+
+from server.api.auth import SESSION_COOKIE, SESSION_SCOPE_KEY
+from server.api.schemas import Accepted, Done
+from server.api.telemetry import TelemetryHub
+from server.core.commands import Command, Reply
+from server.core.controller import Controller
+
+
+def get_controller(conn: HTTPConnection) -> Controller:
+    controller: Controller = conn.app.state.controller
+    return controller
+
+
+def get_hub(conn: HTTPConnection) -> TelemetryHub:
+    hub: TelemetryHub = conn.app.state.hub
+    return hub
+
+
+_LEASE_DOC = "Lease id from POST /api/lease (the holder's secret)."
+
+
+def lease_header(
+    x_lease: Annotated[str | None, Header(alias="X-Lease", description=_LEASE_DOC)] = None,
+) -> str | None:
+    return x_lease
+
+
+def console_session(conn: HTTPConnection) -> str:
+    """The browser's console session id (set by ``SessionMiddleware``, else read from its cookie)."""
+    session = conn.scope.get(SESSION_SCOPE_KEY) or conn.cookies.get(SESSION_COOKIE)
+    if not session:
+        # create_app always installs SessionMiddleware; an app without it has no sessions to offer.
+        raise RuntimeError("no console session: the app was built without SessionMiddleware")
+    return str(session)
+
+
+def request_source(conn: HTTPConnection) -> str:
+    """Where a command came from, for the state's ``last_command.source``."""
+    client = conn.client
+    return f"api:{client.host}:{client.port}" if client else "api"
+
+
+ControllerDep = Annotated[Controller, Depends(get_controller)]
+HubDep = Annotated[TelemetryHub, Depends(get_hub)]
+LeaseId = Annotated[str | None, Depends(lease_header)]
+Session = Annotated[str, Depends(console_session)]
+Source = Annotated[str, Depends(request_source)]
+
+
+class Commands:
+    """Sends commands to the controller on behalf of one request (its source and lease)."""
+
+    def __init__(self, controller: Controller, *, source: str, lease_id: str | None) -> None:
+        self.controller = controller
+        self.source = source
+        self.lease_id = lease_id
+
+    def _accepted(self, command_id: int) -> Accepted:
+        return Accepted(command_id=command_id, mode=self.controller.snapshot().mode)
+
+    async def submit(self, command: Command) -> Accepted:
+        """Queue ``command``. Off the event loop: validation includes the motor-speed feasibility check
+        (milliseconds of numpy), which would stall every WebSocket meanwhile."""
+        return self._accepted(await run_in_threadpool(
+            self.controller.submit, command, source=self.source, lease_id=self.lease_id
+        ))
+
+    def submit_now(self, command: Command) -> Accepted:
+        """Queue ``command`` from the event loop itself: for stop and e-stop, which are cheap to check
+        and must never wait for a free pool thread."""
+        return self._accepted(self.controller.submit(command, source=self.source, lease_id=self.lease_id))
+
+    async def execute(self, command: Reply) -> Done:
+        """Queue a command that reports back (reset, reboot, reconnect) and wait for the gait thread."""
+
+        def submit_and_wait() -> Done:
+            command_id = self.controller.submit(command, source=self.source, lease_id=self.lease_id)
+            return Done(command_id=command_id, mode=self.controller.wait_done(command))
+
+        return await run_in_threadpool(submit_and_wait)
+
+
+def leased_commands(controller: ControllerDep, source: Source, lease_id: LeaseId) -> Commands:
+    return Commands(controller, source=source, lease_id=lease_id)
+
+
+def unleased_commands(controller: ControllerDep, source: Source) -> Commands:
+    return Commands(controller, source=source, lease_id=None)
+
+
+Leased = Annotated[Commands, Depends(leased_commands)]
+"""Commands sent with the request's ``X-Lease`` (everything that can start or change motion)."""
+Unleased = Annotated[Commands, Depends(unleased_commands)]
+"""Commands anyone may send, without a lease (stop, e-stop)."""

@@ -1,0 +1,307 @@
+"""The API's pydantic models: request bodies, answers, and the documented State JSON.
+
+The gait bodies are generated from the bounds table (``server.core.bounds.PARAM_BOUNDS``), so a new
+gait parameter needs no edit here. They check structure and types only, strictly (a string or a
+bool for a number is refused, not coerced): ranges, finiteness, morphology names and beta lengths
+are the core's to check (``Controller.submit``), so every front end gets the same message for the
+same input. The ranges are still documented on each field.
+
+The State models are generated from the ``server.core.state`` dataclasses (their fields, their
+``user`` names and units, and their attribute docstrings), so /docs describes exactly the JSON that
+``user_dict`` produces.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import inspect
+import itertools
+import operator
+import re
+import textwrap
+import types
+from dataclasses import fields, is_dataclass
+from typing import Annotated, Any, Literal, Union, get_args, get_origin, get_type_hints
+
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+
+import kinematics as kin
+from server.core import state as core_state
+from server.core.bounds import BETA_BOUND, GAIT_NAMES, PARAM_BOUNDS, Bound, default_gait
+from server.core.commands import PatchGait, SetGait, SetMorphology
+from server.core.validate import patched
+
+# ---------------------------------------------------------------------------------------------
+# Request bodies
+
+
+class _Body(BaseModel):
+    """Structure and types only: unknown fields and coercions (``"3"`` or ``true`` for 3) are refused."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+def _param_doc(b: Bound) -> str:
+    unit = f" {b.unit}" if b.unit else ""
+    return f"{b.description} Range [{b.lo:g}, {b.hi:g}]{unit}."
+
+
+def _param_field(b: Bound, *, default: float | None) -> Any:
+    # The range is documented (minimum/maximum) but deliberately not enforced here: see the module doc.
+    return Field(
+        default=default, description=_param_doc(b), examples=[b.default],
+        json_schema_extra={"minimum": b.lo, "maximum": b.hi},
+    )
+
+
+GaitName = Literal[GAIT_NAMES]  # type: ignore[valid-type]
+"""The gait names (``kinematics.GAITS``): a type, so /docs lists them."""
+
+
+def _gait_from_user(name: str, values: dict[str, float]) -> kin.GaitParams:
+    """The SI gait of user-unit ``values`` (keyed by API field)."""
+    changes = tuple((PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v)) for k, v in values.items())
+    try:
+        return kin.GaitParams(name=name, **dict(changes))  # type: ignore[arg-type]
+    except ValueError:
+        # GaitParams itself refuses a negative amplitude or a non-finite value, so such a gait never
+        # reaches Controller.submit: let the core's own check name the field, bound and value instead.
+        return patched(default_gait(name), changes)
+
+
+class GaitRequestBase(_Body):
+    """The gait name; the parameters are added from the bounds table."""
+
+    name: GaitName = Field(
+        description=f"Gait name: one of {', '.join(GAIT_NAMES)}.", examples=["sidewinding"]
+    )
+
+    def to_command(self) -> SetGait:
+        return SetGait(_gait_from_user(self.name, {k: getattr(self, k) for k in PARAM_BOUNDS}))
+
+
+class GaitPatchBase(_Body):
+    """Every parameter optional (added from the bounds table); at least one set."""
+
+    @model_validator(mode="after")
+    def _at_least_one(self) -> GaitPatchBase:
+        if not self.model_dump(exclude_none=True):
+            raise ValueError(f"body must set at least one of {', '.join(PARAM_BOUNDS)}")
+        return self
+
+    def to_command(self) -> PatchGait:
+        values = self.model_dump(exclude_none=True)
+        return PatchGait(tuple((PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v)) for k, v in values.items()))
+
+
+GaitRequest = create_model(  # type: ignore[call-overload]
+    "GaitRequest",
+    __base__=GaitRequestBase,
+    __doc__="``PUT /api/gait``: the whole gait. Omitted parameters take their documented default.",
+    **{k: (float, _param_field(b, default=b.default)) for k, b in PARAM_BOUNDS.items()},
+)
+
+GaitPatch = create_model(  # type: ignore[call-overload]
+    "GaitPatch",
+    __base__=GaitPatchBase,
+    __doc__="``PATCH /api/gait``: change some parameters of the current gait, live. At least one field.",
+    **{k: (float | None, _param_field(b, default=None)) for k, b in PARAM_BOUNDS.items()},
+)
+
+
+_BetaEntry = Annotated[float, Field(json_schema_extra={"minimum": BETA_BOUND.lo, "maximum": BETA_BOUND.hi})]
+
+
+class MorphologyRequest(_Body):
+    """``PUT /api/morphology``: a named morphology, or a custom ``beta_deg`` list (one per joint)."""
+
+    name: str | None = Field(
+        default=None, description="Named morphology (see GET /api/morphologies).", examples=["sidewinding"]
+    )
+    beta_deg: list[_BetaEntry] | None = Field(
+        default=None,
+        description=f"{BETA_BOUND.description} Each in [{BETA_BOUND.lo:g}, {BETA_BOUND.hi:g}] deg; "
+        "exactly one entry per bending joint.",
+        examples=[[90, 0, -90, 0, 90]],
+    )
+
+    @model_validator(mode="after")
+    def _one_of(self) -> MorphologyRequest:
+        if (self.name is None) == (self.beta_deg is None):
+            raise ValueError("body must set exactly one of name or beta_deg")
+        return self
+
+    def to_command(self) -> SetMorphology:
+        if self.beta_deg is None:
+            assert self.name is not None
+            return SetMorphology(name=self.name)  # the core resolves (and checks) the name
+        return SetMorphology(name="custom", beta=tuple(BETA_BOUND.to_si(b) for b in self.beta_deg))
+
+
+class LeaseRequest(_Body):
+    """``POST /api/lease``: ask for the control lease."""
+
+    name: str = Field(description="Operator name shown to other clients, 1 to 64 characters.")
+
+
+# ---------------------------------------------------------------------------------------------
+# Answers
+
+
+class Accepted(BaseModel):
+    """A command queued for the next tick."""
+
+    command_id: int = Field(
+        description="Sequence number; the state's last_command.id reaches it when applied."
+    )
+    mode: str = Field(description="Mode when the command was accepted.")
+
+
+class Done(BaseModel):
+    """A command the gait thread has executed."""
+
+    command_id: int = Field(description="Sequence number of the command (as in the state's last_command.id).")
+    mode: str = Field(description="Mode after the command ran.")
+
+
+class LeaseGranted(BaseModel):
+    """The control lease, granted."""
+
+    lease: str = Field(description="Secret lease id: send it as X-Lease with every motion command.")
+    holder: str = Field(description="Operator name, shown to everyone.")
+    deadman_s: float = Field(
+        description="Send POST /api/lease/heartbeat at least this often, s (0: no deadman)."
+    )
+
+
+class LeaseStatus(BaseModel):
+    """Who holds the lease, and whether it belongs to this console session."""
+
+    holder: str | None = Field(description="Current holder's name, or null when nobody holds it.")
+    yours: bool = Field(description="Whether this browser session holds the lease (page and 3D panel alike).")
+    lease: str | None = Field(
+        description="The lease id when this session holds it (so a reloaded page resumes control), else null."
+    )
+    deadman_s: float = Field(description="Heartbeat timeout, s (0: no deadman).")
+
+
+class HeartbeatAck(BaseModel):
+    """A heartbeat counted."""
+
+    holder: str | None = Field(description="Current lease holder.")
+
+
+class Released(BaseModel):
+    """The lease given back."""
+
+    released: str = Field(description="Name of the former holder.")
+
+
+class Health(BaseModel):
+    """The server answers."""
+
+    status: str = Field(description="Always ok while the server answers.", examples=["ok"])
+    backend: str = Field(description="Robot backend: emulator or dynamixel.", examples=["emulator"])
+
+
+class Rejected(BaseModel):
+    """The body of a refused command (409: conflict with the mode or the lease; 404: no such motor;
+    504: the gait thread did not run it in time); nothing changed."""
+
+    detail: str = Field(description="Why, naming the mode, the lease holder or the motor.")
+    holder: str | None = Field(default=None, description="Current lease holder, on lease conflicts.")
+
+
+class FieldProblem(BaseModel):
+    """One invalid field of a 422."""
+
+    field: str = Field(description="The offending field, e.g. A_deg or beta_deg[4]; body for the whole body.")
+    message: str = Field(description="The field, the bound (with its reason) and the value sent.")
+
+
+class Invalid(BaseModel):
+    """A request refused as invalid (422); nothing changed."""
+
+    detail: str = Field(description="Every problem joined with '; ': field, bound and value.")
+    errors: list[FieldProblem] = Field(default_factory=list, description="One entry per invalid field.")
+
+
+# ---------------------------------------------------------------------------------------------
+# The State JSON, generated from server.core.state for /docs (never used to validate: the JSON is
+# built by user_dict and sent as is).
+
+_USER_UNITS: dict[str, str] = {"_deg": "degrees", "_mm": "millimetres", "_ms": "milliseconds (ms)"}
+"""User-name suffix -> unit word, for the fields whose metadata scales them from SI."""
+
+_SI_UNIT = re.compile(r", (rad|m|s)\b(?=[.\s(]|$)")
+"""The SI unit in a State docstring (``Commanded bend angle, rad.``), replaced by the user's unit."""
+
+
+@functools.cache
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """``{field: docstring}`` of a class's attribute docstrings (the string literal under each field)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, after in itertools.pairwise(body):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            doc = inspect.cleandoc(after.value.value).replace("``", "")
+            docs[node.target.id] = re.sub(r"\bNone\b", "null", doc)  # JSON's word for it
+    return docs
+
+
+def _user_doc(doc: str, user_name: str) -> str:
+    unit = next((w for suffix, w in _USER_UNITS.items() if user_name.endswith(suffix)), None)
+    if unit is None:
+        return doc
+    converted, n = _SI_UNIT.subn(f", {unit}", doc, count=1)
+    return converted if n else f"{doc} Unit: {unit}."
+
+
+def _gait_model() -> type[BaseModel]:
+    return create_model(  # type: ignore[call-overload, no-any-return]
+        "GaitState",
+        __doc__="A gait in user units (the bounds table's fields).",
+        name=(str, Field(description=f"Gait name: one of {', '.join(GAIT_NAMES)}.")),
+        **{k: (float, Field(description=_param_doc(b))) for k, b in PARAM_BOUNDS.items()},
+    )
+
+
+def _json_type(tp: Any, models: dict[type, type[BaseModel]]) -> Any:
+    """The JSON-side type of a State field's type: tuples become lists, dataclasses models."""
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        return functools.reduce(operator.or_, (_json_type(a, models) for a in get_args(tp)))
+    if origin is tuple:
+        return list[_json_type(get_args(tp)[0], models)]  # type: ignore[misc]
+    if isinstance(tp, type) and is_dataclass(tp):
+        return _state_model(tp, models)
+    return tp
+
+
+def _state_model(cls: type, models: dict[type, type[BaseModel]]) -> type[BaseModel]:
+    if cls not in models:
+        if cls is kin.GaitParams:
+            models[cls] = _gait_model()
+        else:
+            hints = get_type_hints(cls)
+            docs = _attribute_docs(cls)
+            spec: dict[str, Any] = {}
+            for f in fields(cls):
+                user = f.metadata.get("user", f.name)
+                description = _user_doc(docs.get(f.name, ""), user)
+                spec[user] = (_json_type(hints[f.name], models), Field(description=description))
+            models[cls] = create_model(  # type: ignore[call-overload]
+                cls.__name__, __doc__=inspect.cleandoc(cls.__doc__ or ""), **spec
+            )
+    return models[cls]
+
+
+StateModel: type[BaseModel] = _state_model(core_state.State, {})
+"""The documented shape of ``GET /api/state`` and of each WebSocket state message."""
+
+Morphologies = dict[str, list[float]]
+"""``GET /api/morphologies``: name -> beta per joint, degrees."""

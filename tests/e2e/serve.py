@@ -18,7 +18,7 @@ from tests.serve_process import ServeProcess, free_port, start_milr_serve
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
-    # WebGL without a GPU (DESIGN.md): SwiftShader through ANGLE.
+    # WebGL without a GPU: SwiftShader through ANGLE.
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
     "--no-sandbox",

@@ -244,7 +244,9 @@ def test_lease_conflicts_give_409_naming_the_holder(
         r = client.request(method, path, json=body, headers={"X-Lease": "bogus"})
         assert r.status_code == 409 and "alice" in r.json()["detail"], (path, r.text)
     assert client.get("/api/state").json()["mode"] == "idle"
-    assert client.get("/api/state").json()["lease"]["holder"] == "alice"
+    # The snapshot is published by the next tick: wait for it rather than race a loaded gait thread.
+    wait_for(lambda: (client.get("/api/state").json()["lease"] or {}).get("holder") == "alice",
+             what="the lease to show alice")
     assert client.request("DELETE", "/api/lease", headers=lease).json() == {"released": "alice"}
     wait_for(lambda: client.get("/api/state").json()["lease"] is None, what="the lease to show as free")
     take_lease(bob, "bob")

@@ -1,0 +1,255 @@
+"""The bus's port, timing and transaction plumbing: open/close, drain, single-motor exchanges with
+bounded retries, every status packet's error byte checked, Sync Write and broadcast ping.
+
+:class:`BusLink` holds the whole bus state; :mod:`hardware.bus_sync`, :mod:`hardware.bus_maintenance`
+and :class:`hardware.bus.DynamixelBus` build on it. Only the thread that owns the bus may call it (the
+SDK's port is not thread-safe).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+from typing import TypeVar, get_args
+
+import dynamixel_sdk as sdk
+from dynamixel_sdk.robotis_def import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
+
+from hardware.bus_groups import CheckedSyncRead, ReadGroup
+from hardware.bus_types import HARDWARE_ERROR_STATUS, FastSyncRead, MotorHealth, ScanEntry
+from hardware.control_table import MotorModel, describe_hardware_error, watchdog_units
+from hardware.errors import (
+    CommError,
+    HardwareAlertError,
+    HardwareError,
+    MotorTimeoutError,
+    PortLostError,
+)
+from hardware.port import DEFAULT_MARGIN_S, BlockingPortHandler, StuffingPacketHandler
+from hardware.protocol import ALERT_BIT, describe_status_error
+
+DRAIN_QUIET_MAX_MS = 10.0
+"""After a failed exchange, bytes are dropped until the line has been quiet this long (or the margin)."""
+
+_T = TypeVar("_T")
+
+
+class BusLink:
+    """The port and the single-motor and broadcast exchanges of a :class:`hardware.bus.DynamixelBus`."""
+
+    def __init__(
+        self,
+        *,
+        device: str,
+        baud: int,
+        motors: Mapping[int, MotorModel] | None = None,
+        labels: Mapping[int, str] | None = None,
+        margin_s: float = DEFAULT_MARGIN_S,
+        retries: int = 1,
+        fast_sync_read: FastSyncRead = "auto",
+        watchdog_ms: int = 200,
+    ) -> None:
+        if not 0 <= retries <= 5:
+            raise ValueError(f"retries: must be in 0..5, got {retries}")
+        watchdog_units(watchdog_ms)
+        if fast_sync_read not in get_args(FastSyncRead):
+            choices = get_args(FastSyncRead)
+            raise ValueError(f"fast_sync_read: must be one of {choices}, got {fast_sync_read!r}")
+        self.device = device
+        self.baud = baud
+        self.motors = dict(motors or {})
+        """Motor ID -> expected model (empty for a bus that only scans)."""
+        self.labels = dict(labels or {})
+        """Motor ID -> what it drives, for error messages (e.g. "joint 2 left cable")."""
+        self.retries = retries
+        self.fast_sync_read: FastSyncRead = fast_sync_read
+        self.watchdog_ms = watchdog_ms
+        self._armed_ms = watchdog_ms  # the last non-zero watchdog armed: what a fired one was set to
+        self.port = BlockingPortHandler(device, margin_s=margin_s)
+        self.ph = StuffingPacketHandler()
+        self.firmware: dict[int, int] = {}
+        """Firmware Version (6) per motor, read by :meth:`check_models`."""
+        self.health: dict[int, MotorHealth] = {i: MotorHealth() for i in self.motors}
+        """Latest slow-rate status per motor."""
+        self.alerts: dict[int, bool] = dict.fromkeys(self.motors, False)
+        """Alert bit of each motor's last status packet."""
+        self._groups: list[ReadGroup] = []
+        self._goal: sdk.GroupSyncWrite | None = None
+        self._health_reads: list[tuple[ReadGroup, CheckedSyncRead]] = []
+        self._health_next = 0
+        self._item_reads: dict[tuple[int, int, tuple[int, ...]], CheckedSyncRead] = {}
+        self._failed_timeout_ms = 0.0
+
+    # --- naming ------------------------------------------------------------------------------------
+    def describe(self, motor_id: int) -> str:
+        """How errors name a motor: ``motor 5 (2XL430-W250, joint 2 left cable)``."""
+        model = self.motors.get(motor_id)
+        what = f"motor {motor_id} ({model.name if model else 'not in the plan'}"
+        label = self.labels.get(motor_id)
+        return what + (f", {label})" if label else ")")
+
+    # --- port --------------------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        """True while the serial port is open."""
+        return bool(self.port.is_open)
+
+    def open(self) -> None:
+        """Open the port at the bus baud rate. Raises PortLostError with a one-line reason."""
+        if self.port.getCFlagBaud(self.baud) <= 0:
+            raise PortLostError(f"{self.device}: baud rate {self.baud} is not supported",
+                                attempted="open port")
+        self.port.baudrate = self.baud
+        self.port.setupPort(self.baud)
+
+    def close(self) -> None:
+        """Close the port (safe to call twice)."""
+        if self.port.is_open:
+            self.port.closePort()
+
+    def _begin(self) -> None:
+        if not self.port.is_open:
+            raise PortLostError(f"{self.device} is not open", attempted="bus transaction")
+        # A transaction interrupted by an exception leaves the SDK's busy flag set.
+        self.port.is_using = False
+
+    def _lost(self, exc: PortLostError) -> PortLostError:
+        self.close()
+        return exc
+
+    def _drain(self) -> None:
+        """After a failed exchange, let late replies arrive and drop them, so they cannot pass for fresh."""
+        quiet_ms = min(self.port.extra_latency_ms(), DRAIN_QUIET_MAX_MS)
+        self.port.setPacketTimeoutMillis(quiet_ms)
+        while self.port.readPort(4096):
+            self.port.setPacketTimeoutMillis(quiet_ms)
+        self.port.clearPort()
+
+    @property
+    def last_failed_timeout_ms(self) -> float:
+        """The deadline of the last exchange that failed, ms (what a timeout error reports)."""
+        return self._failed_timeout_ms
+
+    # --- single-motor exchanges --------------------------------------------------------------------
+    def _exchange(self, motor_id: int, what: str, call: Callable[[], tuple[_T, int, int]], *,
+                  alert_ok: bool = False) -> _T:
+        result = COMM_RX_TIMEOUT
+        for _attempt in range(self.retries + 1):
+            self._begin()
+            try:
+                value, result, error = call()
+            except PortLostError as exc:
+                raise self._lost(exc) from None
+            if result == COMM_SUCCESS:
+                self._check_error(motor_id, error, what, alert_ok=alert_ok)
+                return value
+            self._failed_timeout_ms = self.port.last_timeout_ms
+            self._drain()
+        raise self._failure(motor_id, result, what)
+
+    def _failure(self, motor_id: int, result: int, what: str) -> HardwareError:
+        attempts = self.retries + 1
+        if result == COMM_RX_TIMEOUT:
+            return MotorTimeoutError(
+                f"{self.describe(motor_id)} did not answer {what} within {self._failed_timeout_ms:.1f} ms "
+                f"({attempts} attempt{'s' if attempts > 1 else ''})",
+                motor_id=motor_id, attempted=what,
+            )
+        reason = self.ph.getTxRxResult(result) or f"result {result}"
+        return CommError(f"{self.describe(motor_id)}: {what} failed after {attempts} attempt(s): {reason}",
+                         motor_id=motor_id, attempted=what)
+
+    def _check_error(self, motor_id: int, error: int, what: str, *, alert_ok: bool = False,
+                     known_bits: int | None = None) -> None:
+        self.alerts[motor_id] = bool(error & ALERT_BIT)
+        if error & 0x7F:
+            raise CommError(f"{self.describe(motor_id)} refused {what}: {describe_status_error(error)}",
+                            motor_id=motor_id, attempted=what)
+        if error & ALERT_BIT and not alert_ok:
+            bits = known_bits
+            if bits is None:
+                bits = self.read_item(motor_id, HARDWARE_ERROR_STATUS, 1, alert_ok=True)
+            self._set_health(motor_id, error_bits=bits)
+            raise HardwareAlertError(
+                f"{self.describe(motor_id)} reports a hardware error during {what}: "
+                f"{describe_hardware_error(bits)} (Hardware Error Status 0x{bits:02X}); reboot the motor",
+                motor_id=motor_id, bits=bits, attempted=what,
+            )
+
+    def ping(self, motor_id: int, *, alert_ok: bool = True) -> int:
+        """Model Number of one motor. MotorTimeoutError if it does not answer."""
+        return self._exchange(motor_id, "ping", lambda: self.ph.ping(self.port, motor_id), alert_ok=alert_ok)
+
+    def read_item(self, motor_id: int, address: int, size: int, *, signed: bool = False,
+                  alert_ok: bool = False) -> int:
+        """Read one register (1, 2 or 4 bytes, little endian)."""
+        what = f"read of address {address}"
+
+        def call() -> tuple[bytes, int, int]:
+            data, result, error = self.ph.readTxRx(self.port, motor_id, address, size)
+            if result == COMM_SUCCESS and len(data) != size:
+                result = COMM_RX_CORRUPT
+            return bytes(data), result, error
+
+        data = self._exchange(motor_id, what, call, alert_ok=alert_ok)
+        return int.from_bytes(data, "little", signed=signed)
+
+    def write_item(self, motor_id: int, address: int, size: int, value: int, *, signed: bool = False,
+                   alert_ok: bool = False) -> None:
+        """Write one register and check the servo's answer."""
+        data = list(int(value).to_bytes(size, "little", signed=signed))
+        what = f"write of {value} to address {address}"
+
+        def call() -> tuple[None, int, int]:
+            result, error = self.ph.writeTxRx(self.port, motor_id, address, size, data)
+            return None, result, error
+
+        self._exchange(motor_id, what, call, alert_ok=alert_ok)
+
+    def item(self, motor_id: int, name: str) -> tuple[int, int, bool]:
+        """(address, size, signed) of a named control-table item of a motor's model."""
+        it = self.motors[motor_id].item(name)
+        return it.address, it.size, it.signed
+
+    def read_named(self, motor_id: int, name: str, *, alert_ok: bool = False) -> int:
+        """Read a control-table item by name, at its model's address, size and sign."""
+        address, size, signed = self.item(motor_id, name)
+        return self.read_item(motor_id, address, size, signed=signed, alert_ok=alert_ok)
+
+    def write_named(self, motor_id: int, name: str, value: int, *, alert_ok: bool = False) -> None:
+        """Write a control-table item by name, at its model's address, size and sign."""
+        address, size, signed = self.item(motor_id, name)
+        self.write_item(motor_id, address, size, value, signed=signed, alert_ok=alert_ok)
+
+    # --- broadcast ---------------------------------------------------------------------------------
+    def sync_write(self, address: int, size: int, values: Mapping[int, int], *, signed: bool = False) -> None:
+        """One Sync Write of the same register to several motors (no replies)."""
+        group = sdk.GroupSyncWrite(self.port, self.ph, address, size)
+        for mid, v in values.items():
+            group.addParam(mid, list(int(v).to_bytes(size, "little", signed=signed)))
+        self._send(group, f"sync write of address {address}")
+
+    def _send(self, group: sdk.GroupSyncWrite, what: str) -> None:
+        self._begin()
+        try:
+            result = group.txPacket()
+        except PortLostError as exc:
+            raise self._lost(exc) from None
+        if result != COMM_SUCCESS:
+            raise PortLostError(f"{self.device}: {what} was not sent: {self.ph.getTxRxResult(result)}",
+                                attempted=what)
+
+    def broadcast_ping(self) -> list[ScanEntry]:
+        """Every motor that answers a broadcast ping, by ID."""
+        self._begin()
+        try:
+            found, result = self.ph.broadcastPing(self.port)
+        except PortLostError as exc:
+            raise self._lost(exc) from None
+        if result not in (COMM_SUCCESS, COMM_RX_TIMEOUT):
+            raise CommError(f"{self.device}: broadcast ping failed: {self.ph.getTxRxResult(result)}",
+                            attempted="broadcast ping")
+        return [ScanEntry(mid, model, fw) for mid, (model, fw) in sorted(found.items())]
+
+    def _set_health(self, motor_id: int, **changes: float | int | None) -> None:
+        self.health[motor_id] = replace(self.health.get(motor_id, MotorHealth()), **changes)

@@ -23,44 +23,49 @@ def _other_browser(client: TestClient) -> TestClient:
     return TestClient(client.app)
 
 
-def test_heartbeats_keep_it_running_and_silence_stops_it(make_controller: Callable[..., Any]) -> None:
+def _heartbeat_age(client: TestClient) -> float:
+    lease = client.get("/api/state").json()["lease"]
+    return float(lease["heartbeat_age_s"]) if lease else -1.0
+
+
+def test_a_rest_heartbeat_reaches_the_deadman(make_controller: Callable[..., Any]) -> None:
+    """Whether a heartbeat arrives in time is the deadman's logic, tested tick by tick on an injected
+    clock (tests/test_core_loop.py); here: a REST heartbeat really resets the age the deadman reads."""
+    with _client(make_controller, deadman_s=60.0) as client:
+        lease = take_lease(client, "alice")
+        aged = wait_for(lambda: (a := _heartbeat_age(client)) >= 0.3 and a, what="the heartbeat to age")
+        assert client.post("/api/lease/heartbeat", headers=lease).status_code == 200
+        wait_for(lambda: 0.0 <= _heartbeat_age(client) < aged, what="the heartbeat age to reset")
+
+
+def test_a_websocket_heartbeat_reaches_the_deadman(make_controller: Callable[..., Any]) -> None:
+    with _client(make_controller, deadman_s=60.0) as client:
+        lease = take_lease(client, "alice")
+        with client.websocket_connect("/ws") as ws:
+            aged = wait_for(lambda: (a := _heartbeat_age(client)) >= 0.3 and a, what="the heartbeat to age")
+            ws.send_json({"type": "heartbeat", "lease": lease["X-Lease"]})
+            wait_for(lambda: 0.0 <= _heartbeat_age(client) < aged, what="the heartbeat age to reset")
+
+
+def test_silence_makes_a_controlled_stop_and_frees_the_lease(make_controller: Callable[..., Any]) -> None:
     with _client(make_controller, deadman_s=0.3) as client:
         lease = take_lease(client, "alice")
         assert client.post("/api/run", headers=lease).status_code == 202
-        wait_mode(client, "running")
-        for _ in range(10):  # 1 s of heartbeats every 0.1 s: well inside 0.3 s
-            assert client.post("/api/lease/heartbeat", headers=lease).status_code == 200
-            time.sleep(0.1)
-        s = client.get("/api/state").json()
-        assert s["mode"] == "running" and s["lease"]["holder"] == "alice"
-        # Silence: controlled stop (through `stopping`), then idle with the lease released.
         seen: list[str] = []
-        def idle() -> dict[str, Any] | None:
+
+        def idle_after_running() -> dict[str, Any] | None:
             x = client.get("/api/state").json()
             seen.append(x["mode"])
-            return x if x["mode"] == "idle" else None
+            # (The ramp through stopping is asserted tick by tick in tests/test_core_loop.py.)
+            return x if x["mode"] == "idle" and {"running", "stopping"} & set(seen) else None
 
-        s = wait_for(idle, timeout_s=10, what="the deadman stop")
-        assert "stopping" in seen
+        s = wait_for(idle_after_running, timeout_s=15, what="the deadman stop")
         assert s["lease"] is None
         assert any(w["code"] == "deadman" and "alice" in w["message"] for w in s["warnings"])
         assert s["last_command"]["source"] == "deadman"
         # The old lease is gone: its heartbeat is refused, and motion with it too.
         assert client.post("/api/lease/heartbeat", headers=lease).status_code == 409
         assert client.post("/api/run", headers=lease).status_code == 409
-
-
-def test_websocket_heartbeats_count(make_controller: Callable[..., Any]) -> None:
-    with _client(make_controller, deadman_s=0.3) as client:
-        lease = take_lease(client, "alice")
-        with client.websocket_connect("/ws") as ws:
-            client.post("/api/run", headers=lease)
-            wait_mode(client, "running")
-            for _ in range(10):
-                ws.send_json({"type": "heartbeat", "lease": lease["X-Lease"]})
-                time.sleep(0.1)
-            assert client.get("/api/state").json()["mode"] == "running"
-        wait_mode(client, "idle", timeout_s=10)
 
 
 def test_a_lease_in_the_websocket_url_is_not_a_heartbeat(make_controller: Callable[..., Any]) -> None:

@@ -52,6 +52,9 @@ class Bound:
     """One line for tooltips and the API reference."""
     gaits: tuple[str, ...] = GAIT_NAMES
     """The gaits that use this parameter (the UIs show it for these)."""
+    slew: str | None = None
+    """The ``ControllerConfig`` field that limits how fast the loop moves this parameter (in user units
+    per second); None: applied at once (omega, whose phase accumulator keeps a change continuous)."""
 
     def to_si(self, value: float) -> float:
         return value * self.scale
@@ -89,6 +92,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             why_hi="bend limit",
             description="Joint-wave amplitude A, degrees (lateral undulation, rolling).",
             gaits=("lateral_undulation", "rolling"),
+            slew="amplitude_slew_deg_s",
         ),
         Bound(
             attr="xi",
@@ -104,6 +108,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             why_hi="N/2 waves on 5 joints is the sampling limit",
             description="Spatial frequency ξ: waves expressed on the body (dimensionless).",
             gaits=("lateral_undulation", "sidewinding", "rolling"),
+            slew="xi_slew_per_s",
         ),
         Bound(
             attr="omega",
@@ -135,6 +140,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             why_hi="beyond G=3 the slack stops the wave (paper: high G loses progression)",
             description="Generalised compliance G (dimensionless): 0 rigid, 0.5 directional, "
             "1 the paper's lattice setting.",
+            slew="G_slew_per_s",
         ),
         Bound(
             attr="A_h",
@@ -150,6 +156,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             why_hi="bend limit",
             description="Sidewinding: amplitude of the horizontal-plane wave (odd joints), degrees.",
             gaits=("sidewinding",),
+            slew="amplitude_slew_deg_s",
         ),
         Bound(
             attr="A_v",
@@ -165,6 +172,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             why_hi="bend limit",
             description="Sidewinding: amplitude of the vertical-plane wave (even joints), degrees.",
             gaits=("sidewinding",),
+            slew="amplitude_slew_deg_s",
         ),
         Bound(
             attr="roll_speed",
@@ -181,6 +189,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             description="Twisting: rolling-base angular speed per joint, degrees per second "
             "(paper: 5.6 to 22.5).",
             gaits=("twisting",),
+            slew="roll_speed_slew_deg_s2",
         ),
         Bound(
             attr="offset",
@@ -197,6 +206,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             description="Lateral undulation: turning offset added to every bend angle, degrees "
             "(steers; |A| + |offset| must stay within the bend limit).",
             gaits=("lateral_undulation",),
+            slew="amplitude_slew_deg_s",
         ),
     )
 }

@@ -15,13 +15,13 @@ import numpy as np
 import numpy.typing as npt
 
 import kinematics as kin
+from server.core.bounds import PARAM_BOUNDS
 from server.core.commands import Home, PatchGait, Run, SetGait, SetMorphology, Stop
 from server.core.config import ControllerConfig
 from server.core.modes import Motion
 
 FloatArray = npt.NDArray[np.float64]
 _DEG = math.pi / 180.0
-_AMPLITUDES = ("A", "A_h", "A_v", "offset")
 
 
 def _frozen(a: npt.ArrayLike) -> FloatArray:
@@ -80,34 +80,25 @@ def _slew(cur: float, target: float, max_step: float) -> float:
     return target if abs(d) <= max_step else cur + math.copysign(max_step, d)
 
 
-def slew_gait(
-    cur: kin.GaitParams,
-    target: kin.GaitParams,
-    *,
-    dt: float,
-    config: ControllerConfig,
-    G_target: float | None = None,
-) -> kin.GaitParams:
-    """One tick of the slew limiter: A, A_H, A_V, offset, xi, G and the roll speed ramp; the name follows at
-    once, and omega too (the phase accumulator keeps an omega change continuous) except that a faster omega
-    waits until the ramps are done.
+def slew_gait(cur: kin.GaitParams, target: kin.GaitParams, *, dt: float, config: ControllerConfig,
+              G_target: float | None = None) -> kin.GaitParams:
+    """One tick of the slew limiter: every parameter with a ``slew`` in the bounds table ramps at that rate
+    (A, A_H, A_V and the offset in deg/s, xi and G per second, the roll speed in deg/s^2); the name follows
+    at once, and omega too (the phase accumulator keeps an omega change continuous) except that a faster
+    omega waits until the ramps are done. ``G_target`` overrides the target's G (transitions).
 
     Why the wait: feasibility passed the old and the new parameter sets, and spool speed grows with both
     |omega| and the amplitudes. Raising omega at once while a large amplitude is still ramping down would
     pass through (new omega, old amplitude), which may be infeasible; keeping the old omega until then, or
     lowering omega at once, never exceeds either checked set.
     """
-    amp = config.amplitude_slew_deg_s * _DEG * dt
-    G_goal = target.G if G_target is None else G_target
-    nxt = replace(
-        target,
-        **{a: _slew(getattr(cur, a), getattr(target, a), amp) for a in _AMPLITUDES},
-        xi=_slew(cur.xi, target.xi, config.xi_slew_per_s * dt),
-        G=_slew(cur.G, G_goal, config.G_slew_per_s * dt),
-        roll_speed=_slew(cur.roll_speed, target.roll_speed, config.roll_speed_slew_deg_s2 * _DEG * dt),
-    )
-    ramping = any(getattr(nxt, a) != getattr(target, a) for a in (*_AMPLITUDES, "xi")) or G_goal != nxt.G
-    if ramping and abs(target.omega) > abs(cur.omega):
+    goal = target if G_target is None else replace(target, G=G_target)
+    ramped = {
+        b.attr: _slew(getattr(cur, b.attr), getattr(goal, b.attr), getattr(config, b.slew) * b.scale * dt)
+        for b in PARAM_BOUNDS.values() if b.slew is not None
+    }
+    nxt = replace(goal, **ramped)
+    if nxt != goal and abs(target.omega) > abs(cur.omega):
         nxt = replace(nxt, omega=cur.omega)
     return nxt
 

@@ -62,12 +62,9 @@ GaitName = Literal[GAIT_NAMES]  # type: ignore[valid-type]
 def _gait_from_user(name: str, values: dict[str, float]) -> kin.GaitParams:
     """The SI gait of user-unit ``values`` (keyed by API field)."""
     changes = tuple((PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v)) for k, v in values.items())
-    try:
-        return kin.GaitParams(name=name, **dict(changes))  # type: ignore[arg-type]
-    except ValueError:
-        # GaitParams itself refuses a negative amplitude or a non-finite value, so such a gait never
-        # reaches Controller.submit: let the core's own check name the field, bound and value instead.
-        return patched(default_gait(name), changes)
+    # GaitParams itself refuses a negative amplitude or a non-finite value with a plain ValueError: build
+    # it through the core's patch check, which names the field, the bound and the value (Rejected).
+    return patched(default_gait(name), changes)
 
 
 class GaitRequestBase(_Body):

@@ -79,6 +79,27 @@ def take_control(page: Page, served: Served, name: str) -> str:
     return lease
 
 
+def run(page: Page, served: Served) -> None:
+    page.keyboard.press("r")
+    try:
+        wait_until(lambda: served.state()["mode"] == "running", what="R to run")
+    except AssertionError as exc:
+        state = served.state()
+        raise AssertionError(f"{exc}; mode={state['mode']} faults={state['faults']} warnings={state['warnings']}; "
+                             f"page log: {page_log(page)!r}") from exc
+
+
+@pytest.fixture
+def release_after(page: Page, served: Served) -> Iterator[None]:
+    """Give back a lease the page still holds when a test ends, failed or not, so the next one starts free."""
+    yield
+    lease = page.evaluate("window.milrConsole && window.milrConsole.ui.lease")
+    if lease:
+        with served.http() as http:
+            http.post("/api/stop")
+            http.delete("/api/lease", headers={"X-Lease": lease})
+
+
 def select_gait(page: Page, served: Served, name: str) -> None:
     key = str(limits(served)["gaits"].index(name) + 1)
     page.keyboard.press(key)
@@ -101,13 +122,13 @@ def set_param(page: Page, served: Served, field: str, value: float) -> None:
     page.locator("body").click(position={"x": 5, "y": 200})  # leave the field: the keys are shortcuts again
 
 
+@pytest.mark.usefixtures("release_after")
 def test_shortcuts_lease_and_heartbeat(page: Page, served: Served) -> None:
     ensure_idle(served)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     take_control(page, served, "e2e-operator")
     select_gait(page, served, "twisting")
-    page.keyboard.press("r")
-    wait_until(lambda: served.state()["mode"] == "running", what="R to run")
+    run(page, served)
     # Three deadman periods later the page's heartbeat has kept the lease and the robot moving.
     page.wait_for_timeout(3 * served.state()["deadman_s"] * 1000 + 200)
     state = served.state()
@@ -119,6 +140,7 @@ def test_shortcuts_lease_and_heartbeat(page: Page, served: Served) -> None:
     wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
 
 
+@pytest.mark.usefixtures("release_after")
 def test_heartbeats_come_from_the_worker_while_the_main_thread_is_blocked(page: Page, served: Served) -> None:
     ensure_idle(served)
     requests: list[Request] = []
@@ -126,8 +148,7 @@ def test_heartbeats_come_from_the_worker_while_the_main_thread_is_blocked(page: 
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     assert any("link.worker.js" in w.url for w in page.workers), [w.url for w in page.workers]
     lease = take_control(page, served, "e2e-blocked")
-    page.keyboard.press("r")
-    wait_until(lambda: served.state()["mode"] == "running", what="R to run")
+    run(page, served)
     deadman_s = served.state()["deadman_s"]
     assert deadman_s > 0, "this test needs the deadman on"
     # Three deadman periods without a single task on the page's main thread.
@@ -145,6 +166,7 @@ def test_heartbeats_come_from_the_worker_while_the_main_thread_is_blocked(page: 
     wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
 
 
+@pytest.mark.usefixtures("release_after")
 def test_a_rejected_heartbeat_drops_the_lease(page: Page, served: Served) -> None:
     ensure_idle(served)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
@@ -157,6 +179,7 @@ def test_a_rejected_heartbeat_drops_the_lease(page: Page, served: Served) -> Non
     assert page.evaluate("window.milrConsole.ui.lease") is None
 
 
+@pytest.mark.usefixtures("release_after")
 def test_the_page_adopts_a_lease_this_browser_took_elsewhere(page: Page, served: Served) -> None:
     ensure_idle(served)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
@@ -244,6 +267,7 @@ def test_the_motor_table_follows_the_id_plan_of_the_state(page: Page, served_swa
         assert model == motors[mid]["model"], (mid, model)
 
 
+@pytest.mark.usefixtures("release_after")
 def test_arrow_keys_steer_by_the_offset_step_clamped_and_show_refusals(page: Page, served: Served) -> None:
     ensure_idle(served)
     table = limits(served)
@@ -251,7 +275,7 @@ def test_arrow_keys_steer_by_the_offset_step_clamped_and_show_refusals(page: Pag
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     lease = take_control(page, served, "e2e-steer")
     select_gait(page, served, "lateral_undulation")
-    start_A = served.state()["gait"]["A_deg"]
+    start = served.state()["gait"]
     set_param(page, served, "offset_deg", 0.0)
 
     def offset() -> float:
@@ -272,7 +296,9 @@ def test_arrow_keys_steer_by_the_offset_step_clamped_and_show_refusals(page: Pag
     assert sent.value.headers.get("x-lease") == lease
 
     # A refusal shows the server's own reason: with A at the bend limit there is no room to turn.
+    # (A slow wave first: the motor-speed check would refuse that amplitude at the default omega.)
     set_param(page, served, "offset_deg", 0.0)
+    set_param(page, served, "omega_hz", 0.05)
     set_param(page, served, "A_deg", table["bend_limit_deg"])
     with served.http() as http:
         r = http.patch("/api/gait", json={"offset_deg": p["step"]}, headers={"X-Lease": lease})
@@ -281,13 +307,15 @@ def test_arrow_keys_steer_by_the_offset_step_clamped_and_show_refusals(page: Pag
     expect(page.locator("#controls-hint")).to_contain_text(r.json()["detail"])
     expect(page.locator("#log")).to_contain_text(r.json()["detail"])
     assert offset() == 0.0
-    set_param(page, served, "A_deg", start_A)
+    set_param(page, served, "A_deg", start["A_deg"])
+    set_param(page, served, "omega_hz", start["omega_hz"])
     expect(page.locator("#keys")).to_contain_text("←")
     expect(page.locator("#keys")).to_contain_text("→")
     page.keyboard.press("Shift+L")
     wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
 
 
+@pytest.mark.usefixtures("release_after")
 def test_a_hidden_tab_holding_control_says_the_deadman_will_stop_the_robot(page: Page, served: Served) -> None:
     ensure_idle(served)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)

@@ -6,6 +6,7 @@ and their effect is read back through the REST API, as a script would see it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 
@@ -17,11 +18,19 @@ import websockets
 from websockets.sync.client import connect
 
 import kinematics as kin
-from server.commands import Run, SetGait
+from server.api.viser_proxy import VISER_CLIENT_DIR
+from server.core.bounds import BETA_BOUND, PARAM_BOUNDS
+from server.core.commands import Run, SetGait
 from server.scene import DrawnFrame
-from server.scene_gui import gait_from_state
-from server.viser_proxy import VISER_CLIENT_DIR
-from tests.e2e.stack import VISER_SUBPROTOCOL, Stack, ViserWireClient, running_stack, wait_until
+from server.scene.panel import slider_label
+from tests.e2e.stack import (
+    VISER_SUBPROTOCOL,
+    Stack,
+    ViserWireClient,
+    open_wire_client,
+    running_stack,
+    wait_until,
+)
 
 
 @pytest.fixture
@@ -41,7 +50,7 @@ def drawn_after(stack: Stack, *, tick: int) -> DrawnFrame:
 def run_gait(stack: Stack, name: str, *, ticks: int) -> None:
     c = stack.controller
     lease = c.acquire_lease("test")
-    gait = gait_from_state(c.snapshot().gait, name=name)
+    gait = dataclasses.replace(c.snapshot().gait, name=name)
     c.submit(SetGait(gait), source="test", lease_id=lease.lease_id)
     c.submit(Run(), source="test", lease_id=lease.lease_id)
     start = c.snapshot().tick
@@ -54,17 +63,20 @@ def run_gait(stack: Stack, name: str, *, ticks: int) -> None:
 def test_module_frames_in_viser_equal_forward_kinematics_of_the_state(stack: Stack, gait: str) -> None:
     run_gait(stack, gait, ticks=80)
     frame = drawn_after(stack, tick=stack.controller.snapshot().tick)
+    assert frame.state is not None
     j = frame.state.joints
+    assert j.alpha_meas is not None and j.beta_meas is not None
     geom = stack.controller.geometry
-    measured = kin.forward_kinematics(np.radians(j.alpha_meas_deg), np.radians(j.beta_meas_deg), geom)
-    commanded = kin.forward_kinematics(np.radians(j.alpha_cmd_deg), np.radians(j.beta_cmd_deg), geom)
+    # The State is SI: the scene draws its radians as they are.
+    measured = kin.forward_kinematics(j.alpha_meas, j.beta_meas, geom)
+    commanded = kin.forward_kinematics(j.alpha_cmd, j.beta_cmd, geom)
     np.testing.assert_allclose(frame.measured, measured, atol=1e-6)
     np.testing.assert_allclose(frame.commanded, commanded, atol=1e-6)
     # The body really moves: a moving gait is not drawn straight.
     if gait == "lateral_undulation":
-        assert np.abs(np.array(j.alpha_meas_deg)).max() > 3.0
+        assert np.abs(np.array(j.alpha_meas)).max() > math.radians(3.0)
     else:
-        assert np.ptp(np.array(j.beta_meas_deg)) > 1.0
+        assert np.ptp(np.array(j.beta_meas)) > math.radians(1.0)
     # The display frame puts the measured body's virtual chassis at the origin, on the ground.
     chassis = frame.root @ kin.body_frame(measured, geometry=geom)
     np.testing.assert_allclose(chassis[:2, 3], 0.0, atol=1e-6)
@@ -77,6 +89,7 @@ def test_the_scene_moves_its_nodes_without_creating_new_ones(stack: Stack) -> No
     api = stack.scene.server.scene
     buffer = stack.scene.server._websock_server._broadcast_buffer
     first = drawn_after(stack, tick=stack.controller.snapshot().tick)
+    assert first.state is not None
     nodes_before = set(api._handle_from_node_name)
     messages_before = len(buffer.message_from_id)
     frames_before = stack.scene.frames_drawn
@@ -90,17 +103,20 @@ def test_the_scene_moves_its_nodes_without_creating_new_ones(stack: Stack) -> No
 
 def test_a_slider_moved_in_viser_changes_the_gait_and_the_rest_state_shows_it(stack: Stack) -> None:
     panel = stack.scene.panel
-    client = ViserWireClient(f"{stack.ws_url}/viser")
+    client, cid = open_wire_client(stack)
     try:
-        wait_until(lambda: len(stack.scene.server.get_clients()) == 1, what="the viser client to register")
-        client.click(panel.take)
+        operator = panel.operators.get(cid)
+        assert operator is not None and operator.session is None  # no cookie: an operator of its own
+        client.click(operator.take)
         wait_until(lambda: stack.state()["lease"] is not None, what="the viser panel to take the lease")
-        assert stack.state()["lease"]["holder"].startswith("viser client")
+        assert stack.state()["lease"]["holder"] == f"viser client {cid}"
+        wait_until(lambda: "this console" in operator.lease_text.content, what="the panel to show control")
         client.set_value(panel.sliders["A_deg"], 42.0)
         state = wait_until(lambda: (s := stack.state())["gait"]["A_deg"] == pytest.approx(42.0) and s,
                            what="A_deg to become 42 in /api/state")
-        assert state["last_command"]["source"].startswith("viser:")
+        assert state["last_command"]["source"] == f"viser:{cid}"
         assert state["last_command"]["kind"] == "PatchGait"
+        assert math.isclose(stack.controller.snapshot().gait.A, math.radians(42.0), rel_tol=1e-9)
         client.set_value(panel.sliders["omega_hz"], -0.3)
         wait_until(lambda: stack.state()["gait"]["omega_hz"] == pytest.approx(-0.3), what="omega to follow")
         assert client.binary_frames > 0  # viser's binary frames came back through the proxy
@@ -115,17 +131,42 @@ def test_a_viser_client_without_the_lease_is_refused_and_nothing_changes(stack: 
     with stack.http() as http:
         lease = http.post("/api/lease", json={"name": "someone-else"}).json()["lease"]
         before = stack.state()["gait"]["A_deg"]
-        client = ViserWireClient(f"{stack.ws_url}/viser")
+        client, cid = open_wire_client(stack)
         try:
-            wait_until(lambda: len(stack.scene.server.get_clients()) == 1, what="the viser client")
             client.set_value(panel.sliders["A_deg"], before + 10.0)
-            # The refusal is synchronous in the callback; give it time to run, then check nothing moved.
-            wait_until(lambda: panel.sliders["A_deg"].value == pytest.approx(before + 10.0),
-                       what="the slider update to arrive")
+            # The refusal is shown to this client under the sliders, and the slider snaps back.
+            note = wait_until(lambda: panel.operators.note_text(cid, "gait"),
+                              what="the refusal under the sliders")
+            assert "someone-else" in note
             wait_until(lambda: panel.sliders["A_deg"].value == pytest.approx(before),
                        what="the slider to snap back to the server's value")
             assert stack.state()["gait"]["A_deg"] == pytest.approx(before)
             assert stack.state()["lease"]["holder"] == "someone-else"
+            operator = panel.operators.get(cid)
+            assert operator is not None
+            wait_until(lambda: "someone-else" in operator.lease_text.content, what="the holder's name")
+            assert "this console" not in operator.lease_text.content
+        finally:
+            client.close()
+        http.delete("/api/lease", headers={"X-Lease": lease})
+
+
+def test_holder_names_are_shown_as_plain_text(stack: Stack) -> None:
+    panel = stack.scene.panel
+    name = '<img src=x onerror="alert(1)"> **bold**'
+    with stack.http() as http:
+        lease = http.post("/api/lease", json={"name": name}).json()["lease"]
+        client, cid = open_wire_client(stack)
+        try:
+            operator = panel.operators.get(cid)
+            assert operator is not None
+            wait_until(lambda: "&lt;img src=x" in operator.lease_text.content, what="the escaped holder name")
+            assert "<img" not in operator.lease_text.content
+            assert "<img" not in panel.status.content
+            # What reached the browser is the escaped text, never the markup.
+            wait_until(lambda: any("&lt;img" in t for t in client.texts(operator.lease_text)),
+                       what="the escaped name on the wire")
+            assert not any("<img" in t for t in client.texts(operator.lease_text))
         finally:
             client.close()
         http.delete("/api/lease", headers={"X-Lease": lease})
@@ -133,21 +174,32 @@ def test_a_viser_client_without_the_lease_is_refused_and_nothing_changes(stack: 
 
 def test_widgets_follow_changes_made_elsewhere(stack: Stack) -> None:
     panel = stack.scene.panel
-    with stack.http() as http:
-        lease = http.post("/api/lease", json={"name": "script"}).json()["lease"]
-        r = http.patch("/api/gait", json={"xi": 0.75, "G": 0.5}, headers={"X-Lease": lease})
-        assert r.status_code == 202, r.text
-        wait_until(lambda: panel.sliders["xi"].value == pytest.approx(0.75), what="the xi slider to follow")
-        assert panel.sliders["G"].value == pytest.approx(0.5)
-        assert not panel.sliders["roll_speed_deg_s"].visible
-        body = {**stack.state()["gait"], "name": "twisting", "roll_speed_deg_s": 12.5}
-        r = http.put("/api/gait", json=body, headers={"X-Lease": lease})
-        assert r.status_code == 202, r.text
-        wait_until(lambda: panel.sliders["roll_speed_deg_s"].visible, what="the roll-speed slider to show")
-        assert panel.sliders["roll_speed_deg_s"].value == pytest.approx(12.5)
-        assert not panel.sliders["A_h_deg"].visible
-        assert panel.gait_buttons["twisting"].color == "blue"
-        assert "script" in panel.lease_text.content
+    client, cid = open_wire_client(stack)
+    try:
+        with stack.http() as http:
+            lease = http.post("/api/lease", json={"name": "script"}).json()["lease"]
+            r = http.patch("/api/gait", json={"xi": 0.75, "G": 0.5}, headers={"X-Lease": lease})
+            assert r.status_code == 202, r.text
+            wait_until(lambda: panel.sliders["xi"].value == pytest.approx(0.75),
+                       what="the xi slider to follow")
+            assert panel.sliders["G"].value == pytest.approx(0.5)
+            assert not panel.sliders["roll_speed_deg_s"].visible
+            assert panel.sliders["offset_deg"].visible
+            body = {**stack.state()["gait"], "name": "twisting", "roll_speed_deg_s": 12.5}
+            r = http.put("/api/gait", json=body, headers={"X-Lease": lease})
+            assert r.status_code == 202, r.text
+            wait_until(lambda: panel.sliders["roll_speed_deg_s"].visible,
+                       what="the roll-speed slider to show")
+            assert panel.sliders["roll_speed_deg_s"].value == pytest.approx(12.5)
+            assert not panel.sliders["A_h_deg"].visible
+            assert not panel.sliders["offset_deg"].visible
+            assert panel.gait_buttons["twisting"].color == "blue"
+            operator = panel.operators.get(cid)
+            assert operator is not None
+            wait_until(lambda: "script" in operator.lease_text.content, what="the holder in the control line")
+            http.delete("/api/lease", headers={"X-Lease": lease})
+    finally:
+        client.close()
 
 
 def test_estop_disables_the_motion_controls_and_shows_why(stack: Stack) -> None:
@@ -190,6 +242,19 @@ def test_the_proxy_serves_the_viser_client_and_bridges_its_socket(stack: Stack) 
         assert isinstance(first, bytes) and len(first) > 0
 
 
+def test_the_proxy_refuses_a_socket_opened_by_another_site(stack: Stack) -> None:
+    before = set(stack.scene.server.get_clients())
+    with pytest.raises(websockets.InvalidStatus) as refused:
+        connect(f"{stack.ws_url}/viser", subprotocols=[VISER_SUBPROTOCOL], open_timeout=10,
+                origin=websockets.Origin("http://evil.example"))
+    assert refused.value.response.status_code == 403
+    assert set(stack.scene.server.get_clients()) == before
+    # The page's own origin is fine.
+    origin = websockets.Origin(f"http://127.0.0.1:{stack.port}")
+    with connect(f"{stack.ws_url}/viser", subprotocols=[VISER_SUBPROTOCOL], origin=origin) as ws:
+        assert isinstance(ws.recv(timeout=10), bytes)
+
+
 def test_with_auth_on_the_proxy_needs_the_token() -> None:
     with running_stack(token="s3cret-token") as stack:
         with stack.http(with_token=False) as anon:
@@ -212,10 +277,13 @@ def test_with_auth_on_the_proxy_needs_the_token() -> None:
             assert anon2.get("/viser/?token=wrong").status_code == 401
 
 
-def test_gui_ranges_come_from_the_api_limits(stack: Stack) -> None:
-    from server.limits import PARAM_BOUNDS
-
+def test_gui_ranges_come_from_the_bounds_table(stack: Stack) -> None:
+    panel = stack.scene.panel
+    assert set(panel.sliders) == set(PARAM_BOUNDS)
     for key, bound in PARAM_BOUNDS.items():
-        s = stack.scene.panel.sliders[key]
+        s = panel.sliders[key]
         assert (s.min, s.max, s.step) == (bound.lo, bound.hi, bound.step)
-    assert math.isclose(stack.scene.panel.beta_inputs[0].max, 180.0)
+        assert s.label == slider_label(key)
+    for h in panel.beta_inputs:
+        assert (h.min, h.max, h.step) == (BETA_BOUND.lo, BETA_BOUND.hi, BETA_BOUND.step)
+    assert math.isclose(panel.beta_inputs[0].max, 180.0)

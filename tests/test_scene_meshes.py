@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 import kinematics as kin
-from server.scene_cables import (
+from server.scene.cables import (
     SLACK_RGB,
     CableStyle,
     cable_anchors,
@@ -17,7 +17,7 @@ from server.scene_cables import (
     segment_colors,
     segments_from_polylines,
 )
-from server.scene_meshes import (
+from server.scene.meshes import (
     ROLLING_BASE_RGB,
     ghost_parts,
     layout,

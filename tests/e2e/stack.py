@@ -1,7 +1,9 @@
-"""In-process test stack: the emulated robot, the controller, the scene, the app and the proxy on uvicorn.
+"""In-process test stack: the console as ``server.app.build`` wires it (emulated robot, controller, scene,
+API and proxy), served by uvicorn in a thread.
 
-Also a minimal viser wire client (the same msgpack messages the browser client sends), so GUI
-callbacks can be driven through the real WebSocket path, proxy included, without a browser.
+Also a minimal viser wire client (the same msgpack messages the browser client sends, and a decoder of
+what viser sends back), so GUI callbacks can be driven through the real WebSocket path, proxy included,
+without a browser.
 """
 
 from __future__ import annotations
@@ -18,15 +20,16 @@ from typing import Any
 import msgspec
 import uvicorn
 import viser
+import zstandard
 from viser import _messages
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
-from server.controller import Controller
-from server.main import build
-from server.scene import SceneServer, start_scene
-from server.viser_proxy import install_viser_proxy
+from server.app import Console, build
+from server.core import Controller
+from server.scene import SceneServer
+from server.settings import load_settings
 from tests.e2e.serve import ConsoleAccess, write_test_config
 
 VISER_SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
@@ -48,6 +51,7 @@ def wait_until(predicate: Callable[[], Any], *, timeout_s: float = 10.0, what: s
 class Stack(ConsoleAccess):
     """A running console on the emulator, with the 3D scene and the proxy."""
 
+    console: Console
     controller: Controller
     scene: SceneServer
     app: Any
@@ -65,32 +69,28 @@ def running_stack(*, token: str | None = None, deadman_s: float = 0.0) -> Iterat
     with tempfile.TemporaryDirectory() as tmp:
         # The emulator shares this process (and two cores) with viser and uvicorn: widen its reply margin.
         config_path = write_test_config(Path(tmp))
-        controller, app = build(
-            backend="emulator", device=None, baud=None, rate_hz=100.0, config_path=config_path,
-            deadman_s=deadman_s, token=token,
-        )
-    controller.start()
-    scene: SceneServer | None = None
+        overrides = {"rate_hz": 100.0, "deadman_s": deadman_s}
+        settings = load_settings(config_path=config_path, overrides=overrides)
+        console = build(settings, token=token, scene=True)
     server: uvicorn.Server | None = None
     thread: threading.Thread | None = None
     try:
-        scene = start_scene(controller)
-        install_viser_proxy(app, viser_port=scene.port, token=token)
-        config = uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="on")
+        console.start()
+        assert console.scene is not None
+        config = uvicorn.Config(console.app, host="127.0.0.1", port=0, log_level="warning", lifespan="on")
         server = uvicorn.Server(config)
         thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
         thread.start()
         wait_until(lambda: server.started, what="uvicorn to start")
         port = server.servers[0].sockets[0].getsockname()[1]
-        yield Stack(controller=controller, scene=scene, app=app, port=port, token=token)
+        yield Stack(console=console, controller=console.controller, scene=console.scene, app=console.app,
+                    port=port, token=token)
     finally:
         if server is not None:
             server.should_exit = True
         if thread is not None:
             thread.join(timeout=10.0)
-        if scene is not None:
-            scene.stop()
-        controller.stop()
+        console.stop()
 
 
 def encode(message: _messages.Message) -> bytes:
@@ -98,8 +98,21 @@ def encode(message: _messages.Message) -> bytes:
     return msgspec.msgpack.encode(message.as_serializable_dict())
 
 
+def decode(frame: bytes) -> list[dict[str, Any]]:
+    """The messages of one server -> client viser frame (zstd-compressed msgpack, then raw buffers)."""
+    inner_size = int.from_bytes(frame[0:8], "little")
+    compressed_size = int.from_bytes(frame[8:16], "little")
+    payload = frame[16:16 + compressed_size]
+    inner = zstandard.ZstdDecompressor().decompress(payload, max_output_size=inner_size)
+    return list(msgspec.msgpack.decode(inner)["messages"])
+
+
 class ViserWireClient:
-    """A viser client speaking the real protocol: announces a camera, then sends GUI updates."""
+    """A viser client speaking the real protocol: announces a camera, then sends GUI updates.
+
+    It keeps the GUI messages viser sends it (creations and updates of widgets), so a test can see what
+    this one client was shown.
+    """
 
     def __init__(self, url: str, *, headers: dict[str, str] | None = None) -> None:
         self.ws: ClientConnection = connect(
@@ -109,6 +122,9 @@ class ViserWireClient:
         self.frames_received = 0
         self.binary_frames = 0
         self.bytes_received = 0
+        # Guards gui_messages: appended by the reader thread, read by the test.
+        self._gui_lock = threading.Lock()
+        self.gui_messages: list[dict[str, Any]] = []
         self._closed = threading.Event()
         # viser streams the whole scene at us; drain it so the server never blocks on this client.
         self._reader = threading.Thread(target=self._drain, name="viser-wire-reader", daemon=True)
@@ -125,7 +141,32 @@ class ViserWireClient:
                 self.bytes_received += len(frame)
                 if isinstance(frame, bytes):
                     self.binary_frames += 1
+                    gui = [m for m in decode(frame) if str(m.get("type", "")).startswith("Gui")]
+                    if gui:
+                        with self._gui_lock:
+                            self.gui_messages.extend(gui)
         self._closed.set()
+
+    def texts(self, handle: Any) -> list[str]:
+        """Every ``content`` this client was sent for the widget ``handle``, oldest first."""
+        uuid = handle._impl.uuid
+        out: list[str] = []
+        with self._gui_lock:
+            for m in self.gui_messages:
+                if m.get("uuid") != uuid:
+                    continue
+                content = (m.get("updates") or m.get("props") or {}).get("content")
+                if isinstance(content, str):
+                    out.append(content)
+        return out
+
+    def saw(self, text: str) -> bool:
+        """Whether any widget content this client was sent contains ``text``."""
+        with self._gui_lock:
+            return any(
+                isinstance(c := (m.get("updates") or m.get("props") or {}).get("content"), str) and text in c
+                for m in self.gui_messages
+            )
 
     def set_value(self, handle: Any, value: Any) -> None:
         """What the browser sends when the user changes a widget (or clicks a button: True)."""
@@ -142,3 +183,17 @@ class ViserWireClient:
 
 def viser_client_ids(scene: SceneServer) -> set[int]:
     return set(scene.server.get_clients())
+
+
+def open_wire_client(stack: Stack, *, headers: dict[str, str] | None = None) -> tuple[ViserWireClient, int]:
+    """A wire client through the proxy, and its viser client id once the panel knows it."""
+    before = viser_client_ids(stack.scene)
+    client = ViserWireClient(f"{stack.ws_url}/viser", headers=headers)
+    try:
+        new = wait_until(lambda: viser_client_ids(stack.scene) - before, what="the viser client to register")
+        (client_id,) = new
+        wait_until(lambda: stack.scene.panel.operators.get(client_id), what="the panel to see the client")
+    except BaseException:
+        client.close()
+        raise
+    return client, client_id

@@ -123,3 +123,30 @@ def test_a_viser_slider_changes_the_gait_parameter(
     wait_until(lambda: served.state()["lease"] is None, what="the viser panel to release the lease")
 
 
+def test_the_page_and_its_3d_panel_are_one_operator(
+    console: tuple[Page, FrameLocator], served: Served
+) -> None:
+    ensure_idle(served)
+    page, scene = console
+    # Control taken in the panel is the page's too.
+    scene.get_by_role("button", name="Take control", exact=True).click()
+    wait_until(lambda: (served.state()["lease"] or {}).get("holder", "").startswith("viser client"),
+               what="the viser panel to take the lease")
+    expect(page.locator("#lease-box")).to_have_attribute("data-mine", "true")
+    expect(scene.get_by_text("Control: this console", exact=False)).to_be_visible()
+    # Given back on the page: free for both.
+    page.locator("#lease-release").click()
+    wait_until(lambda: served.state()["lease"] is None, what="the page to release the panel's lease")
+    expect(scene.get_by_role("button", name="Take control", exact=True)).to_be_visible()
+    # Control taken on the page is the panel's: its Run is accepted.
+    page.locator("#lease-take").click()
+    wait_until(lambda: (served.state()["lease"] or {}).get("holder") == "console",
+               what="the page to take the lease")
+    expect(scene.get_by_text("Control: this console (console)")).to_be_visible()
+    scene.get_by_role("button", name="Run", exact=True).click()
+    wait_until(lambda: served.state()["mode"] == "running", what="the panel's Run under the page's lease")
+    assert served.state()["last_command"]["source"].startswith("viser:")
+    scene.get_by_role("button", name="Stop", exact=True).click()
+    wait_until(lambda: served.state()["mode"] == "idle", what="the controlled stop")
+    page.locator("#lease-release").click()
+    wait_until(lambda: served.state()["lease"] is None, what="the page to release its lease")

@@ -1,26 +1,15 @@
-"""The live 3D scene: viser on 127.0.0.1, drawing the module chain's forward kinematics.
+"""The robot's scene nodes: measured body solid, commanded body as a translucent ghost, cables, ground.
 
-:class:`RobotView` owns the scene nodes of one robot (measured body solid, commanded body as a
-translucent ghost, the cables, the body frame, a ground grid). It creates every node once and
-afterwards only moves them, from plain arrays, so it can be driven without a controller.
-
-:class:`SceneServer` ties it to a ``Controller``: the subscription callback runs on the gait
-thread and only stores the latest State; a separate updater thread draws at most ``max_rate_hz``
-in one atomic batch per frame, refreshes the GUI panel and plots at ``gui_rate_hz``, and keeps a
-viser-held lease alive. Nothing here touches the bus or the controller's state: the GUI panel
-(``server.scene_gui``) only submits commands.
+:class:`RobotView` creates every node once and afterwards only moves them, from plain SI arrays
+(:class:`RobotPose`), so it can be driven without a controller. :func:`pose_from_state` takes those
+arrays straight from the core's SI ``State``.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
-import logging
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -28,7 +17,8 @@ import viser
 import viser.transforms as vtf
 
 import kinematics as kin
-from server.scene_cables import (
+from server.core.state import State
+from server.scene.cables import (
     DEFAULT_CABLE_STYLE,
     CableStyle,
     cable_polylines,
@@ -36,13 +26,11 @@ from server.scene_cables import (
     segment_colors,
     segments_from_polylines,
 )
-from server.scene_gui import ControlPanel
-from server.scene_meshes import GHOST_OPACITY, ghost_parts, module_parts, rolling_base_parts
-
-log = logging.getLogger(__name__)
+from server.scene.meshes import GHOST_OPACITY, MeshPart, ghost_parts, module_parts, rolling_base_parts
 
 FloatArray = npt.NDArray[np.float64]
 Body = Literal["measured", "commanded"]
+Layer = Literal["measured", "commanded", "cables"]
 BODIES: tuple[Body, Body] = ("measured", "commanded")
 
 
@@ -79,32 +67,25 @@ class RobotPose:
     load_right: FloatArray | None = None
 
 
-def pose_from_state(state: Any) -> RobotPose:
-    """The arrays of a ``server.state.State`` (API units) in SI."""
+def _arr(v: tuple[float, ...] | None) -> FloatArray | None:
+    return None if v is None else np.asarray(v, dtype=np.float64)
+
+
+def pose_from_state(state: State) -> RobotPose:
+    """The arrays of the core's SI ``State`` (no unit conversion: both are SI)."""
     j = state.joints
-
-    def rad(v: Any) -> FloatArray | None:
-        return None if v is None else np.radians(np.asarray(v, dtype=np.float64))
-
-    def metres(v: Any) -> FloatArray | None:
-        return None if v is None else np.asarray(v, dtype=np.float64) / 1000.0
-
-    def arr(v: Any) -> FloatArray | None:
-        return None if v is None else np.asarray(v, dtype=np.float64)
-
-    left = metres(j.cable_left_meas_mm)
-    right = metres(j.cable_right_meas_mm)
+    left, right = _arr(j.cable_left_meas), _arr(j.cable_right_meas)
     if left is None or right is None:
-        left, right = metres(j.cable_left_cmd_mm), metres(j.cable_right_cmd_mm)
+        left, right = _arr(j.cable_left_cmd), _arr(j.cable_right_cmd)
     return RobotPose(
-        alpha_cmd=rad(j.alpha_cmd_deg),  # type: ignore[arg-type]
-        beta_cmd=rad(j.beta_cmd_deg),  # type: ignore[arg-type]
-        alpha_meas=rad(j.alpha_meas_deg),
-        beta_meas=rad(j.beta_meas_deg),
+        alpha_cmd=np.asarray(j.alpha_cmd, dtype=np.float64),
+        beta_cmd=np.asarray(j.beta_cmd, dtype=np.float64),
+        alpha_meas=_arr(j.alpha_meas),
+        beta_meas=_arr(j.beta_meas),
         cable_left_m=left,
         cable_right_m=right,
-        load_left=arr(j.load_left),
-        load_right=arr(j.load_right),
+        load_left=_arr(j.load_left),
+        load_right=_arr(j.load_right),
     )
 
 
@@ -155,7 +136,7 @@ class _BodyNodes:
         return np.stack(out)
 
 
-def _add_parts(scene: viser.SceneApi, parent: str, parts: list[Any], *, ghost: bool) -> None:
+def _add_parts(scene: viser.SceneApi, parent: str, parts: list[MeshPart], *, ghost: bool) -> None:
     if ghost:
         g = ghost_parts(parts)
         scene.add_mesh_simple(
@@ -214,20 +195,20 @@ class RobotView:
             "/body_frame", axes_length=0.12 * body_len, axes_radius=0.0025
         )
         self._has_measured = False
-        self._want = {"measured": True, "commanded": True, "cables": True}
+        self._want: dict[str, bool] = {"measured": True, "commanded": True, "cables": True}
         self.draw(
             RobotPose(alpha_cmd=np.zeros(geometry.n_joints), beta_cmd=np.zeros(geometry.n_joints))
         )
 
     # ----------------------------------------------------------------- layers
 
-    def set_layer_visible(self, layer: Literal["measured", "commanded", "cables"], visible: bool) -> None:
+    def set_layer_visible(self, layer: Layer, visible: bool) -> None:
         """Show or hide the measured solid, the commanded ghost or the cables."""
         with self._draw_lock:
             self._want[layer] = visible
             self._apply_visibility()
 
-    def layer_visible(self, layer: str) -> bool:
+    def layer_visible(self, layer: Layer) -> bool:
         return self._want[layer]
 
     def _apply_visibility(self) -> None:
@@ -284,8 +265,8 @@ class RobotView:
                 self._has_measured = has_meas
                 self._apply_visibility()
 
-    def draw_state(self, state: Any) -> None:
-        """Draw a ``server.state.State``."""
+    def draw_state(self, state: State) -> None:
+        """Draw the core's SI ``State``."""
         self.draw(pose_from_state(state))
 
     # ----------------------------------------------------------------- reading back (tests, tools)
@@ -305,7 +286,7 @@ class RobotView:
 class DrawnFrame:
     """One drawn frame as the scene holds it (for tests and tools)."""
 
-    state: Any
+    state: State | None
     """The ``State`` that was drawn (None before the first frame)."""
     measured: FloatArray
     """(N+1, 4, 4) module frames of the measured body, head frame."""
@@ -315,137 +296,3 @@ class DrawnFrame:
     """4x4 pose of the head frame (``/robot``) in the world."""
 
 
-class SceneServer:
-    """viser server + robot view + GUI panel, fed by a controller subscription."""
-
-    def __init__(
-        self,
-        controller: Any,
-        *,
-        host: str = "127.0.0.1",
-        port: int = 0,
-        max_rate_hz: float = 60.0,
-        gui_rate_hz: float = 10.0,
-        plot_window_s: float = 10.0,
-        heartbeat_s: float = 0.2,
-    ) -> None:
-        if max_rate_hz <= 0 or gui_rate_hz <= 0:
-            raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
-        self.controller = controller
-        # viser prints a banner advertising its own port even with verbose=False; users must open the
-        # console's port (the proxy), so keep that banner off the terminal and log the truth instead.
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
-        self.port: int = int(self.server.get_port())
-        """The loopback port viser listens on (the FastAPI proxy connects here)."""
-        log.info("3D scene: viser on %s:%d (loopback only), reached through /viser on the console's port",
-                 host, self.port)
-        self.server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
-        # Docked, the panel leaves the 3D view its own (smaller) canvas instead of covering the robot.
-        self.server.gui.main_panel.dock_right()
-        self.server.gui.main_panel.set_width(330)
-        body_len = controller.geometry.body_length_m
-        self.server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
-        self.view = RobotView(self.server, controller.geometry)
-        self.panel = ControlPanel(self.server, controller, view=self.view, plot_window_s=plot_window_s)
-        self._min_frame_s = 1.0 / max_rate_hz
-        self._gui_period_s = 1.0 / gui_rate_hz
-        self._heartbeat_s = heartbeat_s
-        # Guards _latest: written by the gait thread's callback, taken by the updater thread.
-        self._latest_lock = threading.Lock()
-        self._latest: Any = None
-        self._wake = threading.Event()
-        # Guards the pairing of the drawn nodes with the State they show (read by ``drawn``).
-        self._frame_lock = threading.Lock()
-        self._last_drawn: Any = None
-        self._stop = threading.Event()
-        self.frames_drawn = 0
-        """Frames pushed to viser so far (for tests and benchmarks)."""
-        self.states_received = 0
-        """Snapshots the subscription delivered so far."""
-        self._unsubscribe: Callable[[], None] = controller.subscribe(self._on_state)
-        self._on_state(controller.snapshot())
-        self._thread = threading.Thread(target=self._run, name="scene-updater", daemon=True)
-        self._thread.start()
-
-    def _on_state(self, state: Any) -> None:
-        # Runs on the gait thread: keep the newest snapshot and wake the updater, nothing else.
-        with self._latest_lock:
-            self._latest = state
-            self.states_received += 1
-        self._wake.set()
-
-    def _take(self) -> Any:
-        with self._latest_lock:
-            state, self._latest = self._latest, None
-        return state
-
-    def _run(self) -> None:
-        next_frame = 0.0
-        next_gui = 0.0
-        next_beat = 0.0
-        while not self._stop.is_set():
-            self._wake.wait(timeout=self._heartbeat_s)
-            self._wake.clear()
-            if self._stop.is_set():
-                break
-            now = time.monotonic()
-            if now < next_frame:
-                # Cap the frame rate; newer snapshots replace older ones while we wait.
-                if self._stop.wait(next_frame - now):
-                    break
-                now = time.monotonic()
-            state = self._take()
-            try:
-                if state is not None:
-                    next_frame = now + self._min_frame_s
-                    with self._frame_lock:
-                        self.view.draw_state(state)
-                        self._last_drawn = state
-                        self.frames_drawn += 1
-                    self.panel.record(state)
-                    if now >= next_gui:
-                        next_gui = now + self._gui_period_s
-                        self.panel.sync(state)
-                if now >= next_beat:
-                    next_beat = now + self._heartbeat_s
-                    self.panel.keep_lease_alive()
-            except Exception:
-                # Keep drawing: one bad frame must not freeze the view; the traceback goes to the log.
-                log.exception("scene updater: frame failed")
-
-    def drawn(self) -> DrawnFrame:
-        """The last drawn State with the poses the scene nodes hold for it, read atomically."""
-        with self._frame_lock:
-            return DrawnFrame(
-                state=self._last_drawn,
-                measured=self.view.module_poses("measured"),
-                commanded=self.view.module_poses("commanded"),
-                root=self.view.root_pose(),
-            )
-
-    def wait_for_frame(self, *, after: int, timeout_s: float = 5.0) -> bool:
-        """Block until more than ``after`` frames were drawn (tests)."""
-        deadline = time.monotonic() + timeout_s
-        while self.frames_drawn <= after:
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.005)
-        return True
-
-    def stop(self) -> None:
-        """Unsubscribe, stop the updater, release a viser-held lease, stop viser."""
-        self._unsubscribe()
-        self._stop.set()
-        self._wake.set()
-        self._thread.join(timeout=5.0)
-        self.panel.release_lease()
-        self.server.stop()
-
-
-def start_scene(
-    controller: Any, *, host: str = "127.0.0.1", port: int = 0, max_rate_hz: float = 60.0
-) -> SceneServer:
-    """Start viser on ``host`` (loopback) at ``port`` (0: a free one) and draw ``controller`` live."""
-    return SceneServer(controller, host=host, port=port, max_rate_hz=max_rate_hz)

@@ -1,0 +1,212 @@
+"""One port for everything: viser's client under ``/viser/`` and its WebSocket at ``/viser``, as a router.
+
+viser listens on 127.0.0.1 only. This router serves viser's bundled client (one self-contained
+``index.html``) from the installed package and bridges the WebSocket to the loopback viser server,
+frame for frame, with the ``viser-v*`` subprotocol passed through. The viser client derives its socket
+URL from the page URL (``http://host/viser/?q`` -> ``ws://host/viser``), so no client change is needed.
+
+With auth on, every route demands the same token as the REST API (``server.api.auth``). A page opened
+with ``?token=`` gets the ``milr_token`` cookie, so the viser client's WebSocket (whose URL drops the
+query) carries the token too.
+
+One operator, one lease: the page sets the ``milr_session`` cookie, and the iframe's WebSocket
+handshake carries it here. The bridge tells viser whose socket it is by sending the session id in the
+``X-Milr-Session`` header of its own upstream handshake (the browser's headers are never forwarded,
+so a client cannot set that header itself). The 3D panel reads it from viser's record of that
+connection and acts under the page's lease. A socket without the cookie gets no header: its panel is
+an operator of its own.
+
+viser applies every property a client names in a ``GuiUpdateMessage`` to the shared widget, including
+its callback list; the browser client only ever sends ``value``. The bridge drops any other update, so
+a client cannot, say, strip the E-STOP button of its callback for everyone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import re
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import msgspec
+import viser
+import websockets
+from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, RedirectResponse, Response
+from starlette.requests import HTTPConnection
+from websockets.asyncio.client import connect as ws_connect
+
+from server.api.auth import SESSION_COOKIE, token_ok
+
+logger = logging.getLogger(__name__)
+
+VISER_CLIENT_DIR = Path(viser.__file__).resolve().parent / "client" / "build"
+"""viser's prebuilt client bundle (ships with the wheel)."""
+
+SESSION_HEADER = "X-Milr-Session"
+"""Header of the bridge's upstream handshake carrying the browser's console session id (the 3D
+panel reads the same name: ``server.scene.SESSION_HEADER``)."""
+
+_SESSION_RE = re.compile(r"[A-Za-z0-9_-]{16,128}")
+"""What a session id the API issues looks like (``secrets.token_urlsafe``); anything else is ignored."""
+
+_POLICY_VIOLATION = 1008
+
+_GUI_UPDATE_KEYS = frozenset({"value"})
+"""What viser's browser client sets in a ``GuiUpdateMessage`` (the widget's value, or a click)."""
+
+
+def _authorised(conn: HTTPConnection, token: str | None) -> bool:
+    # The app's TokenAuthMiddleware checks first; checking here too keeps the proxy safe on its own.
+    return token_ok(conn.headers, conn.query_params, conn.cookies, token)
+
+
+def _same_origin(conn: HTTPConnection) -> bool:
+    """False when a browser opened the socket from another site's page.
+
+    A WebSocket is not bound by the same-origin policy: without this check, any web page the operator
+    visits could open ``/viser`` on the console and press the panel's buttons.
+    """
+    origin = conn.headers.get("origin")
+    if origin is None:
+        return True  # not a browser (scripts, tests): the token, if any, was checked
+    return urlsplit(origin).netloc.lower() == (conn.headers.get("host") or "").lower()
+
+
+def session_of(conn: HTTPConnection, *, cookie: str = SESSION_COOKIE) -> str | None:
+    """The console session id the request's cookie carries; None without one, or for a malformed one."""
+    value = conn.cookies.get(cookie)
+    if value is None:
+        return None
+    if _SESSION_RE.fullmatch(value) is None:
+        logger.info("viser proxy: ignoring a malformed %s cookie", cookie)
+        return None
+    return value
+
+
+def _client_file(relpath: str) -> Path | None:
+    """The bundle file for a URL path, or None; never anything outside the bundle."""
+    parts = [p for p in relpath.split("/") if p and p != "."]
+    if any(p == ".." or "\\" in p for p in parts):
+        return None
+    path = VISER_CLIENT_DIR.joinpath(*parts) if parts else VISER_CLIENT_DIR / "index.html"
+    return path if path.is_file() else None
+
+
+def refused_frame(frame: bytes) -> str | None:
+    """Why a frame from the browser must not reach viser, or None to pass it on."""
+    try:
+        message = msgspec.msgpack.decode(frame)
+    except msgspec.DecodeError:
+        return "not a msgpack viser message"
+    if isinstance(message, dict) and message.get("type") == "GuiUpdateMessage":
+        updates = message.get("updates")
+        if not isinstance(updates, dict) or not set(updates) <= _GUI_UPDATE_KEYS:
+            keys = sorted(map(str, updates)) if isinstance(updates, dict) else updates
+            return f"a GuiUpdateMessage may only set the value, not {keys!r}"
+    return None
+
+
+async def _pump_client_to_viser(client: WebSocket, upstream: websockets.ClientConnection) -> None:
+    while True:
+        message = await client.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        if message.get("bytes") is not None:
+            why = refused_frame(message["bytes"])
+            if why is not None:
+                logger.warning("viser proxy: dropped a client message: %s", why)
+                continue
+            await upstream.send(message["bytes"])
+        elif message.get("text") is not None:
+            await upstream.send(message["text"])
+
+
+async def _pump_viser_to_client(upstream: websockets.ClientConnection, client: WebSocket) -> None:
+    async for frame in upstream:
+        if isinstance(frame, bytes):
+            await client.send_bytes(frame)
+        else:
+            await client.send_text(frame)
+
+
+def viser_proxy_router(
+    *,
+    viser_port: int,
+    token: str | None,
+    session_cookie: str = SESSION_COOKIE,
+    session_header: str = SESSION_HEADER,
+) -> APIRouter:
+    """``/viser`` (redirect), ``/viser/{path}`` (the client files) and the ``/viser`` WebSocket bridge.
+
+    Include it before mounting anything at ``/``. ``token`` None means no auth (loopback bind).
+    The bridge forwards the ``session_cookie`` value as ``session_header`` to viser on ``viser_port``.
+    """
+    router = APIRouter()
+    upstream_url = f"ws://127.0.0.1:{viser_port}"
+
+    @router.get("/viser", include_in_schema=False)
+    async def viser_redirect(request: Request) -> Response:
+        query = request.url.query
+        return RedirectResponse("/viser/" + (f"?{query}" if query else ""), status_code=307)
+
+    @router.api_route("/viser/{relpath:path}", methods=["GET", "HEAD"], include_in_schema=False)
+    async def viser_client(request: Request, relpath: str) -> Response:
+        if not _authorised(request, token):
+            raise HTTPException(status_code=401, detail="missing or wrong token")
+        path = _client_file(relpath)
+        if path is None:
+            raise HTTPException(status_code=404, detail=f"no such file in the viser client: {relpath!r}")
+        return FileResponse(path, headers={"Cache-Control": "no-cache"})
+
+    @router.websocket("/viser")
+    async def viser_socket(client: WebSocket) -> None:
+        if not _authorised(client, token):
+            await client.close(code=_POLICY_VIOLATION, reason="missing or wrong token")
+            return
+        if not _same_origin(client):
+            logger.warning("viser proxy: refused a socket opened from %s", client.headers.get("origin"))
+            await client.close(code=_POLICY_VIOLATION, reason="cross-origin socket refused")
+            return
+        session = session_of(client, cookie=session_cookie)
+        requested = list(client.scope.get("subprotocols", []))
+        try:
+            upstream = await ws_connect(
+                upstream_url,
+                subprotocols=requested or None,  # type: ignore[arg-type]
+                additional_headers={session_header: session} if session is not None else None,
+                max_size=None,
+                compression=None,
+                open_timeout=5,
+            )
+        except (OSError, websockets.WebSocketException, TimeoutError) as exc:
+            logger.error("viser proxy: cannot reach viser at %s: %s", upstream_url, exc)
+            await client.close(code=1011, reason="3D scene server unavailable")
+            return
+        async with upstream:
+            await client.accept(subprotocol=upstream.subprotocol)
+            tasks = [
+                asyncio.create_task(_pump_client_to_viser(client, upstream)),
+                asyncio.create_task(_pump_viser_to_client(upstream, client)),
+            ]
+            try:
+                done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                for task in tasks:
+                    task.cancel()
+                await asyncio.gather(*tasks, return_exceptions=True)
+            for task in done:
+                exc = task.exception()
+                if isinstance(exc, WebSocketDisconnect | websockets.ConnectionClosed):
+                    logger.debug("viser proxy: peer closed: %r", exc)
+                elif exc is not None:
+                    logger.error("viser proxy: bridge failed: %r", exc)
+            # Pass viser's close code through (it uses 1002 for a client/server version mismatch).
+            code = upstream.close_code if upstream.close_code is not None else 1000
+            reason = upstream.close_reason or ""
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+            await client.close(code=code if code != 1005 else 1000, reason=reason)
+
+    return router

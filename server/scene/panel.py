@@ -1,0 +1,346 @@
+"""The viser GUI panel: E-STOP, run controls, gait and morphology editors, status and plots.
+
+Every callback builds a core command (``server.core.commands``) and hands it to ``controller.submit``;
+nothing else. Slider and number ranges, steps, defaults and labels come from ``server.core.bounds``,
+but they only guide the user: a client can send any value over viser's WebSocket, and the core is what
+refuses it. When it does, the clicking client sees the core's message next to the widget and the
+widget snaps back to the state. Widgets follow the published State (``sync``, from the scene's updater
+thread), so another client, a transition or the deadman moves them too; a widget the user just touched
+is left alone for ``touch_hold_s`` so a drag does not fight the echo.
+
+Callbacks that only submit run on viser's event loop, so the updates of one drag reach the core in the
+order they were sent; Reset waits for the gait thread and runs on viser's thread pool.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import logging
+import time
+from collections.abc import Callable, Coroutine
+from typing import Any
+
+import numpy as np
+import viser
+
+import kinematics as kin
+from server.core.bounds import BETA_BOUND, GAIT_NAMES, PARAM_BOUNDS
+from server.core.commands import Command, EStop, Home, PatchGait, Reset, Run, SetGait, SetMorphology, Stop
+from server.core.errors import Rejected
+from server.core.state import Issue, State
+from server.scene.operators import SESSION_HEADER, Area, Operators, Placement, plain_html
+from server.scene.plots import Plots
+from server.scene.view import Layer, RobotView
+
+log = logging.getLogger(__name__)
+
+SOURCE = "viser"
+"""Command source recorded by the controller (``viser:<client id>``)."""
+
+BLOCKED_MODES = ("estop", "fault")
+"""Modes in which the motion controls are disabled (the status says why)."""
+
+AsyncCallback = Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]
+
+
+def gait_label(name: str) -> str:
+    return name.replace("_", " ")
+
+
+def slider_label(key: str) -> str:
+    """The label of a gait parameter's slider: the table's label and unit."""
+    bound = PARAM_BOUNDS[key]
+    return f"{bound.label} ({bound.unit})" if bound.unit else bound.label
+
+
+def _issue_html(issue: Issue, mark: str) -> str:
+    who = f" (motor {issue.motor_id})" if issue.motor_id is not None else ""
+    return f"{mark} <code>{html.escape(issue.code)}</code>{who}: {html.escape(issue.message)}"
+
+
+def status_html(state: State) -> str:
+    """The status block: mode, gait, loop health, why motion is blocked, faults and warnings.
+
+    HTML with every dynamic string escaped (viser's markdown would render raw HTML in a message).
+    """
+    loop = state.loop
+    lines = [
+        f"<b>mode: {html.escape(state.mode.upper())}</b> · "
+        f"gait <b>{html.escape(gait_label(state.gait.name))}</b> · "
+        f"morphology <b>{html.escape(state.morphology.name)}</b>",
+        f"loop {loop.rate_hz:.0f} Hz · lateness p99 {1000.0 * loop.lateness_p99:.1f} ms · "
+        f"overruns {loop.overruns}",
+    ]
+    if state.mode == "estop":
+        lines.append("<b>E-STOP latched</b>: cable torque off; motion controls disabled until <i>Reset</i>.")
+    elif state.mode == "fault":
+        lines.append("<b>FAULT</b>: motion controls disabled until the fault is cleared and <i>Reset</i>.")
+    if state.transition is not None:
+        tr = state.transition
+        lines.append(f"transition: {html.escape(tr.phase)} {tr.elapsed_s:.1f}/{tr.duration_s:.1f} s")
+    lines += [_issue_html(f, "⛔") for f in state.faults]
+    lines += [_issue_html(w, "⚠️") for w in state.warnings]
+    return '<div style="font-size: 0.875rem; line-height: 1.5;">' + "<br>".join(lines) + "</div>"
+
+
+class ControlPanel:
+    """Every shared widget, created once; ``sync`` makes them follow the State.
+
+    Per-client widgets (control line, Take/Release, refusal lines) belong to :attr:`operators`.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        controller: Any,
+        *,
+        view: RobotView,
+        plot_window_s: float = 10.0,
+        touch_hold_s: float = 1.0,
+        session_header: str = SESSION_HEADER,
+    ) -> None:
+        self.server = server
+        self.controller = controller
+        self.view = view
+        self.n = int(controller.geometry.n_joints)
+        self.touch_hold_s = touch_hold_s
+        # Widget key -> when the user last touched it (monotonic s); single dict writes and reads from
+        # viser's loop and the updater thread, which the GIL keeps whole.
+        self._touched: dict[str, float] = {}
+        self._last_status = ""
+        gui = server.gui
+
+        self.estop = gui.add_button(
+            "E-STOP", color="red", icon=viser.Icon.HAND_STOP, hint="Cable torque off now, latched"
+        )
+        self.estop.on_click(self._command_cb(EStop, area="control", what="E-STOP"))
+        self.status = gui.add_html(plain_html("mode: –"))
+
+        self.control_folder = gui.add_folder("Control")
+        with self.control_folder:
+            self.run = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
+            self.run.on_click(self._command_cb(Run, area="control", what="Run"))
+            self.stop = gui.add_button("Stop", color="yellow", icon=viser.Icon.PLAYER_STOP)
+            self.stop.on_click(self._command_cb(Stop, area="control", what="Stop"))
+            self.home = gui.add_button("Home", icon=viser.Icon.HOME)
+            self.home.on_click(self._command_cb(Home, area="control", what="Home"))
+            self.reset = gui.add_button("Reset e-stop / fault", visible=False)
+            self.reset.on_click(self._on_reset)
+
+        # Everything else sits in a tabbed panel docked under the main one, so the main panel stays
+        # short and the E-STOP never scrolls out of view.
+        self.tabs = gui.add_panel()
+        self.tabs.dock_below(gui.main_panel)
+
+        self.gait_tab = self.tabs.add_tab("Gait", viser.Icon.WAVE_SINE)
+        with self.gait_tab:
+            self.gait_buttons: dict[str, viser.GuiButtonHandle] = {}
+            for name in GAIT_NAMES:
+                b = gui.add_button(gait_label(name))
+                b.on_click(self._gait_clicked(name))
+                self.gait_buttons[name] = b
+            self.sliders: dict[str, viser.GuiSliderHandle[float]] = {}
+            for key, bound in PARAM_BOUNDS.items():
+                s = gui.add_slider(
+                    slider_label(key), min=bound.lo, max=bound.hi, step=bound.step,
+                    initial_value=float(bound.default), hint=bound.description,
+                )
+                s.on_update(self._slider_moved(key))
+                self.sliders[key] = s
+
+        with self.tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+            self.plots = Plots(gui, n_joints=self.n, window_s=plot_window_s)
+
+        self.morphology_tab = self.tabs.add_tab("Morphology", viser.Icon.ROTATE_360)
+        with self.morphology_tab:
+            gui.add_markdown(
+                "β is the **absolute** bending-plane angle in the head frame; the rolling bases are "
+                "commanded relative: β_rel_i = β_i − β_(i−1)."
+            )
+            self.morph_buttons: dict[str, viser.GuiButtonHandle] = {}
+            for name in kin.MORPHOLOGIES:
+                beta_deg = np.degrees(kin.morphology_beta(name, self.n))
+                b = gui.add_button(f"{name}  β=[{', '.join(f'{v:g}' for v in beta_deg)}]")
+                b.on_click(self._morph_clicked(name))
+                self.morph_buttons[name] = b
+            unit = BETA_BOUND.unit
+            self.beta_inputs: list[viser.GuiNumberHandle[float]] = [
+                gui.add_number(
+                    f"β{i} ({unit})", float(BETA_BOUND.default), min=BETA_BOUND.lo, max=BETA_BOUND.hi,
+                    step=BETA_BOUND.step, hint=BETA_BOUND.description,
+                )
+                for i in range(self.n)
+            ]
+            for i, h in enumerate(self.beta_inputs):
+                h.on_update(self._beta_edited(i))
+            self.beta_apply = gui.add_button("Apply custom β")
+            self.beta_apply.on_click(self._on_beta_apply)
+
+        with self.tabs.add_tab("Display", viser.Icon.EYE):
+            self.layer_boxes: dict[Layer, viser.GuiCheckboxHandle] = {}
+            layers: tuple[tuple[Layer, str], ...] = (
+                ("measured", "measured body"), ("commanded", "commanded ghost"),
+                ("cables", "cables (colour = load, grey = slack)"),
+            )
+            for layer, label in layers:
+                c = gui.add_checkbox(label, view.layer_visible(layer))
+                c.on_update(self._layer_toggled(layer))
+                self.layer_boxes[layer] = c
+
+        self._motion_widgets: list[Any] = [
+            self.run, self.home, *self.gait_buttons.values(), *self.sliders.values(),
+            *self.morph_buttons.values(), *self.beta_inputs, self.beta_apply,
+        ]
+        last_slider = list(self.sliders.values())[-1]
+        self.operators = Operators(
+            server, controller, session_header=session_header,
+            # The control line and Take/Release above Run; each refusal line under its widgets.
+            lease_at=Placement(self.control_folder, self.run.order - 0.5),
+            notes_at={
+                "control": Placement(self.control_folder, self.reset.order + 0.5),
+                "gait": Placement(self.gait_tab, last_slider.order + 0.5),
+                "morphology": Placement(self.morphology_tab, self.beta_apply.order + 0.5),
+            },
+        )
+        self.sync(controller.snapshot())
+
+    # ----------------------------------------------------------------- submitting
+
+    def submit(self, command: Command, *, client_id: int | None, area: Area, what: str) -> bool:
+        """Submit ``command`` as viser client ``client_id``; True when the core accepted it.
+
+        A refusal is shown to that client under ``area`` (and logged); an acceptance clears it.
+        """
+        try:
+            self.controller.submit(command, source=f"{SOURCE}:{client_id}",
+                                   lease_id=self.operators.lease_id(client_id))
+        except Rejected as exc:
+            log.info("viser client %s: %s refused: %s", client_id, what, exc.message)
+            self.operators.refuse(client_id, area, what, exc)
+            return False
+        self.operators.clear_note(client_id, area)
+        return True
+
+    def _command_cb(self, make: Callable[[], Command], *, area: Area, what: str) -> AsyncCallback:
+        async def cb(event: viser.GuiEvent) -> None:
+            self.submit(make(), client_id=event.client_id, area=area, what=what)
+
+        return cb
+
+    def _on_reset(self, event: viser.GuiEvent) -> None:
+        # On viser's thread pool: the reset is acknowledged by the gait thread (torque back on).
+        command = Reset()
+        if not self.submit(command, client_id=event.client_id, area="control", what="Reset"):
+            return
+        try:
+            self.controller.wait_done(command)
+        except Rejected as exc:
+            log.info("viser client %s: Reset failed: %s", event.client_id, exc.message)
+            self.operators.refuse(event.client_id, "control", "Reset", exc)
+
+    def _gait_clicked(self, name: str) -> AsyncCallback:
+        async def cb(event: viser.GuiEvent) -> None:
+            gait = dataclasses.replace(self.controller.snapshot().gait, name=name)
+            self.submit(SetGait(gait), client_id=event.client_id, area="gait",
+                        what=f"Gait {gait_label(name)}")
+
+        return cb
+
+    def _slider_moved(self, key: str) -> AsyncCallback:
+        bound = PARAM_BOUNDS[key]
+
+        async def cb(event: viser.GuiEvent) -> None:
+            if event.client is None:
+                return  # our own sync() or snap-back wrote it: not a user action
+            self._touched[key] = time.monotonic()
+            value = float(event.target.value)
+            command = PatchGait(((bound.attr, bound.to_si(value)),))
+            if not self.submit(command, client_id=event.client_id, area="gait", what=bound.label):
+                self._touched.pop(key, None)
+                self.sliders[key].value = self._slider_value(key, self.controller.snapshot())
+
+        return cb
+
+    def _morph_clicked(self, name: str) -> AsyncCallback:
+        async def cb(event: viser.GuiEvent) -> None:
+            self.submit(SetMorphology(name=name), client_id=event.client_id, area="morphology",
+                        what=f"Morphology {name}")
+
+        return cb
+
+    def _beta_edited(self, i: int) -> AsyncCallback:
+        async def cb(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                # Keep an edit on screen while the user types the other angles (up to a minute).
+                self._touched[f"beta{i}"] = time.monotonic() + 60.0
+
+        return cb
+
+    async def _on_beta_apply(self, event: viser.GuiEvent) -> None:
+        beta = tuple(BETA_BOUND.to_si(float(h.value)) for h in self.beta_inputs)
+        ok = self.submit(SetMorphology(name="custom", beta=beta), client_id=event.client_id,
+                         area="morphology", what="Custom β")
+        for i in range(self.n):
+            self._touched.pop(f"beta{i}", None)
+        if not ok:
+            self._sync_beta(self.controller.snapshot())
+
+    def _layer_toggled(self, layer: Layer) -> AsyncCallback:
+        async def cb(event: viser.GuiEvent) -> None:
+            self.view.set_layer_visible(layer, bool(event.target.value))
+
+        return cb
+
+    def release_leases(self) -> None:
+        """Give back every lease the panel took (at shutdown)."""
+        self.operators.release_all()
+
+    def keep_leases_alive(self) -> None:
+        """Heartbeat the leases of connected operators (from the scene's updater thread)."""
+        self.operators.keep_alive()
+
+    # ----------------------------------------------------------------- following the State
+
+    def _fresh(self, key: str) -> bool:
+        return time.monotonic() - self._touched.get(key, -1e9) > self.touch_hold_s
+
+    @staticmethod
+    def _slider_value(key: str, state: State) -> float:
+        """The state's target of a gait parameter in the slider's unit, within the table's range."""
+        bound = PARAM_BOUNDS[key]
+        return min(max(bound.from_si(float(getattr(state.gait, bound.attr))), bound.lo), bound.hi)
+
+    def _sync_beta(self, state: State) -> None:
+        beta = state.morphology.beta
+        for i, h in enumerate(self.beta_inputs):
+            if self._fresh(f"beta{i}") and i < len(beta):
+                h.value = BETA_BOUND.from_si(float(beta[i]))
+
+    def sync(self, state: State) -> None:
+        """Make every widget show ``state`` (called at the GUI rate from the updater thread)."""
+        gait = state.gait
+        blocked = state.mode in BLOCKED_MODES
+        with self.server.atomic():
+            for key, s in self.sliders.items():
+                if self._fresh(key):
+                    s.value = self._slider_value(key, state)
+                s.visible = gait.name in PARAM_BOUNDS[key].gaits
+            for name, b in self.gait_buttons.items():
+                b.color = "blue" if name == gait.name else "gray"
+            for name, b in self.morph_buttons.items():
+                b.color = "blue" if name == state.morphology.name else "gray"
+            self._sync_beta(state)
+            for w in self._motion_widgets:
+                w.disabled = blocked
+            self.reset.visible = blocked
+            status = status_html(state)
+            if status != self._last_status:
+                self._last_status = status
+                self.status.content = status
+            self.plots.push()
+        self.operators.sync(state)
+
+    def record(self, state: State) -> None:
+        """Append one snapshot to the plot history (called for every drawn frame)."""
+        self.plots.record(state)

@@ -1,0 +1,261 @@
+"""The viser panel as a thin client of the core: driven through its real WebSocket (via the proxy).
+
+A malicious client can send any value regardless of the widgets' ranges: the core refuses it, nothing
+changes, and that client is told why next to the widget. The page and the panel of one browser are one
+operator: the panel of a socket carrying the page's session cookie acts under the page's lease.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from viser import _messages
+
+from server.api.viser_proxy import SESSION_HEADER as PROXY_SESSION_HEADER
+from server.core.bounds import BETA_BOUND, PARAM_BOUNDS
+from server.core.commands import Command, PatchGait, SetMorphology
+from server.core.errors import Rejected
+from server.core.state import State
+from server.scene import SESSION_HEADER
+from server.scene.operators import Area
+from server.scene.panel import slider_label
+from tests.e2e.stack import Stack, ViserWireClient, encode, open_wire_client, running_stack, wait_until
+
+SESSION_COOKIE = "milr_session"
+
+
+@pytest.fixture
+def stack() -> Iterator[Stack]:
+    with running_stack() as s:
+        yield s
+
+
+def core_refusal(stack: Stack, command: Command, *, lease_id: str | None) -> Rejected:
+    """What the core answers ``command`` directly (every front end must show the same message)."""
+    with pytest.raises(Rejected) as refused:
+        stack.controller.submit(command, source="test", lease_id=lease_id)
+    return refused.value
+
+
+def unchanged(before: State, after: State) -> None:
+    assert after.gait == before.gait
+    assert after.morphology == before.morphology
+    assert after.mode == before.mode
+
+
+def wait_note(stack: Stack, client: ViserWireClient, cid: int, area: Area, text: str) -> str:
+    """Wait until ``client`` was sent a refusal line under ``area`` containing ``text``; return it."""
+    operator = stack.scene.panel.operators.get(cid)
+    assert operator is not None
+    note = operator.notes[area]
+    return wait_until(
+        lambda: next((t for t in client.texts(note) if html.escape(text) in t), None),
+        what=f"the {area} refusal {text!r} on the wire",
+    )
+
+
+@pytest.mark.parametrize(
+    ("key", "value"), [("G", 1000.0), ("xi", -7.0), ("A_deg", math.nan), ("offset_deg", math.inf)]
+)
+def test_an_out_of_bound_slider_value_is_refused_by_the_core_and_shown_to_that_client(
+    stack: Stack, key: str, value: float
+) -> None:
+    panel = stack.scene.panel
+    bound = PARAM_BOUNDS[key]
+    client, cid = open_wire_client(stack)
+    bystander, other = open_wire_client(stack)
+    try:
+        operator = panel.operators.get(cid)
+        assert operator is not None
+        client.click(operator.take)  # in control: the value, not the lease, is what is refused
+        wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+        before = stack.controller.snapshot()
+        shown_before = panel.sliders[key].value
+        expected = core_refusal(stack, PatchGait(((bound.attr, bound.to_si(value)),)),
+                                lease_id=panel.operators.lease_id(cid))
+        assert expected.field == key
+
+        client.set_value(panel.sliders[key], value)
+        line = wait_note(stack, client, cid, "gait", expected.message)
+        assert key in line
+        unchanged(before, stack.controller.snapshot())
+        wait_until(lambda: panel.sliders[key].value == shown_before, what="the slider to snap back")
+        # Only the client that sent it is told.
+        assert panel.operators.note_text(other, "gait") is None
+        assert not bystander.saw(html.escape(expected.message))
+    finally:
+        client.close()
+        bystander.close()
+
+
+def test_an_out_of_bound_beta_entry_is_refused_and_the_editor_snaps_back(stack: Stack) -> None:
+    panel = stack.scene.panel
+    client, cid = open_wire_client(stack)
+    try:
+        operator = panel.operators.get(cid)
+        assert operator is not None
+        client.click(operator.take)
+        wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+        before = stack.controller.snapshot()
+        client.set_value(panel.beta_inputs[2], 36000.0)
+        wait_until(lambda: panel.beta_inputs[2].value == 36000.0, what="the typed beta to arrive")
+        beta = tuple(BETA_BOUND.to_si(float(h.value)) for h in panel.beta_inputs)
+        expected = core_refusal(stack, SetMorphology(name="custom", beta=beta),
+                                lease_id=panel.operators.lease_id(cid))
+        assert expected.field is not None and expected.field.startswith("beta_deg")
+
+        client.click(panel.beta_apply)
+        line = wait_note(stack, client, cid, "morphology", expected.message)
+        assert "beta_deg" in line and "36000" in line
+        unchanged(before, stack.controller.snapshot())
+        wait_until(lambda: panel.beta_inputs[2].value == BETA_BOUND.from_si(before.morphology.beta[2]),
+                   what="the beta editor to snap back to the state")
+    finally:
+        client.close()
+
+
+def test_the_turning_offset_slider_follows_the_bounds_table(stack: Stack) -> None:
+    panel = stack.scene.panel
+    bound = PARAM_BOUNDS["offset_deg"]
+    s = panel.sliders["offset_deg"]
+    assert (s.min, s.max, s.step) == (bound.lo, bound.hi, bound.step)
+    assert s.label == slider_label("offset_deg") == "turning offset (deg)"
+    assert s.value == bound.from_si(stack.controller.snapshot().gait.offset)
+    assert stack.controller.snapshot().gait.name in bound.gaits and s.visible
+    client, cid = open_wire_client(stack)
+    try:
+        operator = panel.operators.get(cid)
+        assert operator is not None
+        client.click(operator.take)
+        wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+        client.set_value(s, 10.0)
+        wait_until(lambda: math.isclose(stack.controller.snapshot().gait.offset, math.radians(10.0)),
+                   what="the offset to reach the core's gait target")
+        assert stack.state()["gait"]["offset_deg"] == pytest.approx(10.0)
+        client.click(panel.gait_buttons["sidewinding"])
+        wait_until(lambda: stack.controller.snapshot().gait.name == "sidewinding", what="the gait switch")
+        wait_until(lambda: not s.visible, what="the offset slider to hide for sidewinding")
+    finally:
+        client.close()
+
+
+def page_session(http: Any) -> str:
+    """The console session the API gave this HTTP client (its cookie jar keeps it)."""
+    session = http.cookies.get(SESSION_COOKIE)
+    assert session, "the API set no session cookie"
+    return str(session)
+
+
+def test_the_panel_of_the_pages_browser_acts_under_the_pages_lease(stack: Stack) -> None:
+    assert PROXY_SESSION_HEADER == SESSION_HEADER  # the proxy writes what the panel reads
+    panel = stack.scene.panel
+    with stack.http() as page:
+        r = page.post("/api/lease", json={"name": "console page"})
+        assert r.status_code == 200, r.text
+        session = page_session(page)
+        linked, lid = open_wire_client(stack, headers={"Cookie": f"{SESSION_COOKIE}={session}"})
+        # A client cannot claim a session by sending the proxy's header itself: only the cookie counts.
+        stranger, sid = open_wire_client(stack, headers={SESSION_HEADER: session})
+        try:
+            linked_op, stranger_op = panel.operators.get(lid), panel.operators.get(sid)
+            assert linked_op is not None and stranger_op is not None
+            assert linked_op.session == session
+            assert stranger_op.session is None
+            wait_until(lambda: "this console (console page)" in linked_op.lease_text.content,
+                       what="the linked panel to show the page's lease as its own")
+            assert not linked_op.take.visible and linked_op.release.visible
+            wait_until(lambda: "console page" in stranger_op.lease_text.content,
+                       what="the other panel's control line")
+            assert "this console" not in stranger_op.lease_text.content
+
+            # The other client cannot drive while the page holds the lease.
+            stranger.click(panel.run)
+            line = wait_until(lambda: panel.operators.note_text(sid, "control"), what="Run refused")
+            assert "console page" in line
+            assert stack.controller.snapshot().mode == "idle"
+            stranger.click(stranger_op.take)
+            wait_until(lambda: "Take control refused" in (panel.operators.note_text(sid, "control") or ""),
+                       what="Take control refused")
+            assert stack.state()["lease"]["holder"] == "console page"
+
+            # The page's browser drives from the panel with the page's lease.
+            linked.click(panel.run)
+            wait_until(lambda: stack.controller.snapshot().mode == "running", what="the linked Run to run")
+            last = stack.state()["last_command"]
+            assert last["kind"] == "Run" and last["source"] == f"viser:{lid}"
+            assert panel.operators.note_text(lid, "control") is None
+            stranger.click(panel.home)
+            wait_until(lambda: "Home refused" in (panel.operators.note_text(sid, "control") or ""),
+                       what="the other client's Home refused")
+            assert stack.controller.snapshot().mode == "running"
+        finally:
+            linked.close()
+            stranger.close()
+        # The linked panel did not take the lease itself: its socket closing leaves the page in control.
+        wait_until(lambda: panel.operators.get(lid) is None, what="the panel to forget the closed client")
+        assert stack.state()["lease"]["holder"] == "console page"
+        assert page.get("/api/lease").json()["yours"] is True
+
+
+def test_control_taken_in_the_panel_is_the_pages_too(stack: Stack) -> None:
+    panel = stack.scene.panel
+    with stack.http() as page:
+        assert page.get("/api/lease").json()["yours"] is False
+        session = page_session(page)
+        linked, lid = open_wire_client(stack, headers={"Cookie": f"{SESSION_COOKIE}={session}"})
+        try:
+            operator = panel.operators.get(lid)
+            assert operator is not None and operator.session == session
+            linked.click(operator.take)
+            wait_until(lambda: stack.state()["lease"] is not None, what="the panel to take control")
+            status = page.get("/api/lease").json()
+            assert status["yours"] is True and status["holder"] == f"viser client {lid}"
+            # The page drives with that lease.
+            r = page.patch("/api/gait", json={"G": 0.5}, headers={"X-Lease": status["lease"]})
+            assert r.status_code == 202, r.text
+            wait_until(lambda: stack.controller.snapshot().gait.G == 0.5, what="the page's patch")
+        finally:
+            linked.close()
+        # The panel took it, so its client closing gives it back (the deadman hinges on the socket).
+        wait_until(lambda: stack.state()["lease"] is None, what="the lease to be released on disconnect")
+        assert page.get("/api/lease").json()["yours"] is False
+
+
+def test_the_panel_heartbeats_its_lease_while_its_client_is_connected() -> None:
+    with running_stack(deadman_s=0.3) as stack:
+        panel = stack.scene.panel
+        client, cid = open_wire_client(stack)
+        try:
+            operator = panel.operators.get(cid)
+            assert operator is not None
+            client.click(operator.take)
+            wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+            client.click(panel.run)
+            wait_until(lambda: stack.controller.snapshot().mode == "running", what="the panel's Run")
+            # Ten deadman periods of gait-loop ticks later, the panel's heartbeat still holds the lease.
+            start = stack.controller.snapshot().tick
+            wait_until(lambda: stack.controller.snapshot().tick > start + 10 * 0.3 * 100, what="300 ticks")
+            state = stack.controller.snapshot()
+            assert state.mode == "running" and state.lease is not None
+            assert state.lease.holder == f"viser client {cid}"
+        finally:
+            client.close()
+        wait_until(lambda: stack.controller.snapshot().lease is None, what="the lease to go with the socket")
+
+
+def test_a_client_cannot_rewrite_a_shared_widget_through_the_proxy(stack: Stack) -> None:
+    panel = stack.scene.panel
+    client, _ = open_wire_client(stack)
+    try:
+        # viser would apply these to the shared widgets: no callback on the E-STOP, Run gone.
+        for handle, updates in ((panel.estop, {"update_cb": []}), (panel.run, {"removed": True})):
+            client.ws.send(encode(_messages.GuiUpdateMessage(uuid=handle._impl.uuid, updates=updates)))
+        client.click(panel.estop)
+        wait_until(lambda: stack.controller.snapshot().mode == "estop", what="the E-STOP to still work")
+        assert panel.estop._impl.update_cb and not panel.run._impl.removed
+    finally:
+        client.close()

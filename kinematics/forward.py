@@ -1,6 +1,6 @@
 """Forward kinematics of the module chain and the display body frame ("virtual chassis").
 
-Convention (docs/architecture.md; paper Sec. II and Fig. 2): module 0 (the head) is the reference frame. Every module's
+Convention (paper Sec. II and Fig. 2): module 0 (the head) is the reference frame. Every module's
 x axis runs along the body toward the tail; with beta = 0, z is up and bending moves the body in the x-y
 plane (alpha > 0 turns toward +y). Joint i joins module i to module i+1 at the tail end of module i
 (x = module length). Rolling base i turns joint i's bending plane, and with it every module downstream, about

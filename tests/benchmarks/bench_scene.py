@@ -26,11 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import viser
 
 import kinematics as kin
-from server.commands import Run
-from server.controller import Controller
-from server.main import build
+from server.app import build
+from server.core import Controller, Run
+from server.core.state import LoopState
 from server.scene import RobotPose, RobotView
-from server.state import LoopState
+from server.settings import load_settings
 from tests.e2e.serve import write_test_config
 from tests.e2e.stack import ViserWireClient, running_stack, wait_until
 
@@ -93,8 +93,8 @@ def measure_loop(c: Controller, seconds: float) -> Window:
     while time.monotonic() - t0 < seconds:
         time.sleep(0.5)
         loop = c.snapshot().loop
-        p50s.append(loop.lateness_p50_ms)
-        p99s.append(loop.lateness_p99_ms)
+        p50s.append(loop.lateness_p50 * 1e3)
+        p99s.append(loop.lateness_p99 * 1e3)
     dt = time.monotonic() - t0
     cpu1 = proc.cpu_times()
     loop = c.snapshot().loop
@@ -123,14 +123,15 @@ def run_phase(label: str, seconds: float, *, scene: bool, viewer: bool) -> None:
     else:
         # The same bus settings as running_stack, so only the scene differs between the phases.
         with tempfile.TemporaryDirectory() as tmp:
-            c, _app = build(backend="emulator", device=None, baud=None, rate_hz=100.0,
-                            config_path=write_test_config(Path(tmp)), deadman_s=0.0, token=None)
-        c.start()
+            settings = load_settings(config_path=write_test_config(Path(tmp)),
+                                     overrides={"rate_hz": 100.0, "deadman_s": 0.0})
+            console = build(settings, scene=False)
+        console.start()
         try:
-            start_gait(c)
-            w = measure_loop(c, seconds)
+            start_gait(console.controller)
+            w = measure_loop(console.controller, seconds)
         finally:
-            c.stop()
+            console.stop()
     print(f"{label:<34} loop {w.loop.rate_hz:6.1f} Hz  lateness p50 {w.lateness_p50_ms:5.2f} ms "
           f"p99 {w.lateness_p99_ms:6.2f} ms  overruns {w.overruns_per_s:5.2f}/s  "
           f"CPU {w.cpu_pct:5.1f} %  frames {fps:5.1f}/s  viewer rx {rx / 1024:7.1f} KiB/s")

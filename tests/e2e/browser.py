@@ -10,7 +10,7 @@ from tests.e2e.serve import Served
 from tests.e2e.stack import wait_until
 
 VIEWPORT = {"width": 1400, "height": 860}
-PANEL_PX = 330  # the docked viser control panel (server/scene.py)
+PANEL_PX = 330  # the docked viser control panel (server/scene/server.py)
 
 
 class PageErrors:

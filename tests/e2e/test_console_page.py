@@ -85,8 +85,8 @@ def run(page: Page, served: Served) -> None:
         wait_until(lambda: served.state()["mode"] == "running", what="R to run")
     except AssertionError as exc:
         state = served.state()
-        raise AssertionError(f"{exc}; mode={state['mode']} faults={state['faults']} warnings={state['warnings']}; "
-                             f"page log: {page_log(page)!r}") from exc
+        raise AssertionError(f"{exc}; mode={state['mode']} faults={state['faults']} "
+                             f"warnings={state['warnings']}; page log: {page_log(page)!r}") from exc
 
 
 @pytest.fixture
@@ -316,7 +316,9 @@ def test_arrow_keys_steer_by_the_offset_step_clamped_and_show_refusals(page: Pag
 
 
 @pytest.mark.usefixtures("release_after")
-def test_a_hidden_tab_holding_control_says_the_deadman_will_stop_the_robot(page: Page, served: Served) -> None:
+def test_a_hidden_tab_holding_control_says_the_deadman_will_stop_the_robot(
+    page: Page, served: Served
+) -> None:
     ensure_idle(served)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     title = page.title()

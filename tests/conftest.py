@@ -11,8 +11,6 @@ from typing import Any
 
 import pytest
 
-from tests.serve_process import free_port
-
 TEST_BUS_TOML = """\
 # The emulated servos run in the test process and share two noisy cores with everything else:
 # give their replies more slack than a real bus needs, so a busy neighbour is not a "fault".
@@ -29,9 +27,12 @@ FAST = {"speed_margin": 1.0, "ramp_s": 0.3}
 (transitions take half as long) and the start/stop ramp is 0.3 s."""
 
 
-def wait_for(predicate: Callable[[], Any], *, timeout_s: float = 10.0, interval_s: float = 0.02,
-             what: str | Callable[[], str] = "condition") -> Any:
-    """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout_s``."""
+def wait_until(predicate: Callable[[], Any], *, timeout_s: float = 10.0, interval_s: float = 0.02,
+               what: str | Callable[[], str] = "condition") -> Any:
+    """The suite's one poller: call ``predicate`` until it returns something truthy, and return that.
+
+    Raises AssertionError naming ``what`` (and the last value) after ``timeout_s``. Tests wait for a
+    condition, never for a time, so a loaded machine makes them slower, not wrong."""
     deadline = time.monotonic() + timeout_s
     last: Any = None
     while time.monotonic() < deadline:
@@ -40,7 +41,7 @@ def wait_for(predicate: Callable[[], Any], *, timeout_s: float = 10.0, interval_
             return last
         time.sleep(interval_s)
     text = what() if callable(what) else what
-    pytest.fail(f"timed out after {timeout_s} s waiting for {text} (last value: {last!r})")
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {text} (last value: {last!r})")
 
 
 @contextmanager
@@ -115,17 +116,20 @@ def client(controller_app: tuple[Any, Any]) -> Iterator[Any]:
 
 @contextmanager
 def live_server(app: Any, *, host: str = "127.0.0.1", port: int | None = None) -> Iterator[str]:
-    """A real uvicorn serving ``app`` in a thread; yields the base URL; shut down afterwards."""
+    """The suite's one in-process server: a real uvicorn serving ``app`` in a thread. Yields the base URL
+    (port 0 lets the OS pick a free port); shut down afterwards. ``milr serve`` as a subprocess is
+    ``tests.serve_process.start_milr_serve``."""
     import uvicorn
 
-    port = port or free_port("127.0.0.1" if host in ("0.0.0.0", "::") else host)
-    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on"))
+    config = uvicorn.Config(app, host=host, port=port or 0, log_level="warning", lifespan="on")
+    server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
     thread.start()
     try:
-        wait_for(lambda: server.started, timeout_s=10.0, what="uvicorn to start")
+        wait_until(lambda: server.started, timeout_s=10.0, what="uvicorn to start")
+        bound = server.servers[0].sockets[0].getsockname()[1]
         shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
-        yield f"http://{shown}:{port}"
+        yield f"http://{shown}:{bound}"
     finally:
         server.should_exit = True
         thread.join(timeout=10.0)
@@ -148,4 +152,4 @@ def wait_mode(client: Any, mode: str, *, timeout_s: float = 15.0) -> dict[str, A
             seen.append(s["mode"])
         return s if s["mode"] == mode else None
 
-    return wait_for(check, timeout_s=timeout_s, what=lambda: f"mode {mode} (modes seen: {seen})")
+    return wait_until(check, timeout_s=timeout_s, what=lambda: f"mode {mode} (modes seen: {seen})")

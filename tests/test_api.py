@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 import kinematics as kin
 from server.api.auth import SESSION_COOKIE
 from server.core.bounds import PARAM_BOUNDS
-from tests.conftest import take_lease, wait_for, wait_mode
+from tests.conftest import take_lease, wait_mode, wait_until
 
 DEG = math.pi / 180
 
@@ -39,7 +39,7 @@ def _settled(client: TestClient, gait: str) -> dict[str, Any]:
         done = s["mode"] == "running" and s["gait"]["name"] == gait and s["envelope"] == 1.0
         return s if done and s["gait_effective"] == s["gait"] else None
 
-    return wait_for(ok, timeout_s=20.0, what=f"{gait} running at full amplitude")
+    return wait_until(ok, timeout_s=20.0, what=f"{gait} running at full amplitude")
 
 
 def test_health(client: TestClient) -> None:
@@ -113,7 +113,7 @@ def test_every_gait_runs_and_commands_the_paper_angles(client: TestClient, gait:
                        float(np.abs(np.subtract(j["beta_meas_deg"], j["beta_cmd_deg"])).max())))
         return errors[-1][0] < 5.0 and errors[-1][1] < 5.0
 
-    wait_for(tracking, timeout_s=5.0, what=lambda: f"measured within 5 deg (errors seen {errors[-5:]})")
+    wait_until(tracking, timeout_s=5.0, what=lambda: f"measured within 5 deg (errors seen {errors[-5:]})")
     # And a controlled stop brings it back to idle, straight.
     assert client.post("/api/stop").status_code == 202
     s = wait_mode(client, "idle")
@@ -133,7 +133,7 @@ def test_gait_change_needing_another_morphology_transitions_and_arrives(client: 
     assert s["transition"]["target_beta_deg"] == [90.0, 0.0, -90.0, 0.0, 90.0]
     assert s["transition"]["resume"] is True
     # Compliance is raised to the configured transition G during it.
-    s = wait_for(lambda: (x := client.get("/api/state").json())["mode"] != "transitioning"
+    s = wait_until(lambda: (x := client.get("/api/state").json())["mode"] != "transitioning"
                  or (x["gait_effective"]["G"] >= 0.99 and x), timeout_s=10, what="transition G")
     seen: list[dict[str, Any]] = []
 
@@ -142,7 +142,7 @@ def test_gait_change_needing_another_morphology_transitions_and_arrives(client: 
         seen.append(x)
         return x if x["mode"] == "running" else None
 
-    s = wait_for(arrived, timeout_s=30, what="running again after the transition")
+    s = wait_until(arrived, timeout_s=30, what="running again after the transition")
     rolling = [x for x in seen if (x["transition"] or {}).get("phase") == "roll"]
     assert rolling, "never saw the roll phase"
     # The paper's sequence: the planes turn only while the joints are straight.
@@ -150,7 +150,7 @@ def test_gait_change_needing_another_morphology_transitions_and_arrives(client: 
         assert np.allclose(x["joints"]["alpha_cmd_deg"], 0.0, atol=1e-9)
     assert s["morphology"] == {"name": "sidewinding", "beta_deg": [90.0, 0.0, -90.0, 0.0, 90.0]}
     # ... and the measured planes arrived.
-    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    s = wait_until(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
     assert np.allclose(s["joints"]["beta_meas_deg"], [90, 0, -90, 0, 90], atol=5.0)
     # G is restored to the gait's value after the transition (by the slew limiter).
     s = _settled(client, "sidewinding")
@@ -165,7 +165,7 @@ def test_custom_morphology_is_accepted(client: TestClient) -> None:
     s = wait_mode(client, "idle", timeout_s=30)
     assert s["morphology"]["name"] == "custom"
     assert np.allclose(s["morphology"]["beta_deg"], beta)
-    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    s = wait_until(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
     assert np.allclose(s["joints"]["beta_meas_deg"], beta, atol=5.0)
 
 
@@ -175,7 +175,7 @@ def test_omega_change_keeps_phase_continuous(client: TestClient) -> None:
     client.post("/api/run", headers=lease)
     before = _settled(client, "lateral_undulation")
     assert client.patch("/api/gait", json={"omega_hz": 0.3}, headers=lease).status_code == 202
-    after = wait_for(
+    after = wait_until(
         lambda: (x := client.get("/api/state").json())["gait_effective"]["omega_hz"] == 0.3 and x
     )
     # The phase advanced by about omega*dt over the elapsed time; it did not restart at omega*t.
@@ -191,7 +191,7 @@ def test_amplitude_change_ramps(client: TestClient) -> None:
     client.post("/api/run", headers=lease)
     _settled(client, "lateral_undulation")
     client.patch("/api/gait", json={"A_deg": 60, "omega_hz": 0.05}, headers=lease)
-    s = wait_for(lambda: (x := client.get("/api/state").json())["gait"]["A_deg"] == 60 and x)
+    s = wait_until(lambda: (x := client.get("/api/state").json())["gait"]["A_deg"] == 60 and x)
     # 50 deg at the default 60 deg/s takes ~0.8 s: a state right after shows a value in between.
     mid = [client.get("/api/state").json()["gait_effective"]["A_deg"] for _ in range(3)]
     assert any(10 < a < 60 for a in mid) or s["gait_effective"]["A_deg"] < 60
@@ -245,10 +245,10 @@ def test_lease_conflicts_give_409_naming_the_holder(
         assert r.status_code == 409 and "alice" in r.json()["detail"], (path, r.text)
     assert client.get("/api/state").json()["mode"] == "idle"
     # The snapshot is published by the next tick: wait for it rather than race a loaded gait thread.
-    wait_for(lambda: (client.get("/api/state").json()["lease"] or {}).get("holder") == "alice",
+    wait_until(lambda: (client.get("/api/state").json()["lease"] or {}).get("holder") == "alice",
              what="the lease to show alice")
     assert client.request("DELETE", "/api/lease", headers=lease).json() == {"released": "alice"}
-    wait_for(lambda: client.get("/api/state").json()["lease"] is None, what="the lease to show as free")
+    wait_until(lambda: client.get("/api/state").json()["lease"] is None, what="the lease to show as free")
     take_lease(bob, "bob")
 
 
@@ -350,7 +350,7 @@ def test_offset_is_patched_live_and_shows_in_the_state(client: TestClient) -> No
     assert client.post("/api/run", headers=lease).status_code == 202
     _settled(client, "lateral_undulation")
     assert client.patch("/api/gait", json={"offset_deg": 15}, headers=lease).status_code == 202
-    s = wait_for(lambda: (x := client.get("/api/state").json())["gait"]["offset_deg"] == 15 and x)
+    s = wait_until(lambda: (x := client.get("/api/state").json())["gait"]["offset_deg"] == 15 and x)
     assert s["gait"]["A_deg"] == 20  # a patch changes only what it names
     s = _settled(client, "lateral_undulation")
     assert s["gait_effective"]["offset_deg"] == 15
@@ -365,7 +365,7 @@ def test_put_leaves_out_parameters_at_their_defaults(client: TestClient) -> None
     lease = take_lease(client)
     assert client.patch("/api/gait", json={"offset_deg": 10, "G": 1.5}, headers=lease).status_code == 202
     assert client.put("/api/gait", json={"name": "sidewinding"}, headers=lease).status_code == 202
-    g = wait_for(lambda: (x := client.get("/api/state").json()["gait"])["name"] == "sidewinding" and x)
+    g = wait_until(lambda: (x := client.get("/api/state").json()["gait"])["name"] == "sidewinding" and x)
     assert g == {"name": "sidewinding", **{k: b.default for k, b in PARAM_BOUNDS.items()}}
 
 
@@ -461,7 +461,7 @@ def test_websocket_answers_bad_messages_and_stays_open(client: TestClient) -> No
                 ws.send_bytes(frame)
             else:
                 ws.send_text(frame)
-            error = wait_for(lambda: (m := ws.receive_json()).get("type") == "error" and m,
+            error = wait_until(lambda: (m := ws.receive_json()).get("type") == "error" and m,
                              what=f"the error answer to {frame!r}")
             assert needle in error["detail"], (frame, error)
         # Still open and streaming.

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from fastapi.testclient import TestClient
 
-from tests.conftest import take_lease, wait_for, wait_mode
+from tests.conftest import take_lease, wait_mode, wait_until
 
 
 def _client(make_controller: Callable[..., tuple[Any, Any]], **kw: Any) -> TestClient:
@@ -33,18 +33,18 @@ def test_a_rest_heartbeat_reaches_the_deadman(make_controller: Callable[..., Any
     clock (tests/test_core_loop.py); here: a REST heartbeat really resets the age the deadman reads."""
     with _client(make_controller, deadman_s=60.0) as client:
         lease = take_lease(client, "alice")
-        aged = wait_for(lambda: (a := _heartbeat_age(client)) >= 0.3 and a, what="the heartbeat to age")
+        aged = wait_until(lambda: (a := _heartbeat_age(client)) >= 0.3 and a, what="the heartbeat to age")
         assert client.post("/api/lease/heartbeat", headers=lease).status_code == 200
-        wait_for(lambda: 0.0 <= _heartbeat_age(client) < aged, what="the heartbeat age to reset")
+        wait_until(lambda: 0.0 <= _heartbeat_age(client) < aged, what="the heartbeat age to reset")
 
 
 def test_a_websocket_heartbeat_reaches_the_deadman(make_controller: Callable[..., Any]) -> None:
     with _client(make_controller, deadman_s=60.0) as client:
         lease = take_lease(client, "alice")
         with client.websocket_connect("/ws") as ws:
-            aged = wait_for(lambda: (a := _heartbeat_age(client)) >= 0.3 and a, what="the heartbeat to age")
+            aged = wait_until(lambda: (a := _heartbeat_age(client)) >= 0.3 and a, what="the heartbeat to age")
             ws.send_json({"type": "heartbeat", "lease": lease["X-Lease"]})
-            wait_for(lambda: 0.0 <= _heartbeat_age(client) < aged, what="the heartbeat age to reset")
+            wait_until(lambda: 0.0 <= _heartbeat_age(client) < aged, what="the heartbeat age to reset")
 
 
 def test_silence_makes_a_controlled_stop_and_frees_the_lease(make_controller: Callable[..., Any]) -> None:
@@ -59,7 +59,7 @@ def test_silence_makes_a_controlled_stop_and_frees_the_lease(make_controller: Ca
             # (The ramp through stopping is asserted tick by tick in tests/test_core_loop.py.)
             return x if x["mode"] == "idle" and {"running", "stopping"} & set(seen) else None
 
-        s = wait_for(idle_after_running, timeout_s=15, what="the deadman stop")
+        s = wait_until(idle_after_running, timeout_s=15, what="the deadman stop")
         assert s["lease"] is None
         assert any(w["code"] == "deadman" and "alice" in w["message"] for w in s["warnings"])
         assert s["last_command"]["source"] == "deadman"
@@ -76,7 +76,7 @@ def test_a_lease_in_the_websocket_url_is_not_a_heartbeat(make_controller: Callab
             client.post("/api/run", headers=lease)
             wait_mode(client, "running")
             ws.send_json({"type": "heartbeat"})
-            error = wait_for(lambda: (m := ws.receive_json()).get("type") == "error" and m,
+            error = wait_until(lambda: (m := ws.receive_json()).get("type") == "error" and m,
                              what="the error answer to a heartbeat without a lease")
             assert "lease" in error["detail"]
             s = wait_mode(client, "idle", timeout_s=10)
@@ -99,7 +99,7 @@ def test_idle_lease_lapses_too(make_controller: Callable[..., Any]) -> None:
         bob = _other_browser(client)
         r = bob.post("/api/lease", json={"name": "bob"})
         assert r.status_code == 409 and r.json()["holder"] == "alice"
-        r = wait_for(lambda: (x := bob.post("/api/lease", json={"name": "bob"})).status_code == 200 and x,
+        r = wait_until(lambda: (x := bob.post("/api/lease", json={"name": "bob"})).status_code == 200 and x,
                      what="the lease to lapse")
         assert r.json()["holder"] == "bob"
         s = client.get("/api/state").json()
@@ -120,13 +120,13 @@ def test_silence_during_a_transition_halts_it_where_it_is(make_controller: Calla
             seen.append(x["mode"])
             return x if x["mode"] == "idle" and "transitioning" in seen else None
 
-        s = wait_for(idle, timeout_s=10, what="the deadman to end the transition")
+        s = wait_until(idle, timeout_s=10, what="the deadman to end the transition")
         assert s["lease"] is None and s["transition"] is None
         assert any(w["code"] == "deadman" and "transition halted" in w["message"] for w in s["warnings"])
         # Halted short of the target, and the planes it reached are now the morphology.
         assert not np.allclose(s["joints"]["beta_cmd_deg"], target, atol=1.0)
         assert np.allclose(s["morphology"]["beta_deg"], s["joints"]["beta_cmd_deg"], atol=1e-9)
         # Nothing moves afterwards.
-        later = wait_for(lambda: (x := client.get("/api/state").json())["tick"] > s["tick"] + 20 and x)
+        later = wait_until(lambda: (x := client.get("/api/state").json())["tick"] > s["tick"] + 20 and x)
         assert later["joints"]["alpha_cmd_deg"] == s["joints"]["alpha_cmd_deg"]
         assert later["joints"]["beta_cmd_deg"] == s["joints"]["beta_cmd_deg"]

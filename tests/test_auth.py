@@ -10,7 +10,7 @@ import websockets.sync.client as ws_client
 from websockets.exceptions import InvalidStatus
 
 from server.api.auth import SESSION_COOKIE, is_loopback, scope_parts, token_ok
-from tests.conftest import emulator_controller, live_server, wait_for
+from tests.conftest import emulator_controller, live_server, wait_until
 
 TOKEN = "test-token-123"
 
@@ -101,5 +101,5 @@ def test_websocket_needs_the_token(secured: str) -> None:
 
 def test_loopback_bind_needs_no_token() -> None:
     with emulator_controller(token=None) as (_, app), live_server(app, host="127.0.0.1") as base:
-        r = wait_for(lambda: (x := httpx.get(f"{base}/api/health")).status_code == 200 and x)
+        r = wait_until(lambda: (x := httpx.get(f"{base}/api/health")).status_code == 200 and x)
         assert r.json()["status"] == "ok"

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from tests.conftest import take_lease, wait_for, wait_mode
+from tests.conftest import take_lease, wait_mode, wait_until
 
 
 def _emulator(client: TestClient) -> Any:
@@ -22,7 +22,7 @@ def _emulator(client: TestClient) -> Any:
 
 def _ticks_advance(client: TestClient) -> None:
     t0 = client.get("/api/state").json()["tick"]
-    wait_for(lambda: client.get("/api/state").json()["tick"] > t0 + 5, what="telemetry to keep flowing")
+    wait_until(lambda: client.get("/api/state").json()["tick"] > t0 + 5, what="telemetry to keep flowing")
 
 
 def test_dropped_motor_faults_naming_it_then_reset_recovers(client: TestClient) -> None:
@@ -33,7 +33,7 @@ def test_dropped_motor_faults_naming_it_then_reset_recovers(client: TestClient) 
     emu.faults.drop(7)
     wait_mode(client, "fault", timeout_s=10)
     # (On a loaded box an unrelated timeout may be listed first; the dropped motor must be named.)
-    s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+    s = wait_until(lambda: (x := client.get("/api/state").json()) and any(
         f["motor_id"] == 7 for f in x["faults"]) and x, what="a fault naming motor 7")
     fault = next(f for f in s["faults"] if f["motor_id"] == 7)
     assert fault["code"] == "motor_timeout" and "motor 7" in fault["message"]
@@ -52,7 +52,7 @@ def test_dropped_motor_faults_naming_it_then_reset_recovers(client: TestClient) 
     assert r.status_code == 200, r.text
     s = wait_mode(client, "idle")
     assert s["faults"] == []
-    wait_for(lambda: client.get("/api/state").json()["joints"]["measured_fresh"], what="fresh reads")
+    wait_until(lambda: client.get("/api/state").json()["joints"]["measured_fresh"], what="fresh reads")
     assert client.post("/api/run", headers=lease).status_code == 202
     wait_mode(client, "running")
 
@@ -64,7 +64,7 @@ def test_overload_alert_faults_then_reboot_and_reset_bring_it_back(client: TestC
     emu = _emulator(client)
     emu.faults.set_hardware_error(3, 0x20)
     wait_mode(client, "fault", timeout_s=10)
-    s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+    s = wait_until(lambda: (x := client.get("/api/state").json()) and any(
         f["motor_id"] == 3 for f in x["faults"]) and x, what="a fault naming motor 3")
     fault = next(f for f in s["faults"] if f["motor_id"] == 3)
     assert fault["code"] == "hardware_alert" and "0x20" in fault["message"], fault
@@ -75,7 +75,7 @@ def test_overload_alert_faults_then_reboot_and_reset_bring_it_back(client: TestC
     assert r.status_code == 200, r.text
     s = wait_mode(client, "idle")
     assert s["faults"] == []
-    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    s = wait_until(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
     assert client.post("/api/run", headers=lease).status_code == 202
     wait_mode(client, "running")
 
@@ -112,18 +112,18 @@ def test_estop_then_reset_holds_the_measured_pose(client: TestClient) -> None:
     lease = take_lease(client)
     client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 30}, headers=lease)
     client.post("/api/run", headers=lease)
-    wait_for(lambda: client.get("/api/state").json()["envelope"] == 1.0, what="full amplitude")
+    wait_until(lambda: client.get("/api/state").json()["envelope"] == 1.0, what="full amplitude")
     client.post("/api/estop")
     wait_mode(client, "estop")
     emu = _emulator(client)
     # Cable torque is off on the emulated servos; the rolling bases keep theirs.
     cable_ids = client.app.state.controller.robot.config.cable_ids
     roll_ids = client.app.state.controller.robot.config.roll_ids
-    wait_for(lambda: all(not emu.motors[i].torque_on for i in cable_ids), what="cable torque off")
+    wait_until(lambda: all(not emu.motors[i].torque_on for i in cable_ids), what="cable torque off")
     assert all(emu.motors[i].torque_on for i in roll_ids)
     r = client.post("/api/reset", headers=lease)
     assert r.status_code == 200
-    s = wait_for(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    s = wait_until(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
     # The new hold command is the measured pose (no snap back to the last wave command).
     for a_cmd, a_meas in zip(s["joints"]["alpha_cmd_deg"], s["joints"]["alpha_meas_deg"], strict=True):
         assert abs(a_cmd - a_meas) < 5.0
@@ -158,7 +158,7 @@ def test_a_lasting_warning_is_one_entry_not_one_per_tick(controller_app: tuple[A
     unsubscribe = controller.subscribe(broken)
     try:
         t0 = controller.snapshot().tick
-        wait_for(lambda: controller.snapshot().tick > t0 + 50, what="50 ticks with a broken subscriber")
+        wait_until(lambda: controller.snapshot().tick > t0 + 50, what="50 ticks with a broken subscriber")
         errors = [w for w in controller.snapshot().warnings if w.code == "subscriber_error"]
         assert len(errors) == 1 and "watcher bug" in errors[0].message
     finally:
@@ -176,14 +176,14 @@ def test_estop_from_anyone_latches_during_a_transition_and_in_fault(client: Test
     assert client.post("/api/estop").status_code == 202
     s = wait_mode(client, "estop")
     assert s["transition"] is None and s["last_command"]["kind"] == "EStop"
-    wait_for(lambda: all(not emu.motors[i].torque_on for i in cable_ids), what="cable torque off")
+    wait_until(lambda: all(not emu.motors[i].torque_on for i in cable_ids), what="cable torque off")
     assert client.post("/api/reset", headers=lease).status_code == 200
-    wait_for(lambda: all(emu.motors[i].torque_on for i in cable_ids), what="cable torque back on")
+    wait_until(lambda: all(emu.motors[i].torque_on for i in cable_ids), what="cable torque back on")
     emu.faults.drop(7)
     wait_mode(client, "fault")
     assert client.post("/api/estop").status_code == 202
     wait_mode(client, "estop")
-    wait_for(lambda: all(not emu.motors[i].torque_on for i in cable_ids if i != 7),
+    wait_until(lambda: all(not emu.motors[i].torque_on for i in cable_ids if i != 7),
              what="torque off on every reachable cable motor")
     emu.faults.restore(7)
 
@@ -214,7 +214,7 @@ def test_a_command_the_api_gave_up_on_is_withdrawn_not_run_later(
         finally:
             release.set()
             unsubscribe()
-        s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+        s = wait_until(lambda: (x := client.get("/api/state").json()) and any(
             w["code"] == "command_withdrawn" for w in x["warnings"]) and x, what="the withdrawn reset")
         assert s["mode"] == "estop" and s["faults"] == [] and s["last_command"]["kind"] == "EStop"
         # A reset that is waited for still works.

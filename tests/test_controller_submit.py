@@ -14,7 +14,7 @@ import pytest
 
 import server.core.validate as validate_mod
 from server.core import EStop, PatchGait, Rejected, Stop
-from tests.conftest import take_lease, wait_for
+from tests.conftest import take_lease, wait_until
 
 
 def test_estop_is_queued_while_a_gait_request_holds_the_submit_lock(
@@ -48,12 +48,12 @@ def test_estop_is_queued_while_a_gait_request_holds_the_submit_lock(
         stopper.start()
         stopper.join(10.0)  # a deadlock guard, not a timing claim
         assert not stopper.is_alive() and estop_ids, "the e-stop waited for the gait request's validation"
-        wait_for(lambda: controller.snapshot().mode == "estop", what="estop while the PATCH is validating")
+        wait_until(lambda: controller.snapshot().mode == "estop", what="estop while the PATCH is validating")
     finally:
         release.set()
         patcher.join(10.0)
     # The PATCH was checked in idle but queued after the e-stop: dropped, gait and latch unchanged.
-    wait_for(lambda: any(w.code == "command_dropped" for w in controller.snapshot().warnings),
+    wait_until(lambda: any(w.code == "command_dropped" for w in controller.snapshot().warnings),
              what="the late PATCH to be dropped")
     s = controller.snapshot()
     assert s.mode == "estop" and s.gait == before

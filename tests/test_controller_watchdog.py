@@ -10,7 +10,7 @@ from typing import Any
 
 from fastapi.testclient import TestClient
 
-from tests.conftest import take_lease, wait_for, wait_mode
+from tests.conftest import take_lease, wait_mode, wait_until
 
 
 def _stall_gait_thread_until_watchdog_fires(controller: Any, emu: Any) -> None:
@@ -24,7 +24,7 @@ def _stall_gait_thread_until_watchdog_fires(controller: Any, emu: Any) -> None:
         stalled.set()
         try:
             # Polls the emulator's registers directly: nothing goes over the bus meanwhile.
-            wait_for(lambda: all(m.read_item("Bus_Watchdog") == -1 for m in emu.motors.values()),
+            wait_until(lambda: all(m.read_item("Bus_Watchdog") == -1 for m in emu.motors.values()),
                      timeout_s=30.0, what="every servo's Bus Watchdog to fire")
         finally:
             done.set()
@@ -46,7 +46,7 @@ def test_starved_gait_thread_faults_with_bus_watchdog_then_reset_rearms(client: 
 
     _stall_gait_thread_until_watchdog_fires(controller, emu)
     s = wait_mode(client, "fault", timeout_s=15)
-    s = wait_for(lambda: (x := client.get("/api/state").json()) and any(
+    s = wait_until(lambda: (x := client.get("/api/state").json()) and any(
         f["code"] == "bus_watchdog" for f in x["faults"]) and x, what="a bus_watchdog fault")
     fault = next(f for f in s["faults"] if f["code"] == "bus_watchdog")
     mid = fault["motor_id"]
@@ -66,6 +66,6 @@ def test_starved_gait_thread_faults_with_bus_watchdog_then_reset_rearms(client: 
     start = emu.motors[cable].read_item("Present_Position")
     assert client.post("/api/run", headers=lease).status_code == 202
     wait_mode(client, "running")
-    wait_for(lambda: abs(emu.motors[cable].read_item("Present_Position") - start) > 20,
+    wait_until(lambda: abs(emu.motors[cable].read_item("Present_Position") - start) > 20,
              timeout_s=15, what=f"motor {cable} to follow the running gait")
     assert client.get("/api/state").json()["mode"] == "running"

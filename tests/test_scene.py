@@ -23,13 +23,13 @@ from server.core.bounds import BETA_BOUND, PARAM_BOUNDS
 from server.core.commands import Run, SetGait
 from server.scene import DrawnFrame
 from server.scene.panel import slider_label
+from tests.conftest import wait_until
 from tests.e2e.stack import (
     VISER_SUBPROTOCOL,
     Stack,
     ViserWireClient,
     open_wire_client,
     running_stack,
-    wait_until,
 )
 
 

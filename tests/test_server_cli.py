@@ -13,7 +13,7 @@ from pathlib import Path
 
 import httpx
 
-from tests.conftest import TEST_BUS_TOML, wait_for
+from tests.conftest import TEST_BUS_TOML, wait_until
 from tests.serve_process import ROOT, ServeProcess, free_port
 from tests.serve_process import milr_serve as _milr_serve
 
@@ -28,7 +28,7 @@ def milr_serve(*args: str, tmp_path: Path) -> Iterator[ServeProcess]:
 
 
 def _url(served: ServeProcess) -> str:
-    return wait_for(served.printed_url, timeout_s=30,
+    return wait_until(served.printed_url, timeout_s=30,
                     what=lambda: f"the URL line; output so far: {served.output}")
 
 
@@ -42,18 +42,20 @@ def test_serve_on_all_interfaces_requires_the_printed_token_and_stops_on_ctrl_c(
         assert m, url
         token = m.group(1)
         base = f"http://127.0.0.1:{port}"
-        wait_for(lambda: _get(f"{base}/api/health", token) == 200, timeout_s=20, what="the server to answer")
+        wait_until(lambda: _get(f"{base}/api/health", token) == 200, timeout_s=20,
+                   what="the server to answer")
         assert _get(f"{base}/api/health", None) == 401
         s = httpx.get(f"{base}/api/state", params={"token": token}).json()
         assert s["backend"] == "emulator" and s["loop"]["nominal_rate_hz"] == 100.0 and s["deadman_s"] == 0.0
         # Start a gait so the shutdown has something to stop.
         lease = httpx.post(f"{base}/api/lease", json={"name": "ci"}, params={"token": token}).json()["lease"]
         assert httpx.post(f"{base}/api/run", headers={"X-Lease": lease, "X-Token": token}).status_code == 202
-        wait_for(lambda: httpx.get(f"{base}/api/state", params={"token": token}).json()["mode"] == "running")
+        wait_until(lambda: httpx.get(f"{base}/api/state", params={"token": token}).json()["mode"]
+                   == "running")
         p.send_signal(signal.SIGINT)
         assert p.wait(timeout=20) == 0, "\n".join(lines)
         done = "shut down: controlled stop, cable torque off, port closed"
-        wait_for(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
+        wait_until(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
 
 
 def test_serve_on_loopback_prints_a_plain_url_and_stops_on_sigterm(tmp_path: Path) -> None:
@@ -62,13 +64,13 @@ def test_serve_on_loopback_prints_a_plain_url_and_stops_on_sigterm(tmp_path: Pat
         p, lines = served.proc, served.output
         url = _url(served)
         assert url == f"http://127.0.0.1:{port}/"
-        wait_for(lambda: _get(f"{url}api/health", None) == 200, timeout_s=20, what="the server to answer")
+        wait_until(lambda: _get(f"{url}api/health", None) == 200, timeout_s=20, what="the server to answer")
         s = httpx.get(f"{url}api/state").json()
         assert s["loop"]["nominal_rate_hz"] == 50.0 and s["deadman_s"] == 0.5
         p.send_signal(signal.SIGTERM)  # docker stop
         assert p.wait(timeout=20) == 0, "\n".join(lines)
         done = "shut down: controlled stop, cable torque off, port closed"
-        wait_for(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
+        wait_until(lambda: any(done in ln for ln in lines), timeout_s=5, what="the shutdown line")
 
 
 def test_serve_refuses_bad_setup_with_a_clear_message(tmp_path: Path) -> None:

@@ -31,8 +31,9 @@ from server.core import Controller, Run
 from server.core.state import LoopState
 from server.scene import RobotPose, RobotView
 from server.settings import load_settings
+from tests.conftest import wait_until
 from tests.e2e.serve import write_test_config
-from tests.e2e.stack import ViserWireClient, running_stack, wait_until
+from tests.e2e.stack import ViserWireClient, running_stack
 
 
 def draw_cost(n: int = 400) -> None:

@@ -6,8 +6,8 @@ import time
 
 from playwright.sync_api import FrameLocator, Page, expect
 
+from tests.conftest import wait_until
 from tests.e2e.serve import Served
-from tests.e2e.stack import wait_until
 
 VIEWPORT = {"width": 1400, "height": 860}
 PANEL_PX = 330  # the docked viser control panel (server/scene/server.py)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 from playwright.sync_api import expect, sync_playwright
 
+from tests.conftest import wait_until
 from tests.e2e.browser import open_console
 from tests.e2e.serve import CHROMIUM, CHROMIUM_ARGS, serving, write_test_config
-from tests.e2e.stack import wait_until
 from tests.serve_process import ROOT
 
 

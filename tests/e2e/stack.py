@@ -11,14 +11,12 @@ from __future__ import annotations
 import contextlib
 import tempfile
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import msgspec
-import uvicorn
 import viser
 import zstandard
 from viser import _messages
@@ -30,21 +28,10 @@ from server.app import Console, build
 from server.core import Controller
 from server.scene import SceneServer
 from server.settings import load_settings
+from tests.conftest import live_server, wait_until
 from tests.e2e.serve import ConsoleAccess, write_test_config
 
 VISER_SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
-
-
-def wait_until(predicate: Callable[[], Any], *, timeout_s: float = 10.0, what: str = "condition") -> Any:
-    """Poll ``predicate`` until it returns something truthy; fail naming ``what``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.01)
 
 
 @dataclass
@@ -72,24 +59,14 @@ def running_stack(*, token: str | None = None, deadman_s: float = 0.0) -> Iterat
         overrides = {"rate_hz": 100.0, "deadman_s": deadman_s}
         settings = load_settings(config_path=config_path, overrides=overrides)
         console = build(settings, token=token, scene=True)
-    server: uvicorn.Server | None = None
-    thread: threading.Thread | None = None
     try:
         console.start()
         assert console.scene is not None
-        config = uvicorn.Config(console.app, host="127.0.0.1", port=0, log_level="warning", lifespan="on")
-        server = uvicorn.Server(config)
-        thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
-        thread.start()
-        wait_until(lambda: server.started, what="uvicorn to start")
-        port = server.servers[0].sockets[0].getsockname()[1]
-        yield Stack(console=console, controller=console.controller, scene=console.scene, app=console.app,
-                    port=port, token=token)
+        with live_server(console.app) as url:
+            port = int(url.rsplit(":", 1)[1])
+            yield Stack(console=console, controller=console.controller, scene=console.scene, app=console.app,
+                        port=port, token=token)
     finally:
-        if server is not None:
-            server.should_exit = True
-        if thread is not None:
-            thread.join(timeout=10.0)
         console.stop()
 
 

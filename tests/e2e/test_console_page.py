@@ -14,9 +14,9 @@ import httpx
 import pytest
 from playwright.sync_api import Page, Request, Route, expect
 
+from tests.conftest import wait_until
 from tests.e2e.browser import ensure_idle, open_console
 from tests.e2e.serve import Served, serving, start_serve, stop_serve
-from tests.e2e.stack import wait_until
 
 pytestmark = pytest.mark.browser
 

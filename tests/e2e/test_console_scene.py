@@ -15,9 +15,9 @@ import pytest
 from PIL import Image
 from playwright.sync_api import Browser, FrameLocator, Page, expect
 
+from tests.conftest import wait_until
 from tests.e2e.browser import PANEL_PX, VIEWPORT, PageErrors, ensure_idle, open_console
 from tests.e2e.serve import Served, serving
-from tests.e2e.stack import wait_until
 
 pytestmark = pytest.mark.browser
 

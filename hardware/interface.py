@@ -64,8 +64,8 @@ class Robot(Protocol):
     def connect(self) -> None:
         """Open the bus, check models, configure, torque on. Raises HardwareError subclasses."""
 
-    def close(self) -> None:
-        """Cable torque off and port closed. Safe to call twice."""
+    def close(self) -> bool:
+        """Torque off and port closed; safe to call twice. True when torque off was confirmed."""
 
     def command(self, cable_left_m: FloatArray, cable_right_m: FloatArray, roll_rel_rad: FloatArray) -> None:
         """Write goal positions for every motor in one sync write."""

@@ -105,16 +105,20 @@ class MilrRobot:
         self._commanded = False
         self.connected = True
 
-    def close(self) -> None:
+    def close(self) -> bool:
         """Watchdog off, torque off (read back), port closed; safe to call twice. A dead port is just closed.
 
-        A motor that does not confirm torque off raises its typed error, after the port is closed.
+        Returns True when torque off was confirmed on every motor, False when the port was already gone
+        (nothing could be switched off over it, so nothing is claimed). A motor that does not confirm
+        torque off raises its typed error, after the port is closed.
         """
+        confirmed = False
         try:
             if self.bus.is_open and self.connected:
                 self.bus.set_watchdog(0)
                 self.bus.torque_off(self.config.all_ids)
                 self.bus.check_torque_off(self.config.all_ids)
+                confirmed = True
         except PortLostError:
             pass  # the port is gone: nothing left to switch off over it
         finally:
@@ -123,6 +127,7 @@ class MilrRobot:
             hooks, self.on_close = self.on_close, []
             for hook in hooks:
                 hook()
+        return confirmed
 
     def reconnect(self) -> None:
         """Close the port and redo connect()."""

@@ -16,7 +16,7 @@ from server.core import Controller, Rejected, Reset
 from server.core.bounds import default_gait
 from server.core.feasibility import feasibility_problem, max_speeds
 from server.core.safety import LeaseBook
-from server.core.timing import LoopStats, next_tick
+from server.core.timing import LoopStats, next_tick, tick_lateness
 
 DEG = math.pi / 180
 
@@ -123,3 +123,17 @@ def test_wait_done_withdraws_a_command_not_started_in_time() -> None:
     done.done.set_result("idle")
     assert controller.wait_done(done, timeout_s=0.01) == "idle"
     assert isinstance(done.done, Future)
+
+
+def test_a_stalled_tick_shows_in_the_lateness_not_only_as_skipped_periods() -> None:
+    period = 0.01
+    # Tick 5 was due at 0.05, started on time and then stalled for a second.
+    _, skipped = next_tick(5, t0=0.0, period=period, now=1.0501)
+    assert skipped == 100
+    late = tick_lateness(start=0.05, end=1.0501, deadline=0.05, period=period, skipped=skipped)
+    assert late == pytest.approx(0.9901)
+    stats = LoopStats(nominal_rate_hz=100.0)
+    stats.record(start=0.05, lateness=late, skipped=skipped)
+    assert stats.lateness_max_s == pytest.approx(0.9901) and stats.overruns == 100
+    on_time = tick_lateness(start=0.0502, end=0.051, deadline=0.05, period=period, skipped=0)
+    assert on_time == pytest.approx(2e-4)

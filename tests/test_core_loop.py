@@ -31,7 +31,7 @@ from server.core import (
     Stop,
 )
 from server.core.modes import ALLOWED, MOTIONS, SAFETIES, check_allowed
-from tests.conftest import TEST_BUS_TOML
+from tests.conftest import TEST_BUS_TOML, wait_until
 
 DEG = math.pi / 180
 DT = 0.01
@@ -221,3 +221,121 @@ def test_same_operator_gets_the_same_lease_others_conflict(rig: Rig) -> None:
     with pytest.raises(Rejected, match="held by 'page'") as err:
         c.acquire_lease("intruder", owner="session-2")
     assert err.value.kind == "conflict" and err.value.holder == "page"
+
+
+def _leased_run(c: Controller, clock: FakeClock, name: str = "gina") -> str:
+    grant = c.acquire_lease(name)
+    c.submit(Run(), source="test", lease_id=grant.lease_id)
+    _tick(c, clock, 0.1)
+    c.heartbeat(grant.lease_id)
+    assert c.snapshot().motion == "running"
+    return grant.lease_id
+
+
+@pytest.mark.parametrize("how", ["release", "takeover"])
+def test_losing_the_holder_stops_even_with_the_deadman_off(tmp_path: object, how: str) -> None:
+    from pathlib import Path
+
+    path = Path(str(tmp_path)) / "robot.toml"
+    path.write_text(TEST_BUS_TOML)
+    cfg = load_config(path)
+    robot = make_robot(backend="emulator", config=cfg, pacing=False)
+    clock = FakeClock()
+    c = Controller(robot, geometry=cfg.geometry, clock=clock,
+                   config=ControllerConfig(deadman_s=0.0, ramp_s=0.3, speed_margin=1.0, lease_stale_s=2.0))
+    c.loop.connect()
+    try:
+        lease = _leased_run(c, clock)
+        if how == "release":
+            c.release_lease(lease)
+        else:
+            with pytest.raises(Rejected, match="a takeover needs 2 s of silence"):
+                c.acquire_lease("hank", takeover=True)
+            _tick(c, clock, 2.5)  # gina goes quiet; with the deadman off nothing lapses by itself
+            assert c.snapshot().motion == "running" and c.lease_holder() == "gina"
+            with pytest.raises(Rejected, match="held by 'gina'"):
+                c.acquire_lease("hank")  # a takeover must be asked for
+            c.acquire_lease("hank", takeover=True)
+        _tick(c, clock)
+        s = c.snapshot()
+        assert s.motion == "stopping", "motion must not outlive the operator who started it"
+        assert any(w.code == "lease_lost" for w in s.warnings)
+        if how == "takeover":
+            assert any(w.code == "lease_takeover" and "'hank' took over" in w.message
+                       and "'gina'" in w.message for w in s.warnings)
+    finally:
+        robot.close()
+
+
+def test_a_rebooted_motor_blocks_run_until_reset_torques_it_on(rig: Rig) -> None:
+    c, clock = rig
+    grant = c.acquire_lease("ivy")
+    reboot = RebootMotor(3)
+    c.submit(reboot, source="test", lease_id=grant.lease_id)
+    _tick(c, clock)
+    assert c.wait_done(reboot, timeout_s=1.0) == "fault"
+    s = c.snapshot()
+    assert s.safety == "fault" and any(f.code == "motor_rebooted" and f.motor_id == 3 for f in s.faults)
+    with pytest.raises(Rejected, match="fault"):
+        c.submit(Run(), source="test", lease_id=grant.lease_id)
+    reset = Reset()
+    c.heartbeat(grant.lease_id)
+    c.submit(reset, source="test", lease_id=grant.lease_id)
+    _tick(c, clock)
+    assert c.wait_done(reset, timeout_s=1.0) == "idle"
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    assert emu.motors[3].torque_on
+    c.submit(Run(), source="test", lease_id=grant.lease_id)
+    _tick(c, clock)
+    assert c.snapshot().motion == "running"
+
+
+def test_a_motor_that_does_not_follow_its_goal_is_a_fault_naming_it(rig: Rig) -> None:
+    c, clock = rig
+    lease = _leased_run(c, clock)
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    emu.motors[5].write_item("Torque_Enable", 0)  # the spool goes limp behind the controller's back
+    for _ in range(100):
+        c.heartbeat(lease)
+        _tick(c, clock, 0.05)
+        if c.snapshot().safety == "fault":
+            break
+    s = c.snapshot()
+    assert s.safety == "fault" and s.motion == "idle"
+    fault = next(f for f in s.faults if f.code == "motor_not_following")
+    assert fault.motor_id == 5 and "motor 5" in fault.message
+
+
+def test_an_estop_that_cannot_reach_the_bus_says_so_and_is_retried(rig: Rig) -> None:
+    c, clock = rig
+    _leased_run(c, clock)
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    emu.pull_port()
+    c.submit(EStop(), source="test")
+    _tick(c, clock)
+    s = c.snapshot()
+    assert s.mode == "estop" and s.estop_confirmed is False
+    assert any(f.code == "estop_unconfirmed" for f in s.faults)
+    emu.replug()
+    c.robot.reconnect()  # the port is back (a reconnect is what the operator would do; torque stays off)
+    _tick(c, clock, 1.0)  # the retry runs every fault_retry_s
+    s = c.snapshot()
+    assert s.estop_confirmed is True and not any(f.code == "estop_unconfirmed" for f in s.faults)
+    cables = (*c.motor_ids.cable_left, *c.motor_ids.cable_right)  # type: ignore[union-attr]
+    wait_until(lambda: all(not emu.motors[i].torque_on for i in cables), what="cable torque off")
+
+
+def test_an_estop_wakes_the_gait_thread_instead_of_waiting_for_a_deadline(rig: Rig) -> None:
+    c, clock = rig
+    _leased_run(c, clock)
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    c.submit(EStop(), source="test")
+    assert c.loop.wake.is_set()
+    c.loop._wait_until(float("-inf"))  # the deadline is past: returns at once, nothing else runs
+    assert any(emu.motors[i].torque_on for i in c.motor_ids.cable_left)
+    c.loop.wake.set()
+    c.loop._estop_now()  # what the woken thread does before its deadline
+    assert c.loop.estop_latched and c.loop.estop_confirmed
+    # A Sync Write has no reply: the emulator applies it in its own thread a moment later.
+    cables = (*c.motor_ids.cable_left, *c.motor_ids.cable_right)  # type: ignore[union-attr]
+    wait_until(lambda: all(not emu.motors[i].torque_on for i in cables), what="cable torque off")

@@ -36,6 +36,14 @@ class ControllerConfig:
     """How long a warning stays in the published state, s."""
     command_timeout_s: float = 5.0
     """How long a caller waits for the gait thread to execute reset/reboot/reconnect, s."""
+    lease_stale_s: float = 2.0
+    """How long a lease holder must have been silent before another operator may take it over, s."""
+    tracking_tol_mm: float = 5.0
+    """A cable motor whose spool is further than this from its goal, mm of cable, is not following."""
+    tracking_tol_deg: float = 5.0
+    """A rolling base further than this from its goal, degrees at the output, is not following."""
+    tracking_hold_s: float = 0.5
+    """How long a motor may stay off its goal before that is a fault naming it, s."""
 
     def __post_init__(self) -> None:
         for f in fields(self):

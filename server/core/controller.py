@@ -56,7 +56,7 @@ class Controller:
         self.motor_ids = motor_ids
         self.clock = clock
         self._inbox: queue.SimpleQueue[Queued] = queue.SimpleQueue()
-        self._leases = LeaseBook(clock=clock)
+        self._leases = LeaseBook(clock=clock, stale_s=self.config.lease_stale_s)
         # Serialises validation: a patch is checked against the target left by the previous accepted
         # command, so two concurrent patches cannot both pass on stale data.
         self._submit_lock = threading.Lock()
@@ -129,6 +129,8 @@ class Controller:
             # through its feasibility check.
             seq = self._next_seq()
             self._inbox.put(Queued(seq, command, source, self.clock()))
+            if isinstance(command, EStop):
+                self.loop.wake.set()  # cut torque now, not at the next deadline
             return seq
         if isinstance(command, LEASED):
             self._leases.check(lease_id, action=command_kind(command))
@@ -191,11 +193,15 @@ class Controller:
 
     # ------------------------------------------------------------------ the lease
 
-    def acquire_lease(self, name: str, *, owner: str | None = None) -> LeaseGrant:
-        """Take the control lease; the same ``owner`` gets its grant back; else conflict naming the holder."""
+    def acquire_lease(self, name: str, *, owner: str | None = None, takeover: bool = False) -> LeaseGrant:
+        """Take the control lease; the same ``owner`` gets its grant back; else conflict naming the holder.
+
+        ``takeover`` takes it from a holder silent for longer than ``lease_stale_s`` (logged and shown; a
+        moving robot makes a controlled stop, since its operator changed).
+        """
         if not isinstance(name, str) or not name.strip() or len(name) > 64:
             raise Rejected("invalid", f"name must be 1 to 64 characters, got {name!r}", field="name")
-        return self._leases.acquire(name, owner=owner)
+        return self._leases.acquire(name, owner=owner, takeover=takeover)
 
     def lease_for(self, owner: str | None) -> LeaseGrant | None:
         """The current grant if it belongs to ``owner``."""

@@ -46,6 +46,13 @@ class IssueBoard:
     def clear_faults(self) -> None:
         self.faults = ()
 
+    def clear_code(self, code: str) -> bool:
+        """Drop the faults with ``code`` (a condition that is over); True if there were any."""
+        kept = tuple(f for f in self.faults if f.code != code)
+        cleared = len(kept) != len(self.faults)
+        self.faults = kept
+        return cleared
+
     def warn(
         self, code: str, message: str, motor_id: int | None = None, *, now: float, quiet: bool = False
     ) -> bool:

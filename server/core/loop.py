@@ -53,7 +53,7 @@ from server.core.state import (
     State,
     TransitionState,
 )
-from server.core.timing import LoopStats, next_tick, sleep_until
+from server.core.timing import LoopStats, next_tick, tick_lateness
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +131,15 @@ class GaitLoop:
         n = ctx.n
         self.plan = motion.initial(initial_target, alpha=np.zeros(n), beta=np.zeros(n), ctx=ctx)
         self.estop_latched = False
+        self.shutdown_report: str | None = None
+        """What closing the robot confirmed, once the gait thread has ended (for the shutdown log)."""
+        self.estop_confirmed: bool | None = None
+        """None without an e-stop; False while cable torque-off has not reached the bus (it is retried)."""
+        self._next_estop_try = 0.0
+        self.wake = threading.Event()
+        """Set by an e-stop submit: the gait thread stops waiting for its deadline and cuts torque now."""
+        self._moving_under: str | None = None  # the lease id that started the current motion
+        self._off_since: dict[int, float] = {}  # motor ID -> since when it has been off its goal
         self.issues = IssueBoard(ttl_s=self.config.warning_ttl_s)
         self.stats = LoopStats(nominal_rate_hz=self.config.rate_hz)
         self.period = 1.0 / self.config.rate_hz
@@ -180,19 +189,40 @@ class GaitLoop:
             k = prev_k = 0
             while not stop.is_set():
                 deadline = t0 + k * period
-                sleep_until(deadline)
+                self._wait_until(deadline)
                 start = time.monotonic()
                 self.tick(t=k * period, dt=(k - prev_k) * period, index=k)
                 started.set()
                 prev_k = k
-                nxt, skipped = next_tick(k, t0=t0, period=period, now=time.monotonic())
-                self.stats.record(start=start, lateness=start - deadline, skipped=skipped)
+                end = time.monotonic()
+                nxt, skipped = next_tick(k, t0=t0, period=period, now=end)
+                late = tick_lateness(start=start, end=end, deadline=deadline, period=period, skipped=skipped)
+                self.stats.record(start=start, lateness=late, skipped=skipped)
                 k = nxt
         finally:
             try:
-                self.robot.close()
-            except HardwareError:
-                log.exception("robot.close() failed during shutdown")
+                if self.robot.close():
+                    self.shutdown_report = "cable torque off confirmed on every motor, port closed"
+                else:
+                    self.shutdown_report = "port closed; torque off NOT confirmed (the port was already gone)"
+            except HardwareError as exc:
+                self.shutdown_report = f"torque off NOT confirmed: {exc}; port closed"
+                log.error("robot.close() failed during shutdown: %s", exc)
+
+    def _wait_until(self, deadline: float) -> None:
+        """Sleep until ``deadline``, but cut cable torque at once if an e-stop arrives meanwhile."""
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            if self.wake.wait(remaining):
+                self.wake.clear()
+                self._estop_now()
+
+    def _estop_now(self) -> None:
+        """The urgent half of an e-stop, between ticks: torque off now; the queued EStop records it."""
+        if not (self.estop_latched and self.estop_confirmed):
+            self._estop()
 
     # ------------------------------------------------------------------ one tick
 
@@ -212,8 +242,10 @@ class GaitLoop:
 
     def _tick(self, dt: float) -> None:
         now = self.clock()
-        self._check_deadman(now)
+        self._check_operator(now)
         self._drain()
+        if self.estop_latched and not self.estop_confirmed and now >= self._next_estop_try:
+            self._estop()
         if self.safety == "ok":
             self.plan, warnings = motion.step(self.plan, dt, ctx=self.ctx)
             for w in warnings:
@@ -242,6 +274,8 @@ class GaitLoop:
             self._next_fault_read = now + self.config.fault_retry_s
             return
         self._accept_read(meas)
+        if self.safety == "ok":
+            self._check_tracking(meas, now)
 
     def _accept_read(self, meas: MeasuredState) -> None:
         self._last_meas = meas
@@ -265,40 +299,87 @@ class GaitLoop:
 
     # ------------------------------------------------------------------ safety
 
-    def _check_deadman(self, now: float) -> None:
+    def _check_operator(self, now: float) -> None:
+        """Motion needs its operator: a lapsed deadman, a release or a takeover means a controlled stop.
+
+        The deadman (``deadman_s`` > 0) drops a lease whose heartbeats stopped. Whatever that setting,
+        motion started under one lease stops when that lease is gone.
+        """
+        while True:
+            try:
+                self.issues.warn("lease_takeover", self.leases.takeovers.get_nowait(), now=now, quiet=True)
+            except queue.Empty:
+                break
         dm = self.config.deadman_s
-        if dm <= 0:
-            return
-        lapsed = self.leases.expire(dm)
+        lapsed = self.leases.expire(dm) if dm > 0 else None
+        moving = self.motion in ("running", "transitioning")
+        what = ""
+        if moving and self.leases.current_id() != self._moving_under:
+            self.plan, what = motion.halt_unattended(self.plan)
         if lapsed is not None:
-            msg = f"deadman: no heartbeat from lease holder {lapsed!r} for {dm:g} s"
-            if self.motion in ("running", "transitioning"):
-                self.plan, what = motion.halt_unattended(self.plan)
-                msg += f"; {what}, lease released"
-            else:
-                msg += "; lease released"
+            msg = f"deadman: no heartbeat from lease holder {lapsed!r} for {dm:g} s; "
+            msg += f"{what}, lease released" if what else "lease released"
             self.issues.warn("deadman", msg, now=now)
             self._record(CommandRecord(self._next_seq(), "Stop", "deadman", now))
-        elif self.leases.holder() is None and self.motion in ("running", "transitioning"):
-            # Released while moving: with the deadman on, motion needs a live operator.
-            self.plan, what = motion.halt_unattended(self.plan)
-            self.issues.warn("deadman", f"the lease was released while moving; {what}", now=now)
+        elif what:
+            holder = self.leases.holder()
+            why = "released" if holder is None else f"taken over by {holder[0]!r}"
+            self.issues.warn("lease_lost", f"the lease that started this motion was {why}; {what}", now=now)
+            self._record(CommandRecord(self._next_seq(), "Stop", "lease_lost", now))
+
+    def _check_tracking(self, meas: MeasuredState, now: float) -> None:
+        """A motor off its goal for ``tracking_hold_s`` is a fault naming it (torque lost, jammed)."""
+        if self.motor_ids is None or (self.plan.motion == "idle" and not self._off_since):
+            return
+        cfg = self.config
+        ids = self.motor_ids
+        cable_err = np.concatenate([np.abs(np.asarray(meas.cable_left_m) - self.plan.cable_left),
+                                    np.abs(np.asarray(meas.cable_right_m) - self.plan.cable_right)]) * 1e3
+        roll_goal = kin.relative_roll(self.plan.beta_cmd)
+        roll_err = np.degrees(np.abs(np.angle(np.exp(1j * (np.asarray(meas.roll_rel_rad) - roll_goal)))))
+        errors = [(mid, e, cfg.tracking_tol_mm, "mm") for mid, e in zip(
+            (*ids.cable_left, *ids.cable_right), cable_err, strict=True)]
+        errors += [(mid, e, cfg.tracking_tol_deg, "deg") for mid, e in zip(ids.roll, roll_err, strict=True)]
+        for mid, err, tol, unit in errors:
+            if err <= tol:
+                self._off_since.pop(mid, None)
+                continue
+            since = self._off_since.setdefault(mid, now)
+            if now - since >= cfg.tracking_hold_s:
+                msg = (f"motor {mid} is not following its goal: {err:.1f} {unit} off for {now - since:.2f} s "
+                       f"(tolerance {tol:g} {unit}); torque lost or jammed")
+                self.issues.fault(Issue("motor_not_following", msg, mid))
+                self.plan = motion.halt(self.plan)
+                self._off_since.clear()
+                return
 
     def _fault(self, exc: HardwareError, *, attempted: str) -> None:
         self.issues.fault(hardware_issue(exc, attempted=attempted))
         self.plan = motion.halt(self.plan)
 
     def _estop(self) -> None:
+        """Latch the e-stop and cut cable torque; a failed write is shown, and retried every fault_retry_s."""
+        first = not self.estop_latched
         self.estop_latched = True
-        self.plan = motion.halt(self.plan)
+        if first:
+            self.estop_confirmed = False
+            self.plan = motion.halt(self.plan)
         try:
             self.robot.estop()
-            if self._last_cmd is not None:
-                self._last_cmd = replace(self._last_cmd, written_t=self.clock())
-                self._cmd_pending_write = False
         except HardwareError as exc:
-            # Still latched; the failure is shown as a fault next to it.
-            self._fault(exc, attempted="e-stop (cable torque off)")
+            self._next_estop_try = self.clock() + self.config.fault_retry_s
+            self.issues.fault(hardware_issue(exc, attempted="e-stop (cable torque off)"))
+            msg = (f"e-stop: cable torque off has not reached the motors ({exc}); retrying every "
+                   f"{self.config.fault_retry_s:g} s")
+            self.issues.fault(Issue("estop_unconfirmed", msg))
+            return
+        if not self.estop_confirmed:
+            self.estop_confirmed = True
+            if self.issues.clear_code("estop_unconfirmed"):
+                self.issues.warn("estop_confirmed", "e-stop: cable torque off confirmed", now=self.clock())
+        if self._last_cmd is not None and self._cmd_pending_write:
+            self._last_cmd = replace(self._last_cmd, written_t=self.clock())
+            self._cmd_pending_write = False
 
     # ------------------------------------------------------------------ commands
 
@@ -342,7 +423,11 @@ class GaitLoop:
         if isinstance(cmd, EStop):
             self._estop()
         elif isinstance(cmd, _MOTION_COMMANDS):
+            was_idle = self.plan.motion == "idle"
             self.plan = motion.apply(self.plan, cmd, ctx=self.ctx)
+            if not isinstance(cmd, Stop) and (was_idle or self._moving_under is None):
+                # Motion belongs to the operator who started it (Stop needs no lease and changes no owner).
+                self._moving_under = self.leases.current_id()
         elif isinstance(cmd, Reset):
             self._reply(cmd.done, self._reset)
         elif isinstance(cmd, RebootMotor):
@@ -369,13 +454,15 @@ class GaitLoop:
         self.robot.enable()
         self.issues.clear_faults()
         self.estop_latched = False
+        self.estop_confirmed = None
+        self._off_since.clear()
         return self.mode
 
     def _reboot(self, motor_id: int) -> str:
         self.robot.reboot(motor_id)
-        self.issues.warn(
-            "reboot", f"motor {motor_id} rebooted; reset to torque it on", motor_id, now=self.clock()
-        )
+        # The motor came back with torque off: nothing may run until a reset torques it on again.
+        self.issues.fault(Issue("motor_rebooted", f"motor {motor_id} was rebooted: its torque is off until "
+                                "reset", motor_id))
         return self.mode
 
     def _reconnect(self) -> str:
@@ -461,4 +548,5 @@ class GaitLoop:
             phase_rad=plan.phase,
             roll_angle_rad=plan.roll_angle,
             deadman_s=self.config.deadman_s,
+            estop_confirmed=self.estop_confirmed,
         )

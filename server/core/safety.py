@@ -9,12 +9,16 @@ lease instead of a conflict.
 
 from __future__ import annotations
 
+import logging
+import queue
 import secrets
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from server.core.errors import Rejected
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -36,26 +40,49 @@ class _Held:
 class LeaseBook:
     """Thread-safe lease record shared by the front ends (any thread) and the gait thread (deadman)."""
 
-    def __init__(self, *, clock: Callable[[], float]) -> None:
+    def __init__(self, *, clock: Callable[[], float], stale_s: float = 2.0) -> None:
         # Guards _held: front-end threads acquire and heartbeat while the gait thread checks the deadman.
         self._held_lock = threading.Lock()
         self._held: _Held | None = None
         self._clock = clock
+        self.stale_s = stale_s
+        """How long a holder must have been silent before another operator may take the lease over, s."""
+        self.takeovers: queue.SimpleQueue[str] = queue.SimpleQueue()
+        """One message per takeover, for the gait thread to show as a warning (it owns the warnings)."""
 
-    def acquire(self, name: str, *, owner: str | None = None) -> LeaseGrant:
-        """Take the lease; the same non-None ``owner`` gets its current grant back (and a heartbeat)."""
+    def acquire(self, name: str, *, owner: str | None = None, takeover: bool = False) -> LeaseGrant:
+        """Take the lease; the same non-None ``owner`` gets its current grant back (and a heartbeat).
+
+        Held by someone else: a conflict naming them, unless ``takeover`` and they have been silent for
+        longer than ``stale_s`` (a vanished holder, e.g. with the deadman off): then the lease changes
+        hands and the takeover is logged. The gait thread sees the holder change and makes a controlled stop.
+        """
         with self._held_lock:
             held = self._held
+            now = self._clock()
             if held is not None:
                 if owner is not None and held.owner == owner:
-                    held.last_heartbeat = self._clock()
+                    held.last_heartbeat = now
                     return LeaseGrant(held.lease_id, held.holder)
-                raise Rejected(
-                    "conflict", f"the control lease is held by {held.holder!r}", holder=held.holder
-                )
-            held = _Held(secrets.token_urlsafe(16), name, owner, self._clock())
+                silent = now - held.last_heartbeat
+                if not takeover:
+                    raise Rejected("conflict", f"the control lease is held by {held.holder!r}",
+                                   holder=held.holder)
+                if silent <= self.stale_s:
+                    raise Rejected("conflict", f"the control lease is held by {held.holder!r}, heard from "
+                                   f"{silent:.1f} s ago; a takeover needs {self.stale_s:g} s of silence",
+                                   holder=held.holder)
+                msg = f"{name!r} took over the control lease from {held.holder!r} (silent {silent:.1f} s)"
+                log.warning("%s", msg)
+                self.takeovers.put(msg)
+            held = _Held(secrets.token_urlsafe(16), name, owner, now)
             self._held = held
             return LeaseGrant(held.lease_id, held.holder)
+
+    def current_id(self) -> str | None:
+        """The current lease id (for the gait thread's check that motion still has its operator)."""
+        held = self._held
+        return None if held is None else held.lease_id
 
     def lease_for(self, owner: str | None) -> LeaseGrant | None:
         """The current grant if it belongs to ``owner`` (never for ``None``), else None."""

@@ -212,6 +212,9 @@ class State:
     """Twisting: integrated relative roll of each base since the gait started, radians."""
     deadman_s: float = 0.0
     """Heartbeat timeout, s (0: off)."""
+    estop_confirmed: bool | None = None
+    """With the e-stop latched: whether cable torque off reached the motors (false: retried until it does);
+    null when no e-stop is latched."""
     world: dict[str, Any] | None = None
     """Ground-truth world pose from a physics backend; None on hardware and the emulator."""
 

@@ -34,6 +34,15 @@ def next_tick(k: int, *, t0: float, period: float, now: float) -> tuple[int, int
     return nxt, 0
 
 
+def tick_lateness(*, start: float, end: float, deadline: float, period: float, skipped: int) -> float:
+    """How late a tick was: its start past its deadline, or, when it overran and periods were skipped,
+    its end past the next deadline it missed. Without the second case a 1 s stall would show as skipped
+    periods and no lateness, since the tick after it starts on time."""
+    if skipped:
+        return end - (deadline + period)
+    return start - deadline
+
+
 class LoopStats:
     """Ring buffers of tick start times and lateness; cheap to update every tick."""
 

@@ -177,6 +177,10 @@ class PacedTransport:
                 schedule.append((t, chunk))
         self._bus_free_at = t if self.pacing else time.monotonic()
         if not self.pacing:
+            # Unpaced replies go out at once, except for injected latency, which is the point of it.
+            latency = self.faults.latency_s if replies else 0.0
+            if latency > 0:
+                time.sleep(latency)
             self._write(b"".join(chunk for _, chunk in schedule))
             return
         # Each chunk goes out when its last byte would have arrived, never earlier. To keep wake-ups

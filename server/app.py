@@ -1,15 +1,22 @@
 """The one wiring: settings -> robot -> controller -> API (+ the 3D scene and its proxy) -> uvicorn.
 
 ``build`` is used by the CLI, the tests and the benchmarks alike, so what runs in a test is what runs
-for a researcher. Shutdown (Ctrl-C or SIGTERM): uvicorn stops serving, then the controller makes a
-controlled stop, turns cable torque off and closes the port.
+for a researcher. Shutdown (Ctrl-C or SIGTERM): uvicorn stops serving (open connections get at most
+``GRACEFUL_SHUTDOWN_S``), then the controller makes a controlled stop, turns cable torque off, reads it
+back and closes the port; the last line says what was confirmed, and why not when it was not. A second
+signal at any point forces the exit at once with status 128 + the signal (130 for Ctrl-C): the
+shutdown is skipped, so cable torque is not confirmed off (the servos' Bus Watchdog stops them when the
+host falls silent).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import signal
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +28,8 @@ from hardware.errors import HardwareError
 from hardware.factory import make_robot
 from server.api import create_app
 from server.api.auth import is_loopback, new_token
+from server.api.http_limits import uvicorn_limits
+from server.api.logs import install_redaction
 from server.core import Controller, MotorIds
 from server.settings import Settings
 
@@ -43,6 +52,8 @@ class Console:
     """The access token (None on a loopback bind: no token needed)."""
     scene: Any = None
     """The viser ``SceneServer`` (None when headless)."""
+    torque_off_confirmed: tuple[int, ...] | None = None
+    """Motor IDs whose torque-off the robot read back at close (None: never read back)."""
     _started: bool = field(default=False, repr=False)
 
     def start(self) -> None:
@@ -84,17 +95,92 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
 
         scene_server = start_scene(controller)
         routers.append(viser_proxy_router(viser_port=scene_server.port, token=token))
-    app = create_app(controller, token=token, web_root=web_root, routers=routers)
-    return Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server)
+    app = create_app(controller, token=token, web_root=web_root, routers=routers,
+                     allowed_origins=settings.server.allowed_origins)
+    console = Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server)
+    _record_torque_off(console)
+    return console
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
+def _record_torque_off(console: Console) -> None:
+    """Note the motors whose torque-off ``robot.close`` read back, so the shutdown line can be true.
+
+    ``MilrRobot.close`` swallows a lost port (nothing left to switch off over it), so whether it returns
+    says nothing; its read-back (``bus.check_torque_off``) raising or not does."""
+    bus = getattr(console.controller.robot, "bus", None)
+    check = getattr(bus, "check_torque_off", None)
+    if check is None:
+        return
+
+    def check_and_record(ids: Any) -> None:
+        ids = tuple(ids)
+        check(ids)
+        console.torque_off_confirmed = ids
+
+    bus.check_torque_off = check_and_record  # type: ignore[union-attr]
+
+
+def shutdown_line(console: Console) -> str:
+    """What the shutdown really did, from the last State and the close read-back."""
+    state = console.controller.snapshot()
+    stop = "controlled stop" if state.motion == "idle" else f"stopped while {state.motion} (not finished)"
+    confirmed = console.torque_off_confirmed
+    if confirmed:
+        n = len(confirmed)
+        return f"shut down: {stop}, cable torque off, port closed (torque off read back from {n} motors)"
+    faults = "; ".join(f.message for f in state.faults) or "the robot was not connected"
+    return f"shut down: {stop}, port closed; cable torque off NOT confirmed: {faults}"
+
+
+class _Signals:
+    """SIGINT/SIGTERM for the whole of ``serve``: the first stops uvicorn (and the shutdown then runs),
+    a second forces the exit at once."""
+
+    def __init__(self, console: Console) -> None:
+        self.console = console
+        self.server: uvicorn.Server | None = None
+        self.count = 0
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        name = signal.Signals(signum).name
+        if self.count == 1:
+            log.info("%s: shutting down (a second signal forces the exit)", name)
+            if self.server is not None:
+                self.server.should_exit = True
+            return
+        # Best effort in the instant left: an e-stop is a queue put, and wakes the gait thread.
+        with contextlib.suppress(Exception):
+            from server.core.commands import EStop
+
+            self.console.controller.submit(EStop(), source="shutdown")
+        print(f"milr: {name} again: forced exit, shutdown skipped; cable torque off NOT confirmed",
+              file=sys.stderr, flush=True)
+        os._exit(128 + signum)
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+
+class _Server(uvicorn.Server):
+    """uvicorn without its own signal handling: ``_Signals`` owns SIGINT/SIGTERM for the whole run,
+    shutdown included (uvicorn would re-raise them once it returns)."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
 
 
 def serve(settings: Settings) -> int:
     """``milr serve``: build, start, serve until Ctrl-C or SIGTERM, shut down cleanly."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    install_redaction()
     host, port = settings.server.host, settings.server.port
     token = None if is_loopback(host) else new_token()
     try:
@@ -102,31 +188,33 @@ def serve(settings: Settings) -> int:
     except (ValueError, HardwareError) as exc:  # ConfigError is a ValueError
         print(f"milr serve: {exc}", file=sys.stderr)
         return 2
-    try:
-        console.start()
-        cfg = console.controller.config
-        shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
-        url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
-        print(f"milr: {settings.backend} robot, gait loop {cfg.rate_hz:g} Hz, deadman {cfg.deadman_s:g} s",
-              flush=True)
-        print(f"milr: open {url}", flush=True)
-        if token and host in ("0.0.0.0", "::"):
-            print("milr: (from another machine use this machine's address in place of 127.0.0.1)", flush=True)
-        # permessage-deflate would compress every snapshot once per client: CPU for little gain on a LAN.
-        # Fast pings: the viser panel's lease lives as long as its socket, so a laptop that drops off the
-        # network must be noticed in about a second, not after uvicorn's default 40 s.
-        server = uvicorn.Server(uvicorn.Config(
-            console.app, host=host, port=port, log_level="info", lifespan="on", ws_per_message_deflate=False,
-            ws_ping_interval=WS_PING_INTERVAL_S, ws_ping_timeout=WS_PING_TIMEOUT_S,
-        ))
-        # uvicorn stops gracefully on SIGINT/SIGTERM and then re-raises the signal with the previous handler:
-        # make SIGTERM (docker stop, systemd) raise like Ctrl-C so the finally below runs.
-        signal.signal(signal.SIGTERM, _raise_interrupt)
+    signals = _Signals(console)
+    with signals.installed():
         try:
-            server.run()
-        except KeyboardInterrupt:
+            console.start()
+            cfg = console.controller.config
+            shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+            url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
+            print(f"milr: {settings.backend} robot, gait loop {cfg.rate_hz:g} Hz, "
+                  f"deadman {cfg.deadman_s:g} s", flush=True)
+            print(f"milr: open {url}", flush=True)
+            if token and host in ("0.0.0.0", "::"):
+                print("milr: (from another machine use this machine's address in place of 127.0.0.1)",
+                      flush=True)
+            # permessage-deflate would compress every snapshot once per client: CPU for little gain on a
+            # LAN. Fast pings: the viser panel's lease lives as long as its socket, so a laptop that drops
+            # off the network must be noticed in about a second, not after uvicorn's default 40 s.
+            server = _Server(uvicorn.Config(
+                console.app, host=host, port=port, log_level="info", lifespan="on",
+                ws_per_message_deflate=False, ws_ping_interval=WS_PING_INTERVAL_S,
+                ws_ping_timeout=WS_PING_TIMEOUT_S, **uvicorn_limits(),
+            ))
+            signals.server = server
+            if signals.count == 0:  # a signal during start-up: go straight to the shutdown
+                server.run()
+        except KeyboardInterrupt:  # a signal before the handlers were in place (or from a test harness)
             log.info("interrupted")
-    finally:
-        console.stop()
-        log.info("shut down: controlled stop, cable torque off, port closed")
+        finally:
+            console.stop()
+            log.info(shutdown_line(console))
     return 0

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal, get_args
+from urllib.parse import urlsplit
 
 from hardware.config import (
     SERVER_TABLES,
@@ -49,14 +50,37 @@ class ServerOptions:
     """TCP port of the API and the web page."""
     headless: bool = False
     """API only, no 3D scene."""
+    allowed_origins: tuple[str, ...] = ()
+    """Origins (``scheme://host[:port]``) besides the console's own that may send commands and open its
+    WebSockets, e.g. a reverse proxy's ``https://robot.lab.example``; their host names are served too."""
 
     def __post_init__(self) -> None:
+        origins = self.allowed_origins
+        if isinstance(origins, list):  # a TOML array
+            origins = tuple(origins)
+            object.__setattr__(self, "allowed_origins", origins)
+        if not isinstance(origins, tuple) or not all(_is_origin(o) for o in origins):
+            raise ValueError(f"allowed_origins must be a list of scheme://host[:port] origins, "
+                             f"got {origins!r}")
         if not isinstance(self.host, str) or not self.host:
             raise ValueError(f"host must be a non-empty string, got {self.host!r}")
         if isinstance(self.port, bool) or not isinstance(self.port, int) or not 1 <= self.port <= 65535:
             raise ValueError(f"port must be an integer in 1..65535, got {self.port!r}")
         if not isinstance(self.headless, bool):
             raise ValueError(f"headless must be true or false, got {self.headless!r}")
+
+
+def _is_origin(origin: Any) -> bool:
+    """``http(s)://host[:port]`` with nothing after it (what a browser sends as ``Origin``)."""
+    if not isinstance(origin, str):
+        return False
+    try:
+        parts = urlsplit(origin)
+        parts.port  # noqa: B018 (raises ValueError for a bad port)
+    except ValueError:
+        return False
+    return (parts.scheme in ("http", "https") and bool(parts.hostname) and parts.path in ("", "/")
+            and not parts.query and not parts.fragment and parts.username is None)
 
 
 _CONTROLLER_FIELDS = tuple(f.name for f in fields(ControllerConfig))
@@ -299,6 +323,8 @@ def _show(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, float):
         return f"{value:g}"
+    if isinstance(value, tuple):
+        return ", ".join(map(str, value)) or "(none)"
     return str(value)
 
 

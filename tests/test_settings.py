@@ -242,3 +242,17 @@ def test_a_bad_toml_exits_2_with_a_one_line_message(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert proc.stderr.startswith("milr serve: ") and "'rat_hz'" in proc.stderr and str(path) in proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+def test_allowed_origins_come_from_the_server_table_and_must_be_origins(tmp_path: Path) -> None:
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text('[server]\nallowed_origins = ["https://robot.lab", "http://10.0.0.5:8000"]\n')
+    s = load_settings(config_path=cfg)
+    assert s.server.allowed_origins == ("https://robot.lab", "http://10.0.0.5:8000")
+    assert s.sources["server.allowed_origins"] == f"file {cfg}"
+    assert "https://robot.lab, http://10.0.0.5:8000" in format_settings(s)
+    assert load_settings().server.allowed_origins == ()
+    for bad in ('"https://robot.lab"', '["robot.lab"]', '["https://robot.lab/path"]', '[1]', '["http://a:99999"]'):
+        cfg.write_text(f"[server]\nallowed_origins = {bad}\n")
+        with pytest.raises(ConfigError, match="allowed_origins"):
+            load_settings(config_path=cfg)

@@ -1,28 +1,20 @@
 // The console's only way to the robot over HTTP. The /ws state stream lives in link.worker.js.
 
-const params = new URLSearchParams(window.location.search);
+// The access token (non-loopback binds) never appears in a URL the page makes: the server answers the
+// first load of /?token=... with the milr_token cookie (HttpOnly) and a redirect to the same URL
+// without it, and the browser then sends the cookie with every fetch, the /ws socket and the viser
+// iframe. So the page itself needs no token at all.
+sessionStorage.removeItem("milr_token"); // left by an older version of this page
 
-/** The access token: ?token= on the page URL (kept for this tab), else none (loopback, auth off). */
-export const token = (() => {
-  const fromUrl = params.get("token");
-  if (fromUrl) {
-    sessionStorage.setItem("milr_token", fromUrl);
-    return fromUrl;
-  }
-  return sessionStorage.getItem("milr_token");
-})();
-
-/** Append ?token= to a same-origin path when a token is in use. */
+/** A same-origin path as is: kept for callers; the cookie carries the token. */
 export function withToken(path) {
-  if (!token) return path;
-  const sep = path.includes("?") ? "&" : "?";
-  return `${path}${sep}token=${encodeURIComponent(token)}`;
+  return path;
 }
 
-/** The absolute ws:// URL of a same-origin path, token included (a worker cannot read the page URL). */
+/** The absolute ws:// URL of a same-origin path (a worker cannot read the page URL). */
 export function wsUrl(path) {
   const proto = window.location.protocol === "https:" ? "wss:" : "ws:";
-  return `${proto}//${window.location.host}${withToken(path)}`;
+  return `${proto}//${window.location.host}${path}`;
 }
 
 /**
@@ -47,10 +39,9 @@ export async function api(method, path, { body, lease } = {}) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";
   if (lease) headers["X-Lease"] = lease;
-  if (token) headers["X-Token"] = token;
   let response;
   try {
-    response = await fetch(withToken(path), {
+    response = await fetch(path, {
       method,
       headers,
       body: body === undefined ? undefined : JSON.stringify(body),

@@ -15,9 +15,12 @@ from pathlib import Path
 
 from fastapi import APIRouter, FastAPI
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 
 from server.api.auth import SessionMiddleware, TokenAuthMiddleware
 from server.api.errors import install_error_handlers
+from server.api.guard import EdgeGuard
+from server.api.logs import install_redaction
 from server.api.routes import api_router, ws_router
 from server.api.telemetry import TelemetryHub
 from server.core.controller import Controller
@@ -46,8 +49,12 @@ def create_app(
     token: str | None,
     web_root: Path | None = None,
     routers: Sequence[APIRouter] = (),
+    allowed_origins: Sequence[str] = (),
 ) -> FastAPI:
     """The app over ``controller``. ``token`` None means no auth (loopback bind).
+
+    ``allowed_origins`` are origins (``scheme://host[:port]``) besides the server's own that may send
+    state-changing requests and open WebSockets (``server.api.guard``).
 
     ``routers`` (e.g. the viser proxy) are included after the API and before the console page,
     which is mounted at ``/`` last so that it only answers what no route matched.
@@ -60,13 +67,17 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        install_redaction()  # at startup: after uvicorn has configured its loggers
         hub.attach(asyncio.get_running_loop())
         try:
             yield
         finally:
             hub.detach()
 
-    app = FastAPI(title="Morphing MILR console", version="0.1.0", description=_DESCRIPTION, lifespan=lifespan)
+    # /docs and /redoc with Swagger UI and ReDoc served from the installed package: lab networks are
+    # often offline, and a CDN would see every visit.
+    app = FastAPIOffline(title="Morphing MILR console", version="0.1.0", description=_DESCRIPTION,
+                         lifespan=lifespan, static_url="/docs-assets")
     app.state.controller = controller
     app.state.hub = hub
     app.state.token = token
@@ -78,8 +89,10 @@ def create_app(
     web = web_root or web_dir()
     if web.is_dir():
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
-    # Starlette runs the last added middleware first: the token is checked before a session is made.
+    # Starlette runs the last added middleware first: host, origin and body size are checked before
+    # the token, and the token before a session is made.
     app.add_middleware(SessionMiddleware)
     if token is not None:
         app.add_middleware(TokenAuthMiddleware, token=token)
+    app.add_middleware(EdgeGuard, allowed_origins=allowed_origins)
     return app

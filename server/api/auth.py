@@ -1,9 +1,12 @@
 """Token auth for non-loopback binds, and the console session cookie.
 
 The token (one per server start) may come as ``Authorization: Bearer <t>``, ``X-Token: <t>``, the
-query ``?token=<t>`` or the cookie ``milr_token``. A page opened with ``?token=`` gets the cookie set,
-so the page's own fetches, its WebSocket and the proxied viser socket carry it without further work.
-Loopback binds (127.0.0.0/8, ::1, localhost) need no token.
+query ``?token=<t>`` or the cookie ``milr_token``. A page opened with ``?token=`` (any GET outside
+``/api/``) gets the cookie set and a 303 to the same URL without the token, so the token leaves the
+address bar and the browser history, and the page's own fetches, its WebSocket and the proxied viser
+socket carry it in the cookie only. An API call with ``?token=`` (scripts) is answered as is and also
+gets the cookie; the access log redacts the value (``server.api.logs``). Loopback binds (127.0.0.0/8,
+::1, localhost) need no token.
 
 The console session is an opaque random id in the ``milr_session`` cookie, set on the first response
 to a browser without one. It is not a credential: it only tells the server that the page and the
@@ -18,7 +21,7 @@ import secrets
 from collections.abc import Mapping
 from http.cookies import CookieError, SimpleCookie
 from typing import Any
-from urllib.parse import parse_qs
+from urllib.parse import parse_qs, parse_qsl, quote, urlencode
 
 COOKIE_NAME = "milr_token"
 HEADER_NAME = "x-token"
@@ -99,8 +102,11 @@ class TokenAuthMiddleware:
         if not token_ok(headers, query, cookies, self.token):
             await _deny(scope, receive, send)
             return
+        if scope["type"] == "http" and _is_page_load(scope) and _same(query.get(QUERY_NAME), self.token):
+            await _redirect_without_token(scope, send, self.token)
+            return
         if scope["type"] == "http" and query.get(QUERY_NAME) and cookies.get(COOKIE_NAME) != self.token:
-            cookie = f"{COOKIE_NAME}={self.token}; Path=/; HttpOnly; SameSite=Strict"
+            cookie = _token_cookie(self.token)
 
             async def send_with_cookie(message: dict[str, Any]) -> None:
                 if message["type"] == "http.response.start":
@@ -111,6 +117,34 @@ class TokenAuthMiddleware:
             await self.app(scope, receive, send_with_cookie)
             return
         await self.app(scope, receive, send)
+
+
+def _same(candidate: str | None, token: str) -> bool:
+    return candidate is not None and secrets.compare_digest(candidate.encode(), token.encode())
+
+
+def _token_cookie(token: str) -> str:
+    return f"{COOKIE_NAME}={token}; Path=/; HttpOnly; SameSite=Strict"
+
+
+def _is_page_load(scope: Mapping[str, Any]) -> bool:
+    """A browser opening a page (not an API call, which scripts make with ?token= and expect answered)."""
+    path = str(scope.get("path", ""))
+    return scope.get("method") in ("GET", "HEAD") and not (path == "/api" or path.startswith("/api/"))
+
+
+async def _redirect_without_token(scope: Mapping[str, Any], send: Any, token: str) -> None:
+    """303 to the same path and query less ``token``, with the token cookie set."""
+    query = parse_qsl(scope.get("query_string", b"").decode("latin-1"), keep_blank_values=True)
+    rest = urlencode([(k, v) for k, v in query if k != QUERY_NAME])
+    # "//host" would be a protocol-relative URL, i.e. an open redirect: keep it on this server.
+    path = "/" + quote(str(scope.get("path", "/"))).lstrip("/")
+    location = path + (f"?{rest}" if rest else "")
+    await send({"type": "http.response.start", "status": 303, "headers": [
+        (b"location", location.encode("latin-1")), (b"content-length", b"0"), (b"cache-control", b"no-store"),
+        (b"set-cookie", _token_cookie(token).encode("latin-1")),
+    ]})
+    await send({"type": "http.response.body", "body": b""})
 
 
 _BODY = b'{"detail":"missing or wrong token: open the URL printed at server start (?token=...)"}'

@@ -3,7 +3,10 @@
 The server sends the state JSON (the same as ``GET /api/state``), latest wins: a slow client loses
 old snapshots, never slows the others. The client may send text frames
 ``{"type": "heartbeat", "lease": "<id>"}``; anything else, or a refused heartbeat, is answered with
-``{"type": "error", "detail": "..."}`` and the socket stays open.
+``{"type": "error", "detail": "..."}`` and the socket stays open. A frame over ``MAX_MESSAGE_BYTES``
+closes the socket with 1009 (message too big); uvicorn refuses anything over its own ceiling
+(``server.api.http_limits``) before reading it. Malformed frames (binary, not JSON, nested too deep,
+integers too long to convert) are answered, never raised: one log line at most, no traceback.
 """
 
 from __future__ import annotations
@@ -24,6 +27,10 @@ log = logging.getLogger(__name__)
 
 router = APIRouter()
 
+MAX_MESSAGE_BYTES = 64 * 1024
+"""Largest client frame on ``/ws``, bytes (a heartbeat is under 100)."""
+_TOO_BIG = 1009
+
 _UNKNOWN = 'unknown message; expected {"type": "heartbeat", "lease": "<id>"}'
 
 
@@ -38,8 +45,8 @@ def handle_message(controller: Controller, message: dict[str, Any]) -> str | Non
         return _error("expected a text frame with a JSON object")
     try:
         msg = json.loads(text)
-    except json.JSONDecodeError:
-        return _error("not JSON")
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, a 5000-digit integer, deep nesting
+        return _error("not JSON" if isinstance(exc, json.JSONDecodeError) else f"unusable JSON: {exc}"[:200])
     if not isinstance(msg, dict) or msg.get("type") != "heartbeat":
         return _error(_UNKNOWN)
     lease_id = msg.get("lease")
@@ -50,6 +57,14 @@ def handle_message(controller: Controller, message: dict[str, Any]) -> str | Non
     except Rejected as exc:
         return _error(exc.message)
     return None
+
+
+def _size(message: dict[str, Any]) -> int:
+    text, data = message.get("text"), message.get("bytes")
+    if text is not None:
+        # A str is at most 4 bytes per character in UTF-8: encode only when the length leaves doubt.
+        return len(text) if 4 * len(text) <= MAX_MESSAGE_BYTES else len(text.encode("utf-8", "replace"))
+    return len(data or b"")
 
 
 @router.websocket("/ws")
@@ -68,6 +83,11 @@ async def ws(websocket: WebSocket, controller: ControllerDep, hub: HubDep) -> No
         while True:
             message = await websocket.receive()
             if message["type"] == "websocket.disconnect":
+                break
+            if _size(message) > MAX_MESSAGE_BYTES:
+                log.warning("/ws: closed a socket that sent a %d-byte frame (bound %d)", _size(message),
+                            MAX_MESSAGE_BYTES)
+                await websocket.close(code=_TOO_BIG, reason=f"frame over {MAX_MESSAGE_BYTES} bytes")
                 break
             reply = handle_message(controller, message)
             if reply is not None:

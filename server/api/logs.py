@@ -1,0 +1,48 @@
+"""Secrets never reach a log: ``token=`` and ``lease=`` query values are redacted in uvicorn's lines.
+
+The page sheds ``?token=`` with a redirect on its first load (``server.api.auth``) and lease ids travel
+only in headers and message bodies, so a well-behaved client never puts a secret in a URL; this filter
+covers the rest (a script's ``?token=``, an old bookmark). uvicorn logs the path with its query in the
+access log (``uvicorn.access``) and WebSocket handshakes in ``uvicorn.error``.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from typing import Any
+
+REDACTED = "<redacted>"
+SECRET_QUERY = re.compile(r"(?<![A-Za-z0-9_])((?:token|lease|milr_token)=)[^&\s\"';#]*", re.IGNORECASE)
+"""A secret query parameter and its value (up to the next separator)."""
+LOGGERS = ("uvicorn.access", "uvicorn.error")
+"""The loggers that print request URLs."""
+
+
+def redact(text: str) -> str:
+    return SECRET_QUERY.sub(rf"\1{REDACTED}", text)
+
+
+class RedactSecrets(logging.Filter):
+    """Rewrites a record's message and string arguments in place; never drops a record.
+
+    The arguments are redacted one by one rather than pre-formatted, because uvicorn's access formatter
+    unpacks them (client, method, path, HTTP version, status)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.msg, str):
+            record.msg = redact(record.msg)
+        args: Any = record.args
+        if isinstance(args, tuple):
+            record.args = tuple(redact(a) if isinstance(a, str) else a for a in args)
+        elif isinstance(args, dict):
+            record.args = {k: redact(v) if isinstance(v, str) else v for k, v in args.items()}
+        return True
+
+
+def install_redaction() -> None:
+    """Add the filter to uvicorn's loggers (idempotent; logger filters survive uvicorn's dictConfig)."""
+    for name in LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactSecrets) for f in logger.filters):
+            logger.addFilter(RedactSecrets())

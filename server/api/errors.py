@@ -18,6 +18,14 @@ from server.core.errors import Rejected
 STATUS: dict[str, int] = {"invalid": 422, "conflict": 409, "not_found": 404, "timeout": 504}
 """HTTP status of each ``Rejected.kind``."""
 
+ECHO_CHARS = 80
+"""How much of a refused value an error message quotes (a body may be 64 KiB)."""
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= ECHO_CHARS else f"{text[:ECHO_CHARS]}... ({len(text)} characters)"
+
 
 def field_name(loc: tuple[Any, ...]) -> str:
     """An error location as the field a user sent: ``("body", "beta_deg", 4)`` -> ``beta_deg[4]``."""
@@ -46,8 +54,8 @@ def validation_message(err: dict[str, Any]) -> str:
     if msg.startswith("Value error, "):
         return msg[len("Value error, "):]
     if field == "body" and typ in ("model_attributes_type", "model_type", "dict_type"):
-        return f"body must be a JSON object, got {value!r}"
-    return f"{field}: {msg}, got {value!r}"
+        return f"body must be a JSON object, got {_shown(value)}"
+    return f"{field}: {msg}, got {_shown(value)}"
 
 
 def field_problem(err: dict[str, Any]) -> dict[str, str]:

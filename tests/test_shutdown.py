@@ -1,0 +1,126 @@
+"""``milr serve`` as a subprocess: SIGINT and SIGTERM, idle and running, give a controlled stop, cable
+torque off read back from the emulated motors, the port closed and exit 0; a second signal forces the
+exit at once (status 128 + signal); the shutdown line never claims a torque-off it did not read back.
+And the whole output of a run never shows the token (outside the one URL line) nor a lease id."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import pytest
+import websockets.sync.client as ws_client
+
+from server.app import build, shutdown_line
+from server.settings import load_settings
+from tests.conftest import FAST, TEST_BUS_TOML, wait_until
+from tests.serve_process import ServeProcess, free_port, milr_serve
+
+CONFIRMED = re.compile(r"shut down: controlled stop, cable torque off, port closed "
+                       r"\(torque off read back from (\d+) motors\)")
+
+
+@contextmanager
+def serving(tmp_path: Path, *args: str, toml: str = TEST_BUS_TOML) -> Iterator[tuple[ServeProcess, str]]:
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(toml)
+    port = free_port()
+    with milr_serve(["--headless", "--port", str(port), "--deadman-s", "0", *args], config=cfg, kill=True) as s:
+        base = f"http://127.0.0.1:{port}"
+        wait_until(lambda: _health(base, s.printed_token()), timeout_s=30,
+                   what=lambda: f"the server to answer; output: {s.output}")
+        yield s, base
+
+
+def _health(base: str, token: str | None) -> bool:
+    try:
+        return httpx.get(f"{base}/api/health", headers={"X-Token": token or ""}, timeout=2).status_code == 200
+    except httpx.TransportError:
+        return False
+
+
+def _run(base: str, headers: dict[str, str] | None = None) -> str:
+    h = dict(headers or {})
+    lease = httpx.post(f"{base}/api/lease", json={"name": "ci"}, headers=h).json()["lease"]
+    assert httpx.post(f"{base}/api/run", headers={**h, "X-Lease": lease}).status_code == 202
+    wait_until(lambda: httpx.get(f"{base}/api/state", headers=h).json()["mode"] == "running",
+               what="running")
+    return str(lease)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("mode", ["idle", "running"])
+def test_a_signal_gives_a_controlled_stop_with_torque_off_read_back(tmp_path: Path, sig: int, mode: str) -> None:
+    with serving(tmp_path) as (served, base):
+        if mode == "running":
+            _run(base)
+        served.proc.send_signal(sig)
+        assert served.proc.wait(timeout=30) == 0, "\n".join(served.output)
+        served.reader.join(timeout=5)  # type: ignore[union-attr]
+        text = "\n".join(served.output)
+        m = CONFIRMED.search(text)
+        assert m and int(m.group(1)) == 15, text
+        assert "Traceback" not in text
+
+
+def test_a_second_signal_during_the_shutdown_forces_the_exit(tmp_path: Path) -> None:
+    # A 5 s stop ramp keeps the shutdown busy long enough for the second signal to land inside it.
+    with serving(tmp_path, toml=TEST_BUS_TOML + "\n[controller]\nramp_s = 5.0\n") as (served, base):
+        _run(base)
+        served.proc.send_signal(signal.SIGINT)
+        wait_until(lambda: any("shutting down (a second signal" in ln for ln in served.output),
+                   what="the first signal to be taken")
+        served.proc.send_signal(signal.SIGINT)
+        assert served.proc.wait(timeout=30) == 128 + signal.SIGINT
+        served.reader.join(timeout=5)  # type: ignore[union-attr]
+        text = "\n".join(served.output)
+        assert "forced exit, shutdown skipped; cable torque off NOT confirmed" in text, text
+        assert not CONFIRMED.search(text)
+
+
+def test_the_shutdown_line_does_not_claim_torque_off_over_a_lost_port(tmp_path: Path) -> None:
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(TEST_BUS_TOML)
+    settings = load_settings(config_path=cfg, overrides={"pacing": False, "deadman_s": 0.0, **FAST})
+    console = build(settings, scene=False)
+    console.start()
+    try:
+        console.controller.robot.emulator.pull_port()
+        wait_until(lambda: console.controller.snapshot().safety == "fault", what="the lost port to show")
+    finally:
+        console.stop()
+    line = shutdown_line(console)
+    assert "NOT confirmed" in line and "cable torque off, port closed" not in line, line
+
+
+def test_the_log_of_a_whole_run_never_shows_the_token_or_a_lease_id(tmp_path: Path) -> None:
+    with serving(tmp_path, "--host", "0.0.0.0") as (served, base):
+        token = served.printed_token()
+        assert token
+        auth = {"X-Token": token}
+        assert httpx.get(f"{base}/api/state", params={"token": token}).status_code == 200
+        assert httpx.get(f"{base}/", params={"token": token}).status_code == 303
+        lease = _run(base, auth)
+        ws_url = base.replace("http://", "ws://") + "/ws"
+        with ws_client.connect(f"{ws_url}?token={token}", open_timeout=5) as ws:
+            ws.send(json.dumps({"type": "heartbeat", "lease": lease}))
+            ws.recv(timeout=5)
+        with ws_client.connect(ws_url, additional_headers={"Cookie": f"milr_token={token}"}, open_timeout=5) as ws:
+            ws.send(json.dumps({"type": "heartbeat", "lease": lease}))
+            ws.recv(timeout=5)
+        # A client that does put them in a URL anyway.
+        httpx.get(f"{base}/api/state", params={"token": token, "lease": lease})
+        assert httpx.post(f"{base}/api/estop", headers=auth).status_code == 202
+        served.proc.send_signal(signal.SIGINT)
+        assert served.proc.wait(timeout=30) == 0
+        served.reader.join(timeout=5)  # type: ignore[union-attr]
+    lines = served.output
+    assert any('"GET /api/state?token=<redacted>&lease=<redacted> HTTP/1.1" 200' in ln for ln in lines), lines
+    with_token = [ln for ln in lines if token in ln]
+    assert len(with_token) == 1 and with_token[0].startswith("milr: open "), with_token
+    assert not [ln for ln in lines if lease in ln]

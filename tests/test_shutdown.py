@@ -30,7 +30,8 @@ def serving(tmp_path: Path, *args: str, toml: str = TEST_BUS_TOML) -> Iterator[t
     cfg = tmp_path / "robot.toml"
     cfg.write_text(toml)
     port = free_port()
-    with milr_serve(["--headless", "--port", str(port), "--deadman-s", "0", *args], config=cfg, kill=True) as s:
+    flags = ["--headless", "--port", str(port), "--deadman-s", "0", *args]
+    with milr_serve(flags, config=cfg, kill=True) as s:
         base = f"http://127.0.0.1:{port}"
         wait_until(lambda: _health(base, s.printed_token()), timeout_s=30,
                    what=lambda: f"the server to answer; output: {s.output}")
@@ -55,7 +56,8 @@ def _run(base: str, headers: dict[str, str] | None = None) -> str:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("mode", ["idle", "running"])
-def test_a_signal_gives_a_controlled_stop_with_torque_off_read_back(tmp_path: Path, sig: int, mode: str) -> None:
+def test_a_signal_gives_a_controlled_stop_with_torque_off_read_back(tmp_path: Path, sig: int,
+                                                                    mode: str) -> None:
     with serving(tmp_path) as (served, base):
         if mode == "running":
             _run(base)
@@ -110,7 +112,8 @@ def test_the_log_of_a_whole_run_never_shows_the_token_or_a_lease_id(tmp_path: Pa
         with ws_client.connect(f"{ws_url}?token={token}", open_timeout=5) as ws:
             ws.send(json.dumps({"type": "heartbeat", "lease": lease}))
             ws.recv(timeout=5)
-        with ws_client.connect(ws_url, additional_headers={"Cookie": f"milr_token={token}"}, open_timeout=5) as ws:
+        cookie = {"Cookie": f"milr_token={token}"}
+        with ws_client.connect(ws_url, additional_headers=cookie, open_timeout=5) as ws:
             ws.send(json.dumps({"type": "heartbeat", "lease": lease}))
             ws.recv(timeout=5)
         # A client that does put them in a URL anyway.

@@ -252,6 +252,29 @@ def test_lease_conflicts_give_409_naming_the_holder(
     take_lease(bob, "bob")
 
 
+@pytest.mark.parametrize("stale_s", [1000.0, 0.05])
+def test_a_silent_holders_lease_can_be_taken_over(make_controller: Any, stale_s: float) -> None:
+    _, app = make_controller(lease_stale_s=stale_s)
+    with TestClient(app) as alice, TestClient(app) as bob:
+        take_lease(alice, "alice")  # and never heard from again
+        assert bob.post("/api/lease", json={"name": "bob"}).status_code == 409  # no takeover asked
+        assert bob.post("/api/lease", json={"name": "bob", "takeover": "yes"}).status_code == 422  # strict
+        if stale_s > 100:
+            r = bob.post("/api/lease", json={"name": "bob", "takeover": True})
+            assert r.status_code == 409 and r.json()["holder"] == "alice", r.text
+            return
+        r = wait_until(lambda: (x := bob.post("/api/lease", json={"name": "bob", "takeover": True})
+                                ).status_code == 200 and x, what="alice to go stale")
+        assert r.json()["holder"] == "bob"
+        assert bob.get("/api/lease").json()["yours"] is True
+        assert alice.get("/api/lease").json()["yours"] is False
+
+        def warned() -> bool:
+            return any(w["code"] == "lease_takeover" for w in bob.get("/api/state").json()["warnings"])
+
+        wait_until(warned, what="the takeover warning")
+
+
 BAD_INPUTS = [
     ("put", "/api/gait", {"name": "lateral_undulation", "A_deg": 85}, "A_deg",
      ["A_deg", "70", "85", "bend limit"]),

@@ -140,6 +140,12 @@ class LeaseRequest(_Body):
     """``POST /api/lease``: ask for the control lease."""
 
     name: str = Field(description="Operator name shown to other clients, 1 to 64 characters.")
+    takeover: bool = Field(
+        default=False,
+        description="Take the lease from a holder silent (no heartbeat) for longer than the stale time; "
+        "refused (409, naming the holder and how long ago they were heard) while the holder is alive. "
+        "Logged and shown to everyone; a moving robot makes a controlled stop.",
+    )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -14,9 +14,10 @@ from server.api.schemas import HeartbeatAck, LeaseGranted, LeaseRequest, LeaseSt
 router = APIRouter()
 
 
-@router.post("/lease", response_model=LeaseGranted, summary="Take the control lease (409 naming the holder)")
+@router.post("/lease", response_model=LeaseGranted,
+             summary="Take the control lease (409 naming the holder), or take it over from a silent holder")
 async def take_lease(body: LeaseRequest, controller: ControllerDep, session: Session) -> LeaseGranted:
-    grant = controller.acquire_lease(body.name, owner=session)
+    grant = controller.acquire_lease(body.name, owner=session, takeover=body.takeover)
     return LeaseGranted(lease=grant.lease_id, holder=grant.holder, deadman_s=controller.config.deadman_s)
 
 

@@ -11,6 +11,11 @@ clients (one reads only every 0.5 s), runs lateral undulation, and then:
   sending; the controller stamps ``last_command.written_t`` with time.monotonic() right after the
   first goal-position Sync Write that carries the change. CLOCK_MONOTONIC is system-wide on
   Linux, so the two are comparable across processes. The stamp is read from the WS stream.
+- oversize input (after the main window, gait still running): 10 MB and 50 MB ``PUT
+  /api/morphology`` bodies (sent in full by the client; the server answers 413 from the headers) and
+  16 MB ``/ws`` frames (refused from the frame header, close 1009), with an e-stop sent meanwhile;
+  the loop's skipped periods and lateness in that window and the e-stop's answer and wire times
+  (target: oversize input costs the loop no tick).
 
 Figures are printed, not asserted (targets: rate >= 99.5 % of nominal, p99 lateness <= 2 ms,
 CPU < 30 % of one core, command latency p95 < 20 ms).
@@ -113,6 +118,61 @@ def bus_io_baseline(n: int = 300) -> tuple[float, float]:
     return float(p50), float(p99)
 
 
+async def oversize_put(port: int, size: int) -> str:
+    """Send a ``size``-byte PUT /api/morphology (headers, then the body in 1 MiB writes); the outcome."""
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    sent = 0
+    try:
+        writer.write(f"PUT /api/morphology HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: "
+                     f"application/json\r\nContent-Length: {size}\r\n\r\n".encode())
+        chunk = b"[" * (1 << 20)
+        while sent < size:
+            writer.write(chunk[: size - sent])
+            sent += min(len(chunk), size - sent)
+            await writer.drain()
+    except (ConnectionError, OSError):
+        pass  # the server answered and closed: the rest was never read
+    try:
+        status = (await asyncio.wait_for(reader.readline(), 5.0)).decode().strip()
+    except (TimeoutError, ConnectionError, OSError):
+        status = "(no answer read)"
+    writer.close()
+    return f"{size // 10**6} MB: {status or '(closed)'} after {sent / 1e6:.1f} MB sent"
+
+
+async def oversize_frame(url: str, size: int) -> str:
+    """Send one ``size``-byte text frame on /ws; the close code the server gave."""
+    try:
+        async with websockets.connect(url, max_size=None, open_timeout=5) as ws:
+            await ws.send("x" * size)
+            while True:
+                await asyncio.wait_for(ws.recv(), 10.0)
+    except websockets.ConnectionClosed as exc:
+        return f"{size // 2**20} MiB frame: close {exc.rcvd.code if exc.rcvd else None}"
+    except (TimeoutError, OSError) as exc:
+        return f"{size // 2**20} MiB frame: {exc!r}"
+
+
+async def oversize_window(http: httpx.AsyncClient, port: int) -> dict[str, object]:
+    """Oversize bodies and frames against the running gait, an e-stop meanwhile; the loop's figures."""
+    before = (await http.get("/api/state")).json()["loop"]
+    url = f"ws://127.0.0.1:{port}/ws"
+    sizes = (10 * 10**6, 50 * 10**6, 10 * 10**6, 50 * 10**6, 10 * 10**6)
+    tasks = [asyncio.create_task(oversize_put(port, n)) for n in sizes]
+    tasks += [asyncio.create_task(oversize_frame(url, 16 * 2**20)) for _ in range(3)]
+    await asyncio.sleep(0.5)  # the bodies are streaming in
+    t0 = time.monotonic()
+    r = await http.post("/api/estop")
+    answer_ms = (time.monotonic() - t0) * 1e3
+    outcomes = await asyncio.gather(*tasks)
+    await asyncio.sleep(1.0)
+    state = (await http.get("/api/state")).json()
+    lc = state["last_command"] or {}
+    wire_ms = (lc["written_t"] - t0) * 1e3 if lc.get("kind") == "EStop" and lc.get("written_t") else None
+    return {"before": before, "after": state["loop"], "estop_status": r.status_code, "answer_ms": answer_ms,
+            "wire_ms": wire_ms, "outcomes": outcomes, "mode": state["mode"]}
+
+
 async def run(args: argparse.Namespace) -> None:
     io = bus_io_baseline() if args.baseline else None
     port = free_port()
@@ -177,6 +237,7 @@ async def run(args: argparse.Namespace) -> None:
             state = (await http.get("/api/state")).json()
             loop = state["loop"]
             received = [c - c0 for c, c0 in zip(counts, counts0, strict=True)]
+            oversize = await oversize_window(http, port) if args.oversize else None
             stop.set()
             await asyncio.gather(*tasks, return_exceptions=True)
     finally:
@@ -215,6 +276,19 @@ async def run(args: argparse.Namespace) -> None:
     fast = received[1:]
     print(f"  WS msgs/s: fast clients {min(fast) / wall:.1f}..{max(fast) / wall:.1f}, slow client "
           f"{received[0] / wall:.1f} (stream rate 20 Hz)")
+    if oversize is not None:
+        b, a = oversize["before"], oversize["after"]
+        print("  oversize input (gait running): 3 x 10 MB and 2 x 50 MB PUT /api/morphology, 3 x 16 MiB /ws "
+              "frames, an e-stop sent meanwhile")
+        for line in oversize["outcomes"]:  # type: ignore[attr-defined]
+            print(f"    {line}")
+        print(f"    skipped periods in the window {a['overruns'] - b['overruns']:d} (target 0); lateness "
+              f"p99 (last 1000 ticks) {a['lateness_p99_ms']:.3f} ms, max since start "
+              f"{b['lateness_max_ms']:.3f} -> {a['lateness_max_ms']:.3f} ms")
+        wire = oversize["wire_ms"]
+        shown = f"{wire:.1f} ms" if isinstance(wire, float) else "not stamped"
+        print(f"    e-stop answered {oversize['estop_status']} in {oversize['answer_ms']:.1f} ms; torque-off "
+              f"on the wire {shown} after sending; mode then {oversize['mode']}")
     if faults or state["mode"] != "running":
         print(f"  NOTE: {len(faults)} PATCH(es) refused by a fault (reset, continued): {faults[:3]}")
         print(f"  NOTE: mode at end {state['mode']}; faults {state['faults']}")
@@ -226,6 +300,8 @@ def main() -> None:
     p.add_argument("--commands", type=int, default=60)
     p.add_argument("--clients", type=int, default=10)
     p.add_argument("--rate", type=float, default=100.0)
+    p.add_argument("--no-oversize", dest="oversize", action="store_false",
+                   help="skip the oversize-input window after the main one")
     p.add_argument("--no-baseline", dest="baseline", action="store_false",
                    help="skip timing the bus I/O alone before the server run")
     asyncio.run(run(p.parse_args()))

@@ -43,14 +43,26 @@ def _files() -> list[Path]:
     return sorted(p for top in SOURCES for p in (ROOT / top).rglob("*.py"))
 
 
+def _type_only(tree: ast.AST) -> set[int]:
+    """ids of the import nodes under ``if TYPE_CHECKING:``: annotations only, never run, so no cycle."""
+    out: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            out.update(id(n) for stmt in node.body for n in ast.walk(stmt))
+    return out
+
+
 def _imports(path: Path) -> set[str]:
-    """Absolute module names imported by ``path`` (relative imports resolved)."""
+    """Absolute module names imported by ``path`` at run time (relative imports resolved)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     package = _module(path).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
+    skip = _type_only(tree)
     names: set[str] = set()
     for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):

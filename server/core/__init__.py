@@ -22,9 +22,8 @@ from server.core.commands import (
 from server.core.config import ControllerConfig
 from server.core.controller import Controller
 from server.core.errors import Rejected
-from server.core.loop import MotorIds
 from server.core.safety import LeaseGrant
-from server.core.state import State, user_dict
+from server.core.state import MotorIds, State, user_dict
 
 __all__ = [
     "Command",

@@ -25,10 +25,10 @@ from server.core.bounds import default_gait
 from server.core.commands import LEASED, Command, EStop, PatchGait, Reply, SetGait, Stop, command_kind
 from server.core.config import ControllerConfig
 from server.core.errors import Rejected
-from server.core.loop import GaitLoop, MotorIds, Queued
+from server.core.loop import GaitLoop, Queued
 from server.core.modes import MOVING
 from server.core.safety import LeaseBook, LeaseGrant
-from server.core.state import State
+from server.core.state import MotorIds, State
 from server.core.validate import Context, patched, validate
 
 log = logging.getLogger(__name__)

@@ -42,35 +42,14 @@ from server.core.errors import Rejected
 from server.core.issues import IssueBoard, hardware_issue
 from server.core.modes import Motion, Safety, check_allowed, display_mode
 from server.core.safety import LeaseBook
-from server.core.state import (
-    CommandRecord,
-    Issue,
-    JointsState,
-    LeaseState,
-    LoopState,
-    MorphologyState,
-    MotorState,
-    State,
-    TransitionState,
-)
+from server.core.snapshot import build_state
+from server.core.state import CommandRecord, Issue, MotorIds, State
 from server.core.timing import LoopStats, next_tick, tick_lateness
+from server.core.tracking import TrackingMonitor
 
 log = logging.getLogger(__name__)
 
 _MOTION_COMMANDS = (SetGait, PatchGait, SetMorphology, Run, Stop, Home)
-
-
-@dataclass(frozen=True)
-class MotorIds:
-    """The motor ID plan: which Dynamixel ID drives what, per joint i = 0..N-1 from the head."""
-
-    cable_left: tuple[int, ...]
-    cable_right: tuple[int, ...]
-    roll: tuple[int, ...]
-
-    @property
-    def all(self) -> frozenset[int]:
-        return frozenset((*self.cable_left, *self.cable_right, *self.roll))
 
 
 @dataclass(frozen=True)
@@ -139,16 +118,16 @@ class GaitLoop:
         self.wake = threading.Event()
         """Set by an e-stop submit: the gait thread stops waiting for its deadline and cuts torque now."""
         self._moving_under: str | None = None  # the lease id that started the current motion
-        self._off_since: dict[int, float] = {}  # motor ID -> since when it has been off its goal
+        self.tracking = TrackingMonitor(config=self.config, motor_ids=motor_ids)
         self.issues = IssueBoard(ttl_s=self.config.warning_ttl_s)
         self.stats = LoopStats(nominal_rate_hz=self.config.rate_hz)
         self.period = 1.0 / self.config.rate_hz
         self.tick_index = 0
-        self._last_meas: MeasuredState | None = None
-        self._last_estimate: kin.AlphaEstimate | None = None
-        self._meas_fresh = False
+        self.last_meas: MeasuredState | None = None
+        self.last_estimate: kin.AlphaEstimate | None = None
+        self.meas_fresh = False
         self._next_fault_read = 0.0
-        self._last_cmd: CommandRecord | None = None
+        self.last_cmd: CommandRecord | None = None
         self._cmd_pending_write = False
         self.state = self._build_state(t=0.0)
 
@@ -256,15 +235,15 @@ class GaitLoop:
                     np.asarray(self.plan.cable_right),
                     kin.relative_roll(self.plan.beta_cmd),
                 )
-                if self._cmd_pending_write and self._last_cmd is not None:
-                    self._last_cmd = replace(self._last_cmd, written_t=self.clock())
+                if self._cmd_pending_write and self.last_cmd is not None:
+                    self.last_cmd = replace(self.last_cmd, written_t=self.clock())
                     self._cmd_pending_write = False
             except HardwareError as exc:
                 self._fault(exc, attempted="write goal positions")
         self._read(now)
 
     def _read(self, now: float) -> None:
-        self._meas_fresh = False
+        self.meas_fresh = False
         if self.safety == "fault" and now < self._next_fault_read:
             return
         try:
@@ -278,8 +257,8 @@ class GaitLoop:
             self._check_tracking(meas, now)
 
     def _accept_read(self, meas: MeasuredState) -> None:
-        self._last_meas = meas
-        self._last_estimate = kin.estimate_alpha(
+        self.last_meas = meas
+        self.last_estimate = kin.estimate_alpha(
             meas.cable_left_m,
             meas.cable_right_m,
             meas.load_left,
@@ -287,15 +266,15 @@ class GaitLoop:
             self.plan.alpha_cmd,
             geometry=self.ctx.geometry,
         )
-        self._meas_fresh = True
+        self.meas_fresh = True
 
     def _hold_measured(self) -> None:
         """Take the measured pose as the command, so torque-on does not snap the body."""
         meas = self.robot.read()
         self._accept_read(meas)
-        assert self._last_estimate is not None
+        assert self.last_estimate is not None
         beta = kin.absolute_roll(np.asarray(meas.roll_rel_rad))
-        self.plan = motion.hold(self.plan, alpha=self._last_estimate.alpha, beta=beta, ctx=self.ctx)
+        self.plan = motion.hold(self.plan, alpha=self.last_estimate.alpha, beta=beta, ctx=self.ctx)
 
     # ------------------------------------------------------------------ safety
 
@@ -328,30 +307,10 @@ class GaitLoop:
             self._record(CommandRecord(self._next_seq(), "Stop", "lease_lost", now))
 
     def _check_tracking(self, meas: MeasuredState, now: float) -> None:
-        """A motor off its goal for ``tracking_hold_s`` is a fault naming it (torque lost, jammed)."""
-        if self.motor_ids is None or (self.plan.motion == "idle" and not self._off_since):
-            return
-        cfg = self.config
-        ids = self.motor_ids
-        cable_err = np.concatenate([np.abs(np.asarray(meas.cable_left_m) - self.plan.cable_left),
-                                    np.abs(np.asarray(meas.cable_right_m) - self.plan.cable_right)]) * 1e3
-        roll_goal = kin.relative_roll(self.plan.beta_cmd)
-        roll_err = np.degrees(np.abs(np.angle(np.exp(1j * (np.asarray(meas.roll_rel_rad) - roll_goal)))))
-        errors = [(mid, e, cfg.tracking_tol_mm, "mm") for mid, e in zip(
-            (*ids.cable_left, *ids.cable_right), cable_err, strict=True)]
-        errors += [(mid, e, cfg.tracking_tol_deg, "deg") for mid, e in zip(ids.roll, roll_err, strict=True)]
-        for mid, err, tol, unit in errors:
-            if err <= tol:
-                self._off_since.pop(mid, None)
-                continue
-            since = self._off_since.setdefault(mid, now)
-            if now - since >= cfg.tracking_hold_s:
-                msg = (f"motor {mid} is not following its goal: {err:.1f} {unit} off for {now - since:.2f} s "
-                       f"(tolerance {tol:g} {unit}); torque lost or jammed")
-                self.issues.fault(Issue("motor_not_following", msg, mid))
-                self.plan = motion.halt(self.plan)
-                self._off_since.clear()
-                return
+        issue = self.tracking.check(meas, self.plan, now=now)
+        if issue is not None:
+            self.issues.fault(issue)
+            self.plan = motion.halt(self.plan)
 
     def _fault(self, exc: HardwareError, *, attempted: str) -> None:
         self.issues.fault(hardware_issue(exc, attempted=attempted))
@@ -377,8 +336,8 @@ class GaitLoop:
             self.estop_confirmed = True
             if self.issues.clear_code("estop_unconfirmed"):
                 self.issues.warn("estop_confirmed", "e-stop: cable torque off confirmed", now=self.clock())
-        if self._last_cmd is not None and self._cmd_pending_write:
-            self._last_cmd = replace(self._last_cmd, written_t=self.clock())
+        if self.last_cmd is not None and self._cmd_pending_write:
+            self.last_cmd = replace(self.last_cmd, written_t=self.clock())
             self._cmd_pending_write = False
 
     # ------------------------------------------------------------------ commands
@@ -392,7 +351,7 @@ class GaitLoop:
             self._apply(item)
 
     def _record(self, rec: CommandRecord) -> None:
-        self._last_cmd = replace(rec, applied_tick=self.tick_index)
+        self.last_cmd = replace(rec, applied_tick=self.tick_index)
         self._cmd_pending_write = True
 
     def _apply(self, item: Queued) -> None:
@@ -455,7 +414,7 @@ class GaitLoop:
         self.issues.clear_faults()
         self.estop_latched = False
         self.estop_confirmed = None
-        self._off_since.clear()
+        self.tracking.clear()
         return self.mode
 
     def _reboot(self, motor_id: int) -> str:
@@ -475,78 +434,4 @@ class GaitLoop:
     # ------------------------------------------------------------------ the snapshot
 
     def _build_state(self, *, t: float) -> State:
-        now = self.clock()
-        plan = self.plan
-        ids = self.motor_ids
-        meas, est = self._last_meas, self._last_estimate
-        measured: dict[str, object] = {}
-        motors: tuple[MotorState, ...] = ()
-        if meas is not None and est is not None:
-            measured = dict(
-                alpha_meas=tuple(est.alpha.tolist()),
-                beta_meas=tuple(kin.absolute_roll(np.asarray(meas.roll_rel_rad)).tolist()),
-                cable_left_meas=tuple(float(x) for x in meas.cable_left_m),
-                cable_right_meas=tuple(float(x) for x in meas.cable_right_m),
-                load_left=tuple(float(x) for x in meas.load_left),
-                load_right=tuple(float(x) for x in meas.load_right),
-                taut_side=est.taut_side,
-                measured_fresh=self._meas_fresh,
-                measured_age_s=max(0.0, now - meas.timestamp),
-            )
-            motors = tuple(
-                MotorState(m.motor_id, m.model, m.temperature_c, m.voltage_v, m.error_bits, m.alert)
-                for m in meas.motors
-            )
-        joints = JointsState(
-            alpha_cmd=tuple(plan.alpha_cmd.tolist()),
-            beta_cmd=tuple(plan.beta_cmd.tolist()),
-            cable_left_cmd=tuple(plan.cable_left.tolist()),
-            cable_right_cmd=tuple(plan.cable_right.tolist()),
-            cable_left_ids=ids.cable_left if ids else (),
-            cable_right_ids=ids.cable_right if ids else (),
-            roll_ids=ids.roll if ids else (),
-            **measured,  # type: ignore[arg-type]
-        )
-        rate, p50, p99 = self.stats.summary()
-        h = self.leases.holder()
-        trans = None
-        if plan.motion == "transitioning" and plan.transition is not None:
-            trans = TransitionState(
-                phase=str(plan.transition.phase_at(plan.trans_elapsed)),
-                elapsed_s=plan.trans_elapsed,
-                duration_s=float(plan.transition.duration),
-                target_beta=tuple(plan.trans_beta.tolist()),
-                resume=plan.trans_resume,
-            )
-        shown = motion.effective_shown(plan)
-        return State(
-            mode=self.mode,
-            motion=self.motion,
-            safety=self.safety,
-            backend=self.backend,
-            gait=plan.target,
-            gait_effective=shown,
-            morphology=MorphologyState(plan.morph_name, tuple(plan.morph_beta.tolist())),
-            t=t,
-            tick=self.tick_index,
-            joints=joints,
-            motors=motors,
-            loop=LoopState(
-                nominal_rate_hz=self.config.rate_hz,
-                rate_hz=rate,
-                lateness_p50=p50,
-                lateness_p99=p99,
-                lateness_max=self.stats.lateness_max_s,
-                overruns=self.stats.overruns,
-            ),
-            faults=self.issues.faults,
-            warnings=self.issues.warnings(now),
-            lease=None if h is None else LeaseState(holder=h[0], heartbeat_age_s=h[1]),
-            transition=trans,
-            last_command=self._last_cmd,
-            envelope=plan.envelope if plan.motion in ("running", "stopping") else 0.0,
-            phase_rad=plan.phase,
-            roll_angle_rad=plan.roll_angle,
-            deadman_s=self.config.deadman_s,
-            estop_confirmed=self.estop_confirmed,
-        )
+        return build_state(self, t=t)

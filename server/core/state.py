@@ -27,6 +27,19 @@ def _unit(user: str, scale: float, **kw: Any) -> Any:
 
 
 @dataclass(frozen=True)
+class MotorIds:
+    """The motor ID plan: which Dynamixel ID drives what, per joint i = 0..N-1 from the head."""
+
+    cable_left: tuple[int, ...]
+    cable_right: tuple[int, ...]
+    roll: tuple[int, ...]
+
+    @property
+    def all(self) -> frozenset[int]:
+        return frozenset((*self.cable_left, *self.cable_right, *self.roll))
+
+
+@dataclass(frozen=True)
 class Issue:
     """A fault or a warning shown to the user."""
 

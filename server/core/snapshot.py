@@ -1,0 +1,84 @@
+"""One immutable State from the gait loop's plan, its last read and its bookkeeping."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+import kinematics as kin
+from server.core import motion
+from server.core.state import (
+    JointsState,
+    LeaseState,
+    LoopState,
+    MorphologyState,
+    MotorState,
+    State,
+    TransitionState,
+)
+
+if TYPE_CHECKING:
+    from server.core.loop import GaitLoop
+
+
+def _measured(loop: GaitLoop, now: float) -> dict[str, Any]:
+    meas, est = loop.last_meas, loop.last_estimate
+    if meas is None or est is None:
+        return {}
+    return dict(
+        alpha_meas=tuple(est.alpha.tolist()),
+        beta_meas=tuple(kin.absolute_roll(np.asarray(meas.roll_rel_rad)).tolist()),
+        cable_left_meas=tuple(float(x) for x in meas.cable_left_m),
+        cable_right_meas=tuple(float(x) for x in meas.cable_right_m),
+        load_left=tuple(float(x) for x in meas.load_left),
+        load_right=tuple(float(x) for x in meas.load_right),
+        taut_side=est.taut_side,
+        measured_fresh=loop.meas_fresh,
+        measured_age_s=max(0.0, now - meas.timestamp),
+    )
+
+
+def build_state(loop: GaitLoop, *, t: float) -> State:
+    """The snapshot of ``loop`` at loop time ``t`` (called once per tick, on the gait thread)."""
+    now = loop.clock()
+    plan = loop.plan
+    ids = loop.motor_ids
+    meas = loop.last_meas
+    motors: tuple[MotorState, ...] = ()
+    if meas is not None:
+        motors = tuple(MotorState(m.motor_id, m.model, m.temperature_c, m.voltage_v, m.error_bits, m.alert)
+                       for m in meas.motors)
+    joints = JointsState(
+        alpha_cmd=tuple(plan.alpha_cmd.tolist()),
+        beta_cmd=tuple(plan.beta_cmd.tolist()),
+        cable_left_cmd=tuple(plan.cable_left.tolist()),
+        cable_right_cmd=tuple(plan.cable_right.tolist()),
+        cable_left_ids=ids.cable_left if ids else (),
+        cable_right_ids=ids.cable_right if ids else (),
+        roll_ids=ids.roll if ids else (),
+        **_measured(loop, now),
+    )
+    rate, p50, p99 = loop.stats.summary()
+    h = loop.leases.holder()
+    trans = None
+    if plan.motion == "transitioning" and plan.transition is not None:
+        trans = TransitionState(
+            phase=str(plan.transition.phase_at(plan.trans_elapsed)), elapsed_s=plan.trans_elapsed,
+            duration_s=float(plan.transition.duration), target_beta=tuple(plan.trans_beta.tolist()),
+            resume=plan.trans_resume,
+        )
+    return State(
+        mode=loop.mode, motion=loop.motion, safety=loop.safety, backend=loop.backend,
+        gait=plan.target, gait_effective=motion.effective_shown(plan),
+        morphology=MorphologyState(plan.morph_name, tuple(plan.morph_beta.tolist())),
+        t=t, tick=loop.tick_index, joints=joints, motors=motors,
+        loop=LoopState(nominal_rate_hz=loop.config.rate_hz, rate_hz=rate, lateness_p50=p50, lateness_p99=p99,
+                       lateness_max=loop.stats.lateness_max_s, overruns=loop.stats.overruns),
+        faults=loop.issues.faults, warnings=loop.issues.warnings(now),
+        lease=None if h is None else LeaseState(holder=h[0], heartbeat_age_s=h[1]),
+        transition=trans, last_command=loop.last_cmd,
+        envelope=plan.envelope if plan.motion in ("running", "stopping") else 0.0,
+        phase_rad=plan.phase, roll_angle_rad=plan.roll_angle, deadman_s=loop.config.deadman_s,
+        estop_confirmed=loop.estop_confirmed,
+    )

@@ -115,6 +115,7 @@ class GaitLoop:
         self.estop_confirmed: bool | None = None
         """None without an e-stop; False while cable torque-off has not reached the bus (it is retried)."""
         self._next_estop_try = 0.0
+        self._estop_written_t: float | None = None
         self.wake = threading.Event()
         """Set by an e-stop submit: the gait thread stops waiting for its deadline and cuts torque now."""
         self._moving_under: str | None = None  # the lease id that started the current motion
@@ -332,13 +333,11 @@ class GaitLoop:
                    f"{self.config.fault_retry_s:g} s")
             self.issues.fault(Issue("estop_unconfirmed", msg))
             return
+        self._estop_written_t = self.clock()
         if not self.estop_confirmed:
             self.estop_confirmed = True
             if self.issues.clear_code("estop_unconfirmed"):
                 self.issues.warn("estop_confirmed", "e-stop: cable torque off confirmed", now=self.clock())
-        if self.last_cmd is not None and self._cmd_pending_write:
-            self.last_cmd = replace(self.last_cmd, written_t=self.clock())
-            self._cmd_pending_write = False
 
     # ------------------------------------------------------------------ commands
 
@@ -380,7 +379,13 @@ class GaitLoop:
             return
         self._record(CommandRecord(item.seq, kind, item.source, item.submitted_t))
         if isinstance(cmd, EStop):
-            self._estop()
+            if not (self.estop_latched and self.estop_confirmed):
+                self._estop()
+            # Usually the woken thread already cut torque between ticks: stamp when that write completed
+            # (an e-stop sent while torque was already off is "written" when it arrived).
+            if self.estop_confirmed and self.last_cmd is not None and self._estop_written_t is not None:
+                self.last_cmd = replace(self.last_cmd, written_t=max(self._estop_written_t, item.submitted_t))
+                self._cmd_pending_write = False
         elif isinstance(cmd, _MOTION_COMMANDS):
             was_idle = self.plan.motion == "idle"
             self.plan = motion.apply(self.plan, cmd, ctx=self.ctx)

@@ -173,6 +173,28 @@ async def oversize_window(http: httpx.AsyncClient, port: int) -> dict[str, objec
             "wire_ms": wire_ms, "outcomes": outcomes, "mode": state["mode"]}
 
 
+async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> list[float]:
+    """E-stop -> torque-off write latencies, ms: POST /api/estop while running, read the EStop's
+    ``last_command.written_t`` (stamped right after the torque-off write), reset, run, repeat."""
+    out: list[float] = []
+    for _ in range(n):
+        await asyncio.sleep(0.3)  # a fresh tick phase each time
+        t0 = time.monotonic()
+        r = await http.post("/api/estop")
+        if r.status_code != 202:
+            continue
+        seq = r.json()["command_id"]
+        for _ in range(100):
+            lc = (await http.get("/api/state")).json()["last_command"] or {}
+            if lc.get("id") == seq and lc.get("written_t"):
+                out.append((lc["written_t"] - t0) * 1e3)
+                break
+            await asyncio.sleep(0.01)
+        await http.post("/api/reset", headers=hdr)
+        await http.post("/api/run", headers=hdr)
+    return out
+
+
 async def run(args: argparse.Namespace) -> None:
     io = bus_io_baseline() if args.baseline else None
     port = free_port()
@@ -237,6 +259,7 @@ async def run(args: argparse.Namespace) -> None:
             state = (await http.get("/api/state")).json()
             loop = state["loop"]
             received = [c - c0 for c, c0 in zip(counts, counts0, strict=True)]
+            estops = await estop_series(http, hdr, args.estops)
             oversize = await oversize_window(http, port) if args.oversize else None
             stop.set()
             await asyncio.gather(*tasks, return_exceptions=True)
@@ -273,6 +296,10 @@ async def run(args: argparse.Namespace) -> None:
               f"(n={lat.size}/{len(sent)}; target p95 < 20 ms)")
     else:
         print("  PATCH->bus latency: no command stamps seen")
+    if estops:
+        e50, e99 = np.percentile(estops, [50, 99])
+        print(f"  E-STOP->torque-off write p50 {e50:6.2f} ms  p99 {e99:6.2f} ms  max {max(estops):6.2f} ms  "
+              f"(n={len(estops)}/{args.estops}, while running; target p99 <= 15 ms)")
     fast = received[1:]
     print(f"  WS msgs/s: fast clients {min(fast) / wall:.1f}..{max(fast) / wall:.1f}, slow client "
           f"{received[0] / wall:.1f} (stream rate 20 Hz)")
@@ -298,6 +325,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--commands", type=int, default=60)
+    p.add_argument("--estops", type=int, default=40, help="e-stop latency samples (0: none)")
     p.add_argument("--clients", type=int, default=10)
     p.add_argument("--rate", type=float, default=100.0)
     p.add_argument("--no-oversize", dest="oversize", action="store_false",

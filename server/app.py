@@ -93,8 +93,10 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
         from server.api.viser_proxy import viser_proxy_router
         from server.scene import start_scene
 
-        scene_server = start_scene(controller)
-        routers.append(viser_proxy_router(viser_port=scene_server.port, token=token))
+        scene_server = start_scene(controller, console_host=settings.server.host,
+                                   console_port=settings.server.port)
+        routers.append(viser_proxy_router(viser_port=scene_server.port, token=token,
+                                          upstream_secret=scene_server.proxy_secret))
     app = create_app(controller, token=token, web_root=web_root, routers=routers,
                      allowed_origins=settings.server.allowed_origins)
     console = Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server)

@@ -263,9 +263,10 @@ def test_with_auth_on_the_proxy_needs_the_token() -> None:
             with pytest.raises(websockets.InvalidStatus) as refused:
                 connect(f"{stack.ws_url}/viser", subprotocols=[VISER_SUBPROTOCOL], open_timeout=10)
             assert refused.value.response.status_code in (401, 403)
-            page = anon.get("/viser/?token=s3cret-token")
+            # The token link leaves the token in the cookie (the page may be redirected without it).
+            page = anon.get("/viser/?token=s3cret-token", follow_redirects=True)
             assert page.status_code == 200
-            cookie = page.cookies.get("milr_token")
+            cookie = anon.cookies.get("milr_token")
             assert cookie == "s3cret-token"
         # The viser client's socket URL drops the query: the cookie carries the token.
         client = ViserWireClient(f"{stack.ws_url}/viser", headers={"Cookie": f"milr_token={cookie}"})

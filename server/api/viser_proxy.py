@@ -16,9 +16,17 @@ so a client cannot set that header itself). The 3D panel reads it from viser's r
 connection and acts under the page's lease. A socket without the cookie gets no header: its panel is
 an operator of its own.
 
+Only the proxy's clients may act. viser's loopback port is open to every local user, so the 3D scene
+makes a secret at each start, and the bridge presents it to viser in the ``X-Milr-Proxy`` header of
+its upstream handshake, after this router checked the token and the Origin. A client straight on
+viser's port lacks it, and the panel ignores everything it sends (``server.scene.access``).
+
 viser applies every property a client names in a ``GuiUpdateMessage`` to the shared widget, including
 its callback list; the browser client only ever sends ``value``. The bridge drops any other update, so
-a client cannot, say, strip the E-STOP button of its callback for everyone.
+a client cannot, say, strip the E-STOP button of its callback for everyone. It passes on only binary
+frames that viser can read as one of its messages, and closes a client that sends a text frame (1003)
+or a frame over :data:`MAX_CLIENT_FRAME_BYTES` (1009, the frame is not forwarded). Frames from viser
+to the browser are viser's own scene data and are not bounded here.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ import websockets
 from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, RedirectResponse, Response
 from starlette.requests import HTTPConnection
+from viser import _messages
 from websockets.asyncio.client import connect as ws_connect
 
 from server.api.auth import SESSION_COOKIE, token_ok
@@ -49,10 +58,29 @@ SESSION_HEADER = "X-Milr-Session"
 """Header of the bridge's upstream handshake carrying the browser's console session id (the 3D
 panel reads the same name: ``server.scene.SESSION_HEADER``)."""
 
+SECRET_HEADER = "X-Milr-Proxy"
+"""Header of the bridge's upstream handshake carrying the scene's per-start secret (the 3D panel checks
+the same name: ``server.scene.PROXY_SECRET_HEADER``)."""
+
+MAX_CLIENT_FRAME_BYTES = 64 * 1024
+"""The largest frame a browser may send to viser through the bridge. viser's client sends its camera
+(about 210 bytes) and widget values (about 80); the console has no file upload. 64 KiB, the bound of
+``/ws`` too, is some 300 times that, and small enough that no frame costs the gait loop a tick."""
+
 _SESSION_RE = re.compile(r"[A-Za-z0-9_-]{16,128}")
 """What a session id the API issues looks like (``secrets.token_urlsafe``); anything else is ignored."""
 
+_UNSUPPORTED_DATA = 1003
 _POLICY_VIOLATION = 1008
+_MESSAGE_TOO_BIG = 1009
+
+_VISER_MESSAGE_TYPES = frozenset(_messages.Message._subclass_from_type_string())
+"""The ``type`` names of viser's messages."""
+
+_UPSTREAM_LOG = logging.getLogger(__name__ + ".upstream")
+# websockets logs every handshake header at debug level, the secret and the session among them: this
+# logger of the upstream connections never logs below INFO, whatever the root level.
+_UPSTREAM_LOG.setLevel(logging.INFO)
 
 _GUI_UPDATE_KEYS = frozenset({"value"})
 """What viser's browser client sets in a ``GuiUpdateMessage`` (the widget's value, or a click)."""
@@ -99,29 +127,47 @@ def refused_frame(frame: bytes) -> str | None:
     """Why a frame from the browser must not reach viser, or None to pass it on."""
     try:
         message = msgspec.msgpack.decode(frame)
-    except msgspec.DecodeError:
+    except (msgspec.DecodeError, RecursionError):
         return "not a msgpack viser message"
-    if isinstance(message, dict) and message.get("type") == "GuiUpdateMessage":
+    kind = message.get("type") if isinstance(message, dict) else None
+    if not isinstance(kind, str) or kind not in _VISER_MESSAGE_TYPES:
+        return "not a viser message"
+    if kind == "GuiUpdateMessage":
         updates = message.get("updates")
         if not isinstance(updates, dict) or not set(updates) <= _GUI_UPDATE_KEYS:
             keys = sorted(map(str, updates)) if isinstance(updates, dict) else updates
             return f"a GuiUpdateMessage may only set the value, not {keys!r}"
+    try:
+        _messages.Message.deserialize(frame)
+    except Exception as exc:  # what viser's reader would fail on, dropping the socket with a traceback
+        return f"a malformed {kind} ({type(exc).__name__})"
     return None
 
 
-async def _pump_client_to_viser(client: WebSocket, upstream: websockets.ClientConnection) -> None:
+async def _pump_client_to_viser(
+    client: WebSocket, upstream: websockets.ClientConnection
+) -> tuple[int, str] | None:
+    """Forward the browser's frames. Returns the close code and reason for a client that broke the
+    rules, or None when it left."""
     while True:
         message = await client.receive()
         if message["type"] == "websocket.disconnect":
-            return
-        if message.get("bytes") is not None:
-            why = refused_frame(message["bytes"])
-            if why is not None:
-                logger.warning("viser proxy: dropped a client message: %s", why)
-                continue
-            await upstream.send(message["bytes"])
-        elif message.get("text") is not None:
-            await upstream.send(message["text"])
+            return None
+        frame = message.get("bytes")
+        if frame is None:
+            if message.get("text") is not None:
+                logger.warning("viser proxy: closed a client that sent a text frame")
+                return _UNSUPPORTED_DATA, "viser takes binary frames only"
+            continue
+        if len(frame) > MAX_CLIENT_FRAME_BYTES:
+            logger.warning("viser proxy: closed a client that sent a %d-byte frame (the bound is %d)",
+                           len(frame), MAX_CLIENT_FRAME_BYTES)
+            return _MESSAGE_TOO_BIG, f"frame over {MAX_CLIENT_FRAME_BYTES // 1024} KiB"
+        why = refused_frame(frame)
+        if why is not None:
+            logger.warning("viser proxy: dropped a client message: %s", why)
+            continue
+        await upstream.send(frame)
 
 
 async def _pump_viser_to_client(upstream: websockets.ClientConnection, client: WebSocket) -> None:
@@ -136,14 +182,19 @@ def viser_proxy_router(
     *,
     viser_port: int,
     token: str | None,
+    upstream_secret: str,
     session_cookie: str = SESSION_COOKIE,
     session_header: str = SESSION_HEADER,
+    secret_header: str = SECRET_HEADER,
 ) -> APIRouter:
     """``/viser`` (redirect), ``/viser/{path}`` (the client files) and the ``/viser`` WebSocket bridge.
 
     Include it before mounting anything at ``/``. ``token`` None means no auth (loopback bind).
-    The bridge forwards the ``session_cookie`` value as ``session_header`` to viser on ``viser_port``.
+    The bridge presents ``upstream_secret`` (the scene's ``proxy_secret``) as ``secret_header`` and
+    forwards the ``session_cookie`` value as ``session_header`` to viser on ``viser_port``.
     """
+    if not upstream_secret:
+        raise ValueError("the viser proxy needs the scene's secret")
     router = APIRouter()
     upstream_url = f"ws://127.0.0.1:{viser_port}"
 
@@ -172,14 +223,18 @@ def viser_proxy_router(
             return
         session = session_of(client, cookie=session_cookie)
         requested = list(client.scope.get("subprotocols", []))
+        headers = {secret_header: upstream_secret}
+        if session is not None:
+            headers[session_header] = session
         try:
             upstream = await ws_connect(
                 upstream_url,
                 subprotocols=requested or None,  # type: ignore[arg-type]
-                additional_headers={session_header: session} if session is not None else None,
-                max_size=None,
+                additional_headers=headers,
+                max_size=None,  # viser's own frames (the scene's meshes): not bounded
                 compression=None,
                 open_timeout=5,
+                logger=_UPSTREAM_LOG,
             )
         except (OSError, websockets.WebSocketException, TimeoutError) as exc:
             logger.error("viser proxy: cannot reach viser at %s: %s", upstream_url, exc)
@@ -197,15 +252,18 @@ def viser_proxy_router(
                 for task in tasks:
                     task.cancel()
                 await asyncio.gather(*tasks, return_exceptions=True)
+            broke: tuple[int, str] | None = None
             for task in done:
                 exc = task.exception()
                 if isinstance(exc, WebSocketDisconnect | websockets.ConnectionClosed):
                     logger.debug("viser proxy: peer closed: %r", exc)
                 elif exc is not None:
                     logger.error("viser proxy: bridge failed: %r", exc)
+                elif task is tasks[0]:
+                    broke = task.result()
             # Pass viser's close code through (it uses 1002 for a client/server version mismatch).
             code = upstream.close_code if upstream.close_code is not None else 1000
-            reason = upstream.close_reason or ""
+            code, reason = broke if broke is not None else (code, upstream.close_reason or "")
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):
             await client.close(code=code if code != 1005 else 1000, reason=reason)
 

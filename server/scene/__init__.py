@@ -9,19 +9,25 @@ every panel action is a ``server.core.commands`` value handed to ``controller.su
   and the lease of each operator (the page and the panel of one browser share one).
 - :mod:`server.scene.server`: :class:`SceneServer`, the updater thread, :func:`start_scene`.
 
-The FastAPI proxy (``server.api.viser_proxy``) serves viser's client under ``/viser`` and tells the
-panel each socket's console session through the :data:`SESSION_HEADER` of its upstream handshake.
+- :mod:`server.scene.access`: :class:`ProxyGate`, which lets only clients of the console's proxy act.
+
+The FastAPI proxy (``server.api.viser_proxy``) serves viser's client under ``/viser``; on its upstream
+handshake it presents the scene's per-start secret in :data:`PROXY_SECRET_HEADER` and each socket's
+console session in :data:`SESSION_HEADER`.
 """
 
+from server.scene.access import PROXY_SECRET_HEADER, ProxyGate
 from server.scene.operators import SESSION_HEADER
 from server.scene.panel import ControlPanel
 from server.scene.server import SceneServer, start_scene
 from server.scene.view import DrawnFrame, RobotPose, RobotView, pose_from_state
 
 __all__ = [
+    "PROXY_SECRET_HEADER",
     "SESSION_HEADER",
     "ControlPanel",
     "DrawnFrame",
+    "ProxyGate",
     "RobotPose",
     "RobotView",
     "SceneServer",

@@ -9,8 +9,12 @@ console session id (the ``milr_session`` cookie of the iframe's socket) to viser
 ``X-Milr-Session`` header of its upstream handshake; :func:`handshake_session` reads it back from
 viser's record of that connection. A client with a session acts under ``controller.lease_for(session)``,
 so control taken on the page is this panel's too, and control taken here is taken with
-``owner=session``, so the page has it as well. A client without one (opened on its own, or straight
-on viser's port) takes a lease of its own, with ``owner=None``.
+``owner=session``, so the page has it as well. A proxied client without one takes a lease of its own,
+with ``owner=None``.
+
+A client that did not come through the proxy (straight on viser's port: its handshake lacks the
+proxy's secret, see :mod:`server.scene.access`) is view only: it gets no lease and no command, its
+session header is ignored, and its panel says where to open the console instead.
 
 While its client is connected, the panel heartbeats the operator's lease; a lease the panel took
 itself is released when the last viser client of that operator disconnects.
@@ -18,11 +22,12 @@ itself is released when the last viser client of that operator disconnects.
 
 from __future__ import annotations
 
+import contextlib
 import html
 import logging
 import re
 import threading
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -30,6 +35,7 @@ import viser
 
 from server.core.errors import Rejected
 from server.core.state import State
+from server.scene.access import ProxyGate, handshake_header
 
 log = logging.getLogger(__name__)
 
@@ -55,15 +61,34 @@ def plain_html(text: str, *, style: str = "") -> str:
 def handshake_session(
     server: viser.ViserServer, client_id: int, *, header: str = SESSION_HEADER
 ) -> str | None:
-    """The console session the proxy put in viser client ``client_id``'s handshake, or None."""
-    # viser 1.1 keeps each live client's websockets connection, with its handshake request, in
-    # WebsockServer._live_connections; no public API exposes the handshake headers.
-    connections = getattr(server._websock_server, "_live_connections", {})
-    request = getattr(connections.get(client_id), "request", None)
-    if request is None:
-        return None
-    value = request.headers.get(header)
+    """The console session the proxy put in viser client ``client_id``'s handshake, or None.
+
+    Trust it only for a client the :class:`ProxyGate` authorised: anyone can send this header to viser.
+    """
+    value = handshake_header(server, client_id, header)
     return value if value is not None and _SESSION_RE.fullmatch(value) else None
+
+
+def view_only_text(console_url: str | None) -> str:
+    """What a client that did not come through the console sees in place of the control line."""
+    where = f"at {console_url}" if console_url else "at the address milr serve printed"
+    return ("View only: this 3D view was not opened through the console, so nothing in this panel "
+            f"controls the robot, E-STOP included. Open the console {where} to control it.")
+
+
+@contextlib.contextmanager
+def _gone_quietly(client_id: int | None) -> Iterator[None]:
+    """Skip the rest of an update to a client's widgets that viser removed: the client just left.
+
+    viser removes a leaving client's widgets on its own loop, before our disconnect callback forgets the
+    operator, so the updater or a callback can still hold them for a moment.
+    """
+    try:
+        yield
+    except RuntimeError as exc:
+        if "removed" not in str(exc):
+            raise
+        log.debug("viser client %s left during an update: %s", client_id, exc)
 
 
 @dataclass(frozen=True)
@@ -81,6 +106,8 @@ class Operator:
     """One viser client: its session and its own widgets (mutable, owned by :class:`Operators`)."""
 
     client: viser.ClientHandle
+    authorised: bool
+    """Whether the client came through the console's proxy (its handshake carried the secret)."""
     session: str | None
     """Console session of the browser, from the proxy; None when the client came on its own."""
     lease_text: viser.GuiHtmlHandle
@@ -110,12 +137,16 @@ class Operators:
         server: viser.ViserServer,
         controller: Any,
         *,
+        gate: ProxyGate,
         lease_at: Placement,
         notes_at: Mapping[Area, Placement],
         session_header: str = SESSION_HEADER,
+        console_url: str | None = None,
     ) -> None:
         self.server = server
         self.controller = controller
+        self.gate = gate
+        self._view_only = plain_html(view_only_text(console_url), style="color: #c92a2a;")
         self._lease_at = lease_at
         self._notes_at = dict(notes_at)
         self._session_header = session_header
@@ -142,24 +173,31 @@ class Operators:
             op = self._operators.get(cid)
             if op is not None:
                 return op
-            session = handshake_session(self.server, cid, header=self._session_header)
+            authorised = self.gate.authorised(cid)
+            session = handshake_session(self.server, cid, header=self._session_header) if authorised else None
             gui = client.gui
             at = self._lease_at
             with at.container:
-                lease_text = gui.add_html(plain_html("Control: free"), order=at.order)
-                take = gui.add_button("Take control", icon=viser.Icon.STEERING_WHEEL, order=at.order + 0.01)
-                release = gui.add_button("Release control", visible=False, order=at.order + 0.02)
+                lease_text = gui.add_html(plain_html("Control: free") if authorised else self._view_only,
+                                          order=at.order)
+                take = gui.add_button("Take control", icon=viser.Icon.STEERING_WHEEL, order=at.order + 0.01,
+                                      visible=authorised, disabled=not authorised)
+                release = gui.add_button("Release control", visible=False, disabled=not authorised,
+                                         order=at.order + 0.02)
             notes: dict[Area, viser.GuiHtmlHandle] = {}
             for area, place in self._notes_at.items():
                 with place.container:
                     notes[area] = gui.add_html("", visible=False, order=place.order)
-            op = Operator(client=client, session=session, lease_text=lease_text, take=take,
-                          release=release, notes=notes)
+            op = Operator(client=client, authorised=authorised, session=session, lease_text=lease_text,
+                          take=take, release=release, notes=notes)
             take.on_click(lambda _e: self.take(cid))
             release.on_click(lambda _e: self.release(cid))
             self._operators[cid] = op
-            log.info("viser client %d connected (%s)", cid,
-                     "console session" if session is not None else "no console session: its own operator")
+            if not authorised:
+                log.warning("viser client %d connected without the console's proxy: view only", cid)
+            else:
+                log.info("viser client %d connected (%s)", cid, "console session" if session is not None
+                         else "no console session: its own operator")
             return op
 
     def get(self, client_id: int | None) -> Operator | None:
@@ -192,6 +230,11 @@ class Operators:
             return None if grant is None else grant.lease_id
         return op.took
 
+    def authorised(self, client_id: int | None) -> bool:
+        """Whether client ``client_id`` may command: it is connected and came through the proxy."""
+        op = self.get(client_id)
+        return op is not None and op.authorised and self.gate.authorised(client_id)
+
     def lease_id(self, client_id: int | None) -> str | None:
         """The lease id client ``client_id`` acts under (its operator's), or None."""
         with self._operators_lock:
@@ -202,8 +245,8 @@ class Operators:
         """Take control for the client's operator; True when it holds the lease afterwards."""
         with self._operators_lock:
             op = self._operators.get(client_id)
-            if op is None:
-                return False
+            if op is None or not self.authorised(client_id):
+                return False  # view only: the gate already dropped its clicks; this is the second wall
             if self._grant_locked(op) is not None:
                 return True
             try:
@@ -221,7 +264,7 @@ class Operators:
         """Give the operator's lease back (the page's too: one operator, one lease)."""
         with self._operators_lock:
             op = self._operators.get(client_id)
-            lease_id = None if op is None else self._grant_locked(op)
+            lease_id = None if op is None or not self.authorised(client_id) else self._grant_locked(op)
             if lease_id is not None:
                 self._release_locked(lease_id)
 
@@ -275,19 +318,19 @@ class Operators:
         if op is None:
             return
         text = f"{what} refused: {exc.message}"
-        with self._operators_lock:
+        with self._operators_lock, _gone_quietly(client_id):
             op.shown[area] = text
             note = op.notes.get(area)
             if note is not None:
                 note.content = plain_html(text, style="color: #c92a2a;")
                 note.visible = True
-        op.client.add_notification(f"{what} refused", exc.message, auto_close_seconds=6.0, color="red")
+            op.client.add_notification(f"{what} refused", exc.message, auto_close_seconds=6.0, color="red")
 
     def clear_note(self, client_id: int | None, area: Area) -> None:
         op = self.get(client_id)
         if op is None:
             return
-        with self._operators_lock:
+        with self._operators_lock, _gone_quietly(client_id):
             if op.shown.pop(area, None) is not None:
                 note = op.notes.get(area)
                 if note is not None:
@@ -314,8 +357,11 @@ class Operators:
         holder = None if state.lease is None else state.lease.holder
         with self._operators_lock:
             for op in self._operators.values():
+                if not op.authorised:
+                    continue  # keeps its view-only note; no Take or Release
                 mine = holder is not None and self._grant_locked(op) is not None
-                op.lease_text.content = plain_html(self.lease_line(holder, mine=mine))
-                op.take.visible = not mine
-                op.take.disabled = holder is not None
-                op.release.visible = mine
+                with _gone_quietly(op.client_id):
+                    op.lease_text.content = plain_html(self.lease_line(holder, mine=mine))
+                    op.take.visible = not mine
+                    op.take.disabled = holder is not None
+                    op.release.visible = mine

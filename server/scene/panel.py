@@ -10,6 +10,9 @@ is left alone for ``touch_hold_s`` so a drag does not fight the echo.
 
 Callbacks that only submit run on viser's event loop, so the updates of one drag reach the core in the
 order they were sent; Reset waits for the gait thread and runs on viser's thread pool.
+
+Only clients that came through the console's proxy act (:mod:`server.scene.access`): the gate drops what
+any other client sends before viser applies it, and every callback checks again.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from server.core.bounds import BETA_BOUND, GAIT_NAMES, PARAM_BOUNDS
 from server.core.commands import Command, EStop, Home, PatchGait, Reset, Run, SetGait, SetMorphology, Stop
 from server.core.errors import Rejected
 from server.core.state import Issue, State
+from server.scene.access import ProxyGate
 from server.scene.operators import SESSION_HEADER, Area, Operators, Placement, plain_html
 from server.scene.plots import Plots
 from server.scene.view import Layer, RobotView
@@ -96,9 +100,11 @@ class ControlPanel:
         controller: Any,
         *,
         view: RobotView,
+        gate: ProxyGate,
         plot_window_s: float = 10.0,
         touch_hold_s: float = 1.0,
         session_header: str = SESSION_HEADER,
+        console_url: str | None = None,
     ) -> None:
         self.server = server
         self.controller = controller
@@ -194,7 +200,7 @@ class ControlPanel:
         ]
         last_slider = list(self.sliders.values())[-1]
         self.operators = Operators(
-            server, controller, session_header=session_header,
+            server, controller, gate=gate, session_header=session_header, console_url=console_url,
             # The control line and Take/Release above Run; each refusal line under its widgets.
             lease_at=Placement(self.control_folder, self.run.order - 0.5),
             notes_at={
@@ -210,8 +216,12 @@ class ControlPanel:
     def submit(self, command: Command, *, client_id: int | None, area: Area, what: str) -> bool:
         """Submit ``command`` as viser client ``client_id``; True when the core accepted it.
 
-        A refusal is shown to that client under ``area`` (and logged); an acceptance clears it.
+        A refusal is shown to that client under ``area`` (and logged); an acceptance clears it. A client
+        that did not come through the proxy submits nothing (the E-STOP included).
         """
+        if not self.operators.authorised(client_id):
+            log.warning("viser client %s: %s ignored: view-only client", client_id, what)
+            return False
         try:
             self.controller.submit(command, source=f"{SOURCE}:{client_id}",
                                    lease_id=self.operators.lease_id(client_id))
@@ -288,7 +298,8 @@ class ControlPanel:
 
     def _layer_toggled(self, layer: Layer) -> AsyncCallback:
         async def cb(event: viser.GuiEvent) -> None:
-            self.view.set_layer_visible(layer, bool(event.target.value))
+            if self.operators.authorised(event.client_id):  # shared by every viewer
+                self.view.set_layer_visible(layer, bool(event.target.value))
 
         return cb
 

@@ -4,6 +4,9 @@ The subscription callback runs on the gait thread and only stores the latest Sta
 thread draws at most ``max_rate_hz`` in one atomic batch per frame, refreshes the panel and plots at
 ``gui_rate_hz``, and heartbeats the leases of connected operators. Nothing here touches the bus or the
 controller's state: the panel only submits commands.
+
+Each start makes a new secret (:attr:`SceneServer.proxy_secret`) for the console's proxy to present to
+viser; only clients that arrive with it may act (:mod:`server.scene.access`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 import viser
 
 from server.core.state import State
+from server.scene.access import PROXY_SECRET_HEADER, ProxyGate, new_secret
 from server.scene.operators import SESSION_HEADER
 from server.scene.panel import ControlPanel
 from server.scene.view import DrawnFrame, RobotView
@@ -40,6 +44,8 @@ class SceneServer:
         plot_window_s: float = 10.0,
         heartbeat_s: float = 0.2,
         session_header: str = SESSION_HEADER,
+        secret_header: str = PROXY_SECRET_HEADER,
+        console_url: str | None = None,
     ) -> None:
         if max_rate_hz <= 0 or gui_rate_hz <= 0:
             raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
@@ -50,6 +56,10 @@ class SceneServer:
             self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
         self.port: int = int(self.server.get_port())
         """The loopback port viser listens on (the FastAPI proxy connects here)."""
+        self.proxy_secret: str = new_secret()
+        """What the proxy must present in ``secret_header`` for its clients to act; never logged."""
+        # Before any widget exists: every message viser dispatches passes the gate.
+        self.gate = ProxyGate(self.server, self.proxy_secret, header=secret_header)
         log.info("3D scene: viser on %s:%d (loopback only), reached through /viser on the console's port",
                  host, self.port)
         self.server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
@@ -60,8 +70,9 @@ class SceneServer:
         self.server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.view = RobotView(self.server, controller.geometry)
-        self.panel = ControlPanel(self.server, controller, view=self.view, plot_window_s=plot_window_s,
-                                  session_header=session_header)
+        self.panel = ControlPanel(self.server, controller, view=self.view, gate=self.gate,
+                                  plot_window_s=plot_window_s, session_header=session_header,
+                                  console_url=console_url)
         self._min_frame_s = 1.0 / max_rate_hz
         self._gui_period_s = 1.0 / gui_rate_hz
         self._heartbeat_s = heartbeat_s
@@ -164,8 +175,21 @@ def start_scene(
     port: int = 0,
     max_rate_hz: float = 60.0,
     session_header: str = SESSION_HEADER,
+    console_host: str | None = None,
+    console_port: int | None = None,
 ) -> SceneServer:
-    """Start viser on ``host`` (loopback) at ``port`` (0: a free one) and draw ``controller`` live."""
+    """Start viser on ``host`` (loopback) at ``port`` (0: a free one) and draw ``controller`` live.
+
+    ``console_host`` and ``console_port`` (the console's bind) only tell view-only clients where to go.
+    """
+    url = None if console_host is None or console_port is None else console_url(console_host, console_port)
     return SceneServer(
-        controller, host=host, port=port, max_rate_hz=max_rate_hz, session_header=session_header
+        controller, host=host, port=port, max_rate_hz=max_rate_hz, session_header=session_header,
+        console_url=url,
     )
+
+
+def console_url(host: str, port: int) -> str:
+    """The console's address for a bind (a wildcard bind is shown as this machine's loopback)."""
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+    return f"http://[{shown}]:{port}/" if ":" in shown else f"http://{shown}:{port}/"

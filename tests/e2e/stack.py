@@ -87,8 +87,8 @@ def decode(frame: bytes) -> list[dict[str, Any]]:
 class ViserWireClient:
     """A viser client speaking the real protocol: announces a camera, then sends GUI updates.
 
-    It keeps the GUI messages viser sends it (creations and updates of widgets), so a test can see what
-    this one client was shown.
+    It keeps the GUI messages viser sends it (creations and updates of widgets) and its notifications, so
+    a test can see what this one client was shown.
     """
 
     def __init__(self, url: str, *, headers: dict[str, str] | None = None) -> None:
@@ -102,6 +102,7 @@ class ViserWireClient:
         # Guards gui_messages: appended by the reader thread, read by the test.
         self._gui_lock = threading.Lock()
         self.gui_messages: list[dict[str, Any]] = []
+        self.notifications: list[dict[str, Any]] = []
         self._closed = threading.Event()
         # viser streams the whole scene at us; drain it so the server never blocks on this client.
         self._reader = threading.Thread(target=self._drain, name="viser-wire-reader", daemon=True)
@@ -118,10 +119,13 @@ class ViserWireClient:
                 self.bytes_received += len(frame)
                 if isinstance(frame, bytes):
                     self.binary_frames += 1
-                    gui = [m for m in decode(frame) if str(m.get("type", "")).startswith("Gui")]
-                    if gui:
+                    messages = decode(frame)
+                    gui = [m for m in messages if str(m.get("type", "")).startswith("Gui")]
+                    shown = [m for m in messages if m.get("type") == "NotificationShowMessage"]
+                    if gui or shown:
                         with self._gui_lock:
                             self.gui_messages.extend(gui)
+                            self.notifications.extend(shown)
         self._closed.set()
 
     def texts(self, handle: Any) -> list[str]:
@@ -144,6 +148,11 @@ class ViserWireClient:
                 isinstance(c := (m.get("updates") or m.get("props") or {}).get("content"), str) and text in c
                 for m in self.gui_messages
             )
+
+    def notifications_sent(self) -> list[dict[str, Any]]:
+        """The props (``title``, ``body``, ...) of every notification this client was shown."""
+        with self._gui_lock:
+            return [dict(m.get("props") or {}) for m in self.notifications]
 
     def set_value(self, handle: Any, value: Any) -> None:
         """What the browser sends when the user changes a widget (or clicks a button: True)."""
@@ -169,6 +178,21 @@ def open_wire_client(stack: Stack, *, headers: dict[str, str] | None = None) -> 
     try:
         new = wait_until(lambda: viser_client_ids(stack.scene) - before, what="the viser client to register")
         (client_id,) = new
+        wait_until(lambda: stack.scene.panel.operators.get(client_id), what="the panel to see the client")
+    except BaseException:
+        client.close()
+        raise
+    return client, client_id
+
+
+def open_direct_client(stack: Stack, *, headers: dict[str, str] | None = None) -> tuple[ViserWireClient, int]:
+    """A wire client straight on viser's loopback port (no proxy, so no proxy secret), once the panel
+    knows it: what any local user who found the port with ``ss -ltn`` could open."""
+    before = viser_client_ids(stack.scene)
+    client = ViserWireClient(f"ws://127.0.0.1:{stack.scene.port}", headers=headers)
+    try:
+        (client_id,) = wait_until(lambda: viser_client_ids(stack.scene) - before,
+                                  what="the direct viser client to register")
         wait_until(lambda: stack.scene.panel.operators.get(client_id), what="the panel to see the client")
     except BaseException:
         client.close()

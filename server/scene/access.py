@@ -1,0 +1,130 @@
+"""Who may act in the 3D panel: only viser clients that came through the console's authenticated proxy.
+
+viser listens on a loopback port that any local user can find (``ss -ltn``) and open directly, with no
+token and no Origin check. So the scene makes a random secret at every start and hands it to the
+proxy (``server.api.viser_proxy``), which presents it in the :data:`PROXY_SECRET_HEADER` of its own
+upstream handshake, after it has checked the browser's token and Origin. A client whose handshake did
+not carry the secret (compared in constant time) is view only: :class:`ProxyGate` drops every message
+it sends except its camera (no button, slider, number or checkbox, no lease, and no E-STOP either), and
+the panel shows it where to open the console instead.
+
+The gate sits in front of viser's own dispatch, before viser applies a value to a shared widget, so
+a view-only client cannot even move a slider that everyone else sees. Some viser requests are dropped
+for every client: the console never opens a share tunnel and takes no file uploads.
+"""
+
+from __future__ import annotations
+
+import hmac
+import logging
+import secrets
+from collections.abc import Callable, Coroutine
+from typing import Any
+
+import viser
+from viser import _messages
+
+log = logging.getLogger(__name__)
+
+PROXY_SECRET_HEADER = "X-Milr-Proxy"
+"""Header of viser's handshake carrying the per-start secret (set by ``server.api.viser_proxy``)."""
+
+VIEW_ONLY_MESSAGES: frozenset[type[_messages.Message]] = frozenset({_messages.ViewerCameraMessage})
+"""What a client without the secret may send: its own camera (viser counts a client as connected after
+its first camera message)."""
+
+NEVER_MESSAGES: frozenset[type[_messages.Message]] = frozenset({
+    _messages.ShareUrlRequest, _messages.ShareUrlDisconnect,  # would expose the scene on a public tunnel
+    _messages.FileTransferStartUpload, _messages.FileTransferPart,  # the panel has no upload widget
+})
+"""Dropped for every client."""
+
+_REDACTED_HEADERS = frozenset({PROXY_SECRET_HEADER.lower(), "x-milr-session"})
+
+Dispatch = Callable[[int, _messages.Message], Coroutine[Any, Any, None]]
+
+
+def new_secret() -> str:
+    """A fresh secret for one start of the scene (256 random bits)."""
+    return secrets.token_urlsafe(32)
+
+
+def handshake_header(server: viser.ViserServer, client_id: int, header: str) -> str | None:
+    """The value of ``header`` in viser client ``client_id``'s handshake, or None (also once it left)."""
+    # viser 1.1 keeps each live client's websockets connection, with its handshake request, in
+    # WebsockServer._live_connections; no public API exposes the handshake headers.
+    connections = getattr(server._websock_server, "_live_connections", {})
+    request = getattr(connections.get(client_id), "request", None)
+    return None if request is None else request.headers.get(header)
+
+
+class _RedactHandshake(logging.Filter):
+    """Blanks the secret and session headers in websockets' debug log of each handshake."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        args = record.args
+        if (isinstance(args, tuple) and len(args) == 2 and isinstance(args[0], str)
+                and args[0].lower() in _REDACTED_HEADERS):
+            record.args = (args[0], "[redacted]")
+        return True
+
+
+def _redact_handshake_logs() -> None:
+    # viser's websockets server logs every request header at debug level ("< name: value"), to the
+    # default "websockets.server" logger: with debug logging on, the secret would land in the log.
+    logger = logging.getLogger("websockets.server")
+    if not any(isinstance(f, _RedactHandshake) for f in logger.filters):
+        logger.addFilter(_RedactHandshake())
+
+
+class ProxyGate:
+    """Drops what viser clients without the proxy's secret send, before viser dispatches it.
+
+    ``dropped`` counts the messages it dropped (for tests and tools).
+    """
+
+    def __init__(self, server: viser.ViserServer, secret: str, *, header: str = PROXY_SECRET_HEADER) -> None:
+        if not secret:
+            raise ValueError("the proxy secret must not be empty")
+        self.server = server
+        self._secret = secret.encode()
+        self.header = header
+        self.dropped = 0
+        _redact_handshake_logs()
+        websock = server._websock_server
+        # Both dispatch paths of viser 1.1 go through ``_handle_incoming_message``: the server's (shared
+        # widgets) and each connection's (client-scoped widgets, the camera). Wrap both, the latter
+        # when the socket opens, before viser reads the connection's first message.
+        websock._handle_incoming_message = self._gated(websock._handle_incoming_message)  # type: ignore[method-assign]
+        websock.on_client_connect(self._guard_connection)
+
+    def __repr__(self) -> str:  # never show the secret
+        return f"ProxyGate(header={self.header!r}, dropped={self.dropped})"
+
+    def authorised(self, client_id: int | None) -> bool:
+        """Whether client ``client_id`` is connected and its handshake carried the secret."""
+        if client_id is None:
+            return False
+        value = handshake_header(self.server, client_id, self.header)
+        return value is not None and hmac.compare_digest(value.encode(), self._secret)
+
+    def _guard_connection(self, connection: Any) -> None:
+        connection._handle_incoming_message = self._gated(connection._handle_incoming_message)
+
+    def _gated(self, dispatch: Dispatch) -> Dispatch:
+        async def gated(client_id: int, message: _messages.Message) -> None:
+            kind = type(message)
+            if kind in NEVER_MESSAGES or (kind not in VIEW_ONLY_MESSAGES and not self.authorised(client_id)):
+                self.dropped += 1  # only viser's event loop runs this
+                log.debug("viser client %d: dropped a %s", client_id, kind.__name__)
+                return
+            try:
+                await dispatch(client_id, message)
+            except (ValueError, TypeError, AssertionError, KeyError) as exc:
+                # viser casts and checks a client's value before our callbacks run (float("x") raises):
+                # a malformed message is one log line, not a traceback on viser's loop.
+                log.warning("viser client %d: ignored a malformed %s: %.200r", client_id, kind.__name__, exc)
+            except Exception:
+                log.exception("viser client %d: handling a %s failed", client_id, kind.__name__)
+
+        return gated

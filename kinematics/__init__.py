@@ -15,7 +15,15 @@ from kinematics.cables import (
     compliant_cable_lengths,
     compliant_cable_slopes,
 )
-from kinematics.feasibility import max_gait_frequency_hz, max_roll_speed, peak_motor_speeds
+from kinematics.feasibility import (
+    RAMP_CHANNELS,
+    RAMP_RESERVE,
+    RampLimits,
+    max_gait_frequency_hz,
+    max_roll_speed,
+    peak_motor_speeds,
+    ramp_limits,
+)
 from kinematics.forward import body_frame, body_points, forward_kinematics, module_centres
 from kinematics.gaits import (
     GAITS,
@@ -30,7 +38,14 @@ from kinematics.gaits import (
 )
 from kinematics.geometry import DEG, RobotGeometry
 from kinematics.measured import AlphaEstimate, estimate_alpha
-from kinematics.morphology import MORPHOLOGIES, absolute_roll, morphology_beta, relative_roll
+from kinematics.morphology import (
+    MORPHOLOGIES,
+    absolute_roll,
+    common_frame_bends,
+    morphology_beta,
+    plane_flip_signs,
+    relative_roll,
+)
 from kinematics.motors import (
     CABLE_MOTOR_MODEL,
     DEFAULT_SPEED_MARGIN,
@@ -39,10 +54,14 @@ from kinematics.motors import (
     ROLL_MOTOR_MODEL,
 )
 from kinematics.transitions import (
+    MODE_PHASES,
     PHASE_NAMES,
+    STRAIGHT_TOL_RAD,
+    TRANSITION_MODES,
     Transition,
     TransitionLimits,
     TransitionPhase,
+    joints_straight,
     max_bend_rate,
     max_roll_rate,
     plan_transition,
@@ -56,14 +75,20 @@ __all__ = [
     "DEFAULT_SPEED_MARGIN",
     "DEG",
     "GAITS",
+    "MODE_PHASES",
     "MORPHOLOGIES",
     "MOTOR_MAX_SPEED_RAD_S",
     "MOTOR_NO_LOAD_RPM",
     "PHASE_NAMES",
+    "RAMP_CHANNELS",
+    "RAMP_RESERVE",
     "ROLL_MOTOR_MODEL",
+    "STRAIGHT_TOL_RAD",
+    "TRANSITION_MODES",
     "AlphaEstimate",
     "GaitName",
     "GaitParams",
+    "RampLimits",
     "RobotGeometry",
     "SineFit",
     "Transition",
@@ -77,6 +102,7 @@ __all__ = [
     "body_points",
     "cable_length_slopes",
     "cable_lengths",
+    "common_frame_bends",
     "compliant_cable_lengths",
     "compliant_cable_slopes",
     "estimate_alpha",
@@ -90,6 +116,7 @@ __all__ = [
     "gait_peak_bends",
     "gait_rates",
     "joint_angles",
+    "joints_straight",
     "max_bend_rate",
     "max_gait_frequency_hz",
     "max_roll_rate",
@@ -98,6 +125,8 @@ __all__ = [
     "morphology_beta",
     "peak_motor_speeds",
     "plan_transition",
+    "plane_flip_signs",
+    "ramp_limits",
     "relative_roll",
     "virtual_chassis",
 ]

@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kinematics.geometry import DEG
-from kinematics.morphology import morphology_beta
+from kinematics.morphology import morphology_beta, plane_flip_signs
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -61,6 +61,11 @@ class GaitParams:
     offset: float = 0.0
     """Turning offset of lateral undulation, radians: added to every bend angle (alpha_i = Eq. 4 + offset),
     the standard way to steer a serpenoid. Not in the paper's templates; the other gaits ignore it."""
+    flip_compensation: bool = False
+    """Negate the bend of every joint whose plane is turned by 180 deg relative to the reference plane of its
+    kind (``plane_flip_signs``). Off by default, the paper's pattern as written: read as absolute, its
+    sidewinding planes {90, 0, -90, 0, 90} flip joint 2's vertical bend, so the vertical joints bend nearly
+    in phase (an arch); on, they carry a travelling wave. Affects sidewinding and rolling only."""
 
     def __post_init__(self) -> None:
         if self.name not in GAITS:
@@ -72,6 +77,8 @@ class GaitParams:
         for name in ("A", "G", "A_h", "A_v"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not isinstance(self.flip_compensation, bool):
+            raise ValueError(f"flip_compensation must be a bool, got {self.flip_compensation!r}")
 
 
 def _check_gait(gait: str, n_joints: int = 5) -> None:
@@ -129,6 +136,21 @@ def _constants(gait: str, n_joints: int) -> tuple[FloatArray, FloatArray, FloatA
     return i, offsets, beta
 
 
+@functools.lru_cache(maxsize=64)
+def _flip_signs(gait: str, n_joints: int) -> FloatArray:
+    """``plane_flip_signs`` of the gait's morphology (all +1 for planar and twisting), cached."""
+    flips = plane_flip_signs(_constants(gait, n_joints)[2])
+    flips.flags.writeable = False
+    return flips
+
+
+def _signed_amplitudes(gait: str, params: GaitParams, n_joints: int, flip: bool | None) -> FloatArray:
+    amps = gait_amplitudes(gait, params, n_joints=n_joints)
+    if params.flip_compensation if flip is None else flip:
+        amps = amps * _flip_signs(gait, n_joints)
+    return amps
+
+
 def _wave_offsets(gait: str, n_joints: int) -> FloatArray:
     return _constants(gait, n_joints)[1]
 
@@ -141,6 +163,7 @@ def gait_angles(
     n_joints: int = 5,
     beta0: npt.ArrayLike | None = None,
     roll_angle: float | npt.ArrayLike = 0.0,
+    flip_compensation: bool | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Bend angles alpha[N] and absolute plane angles beta[N] at wave phase ``phase`` (radians).
 
@@ -152,7 +175,9 @@ def gait_angles(
     - twisting (Eqs. 8, 9): alpha = 0, beta_i = beta0_i + (i + 1) roll_angle, where roll_angle is the
       integrated roll_speed: each base turns by roll_angle relative to its predecessor.
     ``beta0`` (absolute, radians; default zeros) is used by twisting only. ``phase`` and ``roll_angle`` may be
-    arrays: the outputs then have shape ``phase.shape + (N,)``.
+    arrays: the outputs then have shape ``phase.shape + (N,)``. ``flip_compensation`` (None: the value in
+    ``params``) negates the amplitude of every joint whose plane is turned by 180 deg relative to the
+    reference plane of its kind (``plane_flip_signs``): in sidewinding and rolling, joint 2.
     """
     _check_gait(gait, n_joints)
     i, offsets, morph_beta = _constants(gait, n_joints)
@@ -165,7 +190,7 @@ def gait_angles(
         beta = np.broadcast_to(beta, np.broadcast_shapes(beta.shape, ph.shape)).copy()
         return np.zeros(beta.shape), beta
     spatial = (2.0 * math.pi * params.xi / n_joints) * i
-    alpha = gait_amplitudes(gait, params, n_joints=n_joints) * np.sin(spatial - ph + offsets)
+    alpha = _signed_amplitudes(gait, params, n_joints, flip_compensation) * np.sin(spatial - ph + offsets)
     if gait == "lateral_undulation" and params.offset != 0.0:
         alpha = alpha + params.offset
     if alpha.ndim == 1:
@@ -179,6 +204,8 @@ def joint_angles(
     params: GaitParams,
     n_joints: int = 5,
     beta0: npt.ArrayLike | None = None,
+    *,
+    flip_compensation: bool | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """alpha[N], beta[N] at time t (s) for constant parameters (paper Eqs. 4, 6, 7, 8, 9).
 
@@ -191,11 +218,17 @@ def joint_angles(
         n_joints=n_joints,
         beta0=beta0,
         roll_angle=params.roll_speed * np.asarray(t, dtype=np.float64),
+        flip_compensation=flip_compensation,
     )
 
 
 def gait_rates(
-    gait: str, phase: float | npt.ArrayLike, params: GaitParams, *, n_joints: int = 5
+    gait: str,
+    phase: float | npt.ArrayLike,
+    params: GaitParams,
+    *,
+    n_joints: int = 5,
+    flip_compensation: bool | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Time derivatives (dalpha/dt, dbeta/dt) in rad/s at ``phase`` for constant parameters.
 
@@ -208,6 +241,6 @@ def gait_rates(
         shape = (*ph.shape[:-1], n_joints)
         return np.zeros(shape), np.broadcast_to((i + 1) * float(params.roll_speed), shape).copy()
     spatial = (2.0 * math.pi * params.xi / n_joints) * i
-    rate = -2.0 * math.pi * params.omega * gait_amplitudes(gait, params, n_joints=n_joints)
+    rate = -2.0 * math.pi * params.omega * _signed_amplitudes(gait, params, n_joints, flip_compensation)
     dalpha = rate * np.cos(spatial - ph + _wave_offsets(gait, n_joints))
     return dalpha, np.zeros(dalpha.shape)

@@ -56,3 +56,28 @@ def absolute_roll(beta_rel: npt.ArrayLike) -> FloatArray:
     """Absolute plane angles from per-base rolls (the encoders' relative beta of paper Sec. III-B):
     beta_i = beta_rel_0 + ... + beta_rel_i, the inverse of :func:`relative_roll`."""
     return np.cumsum(np.asarray(beta_rel, dtype=np.float64), axis=-1)
+
+
+def plane_flip_signs(beta: npt.ArrayLike) -> FloatArray:
+    """+1 or -1 per joint: -1 where the bending plane is turned by 180 deg relative to the reference plane of
+    its kind, else +1. Along the last axis of any array.
+
+    A plane's kind is the nearer of horizontal (beta = 0 mod pi) and vertical (beta = pi/2 mod pi); the
+    reference plane of the horizontal kind is beta = 0 and of the vertical kind beta = +90 deg. A bend alpha
+    about a plane turned by 180 deg is a bend of -alpha in the reference plane. The paper's sidewinding
+    planes {90, 0, -90, 0, 90} (read as absolute) give [+1, +1, -1, +1, +1]: joint 2's vertical plane is
+    flipped.
+    """
+    b = np.asarray(beta, dtype=np.float64)
+    kind = np.mod(np.round(b / (0.5 * np.pi)), 2.0)  # 0: horizontal, 1: vertical
+    ref = kind * 0.5 * np.pi
+    return np.where(np.cos(b - ref) < 0.0, -1.0, 1.0)
+
+
+def common_frame_bends(alpha: npt.ArrayLike, beta: npt.ArrayLike) -> FloatArray:
+    """The bends expressed in the reference plane of each joint's kind: ``plane_flip_signs(beta) * alpha``.
+
+    This is the in-plane wave an observer of the horizontal (or vertical) bends sees: with the paper's
+    sidewinding planes, joint 2's commanded bend appears negated unless ``flip_compensation`` is on.
+    """
+    return plane_flip_signs(beta) * np.asarray(alpha, dtype=np.float64)

@@ -86,3 +86,11 @@ def test_default_gait_params_are_feasible() -> None:
         cable, roll = peak_motor_speeds(gait, params, GEOM)
         assert cable < MOTOR_MAX_SPEED_RAD_S["2XL430-W250"]
         assert roll < MOTOR_MAX_SPEED_RAD_S["XC330-T288"]
+
+
+@pytest.mark.parametrize("gait", ["sidewinding", "rolling"])
+def test_flip_compensation_needs_the_same_motor_speeds(gait: str) -> None:
+    # Negating one joint's bend mirrors its cables (Eq. 1: L_l(alpha) = L_r(-alpha)): same peak speeds.
+    params = GaitParams(A=60 * D, A_h=60 * D, A_v=30 * D, xi=1.2, omega=0.3, G=0.5)
+    flipped = dataclasses.replace(params, flip_compensation=True)
+    assert peak_motor_speeds(gait, flipped, GEOM) == pytest.approx(peak_motor_speeds(gait, params, GEOM))

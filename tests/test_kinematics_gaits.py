@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,12 +16,15 @@ from kinematics import (
     MORPHOLOGIES,
     GaitParams,
     absolute_roll,
+    common_frame_bends,
+    fit_sinusoid,
     gait_amplitudes,
     gait_angles,
     gait_morphology,
     gait_rates,
     joint_angles,
     morphology_beta,
+    plane_flip_signs,
     relative_roll,
 )
 
@@ -167,3 +171,56 @@ def test_every_gait_function_refuses_zero_joints_naming_the_field(gait: str) -> 
     ):
         with pytest.raises(ValueError, match="n_joints must be >= 1, got 0"):
             call()
+
+
+def _vertical_phases(flip: bool) -> np.ndarray:
+    """Phase of each vertical joint's (0, 2, 4) wave in the common frame (bends read in the reference plane
+    of their kind, +90 deg), fitted over one period as A sin(2 pi f t + phase)."""
+    p = GaitParams(name="sidewinding", A_h=60 * D, A_v=30 * D, xi=1.2, omega=0.2, flip_compensation=flip)
+    t = np.linspace(0.0, 5.0, 501)
+    alpha, beta = joint_angles("sidewinding", t, p)
+    common = common_frame_bends(alpha, beta)
+    return np.array([fit_sinusoid(t, common[:, i], frequency_hz=0.2).phase for i in (0, 2, 4)])
+
+
+def test_flip_compensation_turns_the_vertical_arch_into_a_travelling_wave() -> None:
+    np.testing.assert_array_equal(plane_flip_signs(morphology_beta("sidewinding")), [1, 1, -1, 1, 1])
+    step = 2 * math.pi * 1.2 * 2 / 5  # 2 pi xi / N per joint, two joints apart
+    wrap = lambda x: np.angle(np.exp(1j * np.asarray(x)))  # noqa: E731
+    # Paper's pattern as written: joint 2's plane is turned by 180 deg, so its wave is shifted by pi. The
+    # spatial step of 0.96 pi plus that pi leaves the three vertical joints within 0.08 pi: an arch.
+    plain = _vertical_phases(False)
+    np.testing.assert_allclose(wrap(np.diff(plain)), wrap(-step + math.pi * np.array([1, -1])), atol=1e-6)
+    assert np.abs(wrap(plain - plain[0])).max() < 0.1 * math.pi
+    # Compensated: the phase falls by 2 pi xi / N per joint (t enters as -2 pi omega t), a travelling wave.
+    comp = _vertical_phases(True)
+    np.testing.assert_allclose(wrap(np.diff(comp)), wrap(np.full(2, -step)), atol=1e-6)
+    # the horizontal joints and every amplitude are untouched; only joint 2's sign changes
+    p = GaitParams(name="sidewinding", xi=1.2)
+    a0, _ = gait_angles("sidewinding", 0.7, p)
+    a1, _ = gait_angles("sidewinding", 0.7, p, flip_compensation=True)
+    np.testing.assert_allclose(a1, a0 * [1, 1, -1, 1, 1], atol=0)
+    np.testing.assert_array_equal(gait_amplitudes("sidewinding", replace(p, flip_compensation=True)),
+                                  gait_amplitudes("sidewinding", p))
+    # lateral undulation runs in one plane: nothing to compensate
+    lu0, _ = gait_angles("lateral_undulation", 0.7, P)
+    lu1, _ = gait_angles("lateral_undulation", 0.7, P, flip_compensation=True)
+    np.testing.assert_array_equal(lu0, lu1)
+
+
+@given(st.floats(0.0, 2 * math.pi), st.sampled_from(["sidewinding", "rolling"]))
+def test_gait_rates_follow_flip_compensation(phase: float, gait: str) -> None:
+    p = replace(P, flip_compensation=True)
+    h = 1e-6
+    dphase = 2 * math.pi * p.omega * h
+    a_p, _ = gait_angles(gait, phase + dphase, p)
+    a_m, _ = gait_angles(gait, phase - dphase, p)
+    da, _ = gait_rates(gait, phase, p)
+    np.testing.assert_allclose(da, (a_p - a_m) / (2 * h), rtol=1e-5, atol=1e-7)
+
+
+def test_plane_flip_signs_reads_each_kind_against_its_reference_plane() -> None:
+    np.testing.assert_array_equal(plane_flip_signs(np.radians([0, 180, -180, 90, -90, 270, 360])),
+                                  [1, -1, -1, 1, -1, -1, 1])
+    with pytest.raises(ValueError, match="flip_compensation"):
+        GaitParams(flip_compensation=1)  # type: ignore[arg-type]

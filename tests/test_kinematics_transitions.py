@@ -1,4 +1,5 @@
-"""Morphology transitions (paper Sec. III-C): straighten, home, roll; at rest at both ends, within limits."""
+"""Morphology transitions (paper Sec. III-C, IV-C): the home and compliant modes, rolling the short way;
+at rest at both ends of every segment, within limits."""
 
 from __future__ import annotations
 
@@ -11,10 +12,12 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from kinematics import (
+    MODE_PHASES,
     MOTOR_MAX_SPEED_RAD_S,
     RobotGeometry,
     Transition,
     TransitionLimits,
+    joints_straight,
     morphology_beta,
     plan_transition,
     relative_roll,
@@ -38,14 +41,18 @@ def _finite_rates(t: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(bends, planes, planes)
+@given(bends, planes, planes, st.sampled_from(["home", "compliant"]), st.booleans())
 def test_transition_respects_limits_and_lands_exactly(
-    alpha: np.ndarray, beta: np.ndarray, target: np.ndarray
+    alpha: np.ndarray, beta: np.ndarray, target: np.ndarray, mode: str, unwind: bool
 ) -> None:
-    tr = plan_transition(alpha, beta, target, LIMITS)
+    tr = plan_transition(alpha, beta, target, LIMITS, mode=mode, unwind=unwind, comply_s=0.3)
     a_end, b_end = tr.sample(tr.duration)
     np.testing.assert_array_equal(a_end, np.zeros(5))
-    np.testing.assert_array_equal(b_end, target)  # exactly, not approximately
+    # exactly, not approximately: on the target plus whole turns (none when unwinding)
+    np.testing.assert_array_equal(b_end, target + 2 * math.pi * tr.turns)
+    np.testing.assert_array_equal(tr.final[1], b_end)
+    if unwind:
+        np.testing.assert_array_equal(b_end, target)
     a0, b0 = tr.sample(0.0)
     np.testing.assert_array_equal(a0, alpha)
     np.testing.assert_array_equal(b0, beta)
@@ -59,11 +66,11 @@ def test_transition_respects_limits_and_lands_exactly(
     assert roll_rate <= LIMITS.max_roll_rate_rad_s * (1 + 1e-6)
 
 
-@given(bends, planes, planes)
+@given(bends, planes, planes, st.sampled_from(["home", "compliant"]))
 def test_every_segment_starts_and_ends_at_rest(
-    alpha: np.ndarray, beta: np.ndarray, target: np.ndarray
+    alpha: np.ndarray, beta: np.ndarray, target: np.ndarray, mode: str
 ) -> None:
-    tr = plan_transition(alpha, beta, target, LIMITS)
+    tr = plan_transition(alpha, beta, target, LIMITS, mode=mode)
     for phase in tr.phases:
         T = phase.duration_s
         if T < 1e-6:
@@ -155,14 +162,91 @@ def test_no_op_transition_has_zero_duration() -> None:
 
 
 @given(planes, planes)
-def test_shortest_roll_turns_each_base_at_most_half_a_turn(beta: np.ndarray, target: np.ndarray) -> None:
-    tr = plan_transition(np.zeros(5), beta, target, LIMITS, shortest_roll=True)
-    _, b_home = tr.sample(tr.phases[1].end_s)
+def test_each_base_rolls_the_short_way_and_beta_stays_continuous(
+    beta: np.ndarray, target: np.ndarray
+) -> None:
+    tr = plan_transition(np.zeros(5), beta, target, LIMITS)
+    _, b_home = tr.sample(tr.phase_end("home"))
     _, b_end = tr.sample(tr.duration)
+    # each relative move wrapped into (-pi, pi]
     assert np.abs(relative_roll(b_home) - relative_roll(beta)).max() <= math.pi + 1e-9
     assert np.abs(relative_roll(b_end) - relative_roll(b_home)).max() <= math.pi + 1e-9
-    np.testing.assert_allclose(np.cos(b_end), np.cos(target), atol=1e-9)  # on target modulo 2 pi
-    np.testing.assert_allclose(np.sin(b_end), np.sin(target), atol=1e-9)
+    np.testing.assert_allclose(np.cos(relative_roll(b_home)), 1.0, atol=1e-12)  # aligned: whole turns
+    np.testing.assert_array_equal(b_end, target + 2 * math.pi * tr.turns)  # on target modulo 2 pi
+    # the sampled absolute beta never jumps: per step, at most what the roll limit allows (N bases add up)
+    if tr.duration > 1e-9:  # a move of a few ulps has no meaningful per-step rate
+        t, _, b = _dense(tr)
+        assert np.abs(np.diff(b, axis=0)).max() <= 5 * LIMITS.max_roll_rate_rad_s * (t[1] - t[0]) * (1 + 1e-6)
+
+
+def test_after_a_minute_of_twisting_the_short_way_takes_24_s_not_79() -> None:
+    # 60 s of twisting at 10 deg/s from planar: base i is 600 deg round relative to base i-1.
+    lim = TransitionLimits()  # the motor-speed defaults: 16.4 deg/s per base
+    wound = np.radians(600.0) * np.arange(1, 6)
+    target = morphology_beta("sidewinding")
+    short = plan_transition(np.zeros(5), wound, target, lim)
+    long = plan_transition(np.zeros(5), wound, target, lim, unwind=True)
+    assert short.duration == pytest.approx(24.0, abs=0.1)
+    assert long.duration == pytest.approx(79.0, abs=0.1)
+    np.testing.assert_array_equal(short.turns, [2, 4, 6, 8, 10])  # relative: 600 -> 720 -> 720 + 90 deg
+    np.testing.assert_array_equal(short.final[1], target + 2 * math.pi * short.turns)
+    np.testing.assert_array_equal(long.final[1], target)
+    np.testing.assert_array_equal(long.turns, np.zeros(5))
+    for tr in (short, long):
+        va0, vb0 = tr.velocity(0.0)
+        va1, vb1 = tr.velocity(tr.duration)
+        assert not (va0.any() or vb0.any() or va1.any() or vb1.any())  # at rest at both ends
+        t, _, b = _dense(tr, 40001)
+        assert np.abs(_finite_rates(t, relative_roll(b))).max() <= lim.max_roll_rate_rad_s * (1 + 1e-6)
+
+
+def test_home_mode_waits_for_straight_joints_after_straighten() -> None:
+    alpha = np.radians([15.6, 26.7, -15.6, -26.7, 15.6])
+    tr = plan_transition(alpha, np.zeros(5), morphology_beta("sidewinding"), LIMITS)
+    assert tr.mode == "home" and [p.name for p in tr.phases] == list(MODE_PHASES["home"])
+    assert tr.confirm_after == "straighten"
+    hold = tr.phase_end("straighten")
+    assert hold == tr.phase("straighten").end_s > 0
+    a, b = tr.sample(hold)
+    np.testing.assert_array_equal(a, np.zeros(5))  # straight, and no plane has moved yet
+    np.testing.assert_array_equal(b, np.zeros(5))
+    with pytest.raises(ValueError, match="comply"):
+        tr.phase("comply")
+
+
+def test_compliant_mode_raises_G_first_then_rolls_while_the_bends_ramp_to_zero() -> None:
+    alpha = np.radians([30, -50, 20, 60, -10])
+    beta = morphology_beta("sidewinding")
+    target = np.zeros(5)
+    tr = plan_transition(alpha, beta, target, LIMITS, mode="compliant", comply_s=0.5)
+    assert tr.mode == "compliant" and tr.confirm_after is None
+    assert [p.name for p in tr.phases] == ["comply", "roll"]
+    comply, roll = tr.phases
+    assert comply.duration_s == pytest.approx(0.5)
+    t = np.linspace(0.0, comply.end_s, 20)
+    a, b = tr.sample(t)
+    np.testing.assert_array_equal(a, np.broadcast_to(alpha, a.shape))  # the pose holds while G rises
+    np.testing.assert_array_equal(b, np.broadcast_to(beta, b.shape))
+    assert tr.phase_at(0.25) == "comply" and tr.phase_at(roll.start_s + 0.1) == "roll"
+    # one move: the bends fade to 0 while the bases roll, with no homing in between
+    mid = 0.5 * (roll.start_s + roll.end_s)
+    a_mid, b_mid = tr.sample(mid)
+    assert np.all(np.abs(a_mid) < np.abs(alpha)) and np.all(np.abs(a_mid) > 0)
+    assert not np.allclose(b_mid, beta) and not np.allclose(b_mid, target)
+    home = plan_transition(alpha, beta, target, LIMITS)
+    assert roll.duration_s < home.duration  # no straighten-then-home detour
+    with pytest.raises(ValueError, match="mode"):
+        plan_transition(alpha, beta, target, LIMITS, mode="fast")
+    with pytest.raises(ValueError, match="comply_s"):
+        plan_transition(alpha, beta, target, LIMITS, mode="compliant", comply_s=-1.0)
+
+
+def test_joints_straight_needs_every_joint_observable_and_within_tolerance() -> None:
+    assert joints_straight(np.radians([0.5, -1, 0, 1.9, 0]))
+    assert not joints_straight(np.radians([0.5, -1, 0, 2.1, 0]))
+    assert not joints_straight(np.zeros(5), observable=[True, True, False, True, True])
+    assert not joints_straight([0, 0, math.nan, 0, 0])
+    assert joints_straight(np.radians([4, 0, 0, 0, 0]), tol_rad=math.radians(5))
 
 
 def test_default_limits_come_from_the_motor_speeds() -> None:

@@ -92,6 +92,10 @@ class ProxyGate:
         self.dropped = 0
         _redact_handshake_logs()
         websock = server._websock_server
+        if not callable(getattr(websock, "_handle_incoming_message", None)):
+            # Fail at start, never open: without this hook the gate would guard nothing.
+            raise RuntimeError("this viser has no WebsockServer._handle_incoming_message: the panel's "
+                               "proxy gate needs viser 1.1")
         # Both dispatch paths of viser 1.1 go through ``_handle_incoming_message``: the server's (shared
         # widgets) and each connection's (client-scoped widgets, the camera). Wrap both, the latter
         # when the socket opens, before viser reads the connection's first message.

@@ -168,3 +168,25 @@ def test_unattended_halt_stops_a_transition_where_it_is() -> None:
     running = motion.apply(_plan(), Run(), ctx=CTX)
     stopped, what = motion.halt_unattended(running)
     assert what == "controlled stop" and stopped.motion == "stopping"
+
+
+def test_after_twisting_the_planes_roll_back_the_short_way_without_a_jump() -> None:
+    """Twisting leaves whole turns on the bases; the transition back rolls the short way and the gait
+    then runs in the planes where they are (turns kept), so no base is ever commanded a jump."""
+    plan = motion.apply(_plan(name="twisting", roll_speed=10 * DEG), Run(), ctx=CTX)
+    plan, a = _run(plan, 40.0)
+    plan = motion.apply(plan, Stop(), ctx=CTX)
+    plan, b = _run(plan, 1.0)
+    assert plan.motion == "idle" and np.abs(plan.morph_beta).max() > 2 * math.pi  # whole turns made
+    plan = motion.apply(plan, SetGait(replace(plan.target, name="lateral_undulation")), ctx=CTX)
+    plan = motion.apply(plan, Run(), ctx=CTX)
+    assert plan.motion == "transitioning" and plan.transition is not None
+    unwinding = kin.plan_transition(plan.alpha_cmd, plan.beta_cmd, np.zeros(5), unwind=True,
+                                    limits=kin.TransitionLimits.from_motors(CTX.geometry, margin=1.0))
+    assert plan.transition.duration < unwinding.duration  # the short way is shorter than unwinding
+    plan, c = _run(plan, plan.transition.duration + 2.0)
+    assert plan.motion == "running" and plan.morph_name == "planar"
+    beta = np.array([p.beta_cmd for p in a + b + c])
+    roll_step = kin.max_roll_rate(CTX.geometry, margin=1.0) * DT
+    # Each base moves by its own rate plus its predecessors' (absolute planes), never by a turn.
+    assert np.abs(np.diff(beta, axis=0)).max() < 5 * 1.5 * max(roll_step, 10 * DEG * DT)

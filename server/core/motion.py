@@ -117,6 +117,12 @@ def cables(
     return _frozen(left), _frozen(right)
 
 
+def same_planes(a: npt.ArrayLike, b: npt.ArrayLike, *, atol: float = 1e-6) -> bool:
+    """Whether two sets of absolute planes are the same modulo whole turns (the slip rings allow them)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    return bool(np.allclose(np.angle(np.exp(1j * d)), 0.0, atol=atol))
+
+
 def morphology_name(beta: FloatArray, n: int) -> str:
     """The named morphology whose planes ``beta`` are (within 1 deg, modulo a turn), else ``"custom"``."""
     for name in kin.MORPHOLOGIES:
@@ -158,8 +164,9 @@ def initial(target: kin.GaitParams, *, alpha: npt.ArrayLike, beta: npt.ArrayLike
 def hold(plan: Plan, *, alpha: npt.ArrayLike, beta: npt.ArrayLike, ctx: PlanContext) -> Plan:
     """``plan`` holding the measured pose: torque-on after an e-stop must not snap the body."""
     fresh = initial(plan.target, alpha=alpha, beta=beta, ctx=ctx)
-    if np.allclose(fresh.beta_cmd, plan.morph_beta, atol=2 * _DEG):
-        fresh = replace(fresh, morph_name=plan.morph_name, morph_beta=plan.morph_beta)
+    if same_planes(fresh.beta_cmd, plan.morph_beta, atol=2 * _DEG):
+        # Still the same morphology: keep its name, and take the planes (whole turns included) as measured.
+        fresh = replace(fresh, morph_name=plan.morph_name)
     return fresh
 
 
@@ -192,7 +199,7 @@ def _set_gait(plan: Plan, gait: kin.GaitParams, ctx: PlanContext) -> Plan:
     want = gait_planes(gait.name, ctx.n)
     if plan.motion in ("running", "transitioning") and want is not None:
         planes = plan.trans_beta if plan.motion == "transitioning" else plan.beta_cmd
-        if not np.allclose(want[1], planes, atol=1e-6):
+        if not same_planes(want[1], planes):
             return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx)
     if plan.motion == "running":
         # Same planes, new wave: restart the envelope so the new shape fades in from rest.
@@ -206,7 +213,7 @@ def _run(plan: Plan, ctx: PlanContext) -> Plan:
     if plan.motion == "transitioning":
         return replace(plan, trans_resume=True)
     want = gait_planes(plan.target.name, ctx.n)
-    if want is not None and not np.allclose(want[1], plan.morph_beta, atol=1e-6):
+    if want is not None and not same_planes(want[1], plan.morph_beta):
         return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx)
     if plan.motion == "idle":
         plan = replace(plan, alpha_rest=plan.alpha_cmd, envelope=0.0)
@@ -288,11 +295,14 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext) -> tuple[Plan, tuple[str, .
             beta_cmd=_frozen(beta),
         )
         if elapsed >= tr.duration:
+            # The planes land on the target plus whole turns (the short way round): keep those turns, or
+            # the next command would roll every base back by them.
+            final = _frozen(tr.final[1])
             plan = replace(
                 plan,
-                morph_beta=plan.trans_beta,
+                morph_beta=final,
                 morph_name=plan.trans_name,
-                beta_cmd=plan.trans_beta,
+                beta_cmd=final,
                 transition=None,
                 roll_angle=0.0,
                 alpha_rest=plan.alpha_cmd,
@@ -307,6 +317,8 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext) -> tuple[Plan, tuple[str, .
         alpha_w, beta = kin.gait_angles(
             eff.name, phase, eff, n_joints=ctx.n, beta0=plan.morph_beta, roll_angle=roll
         )
+        if eff.name != "twisting":
+            beta = plan.morph_beta  # the gait's planes, with any whole turns the bases have made
         alpha = e * np.asarray(alpha_w) + (1.0 - e) * plan.alpha_rest
         if np.any(np.abs(alpha) > limit + 1e-9):
             warnings = (f"commanded alpha clipped to ±{math.degrees(limit):g} deg",)

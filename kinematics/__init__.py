@@ -37,7 +37,13 @@ from kinematics.gaits import (
     joint_angles,
 )
 from kinematics.geometry import DEG, RobotGeometry
-from kinematics.measured import AlphaEstimate, estimate_alpha
+from kinematics.measured import (
+    DEFAULT_THRESHOLDS,
+    TAUT_SIDES,
+    AlphaEstimate,
+    MeasurementThresholds,
+    estimate_alpha,
+)
 from kinematics.morphology import (
     MORPHOLOGIES,
     absolute_roll,
@@ -73,6 +79,7 @@ virtual_chassis = body_frame
 __all__ = [
     "CABLE_MOTOR_MODEL",
     "DEFAULT_SPEED_MARGIN",
+    "DEFAULT_THRESHOLDS",
     "DEG",
     "GAITS",
     "MODE_PHASES",
@@ -84,10 +91,12 @@ __all__ = [
     "RAMP_RESERVE",
     "ROLL_MOTOR_MODEL",
     "STRAIGHT_TOL_RAD",
+    "TAUT_SIDES",
     "TRANSITION_MODES",
     "AlphaEstimate",
     "GaitName",
     "GaitParams",
+    "MeasurementThresholds",
     "RampLimits",
     "RobotGeometry",
     "SineFit",

@@ -8,9 +8,19 @@ direction sign s,
 so with s = +1 increasing ticks reels the cable in. The exact lengths are the paper's Eq. 1
 (``kinematics.cable_lengths``). A cable can only pull: the left cable allows the joint only the
 angles where L_l(alpha) <= its length, the right likewise, so the joint angle lives in an interval
-[alpha_lo, alpha_hi]. Without a disturbance the joint keeps its angle, clamped into the interval;
-a disturbance torque pushes it to an edge, and the cable at that edge carries the torque. A slack
-cable reads no load; a cable motor with torque off is limp and bounds nothing.
+[alpha_lo, alpha_hi]. A cable motor with torque off is limp and bounds nothing.
+
+Between its cables a joint is free, and moves like one: a first-order passive model, a stiffness k
+toward straight against a viscous damping c, driven by the injectable external torque tau_ext,
+
+    c dalpha/dt = tau_ext - k alpha,
+
+stepped over the time since the last update, implicitly in alpha (so it is stable and never
+overshoots for any dt: a long gap simply lands on the equilibrium tau_ext / k), then clamped into the
+cable interval and the +-70 deg module stops. A slack joint therefore drifts toward straight, or is
+pushed by a disturbance onto a cable. The cable at the edge the joint rests on carries the net torque
+tau_ext - k alpha that pushes into it (over its lever arm |dL/dalpha|) on top of the pretension; a
+slack cable reads no load.
 """
 
 from __future__ import annotations
@@ -27,10 +37,21 @@ from hardware.emulator.motor import EmulatedMotor
 from hardware.mapping import cable_length_m, roll_rel_rad, straight_cable_length_m
 from kinematics import RobotGeometry, alpha_from_cable, cable_lengths
 
-TAUT_EPS_M = 1e-5
-"""A cable within this of its exact length (10 um) counts as taut."""
+TAUT_EPS_M = 1e-7
+"""A cable within this of its exact length (0.1 um) counts as taut: the float round-off of the Eq. 1
+round trip, far below one tick (15 um of cable). A joint that has drifted off its cable's edge reads
+that cable slack as soon as it is measurably off it."""
 
 _SLOPE_H = 1e-4
+
+JOINT_STIFFNESS_NM_PER_RAD = 0.05
+"""Default passive stiffness toward straight, N m/rad: 0.05 N m at 57 deg, 3 % of the 2XL430's stall
+torque (what skin, wiring and cable friction might give; the paper gives none). Enough that a free
+joint returns to straight, small against the motors."""
+JOINT_DAMPING_NMS_PER_RAD = 0.01
+"""Default viscous damping, N m s/rad (a stand-in for ground and joint friction). With the default
+stiffness the time constant c/k is 0.2 s: a free joint relaxes within about a second, slower than a
+100 Hz tick (the loop sees it move) and faster than a 0.2 Hz gait's 5 s period."""
 
 
 @dataclass(frozen=True)
@@ -60,8 +81,15 @@ class MilrPlant:
                  cable_right_ids: Sequence[int], roll_ids: Sequence[int], signs: Mapping[int, int],
                  zeros: Mapping[int, float],
                  stall_torque_nm: float = 1.5, cable_stiffness_n_per_m: float = 20_000.0,
-                 pretension_n: float = 0.5, roll_idle_ma: int = 15, roll_moving_ma: int = 120) -> None:
+                 pretension_n: float = 0.5, roll_idle_ma: int = 15, roll_moving_ma: int = 120,
+                 joint_stiffness_nm_per_rad: float = JOINT_STIFFNESS_NM_PER_RAD,
+                 joint_damping_nms_per_rad: float = JOINT_DAMPING_NMS_PER_RAD) -> None:
         n = geometry.n_joints
+        k, c = joint_stiffness_nm_per_rad, joint_damping_nms_per_rad
+        if not (math.isfinite(k) and k >= 0):
+            raise ValueError(f"joint_stiffness_nm_per_rad must be finite and >= 0, got {k}")
+        if not (math.isfinite(c) and c > 0):
+            raise ValueError(f"joint_damping_nms_per_rad must be finite and > 0, got {c}")
         for name, ids in (("cable_left_ids", cable_left_ids), ("cable_right_ids", cable_right_ids),
                           ("roll_ids", roll_ids)):
             if len(ids) != n:
@@ -79,6 +107,11 @@ class MilrPlant:
         self.pretension_n = pretension_n
         self.roll_idle_ma = roll_idle_ma
         self.roll_moving_ma = roll_moving_ma
+        self.joint_stiffness = joint_stiffness_nm_per_rad
+        """k: passive stiffness of each joint toward straight, N m/rad."""
+        self.joint_damping = joint_damping_nms_per_rad
+        """c: viscous damping of each joint, N m s/rad (time constant c / k)."""
+        self._last_now: float | None = None
         self._straight_m = straight_cable_length_m(geometry)
         self._alpha = np.zeros(n)
         # Guards the disturbances, set from test threads and read by the emulator thread.
@@ -122,8 +155,12 @@ class MilrPlant:
     # --- the model ----------------------------------------------------------------------------
 
     def update(self, motors: Mapping[int, EmulatedMotor], now: float) -> None:
-        """Recompute joint angles, cable tensions and loads from the motors' shaft positions (the
-        emulator calls it, with its state lock held, whenever it brings the motors up to ``now``)."""
+        """Step the joints to ``now`` and recompute cable tensions and loads from the motors' shaft
+        positions (the emulator calls it, with its state lock held, whenever it brings the motors up
+        to ``now``). The first update, and an update at a time not after the last one, moves no
+        joint by its own dynamics (dt = 0); the cables still bound it."""
+        dt = 0.0 if self._last_now is None else max(0.0, now - self._last_now)
+        self._last_now = now if self._last_now is None else max(self._last_now, now)
         g = self.geometry
         n = g.n_joints
         if not all(i in motors for i in self.left_ids + self.right_ids + self.roll_ids):
@@ -140,16 +177,14 @@ class MilrPlant:
         with self._disturbance_lock:
             tau = self._disturbance.copy()
         limit = g.bend_limit_rad
-        alpha = self._alpha.copy()
+        k, c = self.joint_stiffness, self.joint_damping
+        # c (a1 - a0) / dt = tau - k a1: implicit Euler, unconditionally stable and monotone.
+        free = (c * self._alpha + dt * tau) / (c + dt * k) if dt > 0 else self._alpha.copy()
+        alpha = free.copy()
         for j in range(n):
             if lo[j] <= hi[j]:
-                if tau[j] > 0:
-                    alpha[j] = hi[j]
-                elif tau[j] < 0:
-                    alpha[j] = lo[j]
-                else:
-                    alpha[j] = min(max(alpha[j], lo[j]), hi[j])
-            else:
+                alpha[j] = min(max(free[j], lo[j]), hi[j])
+            else:  # both cables over-tight: they hold the joint between them
                 alpha[j] = 0.5 * (lo[j] + hi[j])
             # Modules collide at the bend limit: a mechanical stop.
             alpha[j] = min(max(alpha[j], -limit), limit)
@@ -159,8 +194,10 @@ class MilrPlant:
         minus_l, minus_r = (np.asarray(x) for x in cable_lengths(alpha - _SLOPE_H, g))
         arm_l = np.maximum(np.abs(plus_l - minus_l) / (2 * _SLOPE_H), 1e-4)
         arm_r = np.maximum(np.abs(plus_r - minus_r) / (2 * _SLOPE_H), 1e-4)
-        t_left = self._tension(exact_l - ll, left_on, np.where(tau > 0, tau, 0.0) / arm_l)
-        t_right = self._tension(exact_r - lr, right_on, np.where(tau < 0, -tau, 0.0) / arm_r)
+        # The net static torque pushes into one edge; the cable there (if taut) carries it.
+        net = tau - k * alpha
+        t_left = self._tension(exact_l - ll, left_on, np.where(net > 0, net, 0.0) / arm_l)
+        t_right = self._tension(exact_r - lr, right_on, np.where(net < 0, -net, 0.0) / arm_r)
         r = g.pulley_radius_m
         for j in range(n):
             for motor, tension in ((left_m[j], t_left[j]), (right_m[j], t_right[j])):

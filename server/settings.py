@@ -176,7 +176,11 @@ def _validator(name: str) -> Callable[[Any], Any]:
     if group == "controller":
         # Each ControllerConfig bound concerns one field, so a one-field instance checks a value alone
         # and its error can be blamed on the layer that brought the value in.
-        return lambda v: float(getattr(ControllerConfig(**{key: v}), key))
+        def check(v: Any) -> Any:
+            value = getattr(ControllerConfig(**{key: v}), key)
+            return value if isinstance(value, bool | str) else float(value)
+
+        return check
     if group == "server":
         return lambda v: getattr(ServerOptions(**{key: v}), key)
     return lambda v: _check_top(name, v)

@@ -120,21 +120,21 @@ def test_every_gait_runs_and_commands_the_paper_angles(client: TestClient, gait:
     assert np.allclose(s["joints"]["alpha_cmd_deg"], 0.0, atol=1e-9)
 
 
-def test_gait_change_needing_another_morphology_transitions_and_arrives(client: TestClient) -> None:
+@pytest.mark.parametrize("mode", ["home", "compliant"])
+def test_gait_change_needing_another_morphology_transitions_and_arrives(
+    client: TestClient, mode: str
+) -> None:
     lease = take_lease(client)
     assert client.put("/api/gait", json={"name": "lateral_undulation", "A_deg": 20, "omega_hz": 0.2},
                       headers=lease).status_code == 202
     assert client.post("/api/run", headers=lease).status_code == 202
     _settled(client, "lateral_undulation")
     r = client.put("/api/gait", json={"name": "sidewinding", "A_h_deg": 15, "A_v_deg": 20, "omega_hz": 0.2,
-                                      "G": 0.0}, headers=lease)
+                                      "G": 0.0, "transition": mode}, headers=lease)
     assert r.status_code == 202
     s = wait_mode(client, "transitioning", timeout_s=5)
     assert s["transition"]["target_beta_deg"] == [90.0, 0.0, -90.0, 0.0, 90.0]
-    assert s["transition"]["resume"] is True
-    # Compliance is raised to the configured transition G during it.
-    s = wait_until(lambda: (x := client.get("/api/state").json())["mode"] != "transitioning"
-                 or (x["gait_effective"]["G"] >= 0.99 and x), timeout_s=10, what="transition G")
+    assert s["transition"]["resume"] is True and s["transition"]["mode"] == mode
     seen: list[dict[str, Any]] = []
 
     def arrived() -> dict[str, Any] | None:
@@ -145,9 +145,16 @@ def test_gait_change_needing_another_morphology_transitions_and_arrives(client: 
     s = wait_until(arrived, timeout_s=30, what="running again after the transition")
     rolling = [x for x in seen if (x["transition"] or {}).get("phase") == "roll"]
     assert rolling, "never saw the roll phase"
-    # The paper's sequence: the planes turn only while the joints are straight.
-    for x in rolling:
-        assert np.allclose(x["joints"]["alpha_cmd_deg"], 0.0, atol=1e-9)
+    during = [x["gait_effective"]["G"] for x in seen if x["transition"]]
+    if mode == "home":
+        # The paper's sequence with clearance: the planes turn only while the joints are straight, and
+        # compliance is never raised.
+        for x in rolling:
+            assert np.allclose(x["joints"]["alpha_cmd_deg"], 0.0, atol=1e-9)
+        assert max(during) == 0.0
+    else:
+        # Among obstacles: G is raised to the transition's compliance first and held while rolling.
+        assert all(x["gait_effective"]["G"] >= 0.99 for x in rolling)
     assert s["morphology"] == {"name": "sidewinding", "beta_deg": [90.0, 0.0, -90.0, 0.0, 90.0]}
     # ... and the measured planes arrived.
     s = wait_until(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
@@ -155,6 +162,14 @@ def test_gait_change_needing_another_morphology_transitions_and_arrives(client: 
     # G is restored to the gait's value after the transition (by the slew limiter).
     s = _settled(client, "sidewinding")
     assert s["gait_effective"]["G"] == 0.0
+
+
+def test_an_unknown_transition_mode_is_refused_naming_the_choices(client: TestClient) -> None:
+    lease = take_lease(client)
+    r = client.put("/api/morphology", json={"name": "sidewinding", "transition": "teleport"}, headers=lease)
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "transition"
+    assert "home, compliant" in r.json()["detail"] and "teleport" in r.json()["detail"]
+    assert client.get("/api/state").json()["mode"] == "idle"
 
 
 def test_custom_morphology_is_accepted(client: TestClient) -> None:

@@ -61,10 +61,13 @@ def test_measured_alpha_uses_the_taut_cable() -> None:
     # Right slack, left pulling.
     a, sides = _est(left, right + 0.005, np.full(5, 20.0), np.zeros(5), np.zeros(5), geometry=g)
     assert np.allclose(a, alpha, atol=1e-9) and set(sides) == {"left"}
-    # No tension either side: the command, clipped into the band the two readings allow.
-    cmd = alpha + 5.0  # far outside the band -> clipped to the band's upper edge (left reading)
-    a, sides = _est(left + 0.005, right, np.zeros(5), np.zeros(5), cmd, geometry=g)
-    assert np.allclose(a, kin.alpha_from_cable(left + 0.005, "left", g)) and set(sides) == {"band"}
+    # No tension either side: not observable. The command never stands in for a measurement; only the
+    # interval the two readings allow is known.
+    cmd = alpha + 0.01
+    est = kin.estimate_alpha(left + 0.005, right, np.zeros(5), np.zeros(5), cmd, geometry=g)
+    assert np.isnan(est.alpha).all() and not est.observable.any() and set(est.taut_side) == {"none"}
+    assert np.allclose(est.hi, kin.alpha_from_cable(left + 0.005, "left", g))
+    assert np.allclose(est.lo, alpha) and np.all(est.lo <= alpha + 1e-12)
 
 
 def test_lease_book_conflicts_name_the_holder() -> None:

@@ -127,19 +127,60 @@ def test_turning_offset_shifts_every_bend_of_lateral_undulation() -> None:
     assert alpha.mean() == pytest.approx(15 * DEG, abs=3 * DEG)  # the wave is centred on the offset
 
 
-def test_a_gait_needing_other_planes_transitions_then_runs_there() -> None:
-    plan = motion.apply(_plan(A=20 * DEG), Run(), ctx=CTX)
-    plan, _ = _run(plan, 0.6)
-    plan = motion.apply(plan, SetGait(replace(plan.target, name="sidewinding")), ctx=CTX)
+def _to_sidewinding(mode: str, *, G: float = 0.0) -> tuple[motion.Plan, list[motion.Plan]]:
+    plan = motion.apply(_plan(A=20 * DEG, G=G), Run(), ctx=CTX)
+    plan, _ = _run(plan, 2.0)
+    plan = motion.apply(plan, SetGait(replace(plan.target, name="sidewinding"), transition=mode), ctx=CTX)
     assert plan.motion == "transitioning" and plan.trans_name == "sidewinding" and plan.trans_resume
-    assert plan.transition is not None
-    duration = plan.transition.duration
-    plan, seen = _run(plan, duration + 0.05)
+    assert plan.trans_mode == mode and plan.transition is not None
+    return plan, []
+
+
+def test_compliant_transition_raises_G_first_and_hands_back_after_the_fade_in() -> None:
+    plan, _ = _to_sidewinding("compliant")
+    assert plan.transition is not None and plan.transition.phases[0].name == "comply"
+    plan, seen = _run(plan, plan.transition.duration + 0.05)
     during = [p for p in seen if p.motion == "transitioning"]
-    assert all(pytest.approx(min(CTX.config.transition_G, p.eff.G)) == p.eff.G for p in during)
-    assert max(p.eff.G for p in during) > 0.5  # compliance is raised while the planes move
+    rolling = [p for p in during
+               if p.transition is not None and p.transition.phase_at(p.trans_elapsed) == "roll"]
+    assert rolling and all(pytest.approx(CTX.config.transition_G) == p.eff.G for p in rolling)
     assert plan.motion == "running" and plan.morph_name == "sidewinding"
-    assert np.allclose(plan.morph_beta, kin.morphology_beta("sidewinding", 5))
+    assert same(plan.morph_beta, kin.morphology_beta("sidewinding", 5))
+    # Hand-back: G stays raised until the new wave has faded in, then returns to the gait's own (0).
+    plan, after = _run(plan, CTX.config.ramp_s + 1.0)
+    fading = [p for p in after if p.envelope < 1.0]
+    assert fading and all(pytest.approx(CTX.config.transition_G) == p.eff.G for p in fading)
+    assert after[-1].eff.G == 0.0 and after[-1].hold_G is None
+
+
+def test_home_transition_waits_for_straight_joints_before_any_base_rolls() -> None:
+    plan, _ = _to_sidewinding("home", G=1.0)
+    tr = plan.transition
+    assert tr is not None and tr.confirm_after == "straighten"
+    wait_at = tr.phase_end("straighten")
+    # Not confirmed straight (a slack joint): it waits at the end of straighten, planes untouched, with
+    # both cables tightened (G -> 0) so the measurement can confirm, and gives up after the timeout.
+    seen = []
+    for _ in range(round((wait_at + CTX.config.straighten_confirm_s + 0.5) / DT)):
+        plan, warnings = motion.step(plan, DT, ctx=CTX, straight=False)
+        seen.append(plan)
+        if plan.motion != "transitioning":
+            break
+    assert plan.motion == "idle" and warnings and warnings[0][0] == "not_straight"
+    assert all(np.allclose(p.beta_cmd, 0.0) for p in seen)  # no base rolled
+    assert max(p.trans_elapsed for p in seen) == pytest.approx(wait_at)
+    assert seen[-2].eff.G == 0.0
+    straighten = [p for p in seen if p.trans_elapsed < wait_at - 1e-9]
+    assert all(pytest.approx(1.0) == p.eff.G for p in straighten)  # straightened at the G it had
+    # Confirmed: it goes on to home and roll, and runs sidewinding.
+    plan, _ = _to_sidewinding("home", G=1.0)
+    assert plan.transition is not None
+    plan, _ = _run(plan, plan.transition.duration + 1.0)
+    assert plan.motion == "running" and plan.morph_name == "sidewinding"
+
+
+def same(a: np.ndarray, b: np.ndarray) -> bool:
+    return motion.same_planes(a, b)
 
 
 def test_stop_during_a_transition_finishes_it_then_idles_and_home_goes_planar() -> None:

@@ -67,15 +67,33 @@ def _gait_from_user(name: str, values: dict[str, float]) -> kin.GaitParams:
     return patched(default_gait(name), changes)
 
 
+def _transition_field() -> Any:
+    return Field(
+        default=None, examples=["compliant"],
+        description="If this needs other bending planes, how to reorient (paper Sec. IV-C): `home` "
+        "straightens at the current G, confirms the joints straight from the measurement, then homes and "
+        "rolls; `compliant` raises G to transition_G first and reorients without forcing the joints "
+        "straight. Omitted: the configured `transition_mode`.",
+    )
+
+
 class GaitRequestBase(_Body):
     """The gait name; the parameters are added from the bounds table."""
 
     name: GaitName = Field(
         description=f"Gait name: one of {', '.join(GAIT_NAMES)}.", examples=["sidewinding"]
     )
+    transition: str | None = _transition_field()
 
     def to_command(self) -> SetGait:
-        return SetGait(_gait_from_user(self.name, {k: getattr(self, k) for k in PARAM_BOUNDS}))
+        gait = _gait_from_user(self.name, {k: getattr(self, k) for k in PARAM_BOUNDS})
+        return SetGait(gait, transition=self.transition)
+
+
+class MotionRequest(_Body):
+    """Optional body of ``POST /api/run`` and ``POST /api/home``."""
+
+    transition: str | None = _transition_field()
 
 
 class GaitPatchBase(_Body):
@@ -123,6 +141,8 @@ class MorphologyRequest(_Body):
         examples=[[90, 0, -90, 0, 90]],
     )
 
+    transition: str | None = _transition_field()
+
     @model_validator(mode="after")
     def _one_of(self) -> MorphologyRequest:
         if (self.name is None) == (self.beta_deg is None):
@@ -132,8 +152,10 @@ class MorphologyRequest(_Body):
     def to_command(self) -> SetMorphology:
         if self.beta_deg is None:
             assert self.name is not None
-            return SetMorphology(name=self.name)  # the core resolves (and checks) the name
-        return SetMorphology(name="custom", beta=tuple(BETA_BOUND.to_si(b) for b in self.beta_deg))
+            # The core resolves (and checks) the name.
+            return SetMorphology(name=self.name, transition=self.transition)
+        beta = tuple(BETA_BOUND.to_si(b) for b in self.beta_deg)
+        return SetMorphology(name="custom", beta=beta, transition=self.transition)
 
 
 class LeaseRequest(_Body):

@@ -18,6 +18,8 @@ class SetGait:
     """Replace the gait (name and every parameter)."""
 
     gait: kin.GaitParams
+    transition: str | None = None
+    """How to reorient if the new gait needs other planes: ``home`` or ``compliant``; None: the default."""
 
 
 @dataclass(frozen=True)
@@ -35,11 +37,16 @@ class SetMorphology:
     """Morphology name (``kinematics.MORPHOLOGIES``), or ``"custom"`` with ``beta``."""
     beta: tuple[float, ...] | None = None
     """Absolute bending-plane angle per joint, rad; None for a named morphology."""
+    transition: str | None = None
+    """``home`` or ``compliant`` (paper Sec. IV-C); None: the configured default."""
 
 
 @dataclass(frozen=True)
 class Run:
     """Start (or resume) the gait."""
+
+    transition: str | None = None
+    """How to reorient if the gait needs other planes first; None: the configured default."""
 
 
 @dataclass(frozen=True)
@@ -55,6 +62,9 @@ class EStop:
 @dataclass(frozen=True)
 class Home:
     """Straight joints and aligned planes (all beta 0) through the transition, then idle."""
+
+    transition: str | None = None
+    """``home`` or ``compliant``; None: the configured default."""
 
 
 @dataclass(frozen=True)

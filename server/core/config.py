@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+TRANSITION_MODES: tuple[str, ...] = ("home", "compliant")
+"""How a transition reorients the planes (see ``ControllerConfig.transition_mode``)."""
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -44,12 +47,31 @@ class ControllerConfig:
     """A rolling base further than this from its goal, degrees at the output, is not following."""
     tracking_hold_s: float = 0.5
     """How long a motor may stay off its goal before that is a fault naming it, s."""
+    transition_mode: str = "home"
+    """How a transition reorients the planes when a command does not say (paper Sec. IV-C): ``home``
+    straightens at the current G and, once the measurement confirms the joints straight, homes and rolls;
+    ``compliant`` raises G to transition_G first and reorients without forcing the joints straight."""
+    straighten_confirm_s: float = 5.0
+    """How long a ``home`` transition waits for the measurement to confirm straight joints before it gives
+    up and stops where it is, s."""
+    unwind_turns: bool = False
+    """Roll the bases back through every whole turn they made (cables or wiring that must not twist);
+    by default they take the short way, which the slip rings allow."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)):
+            if isinstance(f.default, bool):
+                if not isinstance(v, bool):
+                    raise ValueError(f"{f.name} must be true or false, got {v!r}")
+            elif isinstance(f.default, str):
+                if not isinstance(v, str):
+                    raise ValueError(f"{f.name} must be a string, got {v!r}")
+            elif isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+        if self.transition_mode not in TRANSITION_MODES:
+            raise ValueError(f"transition_mode must be one of {', '.join(TRANSITION_MODES)}, "
+                             f"got {self.transition_mode!r}")
         if self.rate_hz <= 0 or self.rate_hz > 1000:
             raise ValueError(f"rate_hz must be in (0, 1000], got {self.rate_hz:g}")
         if self.deadman_s < 0:

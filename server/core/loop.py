@@ -227,9 +227,11 @@ class GaitLoop:
         if self.estop_latched and not self.estop_confirmed and now >= self._next_estop_try:
             self._estop()
         if self.safety == "ok":
-            self.plan, warnings = motion.step(self.plan, dt, ctx=self.ctx)
-            for w in warnings:
-                self.issues.warn("bend_limit", w, now=now)
+            est = self.last_estimate
+            straight = est is not None and kin.joints_straight(est.alpha, est.observable)
+            self.plan, warnings = motion.step(self.plan, dt, ctx=self.ctx, straight=straight)
+            for code, message in warnings:
+                self.issues.warn(code, message, now=now)
             try:
                 self.robot.command(
                     np.asarray(self.plan.cable_left),
@@ -270,12 +272,17 @@ class GaitLoop:
         self.meas_fresh = True
 
     def _hold_measured(self) -> None:
-        """Take the measured pose as the command, so torque-on does not snap the body."""
+        """Take the measured pose as the command, so torque-on does not snap the body.
+
+        A joint the cables do not pin down is held at the allowed bend nearest the last command: a pose
+        to hold, not a measurement, so it is never published as one.
+        """
         meas = self.robot.read()
         self._accept_read(meas)
         assert self.last_estimate is not None
         beta = kin.absolute_roll(np.asarray(meas.roll_rel_rad))
-        self.plan = motion.hold(self.plan, alpha=self.last_estimate.alpha, beta=beta, ctx=self.ctx)
+        alpha = self.last_estimate.nearest_allowed(self.plan.alpha_cmd)
+        self.plan = motion.hold(self.plan, alpha=alpha, beta=beta, ctx=self.ctx)
 
     # ------------------------------------------------------------------ safety
 

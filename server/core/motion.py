@@ -61,6 +61,15 @@ class Plan:
     trans_beta: FloatArray = field(default_factory=lambda: _frozen(np.zeros(5)))
     trans_resume: bool = False
     """Whether the gait runs once the transition is over (else the robot idles)."""
+    trans_mode: str = "home"
+    """``home`` (straighten, confirm straight from the measurement, home, roll) or ``compliant`` (raise G,
+    then reorient without forcing the joints straight); paper Sec. IV-C."""
+    trans_confirmed: bool = False
+    """``home``: the measurement confirmed straight joints, so the bases may roll."""
+    trans_wait: float = 0.0
+    """``home``: how long the transition has waited for that confirmation, s."""
+    hold_G: float | None = None
+    """After a compliant transition, the raised G held until the new gait has faded in fully."""
 
 
 @dataclass(frozen=True)
@@ -172,26 +181,25 @@ def hold(plan: Plan, *, alpha: npt.ArrayLike, beta: npt.ArrayLike, ctx: PlanCont
 
 def halt(plan: Plan) -> Plan:
     """Motion ends where it is (e-stop, fault): no transition, no envelope, idle."""
-    return replace(
-        plan, motion="idle", transition=None, envelope=0.0, eff=at_rest(plan.eff), alpha_rest=plan.alpha_cmd
-    )
+    return replace(plan, motion="idle", transition=None, envelope=0.0, eff=at_rest(plan.eff),
+                   alpha_rest=plan.alpha_cmd, hold_G=None)
 
 
-def _begin_transition(plan: Plan, name: str, beta: FloatArray, *, resume: bool, ctx: PlanContext) -> Plan:
-    limits = kin.TransitionLimits.from_motors(ctx.geometry, margin=ctx.config.speed_margin)
-    tr = kin.plan_transition(plan.alpha_cmd, plan.beta_cmd, beta, limits)
-    return replace(
-        plan,
-        motion="transitioning",
-        transition=tr,
-        trans_elapsed=0.0,
-        trans_name=name,
-        trans_beta=_frozen(beta),
-        trans_resume=resume,
-    )
+def _begin_transition(plan: Plan, name: str, beta: FloatArray, *, resume: bool, ctx: PlanContext,
+                      mode: str | None = None) -> Plan:
+    cfg = ctx.config
+    mode = mode or cfg.transition_mode
+    limits = kin.TransitionLimits.from_motors(ctx.geometry, margin=cfg.speed_margin)
+    # Compliant: hold the pose while G climbs to transition_G at its slew rate, then reorient.
+    comply_s = abs(cfg.transition_G - plan.eff.G) / cfg.G_slew_per_s if mode == "compliant" else 0.0
+    tr = kin.plan_transition(plan.alpha_cmd, plan.beta_cmd, beta, limits, mode=mode, unwind=cfg.unwind_turns,
+                             comply_s=comply_s)
+    return replace(plan, motion="transitioning", transition=tr, trans_elapsed=0.0, trans_name=name,
+                   trans_beta=_frozen(beta), trans_resume=resume, trans_mode=mode, trans_confirmed=False,
+                   trans_wait=0.0, hold_G=None)
 
 
-def _set_gait(plan: Plan, gait: kin.GaitParams, ctx: PlanContext) -> Plan:
+def _set_gait(plan: Plan, gait: kin.GaitParams, ctx: PlanContext, mode: str | None) -> Plan:
     old = plan.target.name
     plan = replace(plan, target=gait)
     if gait.name == old:
@@ -200,21 +208,21 @@ def _set_gait(plan: Plan, gait: kin.GaitParams, ctx: PlanContext) -> Plan:
     if plan.motion in ("running", "transitioning") and want is not None:
         planes = plan.trans_beta if plan.motion == "transitioning" else plan.beta_cmd
         if not same_planes(want[1], planes):
-            return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx)
+            return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx, mode=mode)
     if plan.motion == "running":
         # Same planes, new wave: restart the envelope so the new shape fades in from rest.
         return replace(plan, alpha_rest=plan.alpha_cmd, envelope=0.0)
     return plan
 
 
-def _run(plan: Plan, ctx: PlanContext) -> Plan:
+def _run(plan: Plan, ctx: PlanContext, mode: str | None) -> Plan:
     if plan.motion == "running":
         return plan
     if plan.motion == "transitioning":
         return replace(plan, trans_resume=True)
     want = gait_planes(plan.target.name, ctx.n)
     if want is not None and not same_planes(want[1], plan.morph_beta):
-        return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx)
+        return _begin_transition(plan, want[0], want[1], resume=True, ctx=ctx, mode=mode)
     if plan.motion == "idle":
         plan = replace(plan, alpha_rest=plan.alpha_cmd, envelope=0.0)
     return replace(plan, motion="running")
@@ -232,20 +240,21 @@ def apply(
     plan: Plan, command: SetGait | PatchGait | SetMorphology | Run | Stop | Home, *, ctx: PlanContext
 ) -> Plan:
     """The plan after a validated motion command (applied at a tick boundary)."""
+    mode = getattr(command, "transition", None)
     if isinstance(command, SetGait):
-        return _set_gait(plan, command.gait, ctx)
+        return _set_gait(plan, command.gait, ctx, mode)
     if isinstance(command, PatchGait):
         return replace(plan, target=replace(plan.target, **dict(command.changes)))
     if isinstance(command, SetMorphology):
         assert command.beta is not None, "validate() resolves the planes"
         resume = plan.motion == "running" or (plan.motion == "transitioning" and plan.trans_resume)
-        return _begin_transition(plan, command.name, _frozen(command.beta), resume=resume, ctx=ctx)
+        return _begin_transition(plan, command.name, _frozen(command.beta), resume=resume, ctx=ctx, mode=mode)
     if isinstance(command, Run):
-        return _run(plan, ctx)
+        return _run(plan, ctx, mode)
     if isinstance(command, Stop):
         return _stop(plan)
     if isinstance(command, Home):
-        return _begin_transition(plan, "planar", _frozen(np.zeros(ctx.n)), resume=False, ctx=ctx)
+        return _begin_transition(plan, "planar", _frozen(np.zeros(ctx.n)), resume=False, ctx=ctx, mode=mode)
     raise TypeError(f"not a motion command: {command!r}")
 
 
@@ -271,22 +280,64 @@ def halt_unattended(plan: Plan) -> tuple[Plan, str]:
     return _stop(plan), "controlled stop"
 
 
-def step(plan: Plan, dt: float, *, ctx: PlanContext) -> tuple[Plan, tuple[str, ...]]:
-    """Advance ``plan`` by ``dt`` seconds; returns the new plan and warnings (e.g. bend-limit clipping)."""
+def _transition_G(plan: Plan, cfg: ControllerConfig) -> float | None:
+    """The G a transition holds: compliant raises it to transition_G; home straightens at the G it had,
+    then tightens both cables (G 0) so the measurement can confirm the joints straight and the planes turn
+    with the body held exactly (at G >= 0.5 both cables are slack at alpha = 0)."""
+    tr = plan.transition
+    if tr is None:
+        return None
+    if plan.trans_mode == "compliant":
+        return cfg.transition_G
+    if tr.confirm_after is not None and plan.trans_elapsed < tr.phase_end(tr.confirm_after) - 1e-12:
+        return plan.eff.G
+    return 0.0
+
+
+def step(plan: Plan, dt: float, *, ctx: PlanContext,
+         straight: bool = True) -> tuple[Plan, tuple[tuple[str, str], ...]]:
+    """Advance ``plan`` by ``dt`` seconds; returns the new plan and (code, message) warnings.
+
+    ``straight`` is the measurement's verdict that every joint is observable and straight
+    (``kinematics.joints_straight``): a ``home`` transition waits for it before any base rolls.
+    """
     cfg = ctx.config
     limit = float(ctx.geometry.bend_limit_rad)
-    warnings: tuple[str, ...] = ()
+    warnings: tuple[tuple[str, str], ...] = ()
     target = plan.target
     if plan.motion == "stopping":
         # A new gait chosen during a stop takes effect at the next run: switching the wave's shape mid-stop
         # would jump the body.
         target = replace(target, name=plan.eff.name)
-    G_override = cfg.transition_G if plan.motion == "transitioning" else None
+    if plan.motion == "transitioning":
+        # The wave's band stays the old gait's until the new one fades in; only G follows the transition.
+        target = replace(plan.eff, G=plan.eff.G)
+        G_override = _transition_G(plan, cfg)
+    else:
+        G_override = plan.hold_G
     eff = slew_gait(plan.eff, target, dt=dt, config=cfg, G_target=G_override)
     plan = replace(plan, eff=eff)
     if plan.motion == "transitioning" and plan.transition is not None:
         tr = plan.transition
         elapsed = plan.trans_elapsed + dt
+        if plan.trans_mode == "home" and tr.confirm_after is not None and not plan.trans_confirmed:
+            wait_at = tr.phase_end(tr.confirm_after)
+            if elapsed >= wait_at:
+                elapsed = wait_at
+                if straight and eff.G == 0.0:
+                    plan = replace(plan, trans_confirmed=True)
+                else:
+                    plan = replace(plan, trans_wait=plan.trans_wait + dt)
+                    if plan.trans_wait > cfg.straighten_confirm_s:
+                        # No base has rolled yet: the planes are still the morphology.
+                        halted = replace(plan, motion="idle", transition=None, alpha_rest=plan.alpha_cmd,
+                                         envelope=0.0)
+                        left, right = cables(halted.eff, halted.alpha_cmd, ctx.geometry)
+                        return replace(halted, cable_left=left, cable_right=right), ((
+                            "not_straight",
+                            f"the joints were not confirmed straight within {cfg.straighten_confirm_s:g} s "
+                            "(a slack or bent joint); the transition stopped before any base rolled",
+                        ),)
         alpha, beta = tr.sample(min(elapsed, tr.duration))
         plan = replace(
             plan,
@@ -308,6 +359,8 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext) -> tuple[Plan, tuple[str, .
                 alpha_rest=plan.alpha_cmd,
                 envelope=0.0,
                 motion="running" if plan.trans_resume else "idle",
+                # Hand-back: a compliant transition keeps G raised until the new gait has faded in.
+                hold_G=cfg.transition_G if plan.trans_mode == "compliant" and plan.trans_resume else None,
             )
     elif plan.motion in ("running", "stopping"):
         ramp = dt / cfg.ramp_s
@@ -321,7 +374,7 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext) -> tuple[Plan, tuple[str, .
             beta = plan.morph_beta  # the gait's planes, with any whole turns the bases have made
         alpha = e * np.asarray(alpha_w) + (1.0 - e) * plan.alpha_rest
         if np.any(np.abs(alpha) > limit + 1e-9):
-            warnings = (f"commanded alpha clipped to ±{math.degrees(limit):g} deg",)
+            warnings = (("bend_limit", f"commanded alpha clipped to ±{math.degrees(limit):g} deg"),)
         plan = replace(
             plan,
             envelope=e,
@@ -330,6 +383,8 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext) -> tuple[Plan, tuple[str, .
             alpha_cmd=_frozen(np.clip(alpha, -limit, limit)),
             beta_cmd=_frozen(beta),
         )
+        if plan.hold_G is not None and (e >= 1.0 or plan.motion == "stopping"):
+            plan = replace(plan, hold_G=None)
         if plan.motion == "stopping" and e <= 0.0:
             plan = replace(plan, motion="idle")
             if plan.roll_angle != 0.0:

@@ -26,14 +26,27 @@ def _measured(loop: GaitLoop, now: float) -> dict[str, Any]:
     meas, est = loop.last_meas, loop.last_estimate
     if meas is None or est is None:
         return {}
+    n = len(est.alpha)
+    if loop.estop_latched:
+        # Cable torque off: the spools are limp and their readings say nothing about the joints.
+        limit = float(loop.ctx.geometry.bend_limit_rad)
+        alpha: tuple[float | None, ...] = (None,) * n
+        lo, hi, observable, sides = (-limit,) * n, (limit,) * n, (False,) * n, ("none",) * n
+    else:
+        alpha = tuple(None if np.isnan(a) else float(a) for a in est.alpha)
+        lo, hi = tuple(est.lo.tolist()), tuple(est.hi.tolist())
+        observable, sides = tuple(bool(o) for o in est.observable), est.taut_side
     return dict(
-        alpha_meas=tuple(est.alpha.tolist()),
+        alpha_meas=alpha,
+        alpha_meas_lo=lo,
+        alpha_meas_hi=hi,
+        observable=observable,
         beta_meas=tuple(kin.absolute_roll(np.asarray(meas.roll_rel_rad)).tolist()),
         cable_left_meas=tuple(float(x) for x in meas.cable_left_m),
         cable_right_meas=tuple(float(x) for x in meas.cable_right_m),
         load_left=tuple(float(x) for x in meas.load_left),
         load_right=tuple(float(x) for x in meas.load_right),
-        taut_side=est.taut_side,
+        taut_side=sides,
         measured_fresh=loop.meas_fresh,
         measured_age_s=max(0.0, now - meas.timestamp),
     )
@@ -62,11 +75,15 @@ def build_state(loop: GaitLoop, *, t: float) -> State:
     rate, p50, p99 = loop.stats.summary()
     h = loop.leases.holder()
     trans = None
-    if plan.motion == "transitioning" and plan.transition is not None:
+    tr = plan.transition
+    if plan.motion == "transitioning" and tr is not None:
+        phase = str(tr.phase_at(plan.trans_elapsed))
+        if (plan.trans_mode == "home" and tr.confirm_after is not None and not plan.trans_confirmed
+                and plan.trans_elapsed >= tr.phase_end(tr.confirm_after)):
+            phase = "confirm"  # waiting for the measurement to show the joints straight
         trans = TransitionState(
-            phase=str(plan.transition.phase_at(plan.trans_elapsed)), elapsed_s=plan.trans_elapsed,
-            duration_s=float(plan.transition.duration), target_beta=tuple(plan.trans_beta.tolist()),
-            resume=plan.trans_resume,
+            phase=phase, elapsed_s=plan.trans_elapsed, duration_s=float(tr.duration),
+            target_beta=tuple(plan.trans_beta.tolist()), resume=plan.trans_resume, mode=plan.trans_mode,
         )
     return State(
         mode=loop.mode, motion=loop.motion, safety=loop.safety, backend=loop.backend,

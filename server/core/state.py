@@ -73,8 +73,15 @@ class JointsState:
     """Commanded left cable length (paper Eq. 2), m."""
     cable_right_cmd: tuple[float, ...] = _unit("cable_right_cmd_mm", _MM)
     """Commanded right cable length, m."""
-    alpha_meas: tuple[float, ...] | None = _unit("alpha_meas_deg", _DEG, default=None)
-    """Bend angle from the taut cable's encoder, rad (None before the first read)."""
+    alpha_meas: tuple[float | None, ...] | None = _unit("alpha_meas_deg", _DEG, default=None)
+    """Bend angle measured from the spool encoders, rad: null for a joint that is not observable (both
+    cables slack, or the cable torque off), never the command (None before the first read)."""
+    alpha_meas_lo: tuple[float, ...] | None = _unit("alpha_meas_lo_deg", _DEG, default=None)
+    """Smallest bend the two cable readings allow, rad (the right cable's inverse of Eq. 1)."""
+    alpha_meas_hi: tuple[float, ...] | None = _unit("alpha_meas_hi_deg", _DEG, default=None)
+    """Largest bend the two cable readings allow, rad (the left cable's inverse of Eq. 1)."""
+    observable: tuple[bool, ...] | None = None
+    """Per joint: whether the bend is known from a taut cable (else only its interval is)."""
     beta_meas: tuple[float, ...] | None = _unit("beta_meas_deg", _DEG, default=None)
     """Absolute bending-plane angle from the rolling-base encoders, rad."""
     cable_left_meas: tuple[float, ...] | None = _unit("cable_left_meas_mm", _MM, default=None)
@@ -86,7 +93,7 @@ class JointsState:
     load_right: tuple[float, ...] | None = None
     """Present Load of each right spool motor, percent of max torque (+ = reel-in)."""
     taut_side: tuple[str, ...] | None = None
-    """Which cable the measured alpha came from per joint: ``left``, ``right``, ``both`` or ``band``."""
+    """Which cable the measured alpha came from per joint: ``left``, ``right``, ``both`` or ``none``."""
     measured_fresh: bool = False
     """True when this tick's read succeeded; false means the measured fields are the last good read."""
     measured_age_s: float | None = None
@@ -159,6 +166,8 @@ class TransitionState:
     """Planes it goes to, absolute, rad."""
     resume: bool = False
     """Whether the gait resumes (running) after it, or the robot idles."""
+    mode: str = "home"
+    """``home`` (straighten, confirm, home, roll) or ``compliant`` (raise G, then reorient)."""
 
 
 @dataclass(frozen=True)
@@ -246,7 +255,7 @@ def user_dict(value: Any) -> Any:
             v = getattr(value, f.name)
             scale = f.metadata.get("scale")
             if scale is not None and v is not None:
-                v = tuple(x / scale for x in v) if isinstance(v, tuple) else v / scale
+                v = tuple(None if x is None else x / scale for x in v) if isinstance(v, tuple) else v / scale
             out[f.metadata.get("user", f.name)] = user_dict(v)
         return out
     if isinstance(value, tuple | list):

@@ -15,6 +15,7 @@ from numbers import Real
 import kinematics as kin
 from server.core.bounds import BETA_BOUND, BY_ATTR, GAIT_NAMES, PARAM_BOUNDS
 from server.core.commands import Command, PatchGait, RebootMotor, SetGait, SetMorphology
+from server.core.config import TRANSITION_MODES
 from server.core.errors import Rejected
 from server.core.feasibility import feasibility_problem
 from server.core.modes import Motion, Safety, check_allowed
@@ -108,7 +109,7 @@ def morphology(command: SetMorphology, *, n_joints: int) -> SetMorphology:
                 field="name",
             )
         beta = tuple(float(b) for b in kin.morphology_beta(command.name, n_joints))
-        return SetMorphology(name=command.name, beta=beta)
+        return SetMorphology(name=command.name, beta=beta, transition=command.transition)
     if command.beta is None or len(command.beta) != n_joints:
         got = "none" if command.beta is None else len(command.beta)
         raise Rejected(
@@ -121,12 +122,17 @@ def morphology(command: SetMorphology, *, n_joints: int) -> SetMorphology:
         problem = BETA_BOUND.problem(BETA_BOUND.from_si(v) if math.isfinite(v) else v, name=f"beta_deg[{i}]")
         if problem is not None:
             raise Rejected("invalid", problem, field=f"beta_deg[{i}]")
-    return SetMorphology(name="custom", beta=tuple(float(b) for b in command.beta))
+    beta = tuple(float(b) for b in command.beta)
+    return SetMorphology(name="custom", beta=beta, transition=command.transition)
 
 
 def validate(command: Command, ctx: Context) -> Command:
     """The command as it will be applied, or ``Rejected`` (mode first, then values)."""
     check_allowed(command, motion=ctx.motion, safety=ctx.safety)
+    mode = getattr(command, "transition", None)
+    if mode is not None and mode not in TRANSITION_MODES:
+        raise Rejected("invalid", f"transition must be one of {', '.join(TRANSITION_MODES)}, got {mode!r}",
+                       field="transition")
     if isinstance(command, SetGait):
         if not isinstance(command.gait, kin.GaitParams):
             raise Rejected(

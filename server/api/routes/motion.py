@@ -11,7 +11,7 @@ from typing import Any
 from fastapi import APIRouter
 
 from server.api.deps import Leased, Unleased
-from server.api.schemas import Accepted, Done, Rejected
+from server.api.schemas import Accepted, Done, MotionRequest, Rejected
 from server.core.commands import EStop, Home, Reconnect, Reset, Run, Stop
 
 router = APIRouter()
@@ -22,8 +22,8 @@ REPLY_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 
 @router.post("/run", status_code=202, response_model=Accepted, summary="Start or resume the gait")
-async def run(commands: Leased) -> Accepted:
-    return await commands.submit(Run())
+async def run(commands: Leased, body: MotionRequest | None = None) -> Accepted:
+    return await commands.submit(Run(transition=body.transition if body else None))
 
 
 @router.post("/stop", status_code=202, response_model=Accepted, summary="Controlled stop (no lease needed)")
@@ -38,8 +38,8 @@ async def estop(commands: Unleased) -> Accepted:
 
 
 @router.post("/home", status_code=202, response_model=Accepted, summary="Straight joints, aligned planes")
-async def home(commands: Leased) -> Accepted:
-    return await commands.submit(Home())
+async def home(commands: Leased, body: MotionRequest | None = None) -> Accepted:
+    return await commands.submit(Home(transition=body.transition if body else None))
 
 
 @router.post("/reset", response_model=Done, responses=REPLY_RESPONSES,

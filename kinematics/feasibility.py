@@ -157,7 +157,7 @@ def _upper(a: GaitParams, b: GaitParams) -> GaitParams:
     omega = a.omega if abs(a.omega) >= abs(b.omega) else b.omega
     return replace(
         a, A=max(a.A, b.A), A_h=max(a.A_h, b.A_h), A_v=max(a.A_v, b.A_v), offset=off, omega=omega,
-        G=max(a.G, b.G),
+        G=float(max(np.max(a.G), np.max(b.G))),
     )
 
 
@@ -199,7 +199,9 @@ def ramp_limits(
     band_lo = np.minimum(gait_peak_bends(gait, params, n_joints=n), gait_peak_bends(gait, to, n_joints=n))
     band_hi = np.maximum(gait_peak_bends(gait, params, n_joints=n), gait_peak_bends(gait, to, n_joints=n))
     amp_hi = np.maximum(gait_amplitudes(gait, params, n_joints=n), gait_amplitudes(gait, to, n_joints=n))
-    g_lo, g_hi = min(params.G, to.G), max(params.G, to.G)
+    # Per-joint G (Eq. 2's G_i): the box spans every joint's value, a bound for each of them.
+    g_lo = float(min(np.min(params.G), np.min(to.G)))
+    g_hi = float(max(np.max(params.G), np.max(to.G)))
     reach = np.maximum(band_hi, r)  # the largest |alpha| the blend reaches per joint
     # The slack branch of Eq. 2 is reachable once G > 0 (for a wave inside its band) or a rest pose lies
     # beyond the band; its slope is l0 > sqrt(Lc^2 + Lj^2) >= any exact slope.

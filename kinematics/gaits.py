@@ -49,8 +49,9 @@ class GaitParams:
     omega: float = 0.2
     """Temporal frequency, Hz; its sign sets the direction of the travelling wave (Eqs. 4, 6, 7). The default
     is what a 2XL430 spool can follow at A = 60 deg with the placeholder geometry (see peak_motor_speeds)."""
-    G: float = 0.0
-    """Generalized compliance of Eq. 2 (0 = exact lengths, 1 = the paper's lattice setting)."""
+    G: float | tuple[float, ...] = 0.0
+    """Generalized compliance of Eq. 2 (0 = exact lengths, 1 = the paper's lattice setting): one value for
+    every joint, or one per joint (Eq. 2's G_i; the paper uses G_i = 1 throughout)."""
     A_h: float = 60.0 * DEG
     """Sidewinding amplitude of the horizontal-plane (odd) joints, radians (Eq. 6; paper trials: 60 deg)."""
     A_v: float = 30.0 * DEG
@@ -70,11 +71,14 @@ class GaitParams:
     def __post_init__(self) -> None:
         if self.name not in GAITS:
             raise ValueError(f"name must be one of {list(GAITS)}, got {self.name!r}")
-        for name in ("A", "xi", "omega", "G", "A_h", "A_v", "roll_speed", "offset"):
+        for name in ("A", "xi", "omega", "A_h", "A_v", "roll_speed", "offset"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value)):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
-        for name in ("A", "G", "A_h", "A_v"):
+        G = self.G if isinstance(self.G, tuple) else (self.G,)
+        if not G or not all(isinstance(g, int | float) and math.isfinite(g) and g >= 0 for g in G):
+            raise ValueError(f"G must be a finite number >= 0, or a non-empty tuple of them, got {self.G!r}")
+        for name in ("A", "A_h", "A_v"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not isinstance(self.flip_compensation, bool):

@@ -554,3 +554,29 @@ def test_console_page_is_served_at_root(client: TestClient) -> None:
     r = client.get("/")
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
     assert client.get("/api/health").json()["status"] == "ok"  # the mount does not shadow the API
+
+
+def test_per_joint_compliance_is_one_number_or_one_per_joint(client: TestClient) -> None:
+    """Eq. 2's G_i: the same G everywhere, or one per joint (the cables of each joint follow their own)."""
+    lease = take_lease(client)
+    r = client.patch("/api/gait", json={"G": [0.0, 0.5, 1.0, 1.5, 0.0]}, headers=lease)
+    assert r.status_code == 202, r.text
+    s = wait_until(lambda: (x := client.get("/api/state").json())["gait_effective"]["G"]
+                   == [0.0, 0.5, 1.0, 1.5, 0.0] and x, what="the per-joint G to ramp in")
+    assert s["gait"]["G"] == [0.0, 0.5, 1.0, 1.5, 0.0]
+    # Idle and straight: the G = 0 joints' cables are exact (Eq. 1), the G = 1.5 joint's both slack.
+    left = s["joints"]["cable_left_cmd_mm"]
+    assert left[0] == pytest.approx(left[4]) and left[3] > left[0] + 1.0
+    before = s["gait"]
+    for body, field, text in (
+        ({"G": [0.0, 1.0]}, "G", "a list of 5 (one per joint), got 2"),
+        ({"G": [0.0, 1.0, 9.0, 0.0, 0.0]}, "G[2]", "G[2] must be <= 3"),
+        ({"G": [0.0, 1.0, "x", 0.0, 0.0]}, "G", ""),
+    ):
+        r = client.patch("/api/gait", json=body, headers=lease)
+        assert r.status_code == 422, (body, r.text)
+        assert r.json()["errors"][0]["field"].startswith(field) and text in r.json()["detail"], r.text
+    assert client.get("/api/state").json()["gait"] == before
+    r = client.patch("/api/gait", json={"G": 0.25}, headers=lease)  # one number again: every joint
+    assert r.status_code == 202
+    wait_until(lambda: client.get("/api/state").json()["gait"]["G"] == 0.25, what="G back to one number")

@@ -44,7 +44,8 @@ class _Body(BaseModel):
 
 def _param_doc(b: Bound) -> str:
     unit = f" {b.unit}" if b.unit else ""
-    return f"{b.description} Range [{b.lo:g}, {b.hi:g}]{unit}."
+    each = " One number for every joint, or a list with one per joint." if b.per_joint else ""
+    return f"{b.description} Range [{b.lo:g}, {b.hi:g}]{unit}.{each}"
 
 
 def _param_field(b: Bound, *, default: float | None) -> Any:
@@ -110,18 +111,23 @@ class GaitPatchBase(_Body):
         return PatchGait(tuple((PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v)) for k, v in values.items()))
 
 
+def _param_type(b: Bound) -> Any:
+    # A per-joint parameter (G: Eq. 2's G_i) takes one number for every joint or a list, one per joint.
+    return float | list[float] if b.per_joint else float
+
+
 GaitRequest = create_model(  # type: ignore[call-overload]
     "GaitRequest",
     __base__=GaitRequestBase,
     __doc__="``PUT /api/gait``: the whole gait. Omitted parameters take their documented default.",
-    **{k: (float, _param_field(b, default=b.default)) for k, b in PARAM_BOUNDS.items()},
+    **{k: (_param_type(b), _param_field(b, default=b.default)) for k, b in PARAM_BOUNDS.items()},
 )
 
 GaitPatch = create_model(  # type: ignore[call-overload]
     "GaitPatch",
     __base__=GaitPatchBase,
     __doc__="``PATCH /api/gait``: change some parameters of the current gait, live. At least one field.",
-    **{k: (float | None, _param_field(b, default=None)) for k, b in PARAM_BOUNDS.items()},
+    **{k: (_param_type(b) | None, _param_field(b, default=None)) for k, b in PARAM_BOUNDS.items()},
 )
 
 

@@ -52,15 +52,22 @@ class Bound:
     """One line for tooltips and the API reference."""
     gaits: tuple[str, ...] = GAIT_NAMES
     """The gaits that use this parameter (the UIs show it for these)."""
+    per_joint: bool = False
+    """Whether the value may also be a list with one entry per joint (G: Eq. 2's G_i)."""
     slew: str | None = None
     """The ``ControllerConfig`` field that limits how fast the loop moves this parameter (in user units
     per second); None: applied at once (omega, whose phase accumulator keeps a change continuous)."""
 
-    def to_si(self, value: float) -> float:
+    def to_si(self, value: Any) -> Any:
+        """SI value of a user one (a per-joint list becomes a tuple)."""
+        if isinstance(value, list | tuple):
+            return tuple(v * self.scale for v in value)
         return value * self.scale
 
-    def from_si(self, value: float) -> float:
-        """User-unit value of an SI one, rounded to 1e-9 so 60 deg reads back as 60."""
+    def from_si(self, value: Any) -> Any:
+        """User-unit value of an SI one, rounded to 1e-9 so 60 deg reads back as 60 (a tuple: a list)."""
+        if isinstance(value, tuple | list):
+            return [round(v / self.scale, 9) for v in value]
         return round(value / self.scale, 9)
 
     def problem(self, value: float, *, name: str | None = None) -> str | None:
@@ -140,6 +147,7 @@ PARAM_BOUNDS: dict[str, Bound] = {
             why_hi="beyond G=3 the slack stops the wave (paper: high G loses progression)",
             description="Generalised compliance G (dimensionless): 0 rigid, 0.5 directional, "
             "1 the paper's lattice setting.",
+            per_joint=True,
             slew="G_slew_per_s",
         ),
         Bound(

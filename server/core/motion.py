@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -84,7 +85,13 @@ class PlanContext:
         return int(self.geometry.n_joints)
 
 
-def _slew(cur: float, target: float, max_step: float) -> float:
+def _slew(cur: Any, target: Any, max_step: float) -> Any:
+    """Move ``cur`` toward ``target`` by at most ``max_step`` (per joint when either is a tuple)."""
+    if isinstance(cur, tuple) or isinstance(target, tuple):
+        n = len(cur) if isinstance(cur, tuple) else len(target)
+        c = cur if isinstance(cur, tuple) else (cur,) * n
+        t = target if isinstance(target, tuple) else (target,) * n
+        return tuple(_slew(a, b, max_step) for a, b in zip(c, t, strict=True))
     d = target - cur
     return target if abs(d) <= max_step else cur + math.copysign(max_step, d)
 
@@ -102,6 +109,8 @@ def slew_gait(cur: kin.GaitParams, target: kin.GaitParams, *, dt: float, config:
     lowering omega at once, never exceeds either checked set.
     """
     goal = target if G_target is None else replace(target, G=G_target)
+    if isinstance(cur.G, tuple) and not isinstance(goal.G, tuple):
+        goal = replace(goal, G=(goal.G,) * len(cur.G))  # one G for every joint, in the per-joint shape
     ramped = {
         b.attr: _slew(getattr(cur, b.attr), getattr(goal, b.attr), getattr(config, b.slew) * b.scale * dt)
         for b in PARAM_BOUNDS.values() if b.slew is not None
@@ -324,7 +333,7 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext,
             wait_at = tr.phase_end(tr.confirm_after)
             if elapsed >= wait_at:
                 elapsed = wait_at
-                if straight and eff.G == 0.0:
+                if straight and not np.any(eff.G):
                     plan = replace(plan, trans_confirmed=True)
                 else:
                     plan = replace(plan, trans_wait=plan.trans_wait + dt)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 from numbers import Real
 
 import kinematics as kin
-from server.core.bounds import BETA_BOUND, BY_ATTR, GAIT_NAMES, PARAM_BOUNDS
+from server.core.bounds import BETA_BOUND, BY_ATTR, GAIT_NAMES, PARAM_BOUNDS, Bound
 from server.core.commands import Command, PatchGait, RebootMotor, SetGait, SetMorphology
 from server.core.config import TRANSITION_MODES
 from server.core.errors import Rejected
@@ -42,6 +42,27 @@ def _number(value: object, *, field: str) -> float:
     return float(value)
 
 
+def _value(b: Bound, value: object) -> float | tuple[float, ...]:
+    """One parameter's SI value checked against its bound: a number, or for a per-joint bound a list."""
+    if b.per_joint and isinstance(value, tuple | list):
+        if not value:
+            raise Rejected("invalid", f"{b.field} must be a number or a list with one per joint, got []",
+                           field=b.field)
+        out = []
+        for i, v in enumerate(value):
+            x = _number(v, field=f"{b.field}[{i}]")
+            problem = b.problem(b.from_si(x) if math.isfinite(x) else x, name=f"{b.field}[{i}]")
+            if problem is not None:
+                raise Rejected("invalid", problem, field=f"{b.field}[{i}]")
+            out.append(x)
+        return tuple(out)
+    x = _number(value, field=b.field)
+    problem = b.problem(b.from_si(x) if math.isfinite(x) else x)
+    if problem is not None:
+        raise Rejected("invalid", problem, field=b.field)
+    return x
+
+
 def check_gait(gait: kin.GaitParams, *, geometry: kin.RobotGeometry, speed_margin: float) -> None:
     """Refuse a gait out of bounds, past the bend limit, or faster than the motors (Rejected)."""
     if gait.name not in GAIT_NAMES:
@@ -49,10 +70,10 @@ def check_gait(gait: kin.GaitParams, *, geometry: kin.RobotGeometry, speed_margi
             "invalid", f"name must be one of {', '.join(GAIT_NAMES)}, got {gait.name!r}", field="name"
         )
     for b in PARAM_BOUNDS.values():
-        value = _number(getattr(gait, b.attr), field=b.field)
-        problem = b.problem(b.from_si(value) if math.isfinite(value) else value)
-        if problem is not None:
-            raise Rejected("invalid", problem, field=b.field)
+        value = _value(b, getattr(gait, b.attr))
+        if isinstance(value, tuple) and len(value) != geometry.n_joints:
+            raise Rejected("invalid", f"{b.field} must be one number or a list of {geometry.n_joints} "
+                           f"(one per joint), got {len(value)} entries", field=b.field)
     limit = math.degrees(float(geometry.bend_limit_rad))
     for attr in ("A", "A_h", "A_v"):
         b = BY_ATTR[attr]
@@ -77,11 +98,11 @@ def check_gait(gait: kin.GaitParams, *, geometry: kin.RobotGeometry, speed_margi
         raise Rejected("invalid", problem[1], field=problem[0])
 
 
-def patched(target: kin.GaitParams, changes: tuple[tuple[str, float], ...]) -> kin.GaitParams:
+def patched(target: kin.GaitParams, changes: tuple[tuple[str, object], ...]) -> kin.GaitParams:
     """``target`` with the patch applied, after checking each key and value (``Rejected("invalid")``)."""
     if not changes:
         raise Rejected("invalid", f"a patch must set at least one of {', '.join(PARAM_BOUNDS)}", field="body")
-    values: dict[str, float] = {}
+    values: dict[str, float | tuple[float, ...]] = {}
     for attr, value in changes:
         b = BY_ATTR.get(attr)
         if b is None:
@@ -90,11 +111,7 @@ def patched(target: kin.GaitParams, changes: tuple[tuple[str, float], ...]) -> k
                 f"{attr} is not a gait parameter; known: {', '.join(PARAM_BOUNDS)}",
                 field=str(attr),
             )
-        v = _number(value, field=b.field)
-        problem = b.problem(b.from_si(v) if math.isfinite(v) else v)
-        if problem is not None:
-            raise Rejected("invalid", problem, field=b.field)
-        values[attr] = v
+        values[attr] = _value(b, value)
     return replace(target, **values)
 
 

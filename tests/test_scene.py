@@ -6,7 +6,9 @@ and their effect is read back through the REST API, as a script would see it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import math
 from collections.abc import Iterator
 
@@ -14,6 +16,7 @@ import httpx
 import numpy as np
 import psutil
 import pytest
+import viser
 import websockets
 from websockets.sync.client import connect
 
@@ -21,8 +24,11 @@ import kinematics as kin
 from server.api.viser_proxy import VISER_CLIENT_DIR
 from server.core.bounds import BETA_BOUND, PARAM_BOUNDS
 from server.core.commands import Run, SetGait
-from server.scene import DrawnFrame
+from server.core.state import JointsState, LoopState, MorphologyState, State
+from server.scene import DrawnFrame, RobotView
+from server.scene.meshes import HOUSING_RGB, UNCERTAIN_RGB
 from server.scene.panel import slider_label
+from server.scene.plots import Plots, alpha_series_index
 from tests.conftest import wait_until
 from tests.e2e.stack import (
     VISER_SUBPROTOCOL,
@@ -188,8 +194,10 @@ def test_widgets_follow_changes_made_elsewhere(stack: Stack) -> None:
             body = {**stack.state()["gait"], "name": "twisting", "roll_speed_deg_s": 12.5}
             r = http.put("/api/gait", json=body, headers={"X-Lease": lease})
             assert r.status_code == 202, r.text
-            wait_until(lambda: panel.sliders["roll_speed_deg_s"].visible,
-                       what="the roll-speed slider to show")
+            # sync() sets the sliders one after the other on the updater thread: wait for the last one too.
+            sliders = panel.sliders
+            wait_until(lambda: sliders["roll_speed_deg_s"].visible and not sliders["offset_deg"].visible,
+                       what="the roll-speed slider to show and the offset slider to hide")
             assert panel.sliders["roll_speed_deg_s"].value == pytest.approx(12.5)
             assert not panel.sliders["A_h_deg"].visible
             assert not panel.sliders["offset_deg"].visible
@@ -288,3 +296,139 @@ def test_gui_ranges_come_from_the_bounds_table(stack: Stack) -> None:
     for h in panel.beta_inputs:
         assert (h.min, h.max, h.step) == (BETA_BOUND.lo, BETA_BOUND.hi, BETA_BOUND.step)
     assert math.isclose(panel.beta_inputs[0].max, 180.0)
+
+
+# ----------------------------------------------------------------- joints the cables cannot tell
+
+GEOM = kin.RobotGeometry()
+DEG = math.pi / 180.0
+
+
+def joint_state(
+    alpha_meas: list[float | None], lo: list[float], hi: list[float], *, t: float = 1.0, tick: int = 100
+) -> State:
+    """A State whose joint i is observable where ``alpha_meas[i]`` is not None (SI: radians)."""
+    n = len(alpha_meas)
+    alpha_cmd = tuple(0.3 * (-1) ** i for i in range(n))
+    left, right = kin.cable_lengths(np.array(alpha_cmd), GEOM)
+    joints = JointsState(
+        alpha_cmd=alpha_cmd, beta_cmd=(0.0,) * n,
+        cable_left_cmd=tuple(left.tolist()), cable_right_cmd=tuple(right.tolist()),
+        alpha_meas=tuple(alpha_meas), alpha_meas_lo=tuple(lo), alpha_meas_hi=tuple(hi),
+        observable=tuple(a is not None for a in alpha_meas), beta_meas=(0.0,) * n,
+        cable_left_meas=tuple(left.tolist()), cable_right_meas=tuple(right.tolist()),
+        load_left=(1.0,) * n, load_right=(1.0,) * n,
+        taut_side=tuple("left" if a is not None else "none" for a in alpha_meas), measured_fresh=True,
+    )
+    gait = kin.GaitParams()
+    return State(
+        mode="running", motion="running", safety="ok", backend="emulator", gait=gait, gait_effective=gait,
+        morphology=MorphologyState("planar", (0.0,) * n), t=t, tick=tick, joints=joints, motors=(),
+        loop=LoopState(nominal_rate_hz=100.0, rate_hz=100.0, lateness_p50=0.0, lateness_p99=0.0,
+                       lateness_max=0.0),
+        faults=(), warnings=(), lease=None,
+    )
+
+
+OBSERVED = [0.2, -0.1, 0.4, 0.0, -0.3]
+HIDDEN = [0.2, None, 0.4, None, -0.3]
+HIDDEN_LO = [0.2, -20 * DEG, 0.4, 5 * DEG, -0.3]
+HIDDEN_HI = [0.2, 35 * DEG, 0.4, 50 * DEG, -0.3]
+
+
+@pytest.fixture(scope="module")
+def viser_server() -> Iterator[viser.ViserServer]:
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield server
+    server.stop()
+
+
+def test_a_joint_the_cables_cannot_tell_is_drawn_as_its_interval_never_as_a_solid(
+    viser_server: viser.ViserServer,
+) -> None:
+    view = RobotView(viser_server, GEOM)
+    uncertain = view.uncertainty
+    view.draw_state(joint_state(OBSERVED, OBSERVED, OBSERVED))  # G = 0: every joint observable
+    assert view.uncertain_joints() == (False,) * 5
+    assert not any(f.visible for f in uncertain.fans)
+    assert all(h.color == HOUSING_RGB for h in view.bodies["measured"].housings)
+    api = viser_server.scene
+    nodes = set(api._handle_from_node_name)
+
+    view.draw_state(joint_state(HIDDEN, HIDDEN_LO, HIDDEN_HI))
+    poses = view.module_poses("measured")
+    assert np.isfinite(poses).all() and np.isfinite(view.root_pose()).all()
+    # The chain takes the middle of each interval; the known joints keep their estimate.
+    drawn = [0.2, 7.5 * DEG, 0.4, 27.5 * DEG, -0.3]
+    np.testing.assert_allclose(poses, kin.forward_kinematics(drawn, [0.0] * 5, GEOM), atol=1e-6)
+    # The sweep (and the amber module it carries) of exactly the two hidden joints, spanning [lo, hi].
+    assert view.uncertain_joints() == (False, True, False, True, False)
+    assert [f.visible for f in uncertain.fans] == [False, True, False, True, False]
+    housings = view.bodies["measured"].housings
+    assert [h.color == UNCERTAIN_RGB for h in housings] == [False, False, True, False, True, False]
+    for i in (1, 3):
+        v = uncertain.fans[i].vertices
+        angles = np.arctan2(v[:, 1], v[:, 0])
+        assert angles.min() == pytest.approx(HIDDEN_LO[i], abs=1e-5)
+        assert angles.max() == pytest.approx(HIDDEN_HI[i], abs=1e-5)
+        assert np.abs(v[:, 2]).max() == 0.0  # in the joint's bending plane
+
+    view.draw_state(joint_state(OBSERVED, OBSERVED, OBSERVED, tick=200))
+    assert view.uncertain_joints() == (False,) * 5 and not any(f.visible for f in uncertain.fans)
+    assert all(h.color == HOUSING_RGB for h in housings)
+    assert set(api._handle_from_node_name) == nodes  # shown and hidden, never created per frame
+
+
+def test_an_estop_interval_over_the_whole_bend_range_is_drawn_straight_with_every_sweep(
+    viser_server: viser.ViserServer,
+) -> None:
+    view = RobotView(viser_server, GEOM)
+    limit = GEOM.bend_limit_rad
+    view.draw_state(joint_state([None] * 5, [-limit] * 5, [limit] * 5))
+    straight = kin.forward_kinematics([0.0] * 5, [0.0] * 5, GEOM)
+    np.testing.assert_allclose(view.module_poses("measured"), straight, atol=1e-9)
+    assert view.uncertain_joints() == (True,) * 5
+
+
+def test_the_alpha_plot_has_gaps_where_not_observable_and_a_band_of_the_interval(
+    viser_server: viser.ViserServer,
+) -> None:
+    plots = Plots(viser_server.gui, n_joints=5, period_s=0.0)
+    bands = plots.alpha.bands
+    assert bands is not None and len(bands) == 5
+    assert [tuple(b["series"]) for b in bands] == [
+        (alpha_series_index(i, "hi"), alpha_series_index(i, "lo")) for i in range(5)
+    ]
+    plots.record(joint_state(OBSERVED, OBSERVED, OBSERVED, t=1.0, tick=100))
+    plots.record(joint_state(HIDDEN, HIDDEN_LO, HIDDEN_HI, t=1.5, tick=150))
+    plots.push()
+    data = plots.alpha.data
+    for i in range(5):
+        meas = data[alpha_series_index(i, "meas")]
+        lo, hi = data[alpha_series_index(i, "lo")], data[alpha_series_index(i, "hi")]
+        assert meas[0] == pytest.approx(math.degrees(OBSERVED[i]))
+        assert lo[0] == hi[0] == pytest.approx(math.degrees(OBSERVED[i]))  # a known bend: the band closes
+        if HIDDEN[i] is None:
+            assert math.isnan(meas[1])
+        else:
+            assert meas[1] == pytest.approx(math.degrees(HIDDEN[i]))
+        assert lo[1] == pytest.approx(math.degrees(HIDDEN_LO[i]))
+        assert hi[1] == pytest.approx(math.degrees(HIDDEN_HI[i]))
+
+
+def test_the_live_scene_draws_an_unobservable_body_without_nan(stack: Stack) -> None:
+    """At G = 1 the emulated joints go slack: the scene keeps drawing, finite, with the sweeps shown."""
+    c = stack.controller
+    lease = c.acquire_lease("test")
+    gait = dataclasses.replace(c.snapshot().gait, name="lateral_undulation", A=60 * DEG, omega=0.05, G=1.0)
+    c.submit(SetGait(gait), source="test", lease_id=lease.lease_id)
+    c.submit(Run(), source="test", lease_id=lease.lease_id)
+    frame = wait_until(
+        lambda: (f := stack.scene.drawn()).state is not None and f.state.joints.observable is not None
+        and not all(f.state.joints.observable) and f,
+        timeout_s=30, what="a drawn frame with a joint that is not observable",
+    )
+    assert np.isfinite(frame.measured).all() and np.isfinite(frame.root).all()
+    wait_until(lambda: any(stack.scene.view.uncertain_joints()), what="a sweep shown")
+    c.release_lease(lease.lease_id)

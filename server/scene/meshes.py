@@ -35,6 +35,11 @@ JOINT_RGB = (235, 200, 60)
 GHOST_RGB = (120, 170, 255)
 """Commanded ghost body: one translucent colour."""
 GHOST_OPACITY = 0.28
+UNCERTAIN_RGB = (245, 158, 11)
+"""Not observable: the sweep over a joint's allowed bends and the housing of the module it carries (amber)."""
+UNCERTAIN_OPACITY = 0.35
+FAN_SEGMENTS = 24
+"""Arc segments of an uncertainty sweep (fixed, so its vertex count never changes)."""
 
 
 @dataclass(frozen=True)
@@ -154,3 +159,23 @@ def ghost_parts(parts: list[MeshPart], name: str = "ghost") -> MeshPart:
         faces.append(p.faces + offset)
         offset += len(p.vertices)
     return MeshPart(name, np.concatenate(verts), np.concatenate(faces).astype(np.uint32), GHOST_RGB)
+
+
+def fan_vertices(lo: float, hi: float, *, inner: float, outer: float,
+                 segments: int = FAN_SEGMENTS) -> npt.NDArray[np.float32]:
+    """(2 (segments + 1), 3) vertices of an annular sector about z from angle ``lo`` to ``hi`` (rad).
+
+    Inner arc first, then outer arc, in the plane z = 0 of a rolling base (x toward the tail): the bends
+    joint i may have, with the pivot at the origin. Only the vertices move from frame to frame.
+    """
+    theta = np.linspace(lo, hi, segments + 1)
+    ring = np.stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)], axis=1)
+    return np.concatenate([inner * ring, outer * ring]).astype(np.float32)
+
+
+def fan_faces(segments: int = FAN_SEGMENTS) -> npt.NDArray[np.uint32]:
+    """The triangles of :func:`fan_vertices` (two per segment; draw double-sided)."""
+    k = np.arange(segments)
+    outer = k + segments + 1
+    tris = np.concatenate([np.stack([k, outer, k + 1], axis=1), np.stack([k + 1, outer, outer + 1], axis=1)])
+    return tris.astype(np.uint32)

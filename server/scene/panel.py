@@ -30,6 +30,7 @@ import viser
 import kinematics as kin
 from server.core.bounds import BETA_BOUND, GAIT_NAMES, PARAM_BOUNDS
 from server.core.commands import Command, EStop, Home, PatchGait, Reset, Run, SetGait, SetMorphology, Stop
+from server.core.config import TRANSITION_MODES
 from server.core.errors import Rejected
 from server.core.state import Issue, State
 from server.scene.access import ProxyGate
@@ -44,6 +45,19 @@ SOURCE = "viser"
 
 BLOCKED_MODES = ("estop", "fault")
 """Modes in which the motion controls are disabled (the status says why)."""
+
+DEFAULT_TRANSITION = "default"
+"""The transition dropdown's choice that sends no mode: the core's configured ``transition_mode``."""
+TRANSITION_CHOICES = (DEFAULT_TRANSITION, *TRANSITION_MODES)
+
+PHASE_TEXT = {
+    "straighten": "straightening the joints",
+    "confirm": "confirm: waiting for the measurement to show the joints straight",
+    "home": "homing",
+    "comply": "raising G",
+    "roll": "rolling the bases",
+}
+"""How the status names each transition phase."""
 
 AsyncCallback = Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]
 
@@ -61,6 +75,18 @@ def slider_label(key: str) -> str:
 def _issue_html(issue: Issue, mark: str) -> str:
     who = f" (motor {issue.motor_id})" if issue.motor_id is not None else ""
     return f"{mark} <code>{html.escape(issue.code)}</code>{who}: {html.escape(issue.message)}"
+
+
+def unobservable_joints(state: State) -> list[int]:
+    """The joints whose bend the cable readings cannot tell (none before the first read)."""
+    obs = state.joints.observable
+    return [] if obs is None else [i for i, o in enumerate(obs) if not o]
+
+
+def g_values(gait: Any, n: int) -> list[float]:
+    """G per joint, whether the gait holds one number or one per joint."""
+    g = gait.G
+    return [float(v) for v in g] if isinstance(g, tuple | list) else [float(g)] * n
 
 
 def status_html(state: State) -> str:
@@ -82,7 +108,13 @@ def status_html(state: State) -> str:
         lines.append("<b>FAULT</b>: motion controls disabled until the fault is cleared and <i>Reset</i>.")
     if state.transition is not None:
         tr = state.transition
-        lines.append(f"transition: {html.escape(tr.phase)} {tr.elapsed_s:.1f}/{tr.duration_s:.1f} s")
+        phase = html.escape(PHASE_TEXT.get(tr.phase, tr.phase))
+        lines.append(f"transition <b>{html.escape(tr.mode)}</b>: {phase} · "
+                     f"{tr.elapsed_s:.1f}/{tr.duration_s:.1f} s")
+    hidden = unobservable_joints(state)
+    if hidden:
+        lines.append(f"not observable: joint {', '.join(str(i) for i in hidden)} (both cables slack: "
+                     "only the interval is known, drawn as an amber sweep)")
     lines += [_issue_html(f, "⛔") for f in state.faults]
     lines += [_issue_html(w, "⚠️") for w in state.warnings]
     return '<div style="font-size: 0.875rem; line-height: 1.5;">' + "<br>".join(lines) + "</div>"
@@ -126,11 +158,19 @@ class ControlPanel:
         self.control_folder = gui.add_folder("Control")
         with self.control_folder:
             self.run = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
-            self.run.on_click(self._command_cb(Run, area="control", what="Run"))
+            self.run.on_click(self._command_cb(lambda: Run(transition=self.transition_mode()),
+                                               area="control", what="Run"))
             self.stop = gui.add_button("Stop", color="yellow", icon=viser.Icon.PLAYER_STOP)
             self.stop.on_click(self._command_cb(Stop, area="control", what="Stop"))
             self.home = gui.add_button("Home", icon=viser.Icon.HOME)
-            self.home.on_click(self._command_cb(Home, area="control", what="Home"))
+            self.home.on_click(self._command_cb(lambda: Home(transition=self.transition_mode()),
+                                                area="control", what="Home"))
+            self.transition = gui.add_dropdown(
+                "transition", TRANSITION_CHOICES, initial_value=DEFAULT_TRANSITION,
+                hint="How Home, a gait or a morphology that needs other planes reorients: home straightens, "
+                "confirms straight from the measurement, then rolls; compliant raises G first and rolls "
+                "without forcing the joints straight; default: the server's transition_mode setting.",
+            )
             self.reset = gui.add_button("Reset e-stop / fault", visible=False)
             self.reset.on_click(self._on_reset)
 
@@ -154,6 +194,18 @@ class ControlPanel:
                 )
                 s.on_update(self._slider_moved(key))
                 self.sliders[key] = s
+            g = PARAM_BOUNDS["G"]
+            self.g_folder = gui.add_folder("G per joint", expand_by_default=False)
+            with self.g_folder:
+                self.g_inputs: list[viser.GuiNumberHandle[float]] = [
+                    gui.add_number(f"G{i}", float(g.default), min=g.lo, max=g.hi, step=g.step,
+                                   hint=f"{g.description} Joint {i} (0 = head).")
+                    for i in range(self.n)
+                ]
+                for i, h in enumerate(self.g_inputs):
+                    h.on_update(self._g_edited(i))
+                self.g_apply = gui.add_button("Apply per-joint G")
+                self.g_apply.on_click(self._on_g_apply)
 
         with self.tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = Plots(gui, n_joints=self.n, window_s=plot_window_s)
@@ -196,7 +248,7 @@ class ControlPanel:
 
         self._motion_widgets: list[Any] = [
             self.run, self.home, *self.gait_buttons.values(), *self.sliders.values(),
-            *self.morph_buttons.values(), *self.beta_inputs, self.beta_apply,
+            *self.morph_buttons.values(), *self.beta_inputs, self.beta_apply, *self.g_inputs, self.g_apply,
         ]
         last_slider = list(self.sliders.values())[-1]
         self.operators = Operators(
@@ -249,11 +301,16 @@ class ControlPanel:
             log.info("viser client %s: Reset failed: %s", event.client_id, exc.message)
             self.operators.refuse(event.client_id, "control", "Reset", exc)
 
+    def transition_mode(self) -> str | None:
+        """The dropdown's transition mode, or None for the server's default."""
+        value = str(self.transition.value)
+        return value if value in TRANSITION_MODES else None
+
     def _gait_clicked(self, name: str) -> AsyncCallback:
         async def cb(event: viser.GuiEvent) -> None:
             gait = dataclasses.replace(self.controller.snapshot().gait, name=name)
-            self.submit(SetGait(gait), client_id=event.client_id, area="gait",
-                        what=f"Gait {gait_label(name)}")
+            self.submit(SetGait(gait, transition=self.transition_mode()), client_id=event.client_id,
+                        area="gait", what=f"Gait {gait_label(name)}")
 
         return cb
 
@@ -274,8 +331,8 @@ class ControlPanel:
 
     def _morph_clicked(self, name: str) -> AsyncCallback:
         async def cb(event: viser.GuiEvent) -> None:
-            self.submit(SetMorphology(name=name), client_id=event.client_id, area="morphology",
-                        what=f"Morphology {name}")
+            self.submit(SetMorphology(name=name, transition=self.transition_mode()),
+                        client_id=event.client_id, area="morphology", what=f"Morphology {name}")
 
         return cb
 
@@ -289,12 +346,33 @@ class ControlPanel:
 
     async def _on_beta_apply(self, event: viser.GuiEvent) -> None:
         beta = tuple(BETA_BOUND.to_si(float(h.value)) for h in self.beta_inputs)
-        ok = self.submit(SetMorphology(name="custom", beta=beta), client_id=event.client_id,
-                         area="morphology", what="Custom β")
+        ok = self.submit(SetMorphology(name="custom", beta=beta, transition=self.transition_mode()),
+                         client_id=event.client_id, area="morphology", what="Custom β")
         for i in range(self.n):
             self._touched.pop(f"beta{i}", None)
         if not ok:
             self._sync_beta(self.controller.snapshot())
+
+    def _g_edited(self, i: int) -> AsyncCallback:
+        async def cb(event: viser.GuiEvent) -> None:
+            if event.client is not None:
+                self._touched[f"G{i}"] = time.monotonic() + 60.0  # as the beta editor: kept while typing
+
+        return cb
+
+    async def _on_g_apply(self, event: viser.GuiEvent) -> None:
+        values = tuple(float(h.value) for h in self.g_inputs)
+        ok = self.submit(PatchGait((("G", PARAM_BOUNDS["G"].to_si(values)),)), client_id=event.client_id,
+                         area="gait", what="G per joint")
+        for i in range(self.n):
+            self._touched.pop(f"G{i}", None)
+        if not ok:
+            self._sync_g(self.controller.snapshot())
+
+    def _sync_g(self, state: State) -> None:
+        for i, v in enumerate(g_values(state.gait, self.n)):
+            if self._fresh(f"G{i}"):
+                self.g_inputs[i].value = v
 
     def _layer_toggled(self, layer: Layer) -> AsyncCallback:
         async def cb(event: viser.GuiEvent) -> None:
@@ -320,7 +398,10 @@ class ControlPanel:
     def _slider_value(key: str, state: State) -> float:
         """The state's target of a gait parameter in the slider's unit, within the table's range."""
         bound = PARAM_BOUNDS[key]
-        return min(max(bound.from_si(float(getattr(state.gait, bound.attr))), bound.lo), bound.hi)
+        value = getattr(state.gait, bound.attr)
+        if isinstance(value, tuple | list):  # per-joint G: the one slider shows their mean
+            value = sum(value) / len(value)
+        return min(max(bound.from_si(float(value)), bound.lo), bound.hi)
 
     def _sync_beta(self, state: State) -> None:
         beta = state.morphology.beta
@@ -342,6 +423,8 @@ class ControlPanel:
             for name, b in self.morph_buttons.items():
                 b.color = "blue" if name == state.morphology.name else "gray"
             self._sync_beta(state)
+            self._sync_g(state)
+            self.g_folder.visible = gait.name in PARAM_BOUNDS["G"].gaits
             for w in self._motion_widgets:
                 w.disabled = blocked
             self.reset.visible = blocked

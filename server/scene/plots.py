@@ -1,4 +1,9 @@
-"""The panel's live plots: commanded vs measured bends, cable loads and loop lateness over a time window."""
+"""The panel's live plots: commanded vs measured bends, cable loads and loop lateness over a time window.
+
+The α plot shows per joint the command (dashed), the measured bend only where it is observable (NaN
+gaps elsewhere), and the interval the cable readings allow as a band, which closes to the line where the
+bend is known.
+"""
 
 from __future__ import annotations
 
@@ -15,8 +20,26 @@ from server.core.state import State
 JOINT_COLORS = ("#1d4ed8", "#c2410c", "#15803d", "#7e22ce", "#be123c", "#0e7490", "#a16207")
 
 
+BAND_ALPHA = "33"
+"""Hex opacity appended to a joint's colour for its interval band."""
+ALPHA_SERIES = ("cmd", "meas", "hi", "lo")
+"""The α plot's series per joint, in order (the band fills between hi and lo)."""
+
+
 def joint_color(i: int) -> str:
     return JOINT_COLORS[i % len(JOINT_COLORS)]
+
+
+def alpha_series_index(joint: int, which: str) -> int:
+    """Index of joint ``joint``'s ``which`` series (``ALPHA_SERIES``) in the α plot (0 is time)."""
+    return 1 + len(ALPHA_SERIES) * joint + ALPHA_SERIES.index(which)
+
+
+def _deg(values: tuple[float | None, ...] | None, n: int) -> list[float]:
+    """Degrees of an SI tuple; None (the whole tuple or an entry: not known) -> NaN."""
+    if values is None:
+        return [math.nan] * n
+    return [math.nan if v is None else math.degrees(v) for v in values]
 
 
 class Plots:
@@ -38,8 +61,10 @@ class Plots:
         self._next_push = 0.0
         self._last_tick = -1
         n = n_joints
+        self._alpha_cols = len(ALPHA_SERIES) * n
+        edge = {"stroke": "rgba(0,0,0,0)", "width": 0, "points": {"show": False}}
         self.alpha = gui.add_uplot(
-            data=tuple(np.zeros(1) for _ in range(1 + 2 * n)),
+            data=tuple(np.zeros(1) for _ in range(1 + self._alpha_cols)),
             series=(
                 {"label": "t (s)"},
                 *(
@@ -48,10 +73,18 @@ class Plots:
                     for s in (
                         {"label": f"α{i} cmd", "stroke": joint_color(i), "width": 1, "dash": [4, 3]},
                         {"label": f"α{i} meas", "stroke": joint_color(i), "width": 2},
+                        {"label": f"α{i} max", **edge},
+                        {"label": f"α{i} min", **edge},
                     )
                 ),
             ),
-            title="α commanded (dashed) vs measured, deg",
+            bands=tuple(
+                {"series": (alpha_series_index(i, "hi"), alpha_series_index(i, "lo")),
+                 "fill": joint_color(i) + BAND_ALPHA}
+                for i in range(n)
+            ),
+            title="α, deg: commanded (dashed), measured (solid; a gap: not observable), "
+            "band: what the cables allow",
             scales={"x": {"time": False}},
             aspect=1.6,
         )
@@ -95,14 +128,18 @@ class Plots:
                 return
             self._last_tick = state.tick
             j = state.joints
-            nan = [math.nan] * self.n
-            cmd = np.degrees(j.alpha_cmd).tolist()
-            meas = np.degrees(j.alpha_meas).tolist() if j.alpha_meas is not None else nan
+            n = self.n
+            nan = [math.nan] * n
+            cmd = _deg(j.alpha_cmd, n)
+            meas = _deg(j.alpha_meas, n)
+            if j.observable is not None:
+                meas = [m if o else math.nan for m, o in zip(meas, j.observable, strict=True)]
+            lo, hi = _deg(j.alpha_meas_lo, n), _deg(j.alpha_meas_hi, n)
             ll = list(j.load_left) if j.load_left is not None else nan
             lr = list(j.load_right) if j.load_right is not None else nan
             row = (
                 float(state.t),
-                *(v for i in range(self.n) for v in (cmd[i], meas[i])),
+                *(v for i in range(n) for v in (cmd[i], meas[i], hi[i], lo[i])),
                 *(v for i in range(self.n) for v in (ll[i], lr[i])),
                 1000.0 * float(state.loop.lateness_p50),
                 1000.0 * float(state.loop.lateness_p99),
@@ -120,7 +157,7 @@ class Plots:
             self._next_push = now + self.period_s
             data = np.asarray(self._history, dtype=np.float64)
         t = data[:, 0]
-        k = 1 + 2 * self.n
+        k = 1 + self._alpha_cols
         self.alpha.data = (t, *(data[:, c] for c in range(1, k)))
         self.load.data = (t, *(data[:, c] for c in range(k, k + 2 * self.n)))
         self.loop.data = (t, data[:, -2], data[:, -1])

@@ -3,6 +3,10 @@
 :class:`RobotView` creates every node once and afterwards only moves them, from plain SI arrays
 (:class:`RobotPose`), so it can be driven without a controller. :func:`pose_from_state` takes those
 arrays straight from the core's SI ``State``.
+
+A joint whose bend the cables cannot tell (both slack, or the torque off) is never drawn as a confident
+solid: the measured chain takes the middle of the interval the readings allow, an amber sweep at the
+joint spans that interval, and the housing of the module the joint carries turns amber.
 """
 
 from __future__ import annotations
@@ -26,7 +30,19 @@ from server.scene.cables import (
     segment_colors,
     segments_from_polylines,
 )
-from server.scene.meshes import GHOST_OPACITY, MeshPart, ghost_parts, module_parts, rolling_base_parts
+from server.scene.meshes import (
+    GHOST_OPACITY,
+    HOUSING_RGB,
+    UNCERTAIN_OPACITY,
+    UNCERTAIN_RGB,
+    MeshPart,
+    fan_faces,
+    fan_vertices,
+    ghost_parts,
+    layout,
+    module_parts,
+    rolling_base_parts,
+)
 
 FloatArray = npt.NDArray[np.float64]
 Body = Literal["measured", "commanded"]
@@ -56,7 +72,13 @@ class RobotPose:
     beta_cmd: FloatArray
     """Commanded absolute bending-plane angle per joint, rad."""
     alpha_meas: FloatArray | None = None
-    """Measured bend per joint, rad (None before the first read)."""
+    """Measured bend per joint, rad (None before the first read; NaN where not observable)."""
+    alpha_meas_lo: FloatArray | None = None
+    """Smallest bend the cable readings allow per joint, rad (the estimate itself where observable)."""
+    alpha_meas_hi: FloatArray | None = None
+    """Largest bend the cable readings allow per joint, rad."""
+    observable: npt.NDArray[np.bool_] | None = None
+    """Per joint: the bend is known from a taut cable (None: wherever ``alpha_meas`` is finite)."""
     beta_meas: FloatArray | None = None
     """Measured absolute bending-plane angle per joint, rad."""
     cable_left_m: FloatArray | None = None
@@ -67,8 +89,38 @@ class RobotPose:
     load_right: FloatArray | None = None
 
 
-def _arr(v: tuple[float, ...] | None) -> FloatArray | None:
-    return None if v is None else np.asarray(v, dtype=np.float64)
+def _arr(v: tuple[float | None, ...] | None) -> FloatArray | None:
+    """SI tuple -> float array, a None entry (not observable) -> NaN."""
+    return None if v is None else np.array([np.nan if x is None else x for x in v], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class MeasuredBends:
+    """What the measured body is drawn with: finite bends, and where they are only a guess."""
+
+    alpha: FloatArray
+    """Bend drawn per joint, rad: the estimate, or the middle of [lo, hi] where not observable."""
+    observable: npt.NDArray[np.bool_]
+    lo: FloatArray
+    """Interval the readings allow, rad (lo == hi == alpha where observable)."""
+    hi: FloatArray
+
+
+def measured_bends(pose: RobotPose, bend_limit: float) -> MeasuredBends | None:
+    """The measured bends to draw (None before the first read). A joint without an interval (none was
+    reported) may be anywhere within the bend limit."""
+    if pose.alpha_meas is None or pose.beta_meas is None:
+        return None
+    a = np.asarray(pose.alpha_meas, dtype=np.float64)
+    obs = np.isfinite(a)
+    if pose.observable is not None:
+        obs &= np.asarray(pose.observable, dtype=bool)
+    lo = np.full_like(a, -bend_limit) if pose.alpha_meas_lo is None else np.asarray(pose.alpha_meas_lo, float)
+    hi = np.full_like(a, bend_limit) if pose.alpha_meas_hi is None else np.asarray(pose.alpha_meas_hi, float)
+    lo = np.where(np.isfinite(lo), lo, -bend_limit)
+    hi = np.where(np.isfinite(hi), hi, bend_limit)
+    lo, hi = np.where(obs, a, np.minimum(lo, hi)), np.where(obs, a, np.maximum(lo, hi))
+    return MeasuredBends(alpha=np.where(obs, a, 0.5 * (lo + hi)), observable=obs, lo=lo, hi=hi)
 
 
 def pose_from_state(state: State) -> RobotPose:
@@ -81,6 +133,9 @@ def pose_from_state(state: State) -> RobotPose:
         alpha_cmd=np.asarray(j.alpha_cmd, dtype=np.float64),
         beta_cmd=np.asarray(j.beta_cmd, dtype=np.float64),
         alpha_meas=_arr(j.alpha_meas),
+        alpha_meas_lo=_arr(j.alpha_meas_lo),
+        alpha_meas_hi=_arr(j.alpha_meas_hi),
+        observable=None if j.observable is None else np.asarray(j.observable, dtype=bool),
         beta_meas=_arr(j.beta_meas),
         cable_left_m=left,
         cable_right_m=right,
@@ -102,6 +157,9 @@ class _BodyNodes:
         self.group = scene.add_frame(root, show_axes=False)
         self.modules: list[viser.FrameHandle] = []
         self.bases: list[viser.FrameHandle] = []
+        self.base_paths: list[str] = []
+        self.housings: list[viser.MeshHandle] = []
+        """Module k's housing mesh (the whole ghost of the commanded body)."""
         base_parts = rolling_base_parts(geometry)
         parent = root
         for k in range(n + 1):
@@ -110,9 +168,11 @@ class _BodyNodes:
                 base = scene.add_frame(parent, show_axes=False, position=(geometry.module_length_m, 0.0, 0.0))
                 _add_parts(scene, parent, base_parts, ghost=ghost)
                 self.bases.append(base)
+                self.base_paths.append(parent)
             parent = f"{parent}/m{k}"
             self.modules.append(scene.add_frame(parent, show_axes=False))
-            _add_parts(scene, parent, module_parts(geometry, k), ghost=ghost)
+            meshes = _add_parts(scene, parent, module_parts(geometry, k), ghost=ghost)
+            self.housings.append(meshes["ghost" if ghost else "housing"])
         self._beta_rel: FloatArray | None = None
 
     def set_joints(self, alpha: FloatArray, beta: FloatArray) -> None:
@@ -136,19 +196,70 @@ class _BodyNodes:
         return np.stack(out)
 
 
-def _add_parts(scene: viser.SceneApi, parent: str, parts: list[MeshPart], *, ghost: bool) -> None:
+def _add_parts(
+    scene: viser.SceneApi, parent: str, parts: list[MeshPart], *, ghost: bool
+) -> dict[str, viser.MeshHandle]:
     if ghost:
         g = ghost_parts(parts)
-        scene.add_mesh_simple(
+        return {"ghost": scene.add_mesh_simple(
             f"{parent}/ghost", g.vertices, g.faces, color=g.color, opacity=GHOST_OPACITY,
             cast_shadow=False, receive_shadow=False,
-        )
-        return
-    for p in parts:
-        # Shadows on the ground only: self-shadowing costs a lot under software WebGL and adds little.
-        scene.add_mesh_simple(
+        )}
+    # Shadows on the ground only: self-shadowing costs a lot under software WebGL and adds little.
+    return {
+        p.name: scene.add_mesh_simple(
             f"{parent}/{p.name}", p.vertices, p.faces, color=p.color, cast_shadow=True, receive_shadow=False
         )
+        for p in parts
+    }
+
+
+class _Uncertainty:
+    """Per joint of the measured body: an amber sweep over [lo, hi] and the carried module's tint.
+
+    The sweeps are children of the rolling bases (the frame after the roll, before the bend), created
+    once and hidden; a frame only toggles them and moves their vertices when the interval changes.
+    """
+
+    MOVE_RAD = np.radians(0.25)
+    """Smallest change of an interval edge that is re-sent (keeps a still interval off the wire)."""
+
+    def __init__(self, scene: viser.SceneApi, body: _BodyNodes, geometry: kin.RobotGeometry) -> None:
+        lay = layout(geometry)
+        self._radii = (1.15 * lay.radius, 0.9 * lay.length)
+        limit = geometry.bend_limit_rad
+        self.fans: list[viser.MeshHandle] = [
+            scene.add_mesh_simple(
+                f"{path}/uncertain", self._vertices(-limit, limit), fan_faces(), color=UNCERTAIN_RGB,
+                opacity=UNCERTAIN_OPACITY, side="double", cast_shadow=False, receive_shadow=False,
+                visible=False,
+            )
+            for path in body.base_paths
+        ]
+        self._housings = body.housings[1:]
+        self._shown = [False] * len(self.fans)
+        self._edges = [(np.nan, np.nan)] * len(self.fans)
+
+    def _vertices(self, lo: float, hi: float) -> npt.NDArray[np.float32]:
+        return fan_vertices(lo, hi, inner=self._radii[0], outer=self._radii[1])
+
+    def update(self, bends: MeasuredBends | None) -> None:
+        """Show the sweep (and tint) of exactly the joints that are not observable."""
+        for i, fan in enumerate(self.fans):
+            show = bends is not None and not bool(bends.observable[i])
+            if show and bends is not None:
+                lo, hi = float(bends.lo[i]), float(bends.hi[i])
+                old_lo, old_hi = self._edges[i]
+                if not (abs(lo - old_lo) < self.MOVE_RAD and abs(hi - old_hi) < self.MOVE_RAD):
+                    fan.vertices = self._vertices(lo, hi)
+                    self._edges[i] = (lo, hi)
+            if show != self._shown[i]:
+                self._shown[i] = show
+                fan.visible = show
+                self._housings[i].color = UNCERTAIN_RGB if show else HOUSING_RGB
+
+    def shown(self) -> tuple[bool, ...]:
+        return tuple(self._shown)
 
 
 class RobotView:
@@ -184,6 +295,7 @@ class RobotView:
             "measured": _BodyNodes(scene, "/robot/measured", geometry, ghost=False),
             "commanded": _BodyNodes(scene, "/robot/commanded", geometry, ghost=True),
         }
+        self.uncertainty = _Uncertainty(scene, self.bodies["measured"], geometry)
         n_seg = 2 * geometry.n_joints * cable_style.segments
         self.cables = scene.add_line_segments(
             "/robot/cables",
@@ -221,10 +333,11 @@ class RobotView:
     def draw(self, pose: RobotPose) -> None:
         """Move every node to ``pose``, in one atomic batch for the clients."""
         g = self.geometry
-        has_meas = pose.alpha_meas is not None and pose.beta_meas is not None
+        bends = measured_bends(pose, g.bend_limit_rad)
+        has_meas = bends is not None
         # The nodes only need the joint angles; FK is for placing the body and drawing the cables.
-        if has_meas:
-            alpha_m = np.asarray(pose.alpha_meas)
+        if bends is not None:
+            alpha_m = bends.alpha
             frames_meas = kin.forward_kinematics(alpha_m, pose.beta_meas, g)
         else:
             alpha_m = np.asarray(pose.alpha_cmd)
@@ -258,6 +371,7 @@ class RobotView:
             self.bodies["commanded"].set_joints(pose.alpha_cmd, pose.beta_cmd)
             if has_meas:
                 self.bodies["measured"].set_joints(alpha_m, np.asarray(pose.beta_meas))
+            self.uncertainty.update(bends)
             if cable_points is not None and colors is not None:
                 self.cables.points = cable_points
                 self.cables.colors = colors
@@ -275,6 +389,11 @@ class RobotView:
         """(N+1, 4, 4) module frames as the scene nodes hold them, in the head frame (the ``/robot`` node)."""
         with self._draw_lock:
             return self.bodies[body].module_frames()
+
+    def uncertain_joints(self) -> tuple[bool, ...]:
+        """Per joint: whether its sweep is shown (it is not observable)."""
+        with self._draw_lock:
+            return self.uncertainty.shown()
 
     def root_pose(self) -> FloatArray:
         """4x4 pose of ``/robot`` (head frame) in the world."""

@@ -73,16 +73,17 @@ def test_faster_omega_waits_for_the_amplitude_ramp() -> None:
     assert g.omega == 0.3 and g.A == target.A
 
 
-def test_run_ramps_in_over_ramp_s_and_stop_ramps_out_to_idle() -> None:
+def test_run_ramps_in_no_faster_than_ramp_s_and_stop_ramps_out_to_idle() -> None:
     plan = motion.apply(_plan(A=30 * DEG), Run(), ctx=CTX)
     assert plan.motion == "running" and plan.envelope == 0.0
     plan, seen = _run(plan, 0.25)
-    assert seen[-1].envelope == pytest.approx(0.5)  # half of the 0.5 s ramp
-    plan, _ = _run(plan, 0.5)
+    # At most half of the 0.5 s ramp: slower where the spools need the time (tests/test_core_ramps.py).
+    assert 0.0 < seen[-1].envelope <= 0.5 + 1e-9
+    plan, _ = _run(plan, 3.0)
     assert plan.envelope == 1.0
     plan = motion.apply(plan, Stop(), ctx=CTX)
     assert plan.motion == "stopping"
-    plan, seen = _run(plan, 0.6)
+    plan, seen = _run(plan, 3.0)
     assert plan.motion == "idle" and plan.envelope == 0.0
     assert np.allclose(plan.alpha_cmd, 0.0, atol=1e-9)  # a controlled stop ends straight
     assert all(p.envelope >= q.envelope for p, q in itertools.pairwise(seen))
@@ -147,7 +148,7 @@ def test_compliant_transition_raises_G_first_and_hands_back_after_the_fade_in() 
     assert plan.motion == "running" and plan.morph_name == "sidewinding"
     assert same(plan.morph_beta, kin.morphology_beta("sidewinding", 5))
     # Hand-back: G stays raised until the new wave has faded in, then returns to the gait's own (0).
-    plan, after = _run(plan, CTX.config.ramp_s + 1.0)
+    plan, after = _run(plan, CTX.config.ramp_s + 10.0)  # the G ramp runs at the feasible rate
     fading = [p for p in after if p.envelope < 1.0]
     assert fading and all(pytest.approx(CTX.config.transition_G) == p.eff.G for p in fading)
     assert after[-1].eff.G == 0.0 and after[-1].hold_G is None

@@ -24,7 +24,15 @@ import types
 from dataclasses import fields, is_dataclass
 from typing import Annotated, Any, Literal, Union, get_args, get_origin, get_type_hints
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    WithJsonSchema,
+    create_model,
+    model_validator,
+)
 
 import kinematics as kin
 from server.core import state as core_state
@@ -111,9 +119,27 @@ class GaitPatchBase(_Body):
         return PatchGait(tuple((PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v)) for k, v in values.items()))
 
 
+def _number_or_list(field: str) -> Any:
+    """Strict: a JSON number, or a list of JSON numbers (never a bool or a string), for ``field``."""
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    def check(value: Any) -> Any:
+        if number(value) or (isinstance(value, list) and all(number(v) for v in value)):
+            return value
+        raise ValueError(f"{field} must be a valid number or a list of numbers (one per joint), "
+                         f"got {value!r:.80}")
+
+    return Annotated[
+        Any, BeforeValidator(check),
+        WithJsonSchema({"anyOf": [{"type": "number"}, {"type": "array", "items": {"type": "number"}}]}),
+    ]
+
+
 def _param_type(b: Bound) -> Any:
-    # A per-joint parameter (G: Eq. 2's G_i) takes one number for every joint or a list, one per joint.
-    return float | list[float] if b.per_joint else float
+    # A per-joint parameter (G: Eq. 2's G_i) takes one number for every joint or a list, one per joint;
+    # one validator, so a wrong type is one error naming the field (not one per member of a union).
+    return _number_or_list(b.field) if b.per_joint else float
 
 
 GaitRequest = create_model(  # type: ignore[call-overload]

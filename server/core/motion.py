@@ -71,6 +71,10 @@ class Plan:
     """``home``: how long the transition has waited for that confirmation, s."""
     hold_G: float | None = None
     """After a compliant transition, the raised G held until the new gait has faded in fully."""
+    limits: kin.RampLimits | None = None
+    """Feasible ramp rates from the effective toward the target gait (kinematics.ramp_limits)."""
+    limits_age: float = math.inf
+    """Seconds since ``limits`` were derived (they are renewed while a ramp runs)."""
 
 
 @dataclass(frozen=True)
@@ -249,6 +253,13 @@ def apply(
     plan: Plan, command: SetGait | PatchGait | SetMorphology | Run | Stop | Home, *, ctx: PlanContext
 ) -> Plan:
     """The plan after a validated motion command (applied at a tick boundary)."""
+    # A new target makes a new ramp: its feasible rates are derived again at the next step.
+    return replace(_apply(plan, command, ctx=ctx), limits=None, limits_age=math.inf)
+
+
+def _apply(
+    plan: Plan, command: SetGait | PatchGait | SetMorphology | Run | Stop | Home, *, ctx: PlanContext
+) -> Plan:
     mode = getattr(command, "transition", None)
     if isinstance(command, SetGait):
         return _set_gait(plan, command.gait, ctx, mode)
@@ -303,6 +314,52 @@ def _transition_G(plan: Plan, cfg: ControllerConfig) -> float | None:
     return 0.0
 
 
+LIMITS_RENEW_S = 0.1
+"""How often the feasible ramp rates are derived again while a ramp runs, s (about 1 ms each)."""
+
+
+def _blend(cur: Any, nxt: Any, k: float) -> Any:
+    if isinstance(cur, tuple) or isinstance(nxt, tuple):
+        n = len(cur) if isinstance(cur, tuple) else len(nxt)
+        c = cur if isinstance(cur, tuple) else (cur,) * n
+        x = nxt if isinstance(nxt, tuple) else (nxt,) * n
+        return tuple(a + k * (b - a) for a, b in zip(c, x, strict=True))
+    return cur + k * (nxt - cur)
+
+
+def _feasible_ramp(plan: Plan, nxt: kin.GaitParams, e_step: float, dt: float,
+                   ctx: PlanContext) -> tuple[kin.GaitParams, float, Plan]:
+    """Shrink one tick's ramp steps (amplitudes, offset, xi, G, envelope) so that the spools, following the
+    wave and the ramps together, never need more than the speed margin (kinematics.ramp_limits)."""
+    cur = plan.eff
+    e_moving = e_step > 0 and ((plan.motion == "running" and plan.envelope < 1.0)
+                               or (plan.motion == "stopping" and plan.envelope > 0.0))
+    if nxt == cur and not e_moving:
+        return nxt, e_step, plan
+    age = plan.limits_age + dt
+    limits = plan.limits
+    if limits is None or age >= LIMITS_RENEW_S:
+        toward = plan.target if plan.motion != "transitioning" else nxt
+        limits = kin.ramp_limits(cur.name, replace(cur, name=cur.name), ctx.geometry,
+                                 margin=ctx.config.speed_margin, toward=replace(toward, name=cur.name),
+                                 rest=plan.alpha_rest)
+        age = 0.0
+    plan = replace(plan, limits=limits, limits_age=age)
+
+    def d(attr: str) -> float:
+        return float(np.max(np.abs(np.asarray(getattr(nxt, attr)) - np.asarray(getattr(cur, attr)))))
+
+    steps = {"A": max(d("A"), d("A_h"), d("A_v")), "offset": d("offset"), "xi": d("xi"), "G": d("G"),
+             "envelope": e_step if e_moving else 0.0}
+    e_hi = min(1.0, plan.envelope + e_step) if plan.motion == "running" else plan.envelope
+    k = limits.scale(steps, dt, envelope=e_hi)
+    if k >= 1.0:
+        return nxt, e_step, plan
+    scaled = replace(nxt, **{a: _blend(getattr(cur, a), getattr(nxt, a), k)
+                             for a in ("A", "A_h", "A_v", "offset", "xi", "G")})
+    return scaled, e_step * k, plan
+
+
 def step(plan: Plan, dt: float, *, ctx: PlanContext,
          straight: bool = True) -> tuple[Plan, tuple[tuple[str, str], ...]]:
     """Advance ``plan`` by ``dt`` seconds; returns the new plan and (code, message) warnings.
@@ -325,6 +382,8 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext,
     else:
         G_override = plan.hold_G
     eff = slew_gait(plan.eff, target, dt=dt, config=cfg, G_target=G_override)
+    e_step = dt / cfg.ramp_s if plan.motion in ("running", "stopping") else 0.0
+    eff, e_step, plan = _feasible_ramp(plan, eff, e_step, dt, ctx)
     plan = replace(plan, eff=eff)
     if plan.motion == "transitioning" and plan.transition is not None:
         tr = plan.transition
@@ -370,9 +429,10 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext,
                 motion="running" if plan.trans_resume else "idle",
                 # Hand-back: a compliant transition keeps G raised until the new gait has faded in.
                 hold_G=cfg.transition_G if plan.trans_mode == "compliant" and plan.trans_resume else None,
+                limits=None,
             )
     elif plan.motion in ("running", "stopping"):
-        ramp = dt / cfg.ramp_s
+        ramp = e_step
         e = min(1.0, plan.envelope + ramp) if plan.motion == "running" else max(0.0, plan.envelope - ramp)
         phase = (plan.phase + 2.0 * math.pi * eff.omega * dt) % (2.0 * math.pi)
         roll = plan.roll_angle + (e * eff.roll_speed * dt if eff.name == "twisting" else 0.0)

@@ -12,6 +12,7 @@ import math
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import pytest
 from viser import _messages
 
@@ -258,5 +259,71 @@ def test_a_client_cannot_rewrite_a_shared_widget_through_the_proxy(stack: Stack)
         client.click(panel.estop)
         wait_until(lambda: stack.controller.snapshot().mode == "estop", what="the E-STOP to still work")
         assert panel.estop._impl.update_cb and not panel.run._impl.removed
+    finally:
+        client.close()
+
+
+def take_in_panel(stack: Stack, client: ViserWireClient, cid: int) -> None:
+    operator = stack.scene.panel.operators.get(cid)
+    assert operator is not None
+    client.click(operator.take)
+    wait_until(lambda: stack.scene.panel.operators.lease_id(cid) is not None,
+               what="the client to take control")
+
+
+@pytest.mark.parametrize("mode", ["compliant", "home"])
+def test_the_transition_dropdown_reaches_the_core(stack: Stack, mode: str) -> None:
+    panel = stack.scene.panel
+    client, cid = open_wire_client(stack)
+    try:
+        take_in_panel(stack, client, cid)
+        client.set_value(panel.transition, mode)
+        wait_until(lambda: panel.transition.value == mode, what="the dropdown to take the choice")
+        assert panel.transition_mode() == mode
+        client.click(panel.morph_buttons["sidewinding"])
+        tr = wait_until(lambda: stack.controller.snapshot().transition, what="the transition to start")
+        assert tr.mode == mode
+        wait_until(lambda: f"transition <b>{mode}</b>" in panel.status.content, what="the mode in the status")
+    finally:
+        client.close()
+
+
+def test_default_leaves_the_transition_mode_to_the_setting(stack: Stack) -> None:
+    panel = stack.scene.panel
+    assert panel.transition.value == "default" and panel.transition_mode() is None
+    client, cid = open_wire_client(stack)
+    try:
+        take_in_panel(stack, client, cid)
+        client.click(panel.morph_buttons["sidewinding"])
+        tr = wait_until(lambda: stack.controller.snapshot().transition, what="the transition to start")
+        assert tr.mode == stack.controller.config.transition_mode
+    finally:
+        client.close()
+
+
+def test_the_per_joint_g_editor_sends_one_patch_with_a_value_per_joint(stack: Stack) -> None:
+    panel = stack.scene.panel
+    g = PARAM_BOUNDS["G"]
+    assert all((h.min, h.max, h.step) == (g.lo, g.hi, g.step) for h in panel.g_inputs)
+    assert len(panel.g_inputs) == panel.n
+    client, cid = open_wire_client(stack)
+    try:
+        take_in_panel(stack, client, cid)
+        wanted = [0.0, 0.5, 1.0, 1.5, 2.0][: panel.n]
+        for h, v in zip(panel.g_inputs, wanted, strict=True):
+            client.set_value(h, v)
+        wait_until(lambda: [h.value for h in panel.g_inputs] == wanted, what="the editor to hold the values")
+        client.click(panel.g_apply)
+        c = stack.controller
+        wait_until(lambda: isinstance(g := c.snapshot().gait.G, tuple) and np.allclose(g, wanted),
+                   what="the per-joint G in the core")
+        state = stack.state()
+        assert state["gait"]["G"] == pytest.approx(wanted)
+        assert state["last_command"]["kind"] == "PatchGait"
+        # The one slider sets every joint again, and the editor follows.
+        client.set_value(panel.sliders["G"], 0.75)
+        wait_until(lambda: np.allclose(stack.controller.snapshot().gait.G, 0.75), what="one G for all")
+        wait_until(lambda: all(h.value == pytest.approx(0.75) for h in panel.g_inputs),
+                   what="the editor to follow the state")
     finally:
         client.close()

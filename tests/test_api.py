@@ -51,7 +51,7 @@ def test_state_has_every_documented_field(client: TestClient) -> None:
     s = client.get("/api/state").json()
     assert s["mode"] == "idle" and s["motion"] == "idle" and s["safety"] == "ok"
     assert set(s["gait"]) == {"name", "A_deg", "xi", "omega_hz", "G", "A_h_deg", "A_v_deg",
-                              "roll_speed_deg_s", "offset_deg"}
+                              "roll_speed_deg_s", "offset_deg", "flip_compensation"}
     assert set(s["gait_effective"]) == set(s["gait"])
     assert set(s["morphology"]) == {"name", "beta_deg"} and len(s["morphology"]["beta_deg"]) == 5
     for key in ("alpha_cmd_deg", "alpha_meas_deg", "beta_cmd_deg", "beta_meas_deg", "cable_left_cmd_mm",
@@ -404,7 +404,8 @@ def test_put_leaves_out_parameters_at_their_defaults(client: TestClient) -> None
     assert client.patch("/api/gait", json={"offset_deg": 10, "G": 1.5}, headers=lease).status_code == 202
     assert client.put("/api/gait", json={"name": "sidewinding"}, headers=lease).status_code == 202
     g = wait_until(lambda: (x := client.get("/api/state").json()["gait"])["name"] == "sidewinding" and x)
-    assert g == {"name": "sidewinding", **{k: b.default for k, b in PARAM_BOUNDS.items()}}
+    assert g == {"name": "sidewinding", **{k: b.default for k, b in PARAM_BOUNDS.items()},
+                 "flip_compensation": False}
 
 
 def test_limits_come_from_the_bounds_table(client: TestClient) -> None:
@@ -580,3 +581,16 @@ def test_per_joint_compliance_is_one_number_or_one_per_joint(client: TestClient)
     r = client.patch("/api/gait", json={"G": 0.25}, headers=lease)  # one number again: every joint
     assert r.status_code == 202
     wait_until(lambda: client.get("/api/state").json()["gait"]["G"] == 0.25, what="G back to one number")
+
+
+def test_flip_compensation_is_a_gait_switch_at_the_api(client: TestClient) -> None:
+    """The paper's sidewinding planes read as absolute flip joint 2's bend; the switch negates it."""
+    lease = take_lease(client)
+    assert client.get("/api/state").json()["gait"]["flip_compensation"] is False
+    assert "flip_compensation" in client.get("/api/limits").json()["options"]
+    r = client.patch("/api/gait", json={"flip_compensation": "yes"}, headers=lease)
+    assert r.status_code == 422
+    r = client.patch("/api/gait", json={"flip_compensation": True}, headers=lease)
+    assert r.status_code == 202, r.text
+    wait_until(lambda: client.get("/api/state").json()["gait"]["flip_compensation"] is True,
+               what="the switch in the state")

@@ -36,7 +36,7 @@ from pydantic import (
 
 import kinematics as kin
 from server.core import state as core_state
-from server.core.bounds import BETA_BOUND, GAIT_NAMES, PARAM_BOUNDS, Bound, default_gait
+from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound, default_gait
 from server.core.commands import PatchGait, SetGait, SetMorphology
 from server.core.validate import patched
 
@@ -68,9 +68,15 @@ GaitName = Literal[GAIT_NAMES]  # type: ignore[valid-type]
 """The gait names (``kinematics.GAITS``): a type, so /docs lists them."""
 
 
-def _gait_from_user(name: str, values: dict[str, float]) -> kin.GaitParams:
+def _changes(values: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
+    """User-unit ``values`` (keyed by API field) as SI ``(GaitParams attribute, value)`` pairs."""
+    return tuple((k, v) if k in GAIT_OPTIONS else (PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v))
+                 for k, v in values.items())
+
+
+def _gait_from_user(name: str, values: dict[str, Any]) -> kin.GaitParams:
     """The SI gait of user-unit ``values`` (keyed by API field)."""
-    changes = tuple((PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v)) for k, v in values.items())
+    changes = _changes(values)
     # GaitParams itself refuses a negative amplitude or a non-finite value with a plain ValueError: build
     # it through the core's patch check, which names the field, the bound and the value (Rejected).
     return patched(default_gait(name), changes)
@@ -95,7 +101,7 @@ class GaitRequestBase(_Body):
     transition: str | None = _transition_field()
 
     def to_command(self) -> SetGait:
-        gait = _gait_from_user(self.name, {k: getattr(self, k) for k in PARAM_BOUNDS})
+        gait = _gait_from_user(self.name, {k: getattr(self, k) for k in (*PARAM_BOUNDS, *GAIT_OPTIONS)})
         return SetGait(gait, transition=self.transition)
 
 
@@ -115,8 +121,7 @@ class GaitPatchBase(_Body):
         return self
 
     def to_command(self) -> PatchGait:
-        values = self.model_dump(exclude_none=True)
-        return PatchGait(tuple((PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v)) for k, v in values.items()))
+        return PatchGait(_changes(self.model_dump(exclude_none=True)))
 
 
 def _number_or_list(field: str) -> Any:
@@ -147,6 +152,7 @@ GaitRequest = create_model(  # type: ignore[call-overload]
     __base__=GaitRequestBase,
     __doc__="``PUT /api/gait``: the whole gait. Omitted parameters take their documented default.",
     **{k: (_param_type(b), _param_field(b, default=b.default)) for k, b in PARAM_BOUNDS.items()},
+    **{k: (bool, Field(default=False, description=d)) for k, d in GAIT_OPTIONS.items()},
 )
 
 GaitPatch = create_model(  # type: ignore[call-overload]
@@ -154,6 +160,7 @@ GaitPatch = create_model(  # type: ignore[call-overload]
     __base__=GaitPatchBase,
     __doc__="``PATCH /api/gait``: change some parameters of the current gait, live. At least one field.",
     **{k: (_param_type(b) | None, _param_field(b, default=None)) for k, b in PARAM_BOUNDS.items()},
+    **{k: (bool | None, Field(default=None, description=d)) for k, d in GAIT_OPTIONS.items()},
 )
 
 

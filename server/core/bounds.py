@@ -241,6 +241,16 @@ BETA_BOUND = Bound(
 """Bound of each entry of a custom morphology's ``beta_deg`` list."""
 
 
+GAIT_OPTIONS: dict[str, str] = {
+    "flip_compensation": (
+        "Sidewinding and rolling: negate the bend of a joint whose plane is turned by 180 deg (the paper's "
+        "{90, 0, -90, 0, 90} read as absolute planes flips joint 2), so the vertical joints carry a "
+        "travelling wave instead of an arch. Off: the paper's pattern as written."
+    ),
+}
+"""Switches of the gait (``GaitParams`` bool fields), by name, with what they do; the same name at the API."""
+
+
 def default_gait(name: str = "lateral_undulation") -> kin.GaitParams:
     """The gait the controller starts with: ``name`` at the table's defaults."""
     return kin.GaitParams(name=name, **{b.attr: b.to_si(b.default) for b in PARAM_BOUNDS.values()})  # type: ignore[arg-type]
@@ -248,7 +258,8 @@ def default_gait(name: str = "lateral_undulation") -> kin.GaitParams:
 
 def gait_to_user(gait: kin.GaitParams) -> dict[str, Any]:
     """A gait in user units and names: ``{"name": ..., "A_deg": ..., ...}``."""
-    return {"name": gait.name, **{b.field: b.from_si(getattr(gait, b.attr)) for b in PARAM_BOUNDS.values()}}
+    return {"name": gait.name, **{b.field: b.from_si(getattr(gait, b.attr)) for b in PARAM_BOUNDS.values()},
+            **{k: bool(getattr(gait, k)) for k in GAIT_OPTIONS}}
 
 
 def limits_dict(n_joints: int) -> dict[str, Any]:
@@ -273,6 +284,7 @@ def limits_dict(n_joints: int) -> dict[str, Any]:
         "gaits": list(GAIT_NAMES),
         "params": {k: plain(b) for k, b in PARAM_BOUNDS.items()},
         "beta_deg": plain(BETA_BOUND),
+        "options": dict(GAIT_OPTIONS),
         "bend_limit_deg": BEND_LIMIT_DEG,
         "morphologies": {
             k: [round(math.degrees(v), 9) for v in kin.morphology_beta(k, n_joints)] for k in kin.MORPHOLOGIES

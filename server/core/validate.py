@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 from numbers import Real
 
 import kinematics as kin
-from server.core.bounds import BETA_BOUND, BY_ATTR, GAIT_NAMES, PARAM_BOUNDS, Bound
+from server.core.bounds import BETA_BOUND, BY_ATTR, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound
 from server.core.commands import Command, PatchGait, RebootMotor, SetGait, SetMorphology
 from server.core.config import TRANSITION_MODES
 from server.core.errors import Rejected
@@ -102,8 +102,13 @@ def patched(target: kin.GaitParams, changes: tuple[tuple[str, object], ...]) -> 
     """``target`` with the patch applied, after checking each key and value (``Rejected("invalid")``)."""
     if not changes:
         raise Rejected("invalid", f"a patch must set at least one of {', '.join(PARAM_BOUNDS)}", field="body")
-    values: dict[str, float | tuple[float, ...]] = {}
+    values: dict[str, float | tuple[float, ...] | bool] = {}
     for attr, value in changes:
+        if attr in GAIT_OPTIONS:
+            if not isinstance(value, bool):
+                raise Rejected("invalid", f"{attr} must be true or false, got {value!r}", field=attr)
+            values[attr] = value
+            continue
         b = BY_ATTR.get(attr)
         if b is None:
             raise Rejected(

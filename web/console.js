@@ -2,6 +2,7 @@
 // Everything the page shows about gaits, parameters, ranges and motor IDs comes from the server
 // (GET /api/limits, the state stream): a parameter added to the server's table appears here unchanged.
 import { api, ApiError, withToken, wsUrl } from "./api.js";
+import { listText, PHASE_TEXT, renderJoints } from "./joints.js";
 
 const $ = (id) => document.getElementById(id);
 const LOG_MAX = 300;
@@ -89,14 +90,33 @@ function wholeGait(name) {
   return { name, ...Object.fromEntries(paramList().map((p) => [p.field, gait[p.field]])) };
 }
 
+/** The transition mode the operator chose, as request fields: none for "default" (the server's setting). */
+function transitionFields() {
+  const mode = $("transition-mode").value;
+  return mode ? { transition: mode } : {};
+}
+
+/** Body of POST /api/run and /api/home: only when a transition mode was chosen. */
+function motionBody() {
+  const fields = transitionFields();
+  return Object.keys(fields).length ? fields : undefined;
+}
+
+function withMode(label) {
+  const mode = transitionFields().transition;
+  return mode ? `${label} (transition ${mode})` : label;
+}
+
 const actions = {
   estop: () => command("E-STOP", "POST", "/api/estop", { needsLease: false }),
-  run: () => command("Run", "POST", "/api/run"),
+  run: () => command(withMode("Run"), "POST", "/api/run", { body: motionBody() }),
   stop: () => command("Stop", "POST", "/api/stop", { needsLease: false }),
-  home: () => command("Home", "POST", "/api/home"),
+  home: () => command(withMode("Home"), "POST", "/api/home", { body: motionBody() }),
   reset: () => command("Reset", "POST", "/api/reset"),
-  gait: (name) => command(`Gait ${name}`, "PUT", "/api/gait", { body: wholeGait(name) }),
-  morphology: (name) => command(`Morphology ${name}`, "PUT", "/api/morphology", { body: { name } }),
+  gait: (name) =>
+    command(withMode(`Gait ${name}`), "PUT", "/api/gait", { body: { ...wholeGait(name), ...transitionFields() } }),
+  morphology: (name) =>
+    command(withMode(`Morphology ${name}`), "PUT", "/api/morphology", { body: { name, ...transitionFields() } }),
   param: (field, value) => {
     if (field === STEER_FIELD) ui.steer.target = null; // a typed offset replaces any steering in flight
     return command(`${field}=${value}`, "PATCH", "/api/gait", { body: { [field]: value } });
@@ -188,6 +208,7 @@ function decimals(step) {
 }
 
 function fmtParam(p, value) {
+  if (Array.isArray(value)) return `[${listText(value, decimals(p.step))}]`; // per joint (G)
   return typeof value === "number" && Number.isFinite(value) ? value.toFixed(decimals(p.step)) : "–";
 }
 
@@ -373,14 +394,27 @@ function renderParams(state) {
     row.classList.toggle("unused", !applies);
     row.title = applies ? "" : `not used by ${state.gait.name.replace(/_/g, " ")}`;
     input.disabled = blocked;
+    const target = state.gait[p.field];
+    const perJoint = Array.isArray(target);
     // Leave a field alone while the operator edits it or its PATCH is out; the echo follows after.
     if (document.activeElement !== input && !input.dataset.pending) {
-      const text = fmtParam(p, state.gait[p.field]);
+      // A per-joint list has no one number: the field is left empty (typing one sets every joint).
+      const text = perJoint ? "" : fmtParam(p, target);
       if (input.value !== text && text !== "–") input.value = text;
     }
+    input.placeholder = perJoint ? "per joint" : "";
+    const effective = state.gait_effective[p.field];
     const eff = row.querySelector(".eff");
-    const now = fmtParam(p, state.gait_effective[p.field]);
+    const now = Array.isArray(effective) ? "per joint" : fmtParam(p, effective);
     if (eff.textContent !== now) eff.textContent = now;
+    const list = row.querySelector(".perjoint");
+    list.hidden = !perJoint;
+    if (perJoint) {
+      const digits = decimals(p.step);
+      const text = `${p.field} per joint (head first): ${listText(target, digits)}` +
+        (Array.isArray(effective) ? `; now ${listText(effective, digits)}` : "");
+      if (list.textContent !== text) list.textContent = text;
+    }
   }
 }
 
@@ -398,13 +432,15 @@ function renderStatus(state) {
   $("st-gait").textContent = [gait.name, ...shown].join("  ");
   const morph = state.morphology;
   const betas = ` β=[${morph.beta_deg.map((b) => b.toFixed(0)).join(", ")}]°`;
+  $("st-morph").textContent = `${morph.name}${betas} (absolute, head frame)`;
   const tr = state.transition;
-  const moving = tr
-    ? `; transition: ${tr.phase} ${fmt(tr.elapsed_s, 1)}/${fmt(tr.duration_s, 1)} s to β=[${tr.target_beta_deg
-        .map((b) => b.toFixed(0))
-        .join(", ")}]°`
-    : "";
-  $("st-morph").textContent = `${morph.name}${betas} (absolute, head frame)${moving}`;
+  const trans = $("st-trans");
+  trans.textContent = tr
+    ? `${tr.mode}: ${PHASE_TEXT[tr.phase] ?? tr.phase} ${fmt(tr.elapsed_s, 1)}/${fmt(tr.duration_s, 1)} s ` +
+      `to β=[${tr.target_beta_deg.map((b) => b.toFixed(0)).join(", ")}]°`
+    : "none";
+  trans.dataset.mode = tr ? tr.mode : "";
+  trans.dataset.phase = tr ? tr.phase : "";
   $("st-time").textContent = `${fmt(state.t, 2)} s / ${state.tick}`;
   const loop = state.loop;
   $("st-loop").textContent =
@@ -484,6 +520,7 @@ function onState(state) {
     renderStatus(ui.state);
     renderParams(ui.state);
     renderMotors(ui.state);
+    renderJoints($("joints"), ui.state);
     renderLease();
   });
 }
@@ -690,7 +727,10 @@ function buildParams() {
         input.blur();
       }
     });
-    row.append(label, input, unit, eff);
+    const perJoint = document.createElement("div");
+    perJoint.className = "perjoint";
+    perJoint.hidden = true;
+    row.append(label, input, unit, eff, perJoint);
     box.append(row);
   }
 }
@@ -753,6 +793,11 @@ function main() {
   for (const b of document.querySelectorAll("#motion-buttons button")) {
     b.addEventListener("click", () => actions[b.dataset.action]());
   }
+  // A focused select counts as typing (no shortcuts): hand the keys, the space bar's E-STOP first, back.
+  $("transition-mode").addEventListener("change", () => {
+    $("transition-mode").blur();
+    log("info", `transition mode: ${$("transition-mode").value || "default (server setting)"}`);
+  });
   attachKeys(window);
   // The viser view is same-origin: its keys reach the same handlers, so space stops the robot there too.
   $("viser").addEventListener("load", () => {

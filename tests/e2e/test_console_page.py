@@ -6,6 +6,7 @@ Against a real ``milr serve`` on the emulator; effects are checked through the R
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -375,3 +376,119 @@ def test_with_auth_on_the_page_needs_the_token(page: Page, config: Path) -> None
         expect(page.locator("#mode")).not_to_have_text("mode: –")
         page.locator("#estop").click()
         wait_until(lambda: s.state()["mode"] == "estop", what="the e-stop to work with auth on")
+
+
+def restore_defaults(served: Served) -> None:
+    """Default gait (G = 0) and planar planes again, so later tests start from the usual robot."""
+    with served.http() as http:
+        http.post("/api/stop")
+        wait_until(lambda: served.state()["motion"] == "idle", timeout_s=20, what="the robot to stop")
+        # No heartbeats here: send both at once, well inside the deadman, and let the transition finish.
+        lease = http.post("/api/lease", json={"name": "e2e-restore"}).json()["lease"]
+        try:
+            r = http.put("/api/gait", json={"name": "lateral_undulation"}, headers={"X-Lease": lease})
+            assert r.status_code == 202, r.text
+            r = http.put("/api/morphology", json={"name": "planar"}, headers={"X-Lease": lease})
+            assert r.status_code == 202, r.text
+        finally:
+            http.delete("/api/lease", headers={"X-Lease": lease})
+        wait_until(lambda: (s := served.state())["motion"] == "idle" and s["transition"] is None,
+                   timeout_s=30, what="the planes back to planar")
+
+
+INTERVAL = re.compile(r"^– not observable \((-?\d+)…(-?\d+)°\)$")
+
+
+def test_the_joints_card_shows_not_observable_with_the_interval(page: Page, served: Served) -> None:
+    """A joint with observable=false shows "not observable" and its interval, read field by field."""
+    ensure_idle(served)
+    open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
+    # The formatter on a state it did not come from: null alpha, the interval, observable false.
+    rows = page.evaluate("""async () => {
+        const { renderJoints } = await import("./joints.js");
+        const table = document.createElement("table");
+        table.createTBody();
+        renderJoints(table, { safety: "ok", joints: {
+            alpha_cmd_deg: [10, 20], alpha_meas_deg: [9.5, null], alpha_meas_lo_deg: [9.5, 12.2],
+            alpha_meas_hi_deg: [9.5, 31.4], observable: [true, false], taut_side: ["left", "none"],
+            beta_meas_deg: [0, 0] } });
+        return [...table.tBodies[0].rows].map(r => [...r.cells].map(c => [c.textContent, c.title]));
+    }""")
+    assert rows[0][2] == ["9.5°", ""]
+    assert rows[1][2][0] == "– not observable (12…31°)"
+    assert "both cables" in rows[1][2][1] and "slack" in rows[1][2][1]
+    assert rows[1][3][0] == "both slack"
+    # The real robot at G = 1 with a slow wave: slack joints appear, and the page says so.
+    take_control(page, served, "e2e-observe")
+    try:
+        set_param(page, served, "A_deg", 60.0)
+        set_param(page, served, "omega_hz", 0.05)
+        set_param(page, served, "G", 1.0)
+        run(page, served)
+        hidden = page.locator('#joints tbody tr[data-observable="false"]')
+        expect(hidden.first).to_be_visible(timeout=30_000)
+        cell = hidden.first.locator("td").nth(2)
+        expect(cell).to_have_text(INTERVAL)
+        assert "cannot tell" in (cell.get_attribute("title") or "")
+        # An interval, lo <= hi, within the bend limit.
+        lo, hi = (int(v) for v in INTERVAL.match(cell.inner_text()).groups())  # type: ignore[union-attr]
+        assert -71 <= lo <= hi <= 71
+        # Observable joints show a number, never the interval.
+        shown = page.locator('#joints tbody tr[data-observable="true"] td:nth-child(3)').all_inner_texts()
+        assert all(re.fullmatch(r"-?\d+\.\d°", t) for t in shown), shown
+        page.keyboard.press("s")
+        page.keyboard.press("Shift+L")
+        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
+    finally:
+        restore_defaults(served)
+
+
+@pytest.mark.usefixtures("release_after")
+def test_the_transition_mode_control_sends_the_chosen_mode(page: Page, served: Served) -> None:
+    ensure_idle(served)
+    sent: list[dict[str, Any]] = []
+    page.on("request", lambda r: sent.append(json.loads(r.post_data or "null") or {})
+            if r.url.endswith("/api/morphology") and r.method == "PUT" else None)
+    open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
+    take_control(page, served, "e2e-transition")
+    try:
+        page.locator("#transition-mode").select_option("compliant")
+        page.locator('#morph-buttons button[data-morphology="sidewinding"]').click()
+        tr = wait_until(lambda: served.state()["transition"], what="the transition to start")
+        assert tr["mode"] == "compliant"
+        expect(page.locator("#st-trans")).to_contain_text("compliant")
+        assert sent[-1] == {"name": "sidewinding", "transition": "compliant"}
+        wait_until(lambda: served.state()["transition"] is None, timeout_s=30, what="the transition to end")
+        # "default" sends no mode: the server's setting decides.
+        page.locator("#transition-mode").select_option("")
+        page.locator('#morph-buttons button[data-morphology="planar"]').click()
+        wait_until(lambda: served.state()["transition"] is not None or served.state()["morphology"]["name"]
+                   == "planar", what="the move back to planar")
+        assert sent[-1] == {"name": "planar"}
+        wait_until(lambda: served.state()["transition"] is None, timeout_s=30, what="the transition to end")
+    finally:
+        page.keyboard.press("Shift+L")
+        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
+        restore_defaults(served)
+
+
+@pytest.mark.usefixtures("release_after")
+def test_a_per_joint_g_is_shown_per_joint_and_one_number_sets_every_joint(page: Page, served: Served) -> None:
+    ensure_idle(served)
+    open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
+    take_control(page, served, "e2e-perjoint")
+    try:
+        lease = page.evaluate("window.milrConsole.ui.lease")
+        with served.http() as http:
+            r = http.patch("/api/gait", json={"G": [0, 0.5, 1, 1.5, 2]}, headers={"X-Lease": lease})
+            assert r.status_code == 202, r.text
+        line = page.locator('#params .param[data-field="G"] .perjoint')
+        expect(line).to_be_visible()
+        expect(line).to_contain_text("0.00 · 0.50 · 1.00 · 1.50 · 2.00")
+        expect(page.locator("#param-G")).to_have_attribute("placeholder", "per joint")
+        set_param(page, served, "G", 0.5)
+        expect(line).to_be_hidden()
+    finally:
+        page.keyboard.press("Shift+L")
+        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
+        restore_defaults(served)

@@ -52,8 +52,6 @@ class Console:
     """The access token (None on a loopback bind: no token needed)."""
     scene: Any = None
     """The viser ``SceneServer`` (None when headless)."""
-    torque_off_confirmed: tuple[int, ...] | None = None
-    """Motor IDs whose torque-off the robot read back at close (None: never read back)."""
     _started: bool = field(default=False, repr=False)
 
     def start(self) -> None:
@@ -100,37 +98,19 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
     app = create_app(controller, token=token, web_root=web_root, routers=routers,
                      allowed_origins=settings.server.allowed_origins)
     console = Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server)
-    _record_torque_off(console)
     return console
-
-
-def _record_torque_off(console: Console) -> None:
-    """Note the motors whose torque-off ``robot.close`` read back, so the shutdown line can be true.
-
-    ``MilrRobot.close`` swallows a lost port (nothing left to switch off over it), so whether it returns
-    says nothing; its read-back (``bus.check_torque_off``) raising or not does."""
-    bus = getattr(console.controller.robot, "bus", None)
-    check = getattr(bus, "check_torque_off", None)
-    if check is None:
-        return
-
-    def check_and_record(ids: Any) -> None:
-        ids = tuple(ids)
-        check(ids)
-        console.torque_off_confirmed = ids
-
-    bus.check_torque_off = check_and_record  # type: ignore[union-attr]
 
 
 def shutdown_line(console: Console) -> str:
     """What the shutdown really did, from the last State and the close read-back."""
     state = console.controller.snapshot()
     stop = "controlled stop" if state.motion == "idle" else f"stopped while {state.motion} (not finished)"
-    confirmed = console.torque_off_confirmed
-    if confirmed:
-        n = len(confirmed)
+    loop = console.controller.loop
+    ids = console.controller.motor_ids
+    if loop.close_confirmed:
+        n = len(ids.all) if ids else "every"
         return f"shut down: {stop}, cable torque off, port closed (torque off read back from {n} motors)"
-    faults = "; ".join(f.message for f in state.faults) or "the robot was not connected"
+    faults = loop.close_problem or "; ".join(f.message for f in state.faults) or "the robot was not connected"
     return f"shut down: {stop}, port closed; cable torque off NOT confirmed: {faults}"
 
 

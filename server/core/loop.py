@@ -110,8 +110,10 @@ class GaitLoop:
         n = ctx.n
         self.plan = motion.initial(initial_target, alpha=np.zeros(n), beta=np.zeros(n), ctx=ctx)
         self.estop_latched = False
-        self.shutdown_report: str | None = None
-        """What closing the robot confirmed, once the gait thread has ended (for the shutdown log)."""
+        self.close_confirmed: bool | None = None
+        """Once the gait thread has ended: whether closing the robot read torque off back from every motor."""
+        self.close_problem: str | None = None
+        """Why torque off was not confirmed at close, when the close itself failed."""
         self.estop_confirmed: bool | None = None
         """None without an e-stop; False while cable torque-off has not reached the bus (it is retried)."""
         self._next_estop_try = 0.0
@@ -181,12 +183,10 @@ class GaitLoop:
                 k = nxt
         finally:
             try:
-                if self.robot.close():
-                    self.shutdown_report = "cable torque off confirmed on every motor, port closed"
-                else:
-                    self.shutdown_report = "port closed; torque off NOT confirmed (the port was already gone)"
+                self.close_confirmed = bool(self.robot.close())
             except HardwareError as exc:
-                self.shutdown_report = f"torque off NOT confirmed: {exc}; port closed"
+                self.close_confirmed = False
+                self.close_problem = str(exc)
                 log.error("robot.close() failed during shutdown: %s", exc)
 
     def _wait_until(self, deadline: float) -> None:

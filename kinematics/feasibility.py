@@ -3,7 +3,7 @@
 Cable spool speed = |dL/dalpha| |dalpha/dt| / pulley radius, with dL/dalpha from the compliant policy
 (Eq. 2, so slack bands count at l0). Rolling motor speed = relative base speed x 13 (gear). Compare with
 MOTOR_MAX_SPEED_RAD_S: about 6.39 rad/s for the 2XL430-W250 and 7.44 rad/s for the XC330-T288 at 12 V.
-Example: the paper's rolling trial, A = 60 deg at "4 Hz", needs roughly 8x the 2XL430's no-load speed with
+Example: the paper's rolling trial, A = 60 deg at "4 Hz", needs about 9x the 2XL430's no-load speed with
 the default geometry.
 
 :func:`ramp_limits` extends the same model to every ramp the planner makes (A, A_H, A_V, the turning offset,

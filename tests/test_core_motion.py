@@ -232,3 +232,14 @@ def test_after_twisting_the_planes_roll_back_the_short_way_without_a_jump() -> N
     roll_step = kin.max_roll_rate(CTX.geometry, margin=1.0) * DT
     # Each base moves by its own rate plus its predecessors' (absolute planes), never by a turn.
     assert np.abs(np.diff(beta, axis=0)).max() < 5 * 1.5 * max(roll_step, 10 * DEG * DT)
+
+
+def test_a_compliant_transition_with_per_joint_G_raises_every_joint() -> None:
+    plan = motion.initial(replace(default_gait(), G=(0.0, 0.5, 1.0, 1.0, 1.0)), alpha=np.zeros(5),
+                          beta=np.zeros(5), ctx=CTX)
+    plan, _ = _run(plan, 1.0)
+    plan = motion.apply(plan, Home(transition="compliant"), ctx=CTX)
+    assert plan.transition is not None and plan.transition.phases[0].name == "comply"
+    plan, seen = _run(plan, plan.transition.duration + 0.05)
+    assert plan.motion == "idle"
+    assert any(np.allclose(p.eff.G, CTX.config.transition_G) for p in seen if p.motion == "transitioning")

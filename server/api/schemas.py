@@ -330,7 +330,9 @@ def _gait_model() -> type[BaseModel]:
         "GaitState",
         __doc__="A gait in user units (the bounds table's fields).",
         name=(str, Field(description=f"Gait name: one of {', '.join(GAIT_NAMES)}.")),
-        **{k: (float, Field(description=_param_doc(b))) for k, b in PARAM_BOUNDS.items()},
+        **{k: (float | list[float] if b.per_joint else float, Field(description=_param_doc(b)))
+           for k, b in PARAM_BOUNDS.items()},
+        **{k: (bool, Field(description=d)) for k, d in GAIT_OPTIONS.items()},
     )
 
 

@@ -204,7 +204,12 @@ def _begin_transition(plan: Plan, name: str, beta: FloatArray, *, resume: bool, 
     mode = mode or cfg.transition_mode
     limits = kin.TransitionLimits.from_motors(ctx.geometry, margin=cfg.speed_margin)
     # Compliant: hold the pose while G climbs to transition_G at its slew rate, then reorient.
-    comply_s = abs(cfg.transition_G - plan.eff.G) / cfg.G_slew_per_s if mode == "compliant" else 0.0
+    comply_s = 0.0
+    if mode == "compliant":
+        rise = float(np.max(np.abs(cfg.transition_G - np.asarray(plan.eff.G))))  # per-joint G: the largest
+        feasible = _g_ramp_limits(plan.eff, cfg.transition_G, plan.alpha_cmd, ctx).G_per_s
+        rate = min(cfg.G_slew_per_s, feasible) if feasible > 0 else cfg.G_slew_per_s
+        comply_s = 1.05 * rise / rate + 0.05  # headroom for a ramp taken in discrete ticks
     tr = kin.plan_transition(plan.alpha_cmd, plan.beta_cmd, beta, limits, mode=mode, unwind=cfg.unwind_turns,
                              comply_s=comply_s)
     return replace(plan, motion="transitioning", transition=tr, trans_elapsed=0.0, trans_name=name,
@@ -327,6 +332,13 @@ def _blend(cur: Any, nxt: Any, k: float) -> Any:
     return cur + k * (nxt - cur)
 
 
+def _g_ramp_limits(eff: kin.GaitParams, G_goal: Any, alpha: FloatArray, ctx: PlanContext) -> kin.RampLimits:
+    """Feasible ramp rates for changing G with the body held at ``alpha`` and no wave."""
+    still = replace(eff, omega=0.0)
+    return kin.ramp_limits(eff.name, still, ctx.geometry, margin=ctx.config.speed_margin,
+                           toward=replace(still, G=G_goal), rest=alpha)
+
+
 def _feasible_ramp(plan: Plan, nxt: kin.GaitParams, e_step: float, dt: float,
                    ctx: PlanContext) -> tuple[kin.GaitParams, float, Plan]:
     """Shrink one tick's ramp steps (amplitudes, offset, xi, G, envelope) so that the spools, following the
@@ -338,11 +350,15 @@ def _feasible_ramp(plan: Plan, nxt: kin.GaitParams, e_step: float, dt: float,
         return nxt, e_step, plan
     age = plan.limits_age + dt
     limits = plan.limits
+    moving_planes = plan.motion == "transitioning"
     if limits is None or age >= LIMITS_RENEW_S:
-        toward = plan.target if plan.motion != "transitioning" else nxt
-        limits = kin.ramp_limits(cur.name, replace(cur, name=cur.name), ctx.geometry,
-                                 margin=ctx.config.speed_margin, toward=replace(toward, name=cur.name),
-                                 rest=plan.alpha_rest)
+        if moving_planes:
+            # The transition moves the bends itself (within its own limits) and no wave runs: only the G
+            # ramp of the held pose counts.
+            limits = _g_ramp_limits(cur, nxt.G, plan.alpha_cmd, ctx)
+        else:
+            limits = kin.ramp_limits(cur.name, cur, ctx.geometry, margin=ctx.config.speed_margin,
+                                     toward=replace(plan.target, name=cur.name), rest=plan.alpha_rest)
         age = 0.0
     plan = replace(plan, limits=limits, limits_age=age)
 
@@ -352,7 +368,7 @@ def _feasible_ramp(plan: Plan, nxt: kin.GaitParams, e_step: float, dt: float,
     steps = {"A": max(d("A"), d("A_h"), d("A_v")), "offset": d("offset"), "xi": d("xi"), "G": d("G"),
              "envelope": e_step if e_moving else 0.0}
     e_hi = min(1.0, plan.envelope + e_step) if plan.motion == "running" else plan.envelope
-    k = limits.scale(steps, dt, envelope=e_hi)
+    k = limits.scale(steps, dt, envelope=0.0 if moving_planes else e_hi)
     if k >= 1.0:
         return nxt, e_step, plan
     scaled = replace(nxt, **{a: _blend(getattr(cur, a), getattr(nxt, a), k)

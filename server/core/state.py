@@ -157,7 +157,8 @@ class TransitionState:
     """Progress of a morphology transition."""
 
     phase: str
-    """Current phase of the plan (e.g. ``straighten``, ``roll``, ``settle``)."""
+    """Current phase of the plan: ``straighten``, ``confirm`` (waiting for the measurement), ``home``,
+    ``comply`` or ``roll``."""
     elapsed_s: float
     """Time since the transition started, s."""
     duration_s: float

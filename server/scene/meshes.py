@@ -35,9 +35,10 @@ JOINT_RGB = (235, 200, 60)
 GHOST_RGB = (120, 170, 255)
 """Commanded ghost body: one translucent colour."""
 GHOST_OPACITY = 0.28
-UNCERTAIN_RGB = (245, 158, 11)
-"""Not observable: the sweep over a joint's allowed bends and the housing of the module it carries (amber)."""
-UNCERTAIN_OPACITY = 0.35
+UNCERTAIN_RGB = (192, 38, 211)
+"""Not observable: the sweep over a joint's allowed bends and the housing of the module it carries
+(fuchsia: no other part, and no cable load colour, uses it)."""
+UNCERTAIN_OPACITY = 0.5
 FAN_SEGMENTS = 24
 """Arc segments of an uncertainty sweep (fixed, so its vertex count never changes)."""
 

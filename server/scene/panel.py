@@ -114,7 +114,7 @@ def status_html(state: State) -> str:
     hidden = unobservable_joints(state)
     if hidden:
         lines.append(f"not observable: joint {', '.join(str(i) for i in hidden)} (both cables slack: "
-                     "only the interval is known, drawn as an amber sweep)")
+                     "only the interval is known, drawn as a fuchsia sweep)")
     lines += [_issue_html(f, "⛔") for f in state.faults]
     lines += [_issue_html(w, "⚠️") for w in state.warnings]
     return '<div style="font-size: 0.875rem; line-height: 1.5;">' + "<br>".join(lines) + "</div>"
@@ -208,7 +208,8 @@ class ControlPanel:
                 self.g_apply.on_click(self._on_g_apply)
 
         with self.tabs.add_tab("Plots", viser.Icon.CHART_LINE):
-            self.plots = Plots(gui, n_joints=self.n, window_s=plot_window_s)
+            self.plots = Plots(gui, n_joints=self.n, window_s=plot_window_s,
+                               bend_limit_deg=float(np.degrees(controller.geometry.bend_limit_rad)))
 
         self.morphology_tab = self.tabs.add_tab("Morphology", viser.Icon.ROTATE_360)
         with self.morphology_tab:

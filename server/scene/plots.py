@@ -47,7 +47,7 @@ class Plots:
 
     def __init__(
         self, gui: viser.GuiApi, *, n_joints: int, window_s: float = 10.0, dt_s: float = 0.04,
-        period_s: float = 0.2,
+        period_s: float = 0.2, bend_limit_deg: float = 70.0,
     ) -> None:
         self.n = n_joints
         self.window_s = window_s
@@ -85,7 +85,8 @@ class Plots:
             ),
             title="α, deg: commanded (dashed), measured (solid; a gap: not observable), "
             "band: what the cables allow",
-            scales={"x": {"time": False}},
+            # A fixed range: uPlot's auto-range cannot skip the NaN of a gap, and every bend lies in it.
+            scales={"x": {"time": False}, "y": {"auto": False, "range": (-bend_limit_deg, bend_limit_deg)}},
             aspect=1.6,
         )
         self.load = gui.add_uplot(

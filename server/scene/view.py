@@ -5,8 +5,8 @@
 arrays straight from the core's SI ``State``.
 
 A joint whose bend the cables cannot tell (both slack, or the torque off) is never drawn as a confident
-solid: the measured chain takes the middle of the interval the readings allow, an amber sweep at the
-joint spans that interval, and the housing of the module the joint carries turns amber.
+solid: the measured chain takes the middle of the interval the readings allow, a fuchsia sweep at the
+joint spans that interval, and the housing of the module the joint carries turns fuchsia.
 """
 
 from __future__ import annotations
@@ -215,7 +215,7 @@ def _add_parts(
 
 
 class _Uncertainty:
-    """Per joint of the measured body: an amber sweep over [lo, hi] and the carried module's tint.
+    """Per joint of the measured body: a fuchsia sweep over [lo, hi] and the carried module's tint.
 
     The sweeps are children of the rolling bases (the frame after the roll, before the bend), created
     once and hidden; a frame only toggles them and moves their vertices when the interval changes.
@@ -226,7 +226,7 @@ class _Uncertainty:
 
     def __init__(self, scene: viser.SceneApi, body: _BodyNodes, geometry: kin.RobotGeometry) -> None:
         lay = layout(geometry)
-        self._radii = (1.15 * lay.radius, 0.9 * lay.length)
+        self._radii = (1.15 * lay.radius, 1.1 * lay.length)
         limit = geometry.bend_limit_rad
         self.fans: list[viser.MeshHandle] = [
             scene.add_mesh_simple(

@@ -249,6 +249,27 @@ async def viser_viewer(url: str, idx: int, counts: Counts, stop: asyncio.Event) 
 # --- the run ----------------------------------------------------------------------------------------
 
 
+async def start_gait(http: httpx.AsyncClient, lease: str, *, attempts: int = 3) -> list[str]:
+    """Run the gait; after a fault (a starved host can miss the servos' 200 ms Bus Watchdog while
+    everything starts) reset and try again. Returns the faults met on the way."""
+    met: list[str] = []
+    for _ in range(attempts):
+        state = (await http.get("/api/state")).json()
+        if state["safety"] != "ok":
+            met += [f"{f['code']}: {f['message']}" for f in state["faults"]]
+            await http.post("/api/reset", headers={"X-Lease": lease})
+        await http.post("/api/run", headers={"X-Lease": lease})
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            state = (await http.get("/api/state")).json()
+            if state["motion"] == "running" and state["safety"] == "ok":
+                return met
+            if state["safety"] != "ok":
+                break
+            await asyncio.sleep(0.2)
+    raise RuntimeError(f"the gait did not start: mode {state['mode']}; faults met {met + state['faults']}")
+
+
 def cpu_s(proc: psutil.Process) -> float:
     t = proc.cpu_times()
     return t.user + t.system
@@ -264,17 +285,12 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
     me = psutil.Process()
     async with httpx.AsyncClient(base_url=base, timeout=30) as http:
         lease = (await http.post("/api/lease", json={"name": "bench_load"})).json()["lease"]
-        r = await http.post("/api/run", headers={"X-Lease": lease})
-        if r.status_code != 202:
-            faults = (await http.get("/api/state")).json()["faults"]
-            raise RuntimeError(f"run refused: {r.text}; faults {faults}; server output "
-                               + "\n".join(served.output[-20:]))
-        deadline = time.monotonic() + 20
-        while (await http.get("/api/state")).json()["motion"] != "running":
-            if time.monotonic() > deadline:
-                raise RuntimeError("the gait did not start")
-            await asyncio.sleep(0.2)
-        await asyncio.sleep(2.0)
+        start_faults: list[str] = []
+        for _ in range(3):  # running, and still running 2 s later
+            start_faults += await start_gait(http, lease)
+            await asyncio.sleep(2.0)
+            if (await http.get("/api/state")).json()["safety"] == "ok":
+                break
         rss_start = server_ps.memory_info().rss
 
         readers = args.clients - args.stalled_clients
@@ -350,6 +366,11 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
           f"(close codes {sorted(set(viser_dropped))}); -1 = EOF without a close frame")
     faults0 = {json.dumps(f, sort_keys=True) for f in state0.get("faults", [])}
     new = [f for f in state1.get("faults", []) if json.dumps(f, sort_keys=True) not in faults0]
+    if state0["safety"] != "ok" or state1["safety"] != "ok":
+        print("  NOTE               the robot was not running throughout (fault or e-stop): these loop and "
+              "CPU figures are not those of a running gait")
+    if start_faults:
+        print(f"  before the window  {len(start_faults)} fault(s) while starting, reset: {start_faults[:2]}")
     print(f"  mode               {state0['mode']} at the start, {state1['mode']} at the end; bus margin "
           f"{args.bus_margin_ms} ms, retries {args.bus_retries}; {len(new)} new fault(s)"
           + "".join(f"\n    {f.get('code')}: {f.get('message')}" for f in new[:5]))

@@ -311,7 +311,8 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
         state0 = (await http.get("/api/state")).json()
         w0, c0, e0, m0 = time.monotonic(), cpu_s(server_ps), cpu_s(emulator_ps), cpu_s(me)
         n0 = len(counts.ticks)
-        msgs0, frames0 = sum(counts.ws_messages), sum(counts.viser_frames)
+        per_client0 = list(counts.ws_messages)
+        msgs0, frames0 = sum(per_client0), sum(counts.viser_frames)
         p99_samples: list[float] = []
         while time.monotonic() - w0 < args.seconds:
             await asyncio.sleep(2.0)
@@ -321,6 +322,7 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
         rss_end = server_ps.memory_info().rss
         window_ticks = counts.ticks[n0:]
         msgs, frames = sum(counts.ws_messages) - msgs0, sum(counts.viser_frames) - frames0
+        per_client = sorted(b - a for a, b in zip(per_client0, counts.ws_messages, strict=True))
         stop.set()
         await asyncio.gather(*tasks)
         dropped = [await asyncio.to_thread(drain, s, 15.0) for s in stalled]
@@ -339,7 +341,6 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
     cpu = (c1 - c0) / wall * 100.0
     ws_dropped = [c for c in dropped[: args.stalled_clients] if c is not None]
     viser_dropped = [c for c in dropped[args.stalled_clients :] if c is not None]
-    per_client = sorted(counts.ws_messages)
     print(f"bench_load: {args.clients} /ws clients ({args.stalled_clients} never reading), "
           f"{args.viewers} viser viewers through the proxy ({args.stalled_viewers} never reading), scene on, "
           f"milr serve against milr emulate ({emulate.device}) in its own process; {wall:.1f} s window")

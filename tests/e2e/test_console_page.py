@@ -378,9 +378,14 @@ def test_with_auth_on_the_page_needs_the_token(page: Page, config: Path) -> None
         wait_until(lambda: s.state()["mode"] == "estop", what="the e-stop to work with auth on")
 
 
-def restore_defaults(served: Served) -> None:
-    """Default gait (G = 0) and planar planes again, so later tests start from the usual robot."""
+def restore_defaults(served: Served, page: Page | None = None) -> None:
+    """Default gait (G = 0, no offset) and planar planes, so a test starts from the usual robot whatever
+    the one before left; first gives back a lease ``page`` still holds."""
     with served.http() as http:
+        lease = page.evaluate("window.milrConsole && window.milrConsole.ui.lease") if page else None
+        if lease:
+            page.evaluate("window.milrConsole.actions.release()")  # type: ignore[union-attr]
+            wait_until(lambda: served.state()["lease"] is None, what="the page to release its lease")
         http.post("/api/stop")
         wait_until(lambda: served.state()["motion"] == "idle", timeout_s=20, what="the robot to stop")
         # No heartbeats here: send both at once, well inside the deadman, and let the transition finish.
@@ -399,9 +404,11 @@ def restore_defaults(served: Served) -> None:
 INTERVAL = re.compile(r"^– not observable \((-?\d+)…(-?\d+)°\)$")
 
 
+@pytest.mark.usefixtures("release_after")
 def test_the_joints_card_shows_not_observable_with_the_interval(page: Page, served: Served) -> None:
     """A joint with observable=false shows "not observable" and its interval, read field by field."""
     ensure_idle(served)
+    restore_defaults(served)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     # The formatter on a state it did not come from: null alpha, the interval, observable false.
     rows = page.evaluate("""async () => {
@@ -436,16 +443,14 @@ def test_the_joints_card_shows_not_observable_with_the_interval(page: Page, serv
         # Observable joints show a number, never the interval.
         shown = page.locator('#joints tbody tr[data-observable="true"] td:nth-child(3)').all_inner_texts()
         assert all(re.fullmatch(r"-?\d+\.\d°", t) for t in shown), shown
-        page.keyboard.press("s")
-        page.keyboard.press("Shift+L")
-        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
     finally:
-        restore_defaults(served)
+        restore_defaults(served, page)
 
 
 @pytest.mark.usefixtures("release_after")
 def test_the_transition_mode_control_sends_the_chosen_mode(page: Page, served: Served) -> None:
     ensure_idle(served)
+    restore_defaults(served)
     sent: list[dict[str, Any]] = []
     page.on("request", lambda r: sent.append(json.loads(r.post_data or "null") or {})
             if r.url.endswith("/api/morphology") and r.method == "PUT" else None)
@@ -467,14 +472,13 @@ def test_the_transition_mode_control_sends_the_chosen_mode(page: Page, served: S
         assert sent[-1] == {"name": "planar"}
         wait_until(lambda: served.state()["transition"] is None, timeout_s=30, what="the transition to end")
     finally:
-        page.keyboard.press("Shift+L")
-        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
-        restore_defaults(served)
+        restore_defaults(served, page)
 
 
 @pytest.mark.usefixtures("release_after")
 def test_a_per_joint_g_is_shown_per_joint_and_one_number_sets_every_joint(page: Page, served: Served) -> None:
     ensure_idle(served)
+    restore_defaults(served)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     take_control(page, served, "e2e-perjoint")
     try:
@@ -489,6 +493,4 @@ def test_a_per_joint_g_is_shown_per_joint_and_one_number_sets_every_joint(page: 
         set_param(page, served, "G", 0.5)
         expect(line).to_be_hidden()
     finally:
-        page.keyboard.press("Shift+L")
-        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
-        restore_defaults(served)
+        restore_defaults(served, page)

@@ -140,3 +140,14 @@ def test_a_stalled_tick_shows_in_the_lateness_not_only_as_skipped_periods() -> N
     assert stats.lateness_max_s == pytest.approx(0.9901) and stats.overruns == 100
     on_time = tick_lateness(start=0.0502, end=0.051, deadline=0.05, period=period, skipped=0)
     assert on_time == pytest.approx(2e-4)
+
+
+def test_the_measurement_thresholds_come_from_the_settings() -> None:
+    from server.core import ControllerConfig
+
+    cfg = ControllerConfig(band_tol_deg=1.5, taut_load_pct=3.0, load_margin_pct=0.5)
+    controller = Controller(None, geometry=kin.RobotGeometry(), config=cfg)  # type: ignore[arg-type]
+    assert controller.loop.thresholds == kin.MeasurementThresholds(band_tol_deg=1.5, taut_load_pct=3.0,
+                                                                   load_margin_pct=0.5)
+    with pytest.raises(ValueError, match="taut_load_pct must be >= 0"):
+        ControllerConfig(taut_load_pct=-1.0)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import kinematics as kin
+
 TRANSITION_MODES: tuple[str, ...] = ("home", "compliant")
 """How a transition reorients the planes (see ``ControllerConfig.transition_mode``)."""
 
@@ -54,6 +56,13 @@ class ControllerConfig:
     straighten_confirm_s: float = 5.0
     """How long a ``home`` transition waits for the measurement to confirm straight joints before it gives
     up and stops where it is, s."""
+    band_tol_deg: float = 0.5
+    """Measured state: both cable readings within this of each other means both cables are taut, deg
+    (``kinematics.MeasurementThresholds``; calibrate on the robot)."""
+    taut_load_pct: float = 0.2
+    """Measured state: a cable counts as taut only with at least this reel-in Present Load, percent."""
+    load_margin_pct: float = 0.2
+    """Measured state: ... and only when it pulls harder than the other cable by this much, percent."""
     unwind_turns: bool = False
     """Roll the bases back through every whole turn they made (cables or wiring that must not twist);
     by default they take the short way, which the slip rings allow."""
@@ -69,6 +78,8 @@ class ControllerConfig:
                     raise ValueError(f"{f.name} must be a string, got {v!r}")
             elif isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+        if self.taut_load_pct < 0:
+            raise ValueError(f"taut_load_pct must be >= 0, got {self.taut_load_pct:g}")
         if self.transition_mode not in TRANSITION_MODES:
             raise ValueError(f"transition_mode must be one of {', '.join(TRANSITION_MODES)}, "
                              f"got {self.transition_mode!r}")
@@ -88,6 +99,19 @@ class ControllerConfig:
             "fault_retry_s",
             "warning_ttl_s",
             "command_timeout_s",
+            "lease_stale_s",
+            "tracking_tol_mm",
+            "tracking_tol_deg",
+            "tracking_hold_s",
+            "straighten_confirm_s",
+            "band_tol_deg",
+            "load_margin_pct",
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name):g}")
+
+    @property
+    def thresholds(self) -> kin.MeasurementThresholds:
+        """The measured-state thresholds as the kinematics estimate takes them."""
+        return kin.MeasurementThresholds(band_tol_deg=self.band_tol_deg, taut_load_pct=self.taut_load_pct,
+                                         load_margin_pct=self.load_margin_pct)

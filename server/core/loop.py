@@ -123,6 +123,7 @@ class GaitLoop:
         self._moving_under: str | None = None  # the lease id that started the current motion
         self.tracking = TrackingMonitor(config=self.config, motor_ids=motor_ids)
         self.issues = IssueBoard(ttl_s=self.config.warning_ttl_s)
+        self.thresholds = self.config.thresholds
         self.stats = LoopStats(nominal_rate_hz=self.config.rate_hz)
         self.period = 1.0 / self.config.rate_hz
         self.tick_index = 0
@@ -268,6 +269,7 @@ class GaitLoop:
             meas.load_right,
             self.plan.alpha_cmd,
             geometry=self.ctx.geometry,
+            thresholds=self.thresholds,
         )
         self.meas_fresh = True
 

@@ -192,17 +192,12 @@ def test_random_frames_get_an_error_or_a_1xxx_close(served: Served, sent: list[F
     exchange(served, sent)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "uvicorn's websockets-sansio protocol (the 'auto' choice) closes 1007 but logs the UnicodeDecodeError "
-    "with a traceback ('Invalid UTF-8 sequence received from client.'); the server picks the protocol"))
 @settings(max_examples=5, deadline=None, database=None)
 @given(sent=st.lists(not_utf8, min_size=1, max_size=2))
 def test_text_frames_that_are_not_utf8_are_closed_1007_without_a_traceback(served: Served,
                                                                            sent: list[Frame]) -> None:
-    try:
-        exchange(served, sent)
-    finally:
-        served.records.records.clear()  # the traceback is this test's finding, not the next test's
+    # uvicorn logs the decoding traceback; the console's log filter makes it one line (server.api.logs).
+    exchange(served, sent)
 
 
 def exchange(served: Served, sent: list[Frame]) -> None:

@@ -40,9 +40,29 @@ class RedactSecrets(logging.Filter):
         return True
 
 
+class OneLineClientErrors(logging.Filter):
+    """A client's malformed frame is the client's fault: one line in the log, not a traceback.
+
+    uvicorn's WebSocket protocol logs a text frame that is not UTF-8 with the decoding traceback (it then
+    closes the socket 1007, which is right); the traceback says nothing about the server."""
+
+    MESSAGES = ("Invalid UTF-8 sequence received from client.",)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.getMessage() in self.MESSAGES and record.exc_info:
+            detail = record.exc_info[1]
+            record.msg = f"{record.getMessage()} ({detail}); closed 1007"
+            record.args = ()
+            record.exc_info = None
+            record.exc_text = None
+            record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
 def install_redaction() -> None:
-    """Add the filter to uvicorn's loggers (idempotent; logger filters survive uvicorn's dictConfig)."""
+    """Add the filters to uvicorn's loggers (idempotent; logger filters survive uvicorn's dictConfig)."""
     for name in LOGGERS:
         logger = logging.getLogger(name)
-        if not any(isinstance(f, RedactSecrets) for f in logger.filters):
-            logger.addFilter(RedactSecrets())
+        for kind in (RedactSecrets, OneLineClientErrors):
+            if not any(isinstance(f, kind) for f in logger.filters):
+                logger.addFilter(kind())

@@ -52,6 +52,10 @@ LEASED_ROUTES = frozenset({
 })
 """Routes that need a valid lease id: without one they must never be accepted."""
 
+WITH_INPUT = frozenset({("PUT", "/api/gait"), ("PATCH", "/api/gait"), ("PUT", "/api/morphology"),
+                        ("POST", "/api/motors/{motor_id}/reboot"), ("POST", "/api/lease")})
+"""Routes with a body or a path parameter."""
+
 TIMED_OUT_OK = frozenset({("POST", "/api/reset"), ("POST", "/api/reconnect"),
                           ("POST", "/api/motors/{motor_id}/reboot")})
 """Routes whose documented 504 means the gait thread did not start the command in time (withdrawn)."""
@@ -163,14 +167,15 @@ def api_schema(fuzzed: Fuzzed) -> Any:
     return schemathesis.openapi.from_url(f"{fuzzed.url}/openapi.json")
 
 
-def fuzz(schema: Any, route: tuple[str, str], body: Callable[[Any], None]) -> None:
+def fuzz(schema: Any, route: tuple[str, str], body: Callable[[Any], None], *,
+         max_examples: int = EXAMPLES_PER_ENDPOINT) -> None:
     """Run ``body`` on valid and on schema-violating requests to ``route``."""
     method, path = route
     operation = schema[path][method]
     cases = st.one_of(operation.as_strategy(GenerationMode.POSITIVE),
                       operation.as_strategy(GenerationMode.NEGATIVE))
 
-    @FUZZ_SETTINGS
+    @settings(FUZZ_SETTINGS, max_examples=max_examples)
     @given(case=cases)
     def run(case: Any) -> None:
         body(case)
@@ -209,7 +214,10 @@ class TestWithLease:
             prepare_leased(fuzzed, motion)
             check_call(fuzzed, case, leased=True)
 
-        fuzz(api_schema, route, body)
+        # With the lease header set here, a route without a body or path parameter has nothing left to
+        # vary: a few examples say all (and home while running is a transition of seconds each).
+        n = EXAMPLES_PER_ENDPOINT if route in WITH_INPUT else min(3, EXAMPLES_PER_ENDPOINT)
+        fuzz(api_schema, route, body, max_examples=n)
 
 
 def prepare_leased(fuzzed: Fuzzed, motion: str) -> None:

@@ -6,6 +6,7 @@ by a reader thread, so the pipe never fills and callers can wait for a line with
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -13,10 +14,13 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import httpx
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -94,3 +98,20 @@ def milr_serve(args: Sequence[str], *, config: Path, kill: bool = False) -> Iter
         yield served
     finally:
         served.stop(sig=signal.SIGKILL if kill else signal.SIGINT)
+
+
+def wait_served(served: ServeProcess, port: int, timeout_s: float = 60.0) -> str:
+    """Wait until ``milr serve`` printed its URL and answers ``/api/health``; its base URL.
+
+    Raises RuntimeError with the server's last lines if it exits or does not come up in ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    base = f"http://127.0.0.1:{port}"
+    while time.monotonic() < deadline:
+        if served.proc.poll() is not None:
+            raise RuntimeError("milr serve exited:\n" + "\n".join(served.output[-40:]))
+        if served.printed_url():
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{base}/api/health", timeout=5).status_code == 200:
+                    return base
+        time.sleep(0.2)
+    raise RuntimeError("milr serve did not come up:\n" + "\n".join(served.output[-40:]))

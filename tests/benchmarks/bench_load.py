@@ -54,7 +54,7 @@ import websockets
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from tests.serve_process import ServeProcess, free_port, start_milr_serve  # noqa: E402 (needs the path above)
+from tests.serve_process import ServeProcess, free_port, start_milr_serve, wait_served  # noqa: E402 (needs the path above)
 
 CLI = [sys.executable, "-m", "server.cli"]
 
@@ -118,20 +118,6 @@ def calibrated_config(device: str, folder: Path, *, margin_ms: float | None, ret
         data["bus"]["retries"] = retries
     config.write_text(tomli_w.dumps(data))
     return config
-
-
-def wait_served(served: ServeProcess, port: int, timeout_s: float = 60.0) -> str:
-    deadline = time.monotonic() + timeout_s
-    base = f"http://127.0.0.1:{port}"
-    while time.monotonic() < deadline:
-        if served.proc.poll() is not None:
-            raise RuntimeError("milr serve exited:\n" + "\n".join(served.output[-40:]))
-        if served.printed_url():
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{base}/api/health", timeout=5).status_code == 200:
-                    return base
-        time.sleep(0.2)
-    raise RuntimeError("milr serve did not come up:\n" + "\n".join(served.output[-40:]))
 
 
 # --- clients ----------------------------------------------------------------------------------------

@@ -50,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from tests.serve_process import ServeProcess, free_port, milr_serve  # noqa: E402 (needs the path above)
+from tests.serve_process import free_port, milr_serve, wait_served  # noqa: E402 (needs the path above)
 
 SOAK_BUS_TOML = """\
 # The soak is about leaks and drift, not reply margins: the emulated servos share the server process and
@@ -420,25 +420,11 @@ def run_soak(minutes: float, *, scene: bool = True, deadman_s: float = 0.5, seed
         port = free_port()
         args = ["--port", str(port), "--deadman-s", str(deadman_s), *([] if scene else ["--headless"])]
         with milr_serve(args, config=config) as served:
-            base = _wait_up(served, port)
+            base = wait_served(served, port)
             soak = Soak(base, psutil.Process(served.proc.pid), result, seed=seed, progress=progress)
             asyncio.run(soak.run(minutes))
     result.load_end = os.getloadavg()
     return result
-
-
-def _wait_up(served: ServeProcess, port: int, timeout_s: float = 60.0) -> str:
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if served.proc.poll() is not None:
-            raise RuntimeError("milr serve exited:\n" + "\n".join(served.output[-40:]))
-        if served.printed_url():
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{base}/api/health", timeout=5).status_code == 200:
-                    return base
-        time.sleep(0.2)
-    raise RuntimeError("milr serve did not come up:\n" + "\n".join(served.output[-40:]))
 
 
 def report(r: SoakResult) -> str:

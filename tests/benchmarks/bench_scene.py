@@ -55,7 +55,7 @@ def draw_cost(n: int = 400) -> None:
         ms = np.array(times[20:]) * 1e3
         print(f"draw (FK, body frame, cables; 10 joint rotations, root pose, cable buffer; no viewer): "
               f"p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms "
-              f"-> {np.percentile(ms, 50) * 60 / 10:.1f} % of one core at 60 Hz")
+              f"-> {np.percentile(ms, 50) * 30 / 10:.1f} % of one core at 30 Hz")
     finally:
         server.stop()
 

@@ -275,18 +275,22 @@ def load_settings(
                 raise ConfigError(f"{path}: [{table}] {exc}") from None
             sources[name] = file_source
 
-    for name, value in flags.items():
-        if value is None:
-            continue
-        label = f"flag {_flag_label(name, value)}"
+    def take(name: str, value: Any, where: str, source: str) -> None:
+        nonlocal robot
         if name == "bus.baud":
-            robot = _with_baud(robot, value, label)
+            robot = _with_baud(robot, value, where)
         else:
             try:
                 values[name] = _validator(name)(value)
             except ValueError as exc:
-                raise ValueError(f"{label}: {exc}") from None
-        sources[name] = label
+                raise ValueError(f"{where}: {exc}") from None
+        sources[name] = source
+
+    for name, value in flags.items():
+        if value is None:
+            continue
+        label = f"flag {_flag_label(name, value)}"
+        take(name, value, label, label)
 
     seen: set[str] = set()
     for key, value in (overrides or {}).items():
@@ -297,15 +301,7 @@ def load_settings(
         if name in seen:
             raise ValueError(f"overrides: {name} is given twice (by its bare and its dotted name)")
         seen.add(name)
-        where = f"override {name}"
-        if name == "bus.baud":
-            robot = _with_baud(robot, value, where)
-        else:
-            try:
-                values[name] = _validator(name)(value)
-            except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from None
-        sources[name] = OVERRIDE_SOURCE
+        take(name, value, f"override {name}", OVERRIDE_SOURCE)
 
     def group(prefix: str) -> dict[str, Any]:
         return {k.removeprefix(prefix): v for k, v in values.items() if k.startswith(prefix)}

@@ -9,6 +9,7 @@ Because nothing here reads a clock, the ramps, phase continuity and transitions 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -89,15 +90,23 @@ class PlanContext:
         return int(self.geometry.n_joints)
 
 
+def _per_joint(f: Callable[[float, float], float], a: Any, b: Any) -> Any:
+    """``f(a, b)``, joint by joint when either is a per-joint tuple (a number stands for every joint)."""
+    if not (isinstance(a, tuple) or isinstance(b, tuple)):
+        return f(a, b)
+    n = len(a) if isinstance(a, tuple) else len(b)
+    xs = a if isinstance(a, tuple) else (a,) * n
+    ys = b if isinstance(b, tuple) else (b,) * n
+    return tuple(f(x, y) for x, y in zip(xs, ys, strict=True))
+
+
 def _slew(cur: Any, target: Any, max_step: float) -> Any:
     """Move ``cur`` toward ``target`` by at most ``max_step`` (per joint when either is a tuple)."""
-    if isinstance(cur, tuple) or isinstance(target, tuple):
-        n = len(cur) if isinstance(cur, tuple) else len(target)
-        c = cur if isinstance(cur, tuple) else (cur,) * n
-        t = target if isinstance(target, tuple) else (target,) * n
-        return tuple(_slew(a, b, max_step) for a, b in zip(c, t, strict=True))
-    d = target - cur
-    return target if abs(d) <= max_step else cur + math.copysign(max_step, d)
+    def one(c: float, t: float) -> float:
+        d = t - c
+        return t if abs(d) <= max_step else c + math.copysign(max_step, d)
+
+    return _per_joint(one, cur, target)
 
 
 def slew_gait(cur: kin.GaitParams, target: kin.GaitParams, *, dt: float, config: ControllerConfig,
@@ -324,12 +333,7 @@ LIMITS_RENEW_S = 0.1
 
 
 def _blend(cur: Any, nxt: Any, k: float) -> Any:
-    if isinstance(cur, tuple) or isinstance(nxt, tuple):
-        n = len(cur) if isinstance(cur, tuple) else len(nxt)
-        c = cur if isinstance(cur, tuple) else (cur,) * n
-        x = nxt if isinstance(nxt, tuple) else (nxt,) * n
-        return tuple(a + k * (b - a) for a, b in zip(c, x, strict=True))
-    return cur + k * (nxt - cur)
+    return _per_joint(lambda c, x: c + k * (x - c), cur, nxt)
 
 
 def _g_ramp_limits(eff: kin.GaitParams, G_goal: Any, alpha: FloatArray, ctx: PlanContext) -> kin.RampLimits:

@@ -30,6 +30,10 @@ from server.scene.view import DrawnFrame, RobotView
 log = logging.getLogger(__name__)
 
 
+MAX_RATE_HZ = 30.0
+"""Frames drawn per second at most (60 cost the server about 10 % of a core more with five viewers)."""
+
+
 class SceneServer:
     """viser server + robot view + GUI panel, fed by a controller subscription."""
 
@@ -39,7 +43,7 @@ class SceneServer:
         *,
         host: str = "127.0.0.1",
         port: int = 0,
-        max_rate_hz: float = 30.0,
+        max_rate_hz: float = MAX_RATE_HZ,
         gui_rate_hz: float = 10.0,
         plot_window_s: float = 10.0,
         heartbeat_s: float = 0.2,
@@ -173,7 +177,7 @@ def start_scene(
     *,
     host: str = "127.0.0.1",
     port: int = 0,
-    max_rate_hz: float = 30.0,
+    max_rate_hz: float = MAX_RATE_HZ,
     session_header: str = SESSION_HEADER,
     console_host: str | None = None,
     console_port: int | None = None,

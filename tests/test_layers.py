@@ -1,8 +1,8 @@
 """The layout holds: imports flow down the layers, the core imports no web or 3D library, the API and
 the 3D scene never import each other, no import cycles, and no source file is over 500 lines.
 
-Layers, bottom up: kinematics <- hardware <- server.core <- server.api | server.scene <- server (top:
-settings, app, cli). See docs/architecture.md."""
+Layers, bottom up: kinematics <- hardware <- server.core <- server.trials <- server.api | server.scene <-
+server (top: settings, app, cli). See docs/architecture.md."""
 
 from __future__ import annotations
 
@@ -17,8 +17,10 @@ SOURCES = ("kinematics", "hardware", "server")
 FORBIDDEN: dict[str, set[str]] = {
     "kinematics": {"hardware", "server"},
     "hardware": {"server"},
-    "server.core": {"server.api", "server.scene", "server.settings", "server.app", "server.cli",
-                    "fastapi", "starlette", "pydantic", "viser", "uvicorn", "websockets"},
+    "server.core": {"server.api", "server.scene", "server.trials", "server.settings", "server.app",
+                    "server.cli", "fastapi", "starlette", "pydantic", "viser", "uvicorn", "websockets"},
+    "server.trials": {"server.api", "server.scene", "server.settings", "server.app", "server.cli",
+                      "fastapi", "starlette", "pydantic", "viser", "uvicorn", "websockets"},
     # The viser proxy serves viser's bundled client files, so the api may import viser (not the scene).
     "server.api": {"server.scene", "server.settings", "server.app", "server.cli"},
     "server.scene": {"server.api", "server.settings", "server.app", "server.cli", "fastapi", "starlette",

@@ -1,8 +1,10 @@
 """make_robot: the one way the server and the tests get a robot.
 
-``backend="emulator"`` starts the Protocol 2.0 emulator in this process on a pty, calibrates from the
-positions it starts at (the emulated robot lies straight, planes aligned), and drives it through the
-very same MilrRobot and dynamixel-sdk code as the real robot. ``backend="dynamixel"`` opens a real
+``backend="emulator"`` starts the Protocol 2.0 emulator on a pty, in a child process (``process=True``:
+``milr emulate``, as a U2D2 would be, and what ``milr serve`` does) or in this process (for tests that
+inject faults through ``robot.emulator``); it calibrates from the positions the emulator starts at (the
+emulated robot lies straight, planes aligned), and drives it through the very same MilrRobot and
+dynamixel-sdk code as the real robot. ``backend="dynamixel"`` opens a real
 U2D2 and refuses to run without calibration zeros in the config.
 """
 
@@ -40,11 +42,14 @@ def make_robot(
     device: str | None = None,
     baud: int | None = None,
     pacing: bool = True,
+    process: bool = False,
 ) -> MilrRobot:
     """A robot, not yet connected (call ``connect()``); ``close()`` also stops an emulator it started.
 
-    ``robot.emulator`` is the in-process emulator (for fault injection), or None on real hardware.
-    ``baud`` defaults to the config's ``bus.baud``. ``pacing`` (emulator only) replies at wire speed.
+    ``robot.emulator`` is the in-process emulator (for fault injection), the
+    :class:`~hardware.emulator.EmulatorProcess` with ``process``, or None on real hardware. A child that
+    dies is a lost port to the robot (its pty vanishes), as a pulled U2D2 is. ``baud`` defaults to the
+    config's ``bus.baud``. ``pacing`` (emulator only) replies at wire speed.
     """
     baud = baud or config.bus.baud
     if backend == "dynamixel":
@@ -54,6 +59,8 @@ def make_robot(
         return MilrRobot(config, device=device, baud=baud)
     if backend != "emulator":
         raise ValueError(f"backend: must be 'emulator' or 'dynamixel', got {backend!r}")
+    if process:
+        return _emulator_process(config, baud=baud, pacing=pacing)
     from hardware.emulator import milr_emulator
 
     emulator = milr_emulator(config, baud=baud, pacing=pacing)
@@ -61,6 +68,30 @@ def make_robot(
         zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
         # The stable path is a symlink that follows the pty across pull_port()/replug().
         calibrated = emulator_bus_options(config).with_zeros(zeros)
+        robot = MilrRobot(calibrated, device=emulator.stable_path, baud=baud)
+    except BaseException:
+        emulator.stop()
+        raise
+    robot.emulator = emulator
+    robot.on_close.append(emulator.stop)
+    return robot
+
+
+def _emulator_process(config: RobotConfig, *, baud: int, pacing: bool) -> MilrRobot:
+    from hardware.config import default_config
+    from hardware.emulator import EmulatorProcess, initial_positions
+
+    # The child reads the robot from its TOML (the motor plan, models, signs and geometry its plant uses);
+    # a config built in code has no file to hand over, so only the built-in plan can be emulated then.
+    if config.source is None:
+        default = default_config()
+        plain = dataclasses.replace(config, bus=default.bus, zeros=None, extra={})
+        if plain != dataclasses.replace(default, extra={}):
+            raise ValueError("config: an emulator in a child process reads the robot from its TOML; "
+                             "this config has no file (config.source is None) and is not the default")
+    emulator = EmulatorProcess(baud=baud, config_path=config.source, pacing=pacing).start()
+    try:
+        calibrated = emulator_bus_options(config).with_zeros(initial_positions(config))
         robot = MilrRobot(calibrated, device=emulator.stable_path, baud=baud)
     except BaseException:
         emulator.stop()

@@ -78,7 +78,8 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
     unless headless) already listening on loopback behind the app's ``/viser`` proxy."""
     robot_cfg = settings.robot
     if settings.backend == "emulator":
-        robot = make_robot(backend="emulator", config=robot_cfg, pacing=settings.pacing)
+        robot = make_robot(backend="emulator", config=robot_cfg, pacing=settings.pacing,
+                           process=settings.emulator_process)
     else:
         robot = make_robot(backend="dynamixel", config=robot_cfg, device=settings.device)
     controller = Controller(

@@ -86,7 +86,7 @@ def _is_origin(origin: Any) -> bool:
 _CONTROLLER_FIELDS = tuple(f.name for f in fields(ControllerConfig))
 _SERVER_FIELDS = tuple(f.name for f in fields(ServerOptions))
 _BUS_FIELDS = tuple(f.name for f in fields(BusOptions))
-_TOP_FIELDS = ("backend", "device", "config_path", "pacing")
+_TOP_FIELDS = ("backend", "device", "config_path", "pacing", "emulator_process")
 
 SETTING_NAMES: tuple[str, ...] = (
     *_TOP_FIELDS,
@@ -112,7 +112,7 @@ FLAG_NAMES: Mapping[str, str] = MappingProxyType(
 """Dotted setting name -> the ``milr serve`` flag that sets it (the keys ``flags`` may hold)."""
 
 _SETTABLE = frozenset(
-    {"backend", "device", "pacing", "bus.baud",
+    {"backend", "device", "pacing", "emulator_process", "bus.baud",
      *(n for n in SETTING_NAMES if n.startswith(("server.", "controller.")))}
 )
 """Names the flag and override layers may set; the other bus options come from the TOML only."""
@@ -125,8 +125,8 @@ def _check_top(name: str, value: Any) -> Any:
         raise ValueError(f"device must be a serial device path, got {value!r}")
     if name == "config_path" and value is not None and not isinstance(value, Path):
         raise ValueError(f"config_path must be a Path, got {value!r}")
-    if name == "pacing" and not isinstance(value, bool):
-        raise ValueError(f"pacing must be true or false, got {value!r}")
+    if name in ("pacing", "emulator_process") and not isinstance(value, bool):
+        raise ValueError(f"{name} must be true or false, got {value!r}")
     return value
 
 
@@ -145,6 +145,10 @@ class Settings:
     """The robot TOML the values were read from; None for the built-in defaults."""
     pacing: bool = True
     """Emulator replies at wire speed (tests turn it off to run faster)."""
+    emulator_process: bool = True
+    """Run the emulated bus in a child process (``milr emulate`` on a pty, as a U2D2 would be), so it does
+    not share the server's GIL; False runs it in the server's process (tests that inject faults through
+    ``robot.emulator``)."""
     robot: RobotConfig = field(default_factory=default_config)
     """Geometry, motor plan, calibration and bus options (the baud rate is ``robot.bus.baud``)."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)

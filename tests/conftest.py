@@ -49,7 +49,8 @@ def emulator_controller(**overrides: Any) -> Iterator[Any]:
     """A started Controller on the emulator backend (the real MilrRobot, dynamixel-sdk and Protocol 2.0
     emulator on a pty), with its app, built by ``server.app.build`` like ``milr serve``; stopped and closed
     afterwards. ``token`` turns auth on; every other keyword is a settings override (``deadman_s``,
-    ``rate_hz``, ``pacing``, ``config_path``, any controller setting).
+    ``rate_hz``, ``pacing``, ``config_path``, any controller setting). The emulator runs in this process
+    (``emulator_process=False``) so that tests can inject faults through ``robot.emulator``.
 
     The emulator answers at once (``pacing=False``) unless asked: paced replies need several wake-ups of
     the emulator thread per exchange, and on a loaded 2-core box those wake-ups can starve past any
@@ -70,7 +71,7 @@ def emulator_controller(**overrides: Any) -> Iterator[Any]:
         config_path = Path(tmp.name)
     settings = load_settings(
         config_path=config_path,
-        overrides={"deadman_s": 0.0, "pacing": False, **FAST, **overrides},
+        overrides={"deadman_s": 0.0, "pacing": False, "emulator_process": False, **FAST, **overrides},
     )
     console = build(settings, token=token, scene=False)
     try:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from hardware.emulator.core import Emulator, EmulatorStats, Plant, wire_time_s
 from hardware.emulator.faults import Faults
-from hardware.emulator.milr import initial_ticks, milr_emulator
+from hardware.emulator.milr import initial_positions, initial_ticks, milr_emulator
 from hardware.emulator.motor import DeviceStatusError, EmulatedMotor
 from hardware.emulator.plant import MilrPlant, PlantState
 from hardware.emulator.process import EmulatorProcess
@@ -24,6 +24,7 @@ __all__ = [
     "MilrPlant",
     "Plant",
     "PlantState",
+    "initial_positions",
     "initial_ticks",
     "milr_emulator",
     "wire_time_s",

@@ -23,6 +23,9 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
     2 on bad arguments (message on stderr).
     """
     from hardware.emulator.milr import milr_emulator
+    from hardware.emulator.process import die_with_parent
+
+    die_with_parent()  # only when started by EmulatorProcess (it sets the parent's pid)
 
     if baud not in BAUD_REGISTER_BY_RATE:
         print(f"milr emulate: --baud {baud} is not a Dynamixel rate {sorted(BAUD_REGISTER_BY_RATE)}",

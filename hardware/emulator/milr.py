@@ -14,6 +14,13 @@ def initial_ticks(index: int) -> int:
     return 1000 + (index * 733) % 2000
 
 
+def initial_positions(config: RobotConfig | None = None) -> dict[int, int]:
+    """Motor ID -> the Present Position :func:`milr_emulator` starts it at: the straight body with its
+    planes aligned, so also the calibration zeros (known without asking an emulator in another process)."""
+    config = config or default_config()
+    return {mid: initial_ticks(k) for k, mid in enumerate(config.all_ids)}
+
+
 def milr_emulator(config: RobotConfig | None = None, *, baud: int = 1_000_000, pacing: bool = True,
                   start: bool = True) -> Emulator:
     """The MILR robot's bus, started (unless ``start=False``), with the MILR plant.
@@ -26,8 +33,8 @@ def milr_emulator(config: RobotConfig | None = None, *, baud: int = 1_000_000, p
     """
     config = config or default_config()
     motors = [
-        EmulatedMotor(config.model_of(mid), mid, position=initial_ticks(k), return_delay=0)
-        for k, mid in enumerate(config.all_ids)
+        EmulatedMotor(config.model_of(mid), mid, position=ticks, return_delay=0)
+        for mid, ticks in initial_positions(config).items()
     ]
     zeros = {m.id: m.position for m in motors}
     plant = MilrPlant(geometry=config.geometry, cable_left_ids=config.cable_left_ids,

@@ -2,16 +2,39 @@
 
 from __future__ import annotations
 
+import ctypes
+import logging
 import os
 import select
 import signal
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 _REPO_ROOT = Path(__file__).resolve().parents[2]
+_PR_SET_PDEATHSIG = 1
+PARENT_ENV = "MILR_EMULATOR_PARENT_PID"
+"""Set by :class:`EmulatorProcess` for its child: the pid whose death must stop the emulator."""
+log = logging.getLogger(__name__)
+
+
+def die_with_parent() -> None:
+    """In the child: SIGTERM when the parent named by ``PARENT_ENV`` dies, even by SIGKILL, so no emulator
+    outlives the server that started it. Linux only (prctl); elsewhere the parent's stop is the only guard.
+    Done in the child at start rather than in a ``preexec_fn``, which is unsafe in a threaded parent."""
+    parent = os.environ.get(PARENT_ENV)
+    if not parent:
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return  # no prctl here: nothing to arm
+    if os.getppid() != int(parent):  # the parent died before prctl took effect
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 class EmulatorProcess:
@@ -22,9 +45,19 @@ class EmulatorProcess:
     """
 
     def __init__(self, *, baud: int = 1_000_000, extra_args: Sequence[str] = (),
-                 start_timeout_s: float = 20.0, stop_timeout_s: float = 5.0) -> None:
+                 config_path: Path | None = None, pacing: bool = True, start_timeout_s: float = 20.0,
+                 stop_timeout_s: float = 5.0,
+                 on_exit: Callable[[int], None] | None = None) -> None:
         self.baud = baud
         self.extra_args = tuple(str(a) for a in extra_args)
+        if config_path is not None:
+            self.extra_args += ("--config", str(config_path))
+        if not pacing:
+            self.extra_args += ("--no-pacing",)
+        self.on_exit = on_exit
+        """Called with the exit code (on a watcher thread) when the child exits without :meth:`stop`."""
+        self.stable_path = ""
+        """A symlink to the child's current pty that survives :meth:`pull_port` / :meth:`replug`."""
         self.start_timeout_s = start_timeout_s
         self.stop_timeout_s = stop_timeout_s
         self.proc: subprocess.Popen[bytes] | None = None
@@ -39,13 +72,25 @@ class EmulatorProcess:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_REPO_ROOT), env.get("PYTHONPATH", "")) if p)
         env["PYTHONUNBUFFERED"] = "1"
+        env[PARENT_ENV] = str(os.getpid())
         cmd = [sys.executable, "-m", "hardware.emulator", "--baud", str(self.baud), *self.extra_args]
         # Unbuffered bytes: a buffered reader would swallow the DEVICE= line that select() waits for.
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, bufsize=0, env=env, cwd=_REPO_ROOT)
         lines = self._read_until("DEVICE=", self.start_timeout_s)
         self.device_path = lines[-1].removeprefix("DEVICE=")
         self.banner = lines[0]
+        link = self.banner.partition("stable link ")[2].partition(";")[0].strip()
+        self.stable_path = link or self.device_path
+        threading.Thread(target=self._watch, args=(self.proc,), name="emulator-watch", daemon=True).start()
         return self
+
+    def _watch(self, proc: subprocess.Popen[bytes]) -> None:
+        code = proc.wait()
+        if self.proc is proc:  # not stopped by us: the emulated robot is gone, like a pulled U2D2
+            log.error("the emulator process (pid %d) exited with code %d: the emulated bus is gone; "
+                      "restart the console", proc.pid, code)
+            if self.on_exit is not None:
+                self.on_exit(code)
 
     def _read_until(self, prefix: str, timeout_s: float) -> list[str]:
         """Read the child's stdout lines until one starts with ``prefix``; returns all lines read."""

@@ -3,6 +3,7 @@
 // (GET /api/limits, the state stream): a parameter added to the server's table appears here unchanged.
 import { api, ApiError, withToken, wsUrl } from "./api.js";
 import { listText, PHASE_TEXT, renderJoints } from "./joints.js";
+import { mountTrials } from "./trials.js";
 
 const $ = (id) => document.getElementById(id);
 const LOG_MAX = 300;
@@ -130,6 +131,7 @@ const actions = {
 function setLease(id) {
   ui.lease = id || null;
   ui.worker.postMessage({ type: "lease", lease: ui.lease });
+  if (ui.trials) ui.trials.leaseChanged();
   renderLease();
   renderBackgroundNotice();
 }
@@ -814,6 +816,7 @@ function main() {
   }
   document.addEventListener("visibilitychange", renderBackgroundNotice);
   renderKeys();
+  ui.trials = mountTrials($("trials-card"), { lease: () => ui.lease, log });
   startLink();
   adoptSessionLease();
   loadLimits();

@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass
+from typing import Literal
 
 import kinematics as kin
 from hardware.interface import Robot
@@ -32,6 +34,27 @@ from server.core.state import MotorIds, State
 from server.core.validate import Context, patched, validate
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CommandEvent:
+    """One ``submit``, accepted or refused, as told to the command observers (trial recording)."""
+
+    seq: int | None
+    """The sequence number ``submit`` returned; None for a refused command."""
+    kind: str
+    """Command type, e.g. SetGait, EStop."""
+    source: str
+    """Who sent it (``api:<client>``, ``viser:<client>``, ``script``, ...)."""
+    outcome: Literal["accepted", "rejected"]
+    message: str | None
+    """Why it was refused (the ``Rejected`` message), else None."""
+    field: str | None
+    """The refused field, if one was to blame."""
+    t: float
+    """Controller clock at submit, s."""
+    command: Command | None = None
+    """The command (validated when accepted); immutable apart from a reply's future."""
 
 
 class Controller:
@@ -65,6 +88,8 @@ class Controller:
         # Guards the subscriber list (subscribe/unsubscribe from any thread; the gait thread copies it).
         self._subs_lock = threading.Lock()
         self._subscribers: list[Callable[[State], None]] = []
+        self._observers: list[Callable[[CommandEvent], None]] = []
+        self._observer_failed: set[int] = set()  # ids of observers whose exception was logged
         target = default_gait()
         self._accepted_target = target  # submit-side view of the target, guarded by _submit_lock
         self.loop = GaitLoop(
@@ -128,10 +153,20 @@ class Controller:
             # Nothing to validate: never wait for the submit lock, which a concurrent gait command holds
             # through its feasibility check.
             seq = self._next_seq()
-            self._inbox.put(Queued(seq, command, source, self.clock()))
+            now = self.clock()
+            self._inbox.put(Queued(seq, command, source, now))
             if isinstance(command, EStop):
                 self.loop.wake.set()  # cut torque now, not at the next deadline
+            self._observe(seq, command, source, now)
             return seq
+        try:
+            seq = self._submit_checked(command, source=source, lease_id=lease_id)
+        except Rejected as exc:
+            self._observe(None, command, source, self.clock(), exc)
+            raise
+        return seq
+
+    def _submit_checked(self, command: Command, *, source: str, lease_id: str | None) -> int:
         if isinstance(command, LEASED):
             self._leases.check(lease_id, action=command_kind(command))
         with self._submit_lock:
@@ -150,7 +185,9 @@ class Controller:
             elif isinstance(command, PatchGait):
                 self._accepted_target = patched(self._accepted_target, command.changes)
             seq = self._next_seq()
-            self._inbox.put(Queued(seq, command, source, self.clock()))
+            now = self.clock()
+            self._inbox.put(Queued(seq, command, source, now))
+        self._observe(seq, command, source, now)
         return seq
 
     def wait_done(self, command: Reply, *, timeout_s: float | None = None) -> str:
@@ -191,6 +228,23 @@ class Controller:
 
         return unsubscribe
 
+    def observe_commands(self, callback: Callable[[CommandEvent], None]) -> Callable[[], None]:
+        """Call ``callback(event)`` after every ``submit``, accepted or refused, on the submitting thread;
+        returns the unsubscribe. The callback must not block; an exception in it is logged once."""
+        with self._subs_lock:
+            self._observers.append(callback)
+
+        def unsubscribe() -> None:
+            with self._subs_lock:
+                if callback in self._observers:
+                    self._observers.remove(callback)
+
+        return unsubscribe
+
+    def check_lease(self, lease_id: str | None, *, action: str) -> str:
+        """Raise ``Rejected("conflict")`` unless ``lease_id`` is the current lease; returns the holder."""
+        return self._leases.check(lease_id, action=action)
+
     # ------------------------------------------------------------------ the lease
 
     def acquire_lease(self, name: str, *, owner: str | None = None, takeover: bool = False) -> LeaseGrant:
@@ -227,6 +281,25 @@ class Controller:
     def _gait_dropped(self, target: kin.GaitParams) -> None:
         with self._submit_lock:
             self._accepted_target = target
+
+    def _observe(self, seq: int | None, command: Command, source: str, now: float,
+                 refused: Rejected | None = None) -> None:
+        if refused is None:
+            event = CommandEvent(seq, command_kind(command), source, "accepted", None, None, now, command)
+        else:
+            event = CommandEvent(None, command_kind(command), source, "rejected", refused.message,
+                                 refused.field, now, command)
+        with self._subs_lock:
+            observers = list(self._observers)
+        for cb in observers:
+            try:
+                cb(event)
+            except Exception:  # a broken observer must not refuse or lose a command
+                with self._subs_lock:
+                    first = id(cb) not in self._observer_failed
+                    self._observer_failed.add(id(cb))
+                if first:
+                    log.exception("command observer %r raised", cb)  # the traceback once
 
     def _publish(self, state: State) -> None:
         with self._subs_lock:

@@ -374,7 +374,11 @@ export function mountTrials(root, { lease, log = () => {} }) {
 
   startBtn.addEventListener("click", async () => {
     const info = await act("Start recording", "/api/trials", { name: nameInput.value, notes: notesInput.value });
+    // Disabled while the request was out, the button lost the focus: give it back where it helps.
     if (info) stopBtn.focus();
+    else if (!fieldErr.name.hidden) nameInput.focus();
+    else if (!fieldErr.notes.hidden) notesInput.focus();
+    else if (!startBtn.disabled) startBtn.focus();
   });
   stopBtn.addEventListener("click", async () => {
     const info = await act("Stop recording", "/api/trials/current/stop");
@@ -382,7 +386,10 @@ export function mountTrials(root, { lease, log = () => {} }) {
       // The trial just stopped: show its segment summary at once.
       st.open.add(info.id);
       renderList();
-      startBtn.focus();
+      if (!startBtn.disabled) startBtn.focus();
+      else nameInput.focus();
+    } else if (!stopBtn.disabled) {
+      stopBtn.focus();
     }
   });
   nameInput.addEventListener("keydown", (event) => {

@@ -70,7 +70,7 @@ class Emulator(PacedTransport, InstructionHandlers):
             m.attach(self.sync)
         self.initial_positions: dict[int, int] = {m.id: round(m.position) for m in self._motors}
         """ID -> Present Position at construction, ticks (for the MILR robot: the calibration zeros)."""
-        self.faults = Faults(on_hardware_error=self._raise_hardware_error)
+        self.faults = Faults(on_hardware_error=self._raise_hardware_error, on_speed_cap=self._cap_speed)
         self.stats = EmulatorStats()
         self.errors: list[BaseException] = []
         """Exceptions the emulator thread met (each also printed to stderr); empty when healthy."""
@@ -173,6 +173,13 @@ class Emulator(PacedTransport, InstructionHandlers):
             if motor is None:
                 raise KeyError(f"set_hardware_error: no motor with ID {motor_id} (IDs {sorted(self.motors)})")
             motor.raise_hardware_error(bits)
+
+    def _cap_speed(self, motor_id: int, fraction: float) -> None:
+        with self.sync():  # the motor moves at its old speed up to now, capped from now on
+            motor = self.motors.get(motor_id)
+            if motor is None:
+                raise KeyError(f"cap_speed: no motor with ID {motor_id} (IDs {sorted(self.motors)})")
+            motor.speed_cap = fraction
 
     # --- one received packet ------------------------------------------------------------------
 

@@ -13,10 +13,13 @@ class Faults:
     * :meth:`corrupt_crc_every`: flip the CRC of every k-th reply (noise on the line).
     * :meth:`set_hardware_error`: raise Hardware Error Status bits on a motor, as a real shutdown
       (torque off, alert bit on its every status until a Reboot).
+    * :meth:`cap_speed`: a motor reaches only a fraction of its no-load speed (a worn gearbox, a sagging
+      supply): it still answers and reports truthfully, it just falls behind a fast goal.
     * :attr:`latency_s`: extra delay before the replies to each instruction (USB or hub latency).
     """
 
-    def __init__(self, *, on_hardware_error: Callable[[int, int], None]) -> None:
+    def __init__(self, *, on_hardware_error: Callable[[int, int], None],
+                 on_speed_cap: Callable[[int, float], None] | None = None) -> None:
         # Guards the fault settings, read by the emulator thread at each reply.
         self._lock = threading.Lock()
         self._dropped: set[int] = set()
@@ -24,6 +27,7 @@ class Faults:
         self._reply_count = 0
         self._latency_s = 0.0
         self._on_hardware_error = on_hardware_error
+        self._on_speed_cap = on_speed_cap
 
     # --- dropped motors -----------------------------------------------------------------------
 
@@ -71,6 +75,17 @@ class Faults:
         if not 0 < bits <= 0xFF:
             raise ValueError(f"set_hardware_error: bits must be in 1..255, got {bits}")
         self._on_hardware_error(int(motor_id), int(bits))
+
+    # --- speed caps ---------------------------------------------------------------------------
+
+    def cap_speed(self, motor_id: int, fraction: float) -> None:
+        """Let motor ``motor_id`` turn at most ``fraction`` (in (0, 1]; 1 removes the cap) of its no-load
+        speed."""
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"cap_speed: fraction must be in (0, 1], got {fraction}")
+        if self._on_speed_cap is None:
+            raise RuntimeError("cap_speed: this emulator has no motors to cap")
+        self._on_speed_cap(int(motor_id), float(fraction))
 
     # --- latency ------------------------------------------------------------------------------
 

@@ -94,6 +94,9 @@ class EmulatedMotor:
         self.velocity = 0.0
         """Present Velocity, ticks/s."""
         self._external_load = 0
+        self.speed_cap = 1.0
+        """Injected fault: the fraction of the model's no-load speed the shaft can reach (1: none), as a
+        worn gearbox or a low supply would allow (``Faults.cap_speed``)."""
         self.hardware_error = 0
         """Hardware Error Status bits; sticky until reboot."""
         self._registered: _Registered | None = None
@@ -183,7 +186,7 @@ class EmulatedMotor:
     # --- physics -------------------------------------------------------------------------------
 
     def _speed_limit_ticks_s(self) -> float:
-        cap = self.model.max_speed_ticks_per_s
+        cap = self.model.max_speed_ticks_per_s * self.speed_cap
         vlim = self._get("Velocity_Limit")
         if vlim > 0:
             cap = min(cap, vlim * _TICKS_PER_S_PER_VELOCITY_UNIT)
@@ -239,7 +242,7 @@ class EmulatedMotor:
                 self.position += math.copysign(step, err)
         elif mode == OperatingMode.VELOCITY:
             v = self._get("Goal_Velocity") * _TICKS_PER_S_PER_VELOCITY_UNIT
-            cap = self.model.max_speed_ticks_per_s
+            cap = self.model.max_speed_ticks_per_s * self.speed_cap
             self.velocity = max(-cap, min(cap, v))
             self.position += self.velocity * dt
         else:

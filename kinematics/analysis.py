@@ -1,7 +1,9 @@
 """Signal fits for checking trials against the paper's criteria (Sec. IV-A): amplitudes within +-5 deg,
 spatial and temporal frequencies as commanded, no drift over cycles, module roll speeds as coded.
 
-Pure least squares in numpy. Samples may be unevenly spaced (real ticks jitter); t must increase.
+Pure least squares in numpy. Samples may be unevenly spaced (real ticks jitter); t must increase and be
+finite. A sample that could not be observed (a joint whose cables are both slack, a failed read) is NaN:
+every fit uses the finite samples only, column by column.
 """
 
 from __future__ import annotations
@@ -12,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from kinematics.gaits import GAITS, _constants
+from kinematics.gaits import GAITS, _constants, _flip_signs
 
 FloatArray = npt.NDArray[np.float64]
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_MIN_SAMPLES = 4
 
 
 @dataclass(frozen=True)
@@ -46,7 +49,7 @@ class WaveFit:
     xi: float
     """Spatial frequency (waves on the body), > 0, unambiguous up to N/2."""
     amplitudes: tuple[float, ...]
-    """Per-joint amplitude A_i, radians."""
+    """Per-joint amplitude A_i, radians (NaN for a joint with too few finite samples)."""
     phase0: float
     """Phase of the whole wave against the template at t = 0, radians: 2 pi omega x (how far the body lags the
     command, s). The same in every window if nothing drifts."""
@@ -56,25 +59,90 @@ class WaveFit:
     """Per-joint RMS of what the fitted sinusoid does not explain, radians."""
 
 
-def _check_series(t: npt.ArrayLike, x: npt.ArrayLike, name: str) -> tuple[FloatArray, FloatArray]:
+@dataclass(frozen=True)
+class FrequencyEstimate:
+    """The dominant frequency of a signal found without knowing it (:func:`estimate_frequency`)."""
+
+    frequency_hz: float
+    """Refined frequency, Hz, > 0."""
+    fft_hz: float
+    """The FFT peak it started from, Hz."""
+    windows: int
+    """Windows whose phases the refinement fitted (per column, summed)."""
+    phase_rms: float
+    """RMS of the window phases about the fitted phase line, radians: small when one steady frequency
+    explains the signal."""
+
+
+@dataclass(frozen=True)
+class PhaseDrift:
+    """Per-cycle phase of a measured wave behind its commanded one (:func:`phase_drift`)."""
+
+    cycle_start: tuple[float, ...]
+    """Start time of each whole cycle, s."""
+    lag: tuple[float, ...]
+    """Phase of the measured wave behind the reference in each cycle, radians, unwrapped from cycle to
+    cycle (NaN where the cycle had too few observable samples); 2 pi f x the delay."""
+    mean_lag: float
+    """Mean of the finite lags, radians: a steady tracking delay, not a drift."""
+    slope: float
+    """Least-squares slope of the lag, radians per cycle (NaN with fewer than two fitted cycles)."""
+    max_deviation: float
+    """Worst |lag - mean_lag| over the cycles, radians."""
+
+
+@dataclass(frozen=True)
+class SpatialFit:
+    """The spatial frequency read from the phase lag between neighbouring joints (Eqs. 4, 6, 7)."""
+
+    xi: float
+    """Waves on the body, > 0."""
+    direction: int
+    """+1 for a head-to-tail wave (omega > 0), -1 for tail-to-head."""
+    phase0: float
+    """Phase of the whole wave against the template at t = 0, radians (see :class:`WaveFit`)."""
+    misfit: float
+    """Sum of squared wrapped phase residuals about the fitted line, rad^2."""
+
+
+def _check_series(
+    t: npt.ArrayLike, x: npt.ArrayLike, name: str, *, allow_nan: bool = True
+) -> tuple[FloatArray, FloatArray]:
     tt = np.asarray(t, dtype=np.float64)
     xx = np.asarray(x, dtype=np.float64)
-    if tt.ndim != 1 or tt.shape[0] < 4:
-        raise ValueError(f"t must be a 1-D array of at least 4 samples, got shape {tt.shape}")
-    if xx.shape[0] != tt.shape[0]:
+    if tt.ndim != 1 or tt.shape[0] < _MIN_SAMPLES:
+        raise ValueError(f"t must be a 1-D array of at least {_MIN_SAMPLES} samples, got shape {tt.shape}")
+    if xx.ndim == 0 or xx.shape[0] != tt.shape[0]:
         raise ValueError(f"{name} must have {tt.shape[0]} samples along its first axis, got shape {xx.shape}")
-    if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(xx))):
-        raise ValueError(f"t and {name} must be finite")
+    if not np.all(np.isfinite(tt)):
+        raise ValueError("t must be finite")
+    if np.any(np.isinf(xx)) or (not allow_nan and np.any(np.isnan(xx))):
+        raise ValueError(f"{name} must be finite" + (" or NaN (not observed)" if allow_nan else ""))
     if np.any(np.diff(tt) <= 0):
         raise ValueError("t must be strictly increasing")
     return tt, xx
 
 
-def _ls(t: FloatArray, x: FloatArray, f: float) -> tuple[FloatArray, FloatArray]:
-    """Least-squares [sin, cos, 1] coefficients for each column of x (shape (T,) or (T, K)), and residuals."""
+def _basis(t: FloatArray, f: float) -> FloatArray:
     w = 2.0 * math.pi * f * t
-    basis = np.stack([np.sin(w), np.cos(w), np.ones_like(t)], axis=1)
-    coef, *_ = np.linalg.lstsq(basis, x, rcond=None)
+    return np.stack([np.sin(w), np.cos(w), np.ones_like(t)], axis=1)
+
+
+def _ls(t: FloatArray, x: FloatArray, f: float) -> tuple[FloatArray, FloatArray]:
+    """Least-squares [sin, cos, 1] coefficients for each column of x (shape (T,) or (T, K)), and residuals.
+    NaN samples are left out of their column's fit (and stay NaN in its residuals)."""
+    basis = _basis(t, f)
+    finite = np.isfinite(x)
+    if np.all(finite):
+        coef, *_ = np.linalg.lstsq(basis, x, rcond=None)
+        return coef, x - basis @ coef
+    cols = x.reshape(t.shape[0], -1)
+    coef = np.full((3, cols.shape[1]), np.nan)
+    for k in range(cols.shape[1]):
+        m = np.isfinite(cols[:, k])
+        if np.count_nonzero(m) >= _MIN_SAMPLES:
+            coef[:, k], *_ = np.linalg.lstsq(basis[m], cols[m, k], rcond=None)
+    coef = coef.reshape((3, *x.shape[1:]))
     return coef, x - basis @ coef
 
 
@@ -84,8 +152,8 @@ def _explained(t: FloatArray, x: FloatArray, f: float) -> float:
 
 
 def _estimate_frequency(t: FloatArray, x: FloatArray) -> float:
-    """Strongest frequency of x (columns summed in power): FFT peak of a uniform resampling, refined by a
-    golden-section search of the least-squares fit on the original samples."""
+    """Strongest frequency of finite x (columns summed in power): FFT peak of a uniform resampling, refined
+    by a golden-section search of the least-squares fit on the original samples."""
     n = t.shape[0]
     tu = np.linspace(t[0], t[-1], n)
     cols = x.reshape(n, -1)
@@ -120,12 +188,129 @@ def _wrap(x: FloatArray | float) -> FloatArray:
     return np.asarray((np.asarray(x) + math.pi) % (2.0 * math.pi) - math.pi)
 
 
+def _fft_peak(t: FloatArray, cols: FloatArray) -> float:
+    """FFT peak of the columns (power summed) on a uniform grid, 4x zero-padded and parabola-interpolated.
+    Grid points in a gap of NaN samples are zero after the mean is removed, so a gap only widens the peak."""
+    n = t.shape[0]
+    tu = np.linspace(t[0], t[-1], n)
+    grid = np.zeros((n, cols.shape[1]))
+    for k in range(cols.shape[1]):
+        m = np.isfinite(cols[:, k])
+        if np.count_nonzero(m) < _MIN_SAMPLES:
+            continue
+        c = cols[m, k] - cols[m, k].mean()
+        seen = np.interp(tu, t, m.astype(np.float64)) > 0.5
+        grid[:, k] = np.where(seen, np.interp(tu, t[m], c), 0.0)
+    size = 4 * n
+    power = (np.abs(np.fft.rfft(grid * np.hanning(n)[:, None], n=size, axis=0)) ** 2).sum(axis=1)
+    df = 1.0 / (size * (tu[-1] - tu[0]) / (n - 1))
+    k = int(np.argmax(power[1:])) + 1
+    if 1 <= k < power.shape[0] - 1:
+        p0, p1, p2 = np.log(power[k - 1 : k + 2] + 1e-300)
+        denom = p0 - 2.0 * p1 + p2
+        shift = 0.5 * (p0 - p2) / denom if denom < 0 else 0.0
+        return float((k + np.clip(shift, -0.5, 0.5)) * df)
+    return float(k * df)
+
+
+def _window_phases(
+    t: FloatArray, cols: FloatArray, f: float, edges: FloatArray, min_coverage: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Phase, amplitude and mean sample time of each column in each window [edges[w], edges[w+1]) at f.
+    NaN where a window holds fewer than ``min_coverage`` of its samples as finite values (or < 4)."""
+    nw, nk = edges.shape[0] - 1, cols.shape[1]
+    phase, amp, tau = (np.full((nw, nk), np.nan) for _ in range(3))
+    for w in range(nw):
+        inside = (t >= edges[w]) & (t < edges[w + 1])
+        total = np.count_nonzero(inside)
+        for k in range(nk):
+            m = inside & np.isfinite(cols[:, k])
+            used = np.count_nonzero(m)
+            if used < _MIN_SAMPLES or used < min_coverage * total:
+                continue
+            coef, *_ = np.linalg.lstsq(_basis(t[m], f), cols[m, k], rcond=None)
+            phase[w, k] = math.atan2(coef[1], coef[0])
+            amp[w, k] = math.hypot(coef[0], coef[1])
+            tau[w, k] = float(t[m].mean())
+    return phase, amp, tau
+
+
+def _unwrap_finite(values: FloatArray) -> FloatArray:
+    """np.unwrap along axis 0 over the finite entries of each column (NaN stay NaN)."""
+    out = np.array(values, dtype=np.float64)
+    for k in range(out.shape[1]):
+        m = np.isfinite(out[:, k])
+        out[m, k] = np.unwrap(out[m, k])
+    return out
+
+
+def estimate_frequency(
+    t: npt.ArrayLike, x: npt.ArrayLike, *, window_cycles: float = 1.0, iterations: int = 3
+) -> FrequencyEstimate:
+    """Dominant frequency of x[T] or x[T, K] (one common frequency for all columns) without knowing it.
+
+    The joint waves of Eqs. 4, 6, 7 are sinusoids in time at the temporal frequency omega. The FFT peak f0
+    (uniform resampling, 4x zero padding) is only as fine as 1/duration, so it is refined by a phase-slope
+    fit: each column is fitted at f0 over consecutive windows of ``window_cycles`` periods, and if the true
+    frequency is f0 + d the window phases grow as 2 pi d t. The least-squares slope of the unwrapped phases
+    against time (one intercept per column, weighted by amplitude^2) gives d. Repeated ``iterations`` times.
+    NaN samples (not observed) are left out.
+    """
+    tt, xx = _check_series(t, x, "x")
+    cols = xx.reshape(tt.shape[0], -1)
+    if not any(np.count_nonzero(np.isfinite(cols[:, k])) >= _MIN_SAMPLES for k in range(cols.shape[1])):
+        raise ValueError(f"x needs at least {_MIN_SAMPLES} finite samples in some column")
+    if not (math.isfinite(window_cycles) and window_cycles > 0):
+        raise ValueError(f"window_cycles must be > 0, got {window_cycles!r}")
+    f0 = _fft_peak(tt, cols)
+    f, used, rms = f0, 0, math.nan
+    span = float(tt[-1] - tt[0])
+    for _ in range(max(1, iterations)):
+        nw = int(span * f / window_cycles)
+        if nw < 2:
+            raise ValueError(
+                f"x holds {span * f:.2f} cycles at {f:.4g} Hz: the phase-slope refinement needs at least "
+                f"{2 * window_cycles:g}"
+            )
+        edges = tt[0] + np.arange(nw + 1) * (span / nw)
+        edges[-1] = np.nextafter(tt[-1], np.inf)
+        phase, amp, tau = _window_phases(tt, cols, f, edges, 0.5)
+        phase = _unwrap_finite(phase)
+        m = np.isfinite(phase)
+        weight = np.where(m, np.nan_to_num(amp) ** 2, 0.0)
+        counts = m.sum(axis=0)
+        ok = counts >= 2
+        if not np.any(ok):
+            break
+        wsum = weight[:, ok].sum(axis=0)
+        tc = np.nan_to_num(tau[:, ok]) - (weight[:, ok] * np.nan_to_num(tau[:, ok])).sum(axis=0) / wsum
+        pc = np.nan_to_num(phase[:, ok]) - (weight[:, ok] * np.nan_to_num(phase[:, ok])).sum(axis=0) / wsum
+        w = weight[:, ok]
+        denom = float(np.sum(w * tc * tc))
+        if denom <= 0:
+            break
+        slope = float(np.sum(w * tc * pc)) / denom
+        resid = (pc - slope * tc)[m[:, ok]]
+        rms = float(np.sqrt(np.mean(resid * resid))) if resid.size else math.nan
+        used = int(counts[ok].sum())
+        step = slope / (2.0 * math.pi)
+        f = f + step
+        if abs(step) < 1e-12 * max(f, 1.0):
+            break
+    return FrequencyEstimate(frequency_hz=abs(f), fft_hz=f0, windows=used, phase_rms=rms)
+
+
 def fit_sinusoid(t: npt.ArrayLike, x: npt.ArrayLike, *, frequency_hz: float | None = None) -> SineFit:
     """Fit x(t) ~ offset + A sin(2 pi f t + phase) by least squares, the shape of every joint wave in the
-    paper (Eqs. 4, 6, 7). With ``frequency_hz`` None the frequency is estimated too (FFT peak, refined)."""
+    paper (Eqs. 4, 6, 7). With ``frequency_hz`` None the frequency is estimated too (FFT peak, refined).
+    NaN samples (not observed) are left out; at least 4 must be finite."""
     tt, xx = _check_series(t, x, "x")
     if xx.ndim != 1:
         raise ValueError(f"x must be 1-D, got shape {xx.shape}")
+    m = np.isfinite(xx)
+    if np.count_nonzero(m) < _MIN_SAMPLES:
+        raise ValueError(f"x needs at least {_MIN_SAMPLES} finite samples, got {np.count_nonzero(m)}")
+    tt, xx = tt[m], xx[m]
     f = _estimate_frequency(tt, xx) if frequency_hz is None else abs(float(frequency_hz))
     coef, res = _ls(tt, xx, f)
     s, c, off = (float(v) for v in coef)
@@ -138,6 +323,79 @@ def fit_sinusoid(t: npt.ArrayLike, x: npt.ArrayLike, *, frequency_hz: float | No
     )
 
 
+def _wave_constants(gait: str, n: int, flip_compensation: bool) -> FloatArray:
+    """c_i of Eqs. 6, 7 (-pi/2 on even joints of sidewinding and rolling), plus pi on a joint whose
+    amplitude ``flip_compensation`` negates."""
+    c = np.array(_constants(gait, n)[1])
+    if flip_compensation and gait in ("sidewinding", "rolling"):
+        c = c + np.where(_flip_signs(gait, n) < 0, math.pi, 0.0)
+    return c
+
+
+def _phase_line(idx: FloatArray, u: FloatArray) -> tuple[float, float, FloatArray]:
+    """Slope and intercept of wrapped phases u at joint indices idx (sorted, >= 2): each run of
+    neighbouring joints is unwrapped by its neighbour lags; runs are joined by the whole turn nearest the
+    mean neighbour lag x their gap; then a least-squares line."""
+    steps = np.diff(idx)
+    lags = _wrap(np.diff(u))
+    adjacent = steps == 1
+    mean_lag = float(np.angle(np.mean(np.exp(1j * lags[adjacent])))) if np.any(adjacent) else 0.0
+    jumps = np.where(adjacent, lags, mean_lag * steps + _wrap(np.diff(u) - mean_lag * steps))
+    unwrapped = np.concatenate([[u[0]], u[0] + np.cumsum(jumps)])
+    slope, intercept = np.polyfit(idx, unwrapped, 1)
+    return float(slope), float(intercept), unwrapped
+
+
+def fit_spatial_frequency(
+    phases: npt.ArrayLike,
+    gait: str,
+    *,
+    xi_hint: float | None = None,
+    flip_compensation: bool = False,
+) -> SpatialFit:
+    """xi and the wave's direction from per-joint phases (paper Eqs. 4, 6, 7).
+
+    ``phases[N]`` are the phases phi_i of each joint's fit alpha_i ~ A_i sin(2 pi |omega| t + phi_i) at one
+    common frequency (NaN for a joint that was not observed; at least two must be finite). A head-to-tail
+    wave (omega > 0) has pi - phi_i = 2 pi xi i/N + c_i + phase0, a tail-to-head one phi_i = the same, so
+    the phase lag between neighbouring joints is 2 pi xi / N.
+
+    In the sidewinding morphology (xi, omega) and (N/2 - xi, -omega) command the same joint angles (Eqs. 6,
+    7); the alias nearer ``xi_hint`` is returned, or without a hint the one with xi <= N/4.
+    ``flip_compensation`` adds pi to the joints whose amplitude the gait switch negates.
+    """
+    if gait not in GAITS or gait == "twisting":
+        raise ValueError(f"gait must be one of {[g for g in GAITS if g != 'twisting']}, got {gait!r}")
+    phi = np.asarray(phases, dtype=np.float64)
+    if phi.ndim != 1:
+        raise ValueError(f"phases must be 1-D (one per joint), got shape {phi.shape}")
+    n = phi.shape[0]
+    idx = np.flatnonzero(np.isfinite(phi)).astype(np.float64)
+    if idx.shape[0] < 2:
+        raise ValueError(f"phases needs at least 2 finite joints, got {idx.shape[0]}")
+    c = _wave_constants(gait, n, flip_compensation)[idx.astype(int)]
+    p = phi[idx.astype(int)]
+    candidates: list[tuple[float, int, float, float]] = []  # (misfit, direction, xi, phase0)
+    for sign in (1, -1):
+        u = ((math.pi - p) if sign > 0 else p) - c
+        slope, intercept, unwrapped = _phase_line(idx, u)
+        xi = slope * n / (2.0 * math.pi)
+        if xi <= 0:
+            continue  # the paper's xi is positive; the sign belongs to omega
+        misfit = float(np.sum(_wrap(unwrapped - (slope * idx + intercept)) ** 2))
+        candidates.append((misfit, sign, xi, float(_wrap(intercept))))
+    if not candidates:
+        raise ValueError("no travelling wave found: the joint phases do not progress along the body")
+    best = min(cand[0] for cand in candidates)
+    ties = [cand for cand in candidates if cand[0] <= best * (1 + 1e-6) + 1e-12]
+    if xi_hint is not None:
+        chosen = min(ties, key=lambda cand: abs(cand[2] - xi_hint))
+    else:
+        chosen = min(ties, key=lambda cand: cand[2])
+    misfit, sign, xi, phase0 = chosen
+    return SpatialFit(xi=xi, direction=sign, phase0=phase0, misfit=misfit)
+
+
 def fit_gait_wave(
     t: npt.ArrayLike,
     alpha: npt.ArrayLike,
@@ -145,57 +403,94 @@ def fit_gait_wave(
     *,
     omega_hz: float | None = None,
     xi_hint: float | None = None,
+    flip_compensation: bool = False,
 ) -> WaveFit:
     """Read sampled bend angles alpha[T, N] back as the gait template (paper Eqs. 4, 6, 7).
 
     Every joint is fitted at one common frequency (estimated from all joints unless ``omega_hz`` is given;
-    its sign is ignored and re-derived). The per-joint phases give xi and the wave's direction: with phi_i
-    the fitted phase, a head-to-tail wave (omega > 0) has pi - phi_i = 2 pi xi i/N + c_i + phase0.
-
-    In the sidewinding morphology the -pi/2 of even joints makes (xi, omega) and (N/2 - xi, -omega) command
-    the very same joint angles (Eqs. 6, 7), so the joints alone cannot tell them apart. The fit then returns
-    the alias nearer ``xi_hint`` (the commanded xi), or without a hint the one with xi <= N/4 (the paper's
-    1.2 and "below one" on five joints).
+    its sign is ignored and re-derived). The per-joint phases give xi and the wave's direction
+    (:func:`fit_spatial_frequency`, which also explains the sidewinding alias that ``xi_hint`` resolves).
+    NaN samples (not observed) are left out of their joint's fit; a joint with fewer than 4 finite samples
+    gets NaN amplitude and no say in xi.
     """
     if gait not in GAITS or gait == "twisting":
         raise ValueError(f"gait must be one of {[g for g in GAITS if g != 'twisting']}, got {gait!r}")
     tt, aa = _check_series(t, alpha, "alpha")
     if aa.ndim != 2:
         raise ValueError(f"alpha must have shape (T, N), got {aa.shape}")
-    n = aa.shape[1]
-    f = _estimate_frequency(tt, aa) if omega_hz is None else abs(float(omega_hz))
-    coef, res = _ls(tt, aa, f)
-    amps = np.hypot(coef[0], coef[1])
-    phi = np.arctan2(coef[1], coef[0])
-    _, c, _ = _constants(gait, n)
-    idx = np.arange(n, dtype=np.float64)
-    candidates: list[tuple[float, float, float, float]] = []  # (misfit, sign, xi, phase0)
-    for sign in (1.0, -1.0):
-        theta = (math.pi - phi) if sign > 0 else phi
-        u = theta - c
-        unwrapped = np.concatenate([[u[0]], u[0] + np.cumsum(_wrap(np.diff(u)))])
-        slope, intercept = np.polyfit(idx, unwrapped, 1)
-        xi = float(slope * n / (2.0 * math.pi))
-        if xi <= 0:
-            continue  # the paper's xi is positive; the sign belongs to omega
-        misfit = float(np.sum(_wrap(unwrapped - (slope * idx + intercept)) ** 2))
-        candidates.append((misfit, sign, xi, float(_wrap(intercept))))
-    if not candidates:
-        raise ValueError("no travelling wave found: the joint phases do not progress along the body")
-    best_misfit = min(cand[0] for cand in candidates)
-    ties = [cand for cand in candidates if cand[0] <= best_misfit * (1 + 1e-6) + 1e-12]
-    if xi_hint is not None:
-        chosen = min(ties, key=lambda cand: abs(cand[2] - xi_hint))
+    if omega_hz is not None:
+        f = abs(float(omega_hz))
+    elif np.all(np.isfinite(aa)):
+        f = _estimate_frequency(tt, aa)
     else:
-        chosen = min(ties, key=lambda cand: cand[2])
-    _, sign, xi, phase0 = chosen
+        f = estimate_frequency(tt, aa).frequency_hz
+    coef, res = _ls(tt, aa, f)
+    spatial = fit_spatial_frequency(
+        np.arctan2(coef[1], coef[0]), gait, xi_hint=xi_hint, flip_compensation=flip_compensation
+    )
+    rms = [float(np.sqrt(np.mean(r[np.isfinite(r)] ** 2))) if np.any(np.isfinite(r)) else math.nan
+           for r in res.T]
     return WaveFit(
-        omega_hz=sign * f,
-        xi=xi,
-        amplitudes=tuple(float(a) for a in amps),
-        phase0=phase0,
+        omega_hz=spatial.direction * f,
+        xi=spatial.xi,
+        amplitudes=tuple(float(a) for a in np.hypot(coef[0], coef[1])),
+        phase0=spatial.phase0,
         offsets=tuple(float(o) for o in coef[2]),
-        rms_residual=tuple(float(r) for r in np.sqrt(np.mean(res * res, axis=0))),
+        rms_residual=tuple(rms),
+    )
+
+
+def phase_drift(
+    t: npt.ArrayLike,
+    x: npt.ArrayLike,
+    reference: npt.ArrayLike,
+    *,
+    frequency_hz: float,
+    t0: float | None = None,
+    min_coverage: float = 0.5,
+) -> PhaseDrift:
+    """Per-cycle phase of the measured joint waves x[T] or x[T, N] behind the commanded ones (Eqs. 4, 6, 7).
+
+    Cycle k is [t0 + k/f, t0 + (k+1)/f) (whole cycles only; t0 defaults to t[0]). In each, every column of x
+    and of ``reference`` (same shape, finite) is fitted at f; the lag is phi_ref - phi_x (2 pi f x the delay),
+    averaged over the columns on the unit circle, weighted by the reference amplitude. A steady delay gives
+    the same lag every cycle; a frequency error of d Hz a slope of 2 pi d / f per cycle. A column counts in a
+    cycle when at least ``min_coverage`` of its samples there are finite.
+    """
+    tt, xx = _check_series(t, x, "x")
+    _, rr = _check_series(tt, reference, "reference", allow_nan=False)
+    if rr.shape != xx.shape:
+        raise ValueError(f"reference must have the shape of x {xx.shape}, got {rr.shape}")
+    f = float(frequency_hz)
+    if not (math.isfinite(f) and f > 0):
+        raise ValueError(f"frequency_hz must be > 0, got {frequency_hz!r}")
+    start = float(tt[0]) if t0 is None else float(t0)
+    cycles = math.floor((tt[-1] - start) * f + 1e-9)
+    if cycles < 1:
+        raise ValueError(f"x holds {(tt[-1] - start) * f:.2f} cycles at {f:g} Hz after t0: needs at least 1")
+    edges = start + np.arange(cycles + 1) / f
+    cols = xx.reshape(tt.shape[0], -1)
+    refs = rr.reshape(tt.shape[0], -1)
+    ph_x, _, _ = _window_phases(tt, cols, f, edges, min_coverage)
+    ph_r, amp_r, _ = _window_phases(tt, refs, f, edges, 0.0)
+    weight = np.where(np.isfinite(ph_x), np.nan_to_num(amp_r), 0.0)
+    z = np.sum(weight * np.exp(1j * np.nan_to_num(ph_r - ph_x)), axis=1)
+    lag = np.where(np.abs(z) > 0, np.angle(z), np.nan)
+    m = np.isfinite(lag)
+    lag[m] = np.unwrap(lag[m])
+    if np.any(m):
+        # The first lag may sit a whole turn off the natural (-pi, pi]; shift the series, not its shape.
+        lag[m] -= 2.0 * math.pi * round(float(np.mean(lag[m])) / (2.0 * math.pi))
+    k = np.flatnonzero(m).astype(np.float64)
+    mean_lag = float(np.mean(lag[m])) if k.size else math.nan
+    slope = float(np.polyfit(k, lag[m], 1)[0]) if k.size >= 2 else math.nan
+    worst = float(np.max(np.abs(lag[m] - mean_lag))) if k.size else math.nan
+    return PhaseDrift(
+        cycle_start=tuple(float(e) for e in edges[:-1]),
+        lag=tuple(float(v) for v in lag),
+        mean_lag=mean_lag,
+        slope=slope,
+        max_deviation=worst,
     )
 
 
@@ -204,9 +499,16 @@ def fit_roll_speeds(t: npt.ArrayLike, beta: npt.ArrayLike) -> FloatArray:
 
     For twisting (paper Eq. 9) the absolute planes turn at (i + 1) roll_speed; apply it to
     ``relative_roll(beta)`` to get each base's own speed, which should equal roll_speed for every base.
+    NaN samples (not read) are left out; a plane with fewer than 4 finite samples gets NaN.
     """
     tt, bb = _check_series(t, beta, "beta")
-    bb = np.unwrap(bb.reshape(tt.shape[0], -1), axis=0)
-    tc = tt - tt.mean()
-    slopes = (tc @ (bb - bb.mean(axis=0))) / float(tc @ tc)
-    return slopes.reshape(np.asarray(beta).shape[1:])
+    cols = bb.reshape(tt.shape[0], -1)
+    out = np.full(cols.shape[1], np.nan)
+    for k in range(cols.shape[1]):
+        m = np.isfinite(cols[:, k])
+        if np.count_nonzero(m) < _MIN_SAMPLES:
+            continue
+        tc = tt[m] - tt[m].mean()
+        b = np.unwrap(cols[m, k])
+        out[k] = float(tc @ (b - b.mean())) / float(tc @ tc)
+    return out.reshape(np.asarray(beta).shape[1:])

@@ -1,0 +1,359 @@
+"""The trial report: every gait segment checked against the paper's criteria (Sec. IV-A).
+
+Amplitudes and rolling-base angles within +-tolerance_deg of the command, temporal and spatial frequency as
+commanded, no phase drift over the cycles, and in twisting each base's speed as coded. Only observable
+samples count; a joint seen too little is "not_checkable", never passed. The format is in docs/trials.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import kinematics as kin
+from kinematics.analysis import estimate_frequency, fit_sinusoid, fit_spatial_frequency, phase_drift
+from server.trials.series import SETTLE_CYCLES, Segment, TrialSeries
+
+PASS, FAIL, NOT_CHECKABLE = "pass", "fail", "not_checkable"
+_WAVES = ("lateral_undulation", "sidewinding", "rolling")
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """What each check allows (the keyword arguments of :func:`build_report`)."""
+
+    tolerance_deg: float = 5.0
+    min_observable_share: float = 0.8
+    frequency_tolerance: float = 0.02
+    xi_tolerance: float = 0.05
+    drift_tolerance_deg: float = 1.0
+    phase_tolerance_deg: float = 10.0
+    speed_tolerance: float = 0.05
+    min_speed_tolerance_deg_s: float = 0.1
+    min_cycles: float = 1.0
+    settle_cycles: float = SETTLE_CYCLES
+
+    def check(self) -> None:
+        for name, value in vars(self).items():
+            if not (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+                    and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.min_observable_share > 1:
+            raise ValueError(f"min_observable_share must be <= 1, got {self.min_observable_share!r}")
+
+
+def _num(x: float | None, digits: int = 4) -> float | None:
+    """A JSON number (NaN and inf are not JSON: None)."""
+    if x is None or not math.isfinite(x):
+        return None
+    return round(float(x), digits)
+
+
+def _fmt(x: float | None, digits: int) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _check(check: str, joint: int | None, commanded: float | None, measured: float | None, unit: str,
+           tolerance: float, *, label: str, digits: int = 1, reason: str | None = None,
+           **extra: Any) -> dict[str, Any]:
+    """One check; ``reason`` given means not checkable, else pass or fail by |measured - commanded|."""
+    if reason is None and (measured is None or not math.isfinite(measured)):
+        reason = f"{label} could not be measured"
+    if reason is not None:
+        result = NOT_CHECKABLE
+    elif commanded is not None and abs(measured - commanded) <= tolerance + 1e-9:  # type: ignore[operator]
+        result = PASS
+    else:
+        result = FAIL
+        who = f"joint {joint} " if joint is not None else ""
+        u = f" {unit}" if unit else ""
+        reason = (f"{who}{label} {_fmt(measured, digits)}{u}, commanded {_fmt(commanded, digits)} "
+                  f"+- {_fmt(tolerance, digits)}{u}")
+    return {"check": check, "joint": joint, "commanded": _num(commanded), "measured": _num(measured),
+            "unit": unit, "tolerance": _num(tolerance), "result": result, "reason": reason, **extra}
+
+
+def _unseen_reason(series: TrialSeries, w: slice, joint: int, share: float, need: float, G: float) -> str:
+    fresh = series.measured_fresh[w]
+    stale = float(np.mean(~fresh)) if fresh.size else 1.0
+    hidden = float(np.mean(fresh & ~series.observable[w, joint])) if fresh.size else 0.0
+    if hidden >= stale:
+        why = f"both cables slack at G = {G:g}" if G > 0 else "both cables slack or the cable torque off"
+    else:
+        why = "the reads failed (stale measurements)"
+    return (f"joint {joint} observable in {100 * share:.0f} % of the segment (needs {100 * need:.0f} %): "
+            f"{why}")
+
+
+def _max_G(params: kin.GaitParams) -> float:
+    return float(max(params.G)) if isinstance(params.G, tuple) else float(params.G)
+
+
+def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, out: dict[str, Any]) -> list[dict]:
+    """Amplitude per joint, temporal and spatial frequency, phase drift (Eqs. 4, 6, 7)."""
+    p, w = seg.params, slice(seg.settled, seg.stop)
+    t, cmd, meas = series.t[w], series.alpha_cmd[w], series.alpha_observed()[w]
+    n = series.n_joints
+    share = np.mean(np.isfinite(meas), axis=0) if len(t) else np.zeros(n)
+    seen = [j for j in range(n) if share[j] >= tol.min_observable_share and share[j] > 0]
+    out["observable_share"] = [_num(s, 3) for s in share]
+    f_cmd = abs(p.omega)
+    cycles = (t[-1] - t[0]) * f_cmd if len(t) > 1 else 0.0
+    short = None
+    if cycles < max(tol.min_cycles, 1e-9) or len(t) < 8:
+        short = f"the segment holds {cycles:.2f} cycles after settling (needs {tol.min_cycles:g})"
+    joint_reason = {j: _unseen_reason(series, w, j, float(share[j]), tol.min_observable_share, _max_G(p))
+                    for j in range(n) if j not in seen}
+    wave_reason = short or (None if seen else "no joint is observable enough: "
+                            + "; ".join(joint_reason.values()))
+    checks: list[dict] = []
+    f_meas, direction = math.nan, 0
+    if wave_reason is None:
+        f_meas = estimate_frequency(t, meas[:, seen], window_cycles=min(1.0, cycles / 2)).frequency_hz
+    amp_deg = math.degrees
+    for j in range(n):
+        a_cmd = math.nan
+        if len(t) >= 4 and f_cmd:
+            a_cmd = fit_sinusoid(t, cmd[:, j], frequency_hz=f_cmd).amplitude
+        reason = short or joint_reason.get(j)
+        a_meas = math.nan
+        if reason is None:
+            a_meas = fit_sinusoid(t, meas[:, j], frequency_hz=f_meas).amplitude
+        checks.append(_check("amplitude", j, amp_deg(a_cmd), amp_deg(a_meas), "deg", tol.tolerance_deg,
+                             label="amplitude", reason=reason, observable_share=_num(share[j], 3)))
+    xi_reason = wave_reason or (None if len(seen) >= 2 else f"spatial frequency needs 2 observable joints, "
+                                f"got {len(seen)}")
+    xi = math.nan
+    if xi_reason is None:
+        phases = np.full(n, np.nan)
+        for j in seen:
+            phases[j] = fit_sinusoid(t, meas[:, j], frequency_hz=f_meas).phase
+        try:
+            spatial = fit_spatial_frequency(phases, p.name, xi_hint=p.xi,
+                                            flip_compensation=p.flip_compensation)
+            xi, direction = spatial.xi, spatial.direction
+        except ValueError as exc:
+            xi_reason = f"no travelling wave in the measured joints ({exc})"
+    checks.append(_check("spatial_frequency", None, p.xi, xi, "", tol.xi_tolerance,
+                         label="spatial frequency xi", digits=2, reason=xi_reason))
+    signed = f_meas * (direction or (1 if p.omega >= 0 else -1))
+    checks.append(_check("temporal_frequency", None, p.omega, signed, "Hz",
+                         tol.frequency_tolerance * abs(p.omega), label="temporal frequency", digits=3,
+                         reason=wave_reason, direction_known=bool(direction)))
+    drift_reason = wave_reason
+    slope = worst = math.nan
+    if drift_reason is None:
+        d = phase_drift(t, meas[:, seen], cmd[:, seen], frequency_hz=f_cmd)
+        slope, worst = math.degrees(d.slope), math.degrees(d.max_deviation)
+        out["drift"] = {"cycle_start_s": [_num(c) for c in d.cycle_start],
+                        "lag_deg": [_num(math.degrees(v), 3) for v in d.lag],
+                        "mean_lag_deg": _num(math.degrees(d.mean_lag), 3),
+                        "slope_deg_per_cycle": _num(slope, 3), "max_deviation_deg": _num(worst, 3)}
+        if not math.isfinite(d.slope):
+            drift_reason = f"phase drift needs 2 whole cycles, the segment holds {cycles:.2f}"
+    checks.append(_check("phase_drift", None, 0.0, slope, "deg/cycle", tol.drift_tolerance_deg,
+                         label="phase drift", digits=2, reason=drift_reason))
+    checks.append(_check("phase_deviation", None, 0.0, worst, "deg", tol.phase_tolerance_deg,
+                         label="phase deviation from the mean lag", reason=wave_reason))
+    out["frequency_hz"] = _num(f_meas, 5)
+    out["cycles"] = _num(cycles, 3)
+    return checks
+
+
+def _beta_checks(series: TrialSeries, seg: Segment, tol: Tolerances) -> list[dict]:
+    """Each rolling-base angle against the morphology (worst error over the segment, wrapped)."""
+    w = slice(seg.settled, seg.stop)
+    beta = series.beta_observed()[w]
+    checks = []
+    for j in range(series.n_joints):
+        col = beta[:, j]
+        share = float(np.mean(np.isfinite(col))) if col.size else 0.0
+        cmd = float(seg.morphology["beta_deg"][j])
+        reason, measured = None, math.nan
+        if share < tol.min_observable_share or share == 0:
+            reason = (f"joint {j} rolling base read in {100 * share:.0f} % of the segment "
+                      f"(needs {100 * tol.min_observable_share:.0f} %)")
+        else:
+            err = (np.degrees(col[np.isfinite(col)]) - cmd + 180.0) % 360.0 - 180.0
+            measured = cmd + float(err[np.argmax(np.abs(err))])
+        checks.append(_check("beta", j, cmd, measured, "deg", tol.tolerance_deg, label="beta", reason=reason,
+                             observable_share=_num(share, 3)))
+    return checks
+
+
+def _bend_checks(series: TrialSeries, seg: Segment, tol: Tolerances) -> list[dict]:
+    """With no wave (twisting, omega = 0): each bend stays within the tolerance of the command."""
+    w = slice(seg.settled, seg.stop)
+    meas, cmd = series.alpha_observed()[w], series.alpha_cmd[w]
+    checks = []
+    for j in range(series.n_joints):
+        ok = np.isfinite(meas[:, j])
+        share = float(np.mean(ok)) if ok.size else 0.0
+        reason, worst, ref = None, math.nan, math.nan
+        if share < tol.min_observable_share or share == 0:
+            reason = _unseen_reason(series, w, j, share, tol.min_observable_share, _max_G(seg.params))
+        else:
+            err = np.degrees(meas[ok, j] - cmd[ok, j])
+            k = int(np.argmax(np.abs(err)))
+            ref = math.degrees(float(cmd[ok, j][k]))
+            worst = ref + float(err[k])
+        checks.append(_check("bend", j, ref, worst, "deg", tol.tolerance_deg, label="bend", reason=reason,
+                             observable_share=_num(share, 3)))
+    return checks
+
+
+def _speed_checks(series: TrialSeries, seg: Segment, tol: Tolerances, out: dict[str, Any]) -> list[dict]:
+    """Twisting (Eq. 9): each base's speed relative to its predecessor against roll_speed."""
+    w = slice(seg.settled, seg.stop)
+    t, beta = series.t[w], series.beta_observed()[w]
+    cmd = math.degrees(seg.params.roll_speed)
+    fresh = np.all(np.isfinite(beta), axis=1)
+    share = float(np.mean(fresh)) if fresh.size else 0.0
+    reason = None
+    if share < tol.min_observable_share or np.count_nonzero(fresh) < 4:
+        reason = (f"rolling bases read in {100 * share:.0f} % of the segment "
+                  f"(needs {100 * tol.min_observable_share:.0f} %)")
+    speeds = np.full(series.n_joints, np.nan)
+    if reason is None:
+        speeds = np.degrees(kin.fit_roll_speeds(t[fresh], kin.relative_roll(beta[fresh])))
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    out["cycles"] = _num(duration * abs(cmd) / 360.0, 3)
+    limit = max(tol.speed_tolerance * abs(cmd), tol.min_speed_tolerance_deg_s)
+    return [_check("roll_speed", j, cmd, float(speeds[j]), "deg/s", limit, label="roll speed", digits=2,
+                   reason=reason) for j in range(series.n_joints)]
+
+
+def _verdict(checks: list[dict]) -> str:
+    results = {c["result"] for c in checks}
+    if FAIL in results:
+        return FAIL
+    return PASS if PASS in results else NOT_CHECKABLE
+
+
+def _segment_report(series: TrialSeries, seg: Segment, tol: Tolerances) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "index": seg.index, "gait": dict(seg.gait), "morphology": dict(seg.morphology),
+        "t_start_s": _num(float(series.t[seg.start])), "t_end_s": _num(float(series.t[seg.stop - 1])),
+        "t_settled_s": _num(float(series.t[min(seg.settled, seg.stop - 1)])),
+        "ticks": seg.stop - seg.settled, "cycles": None, "frequency_hz": None, "drift": None,
+    }
+    if seg.params.name == "twisting":
+        checks = _bend_checks(series, seg, tol) + _speed_checks(series, seg, tol, out)
+    elif seg.params.omega == 0:
+        checks = _bend_checks(series, seg, tol) + _beta_checks(series, seg, tol)
+    else:
+        checks = _wave_checks(series, seg, tol, out) + _beta_checks(series, seg, tol)
+    out["verdict"] = _verdict(checks)
+    out["failures"] = [c["reason"] for c in checks if c["result"] == FAIL]
+    out["not_checkable"] = [c["reason"] for c in checks if c["result"] == NOT_CHECKABLE]
+    out["checks"] = checks
+    return out
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index runs where mask is true."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def observability_summary(series: TrialSeries) -> dict[str, Any]:
+    """Per joint, the share of ticks whose bend counts and the time spans where it does not (for plots)."""
+    seen = np.isfinite(series.alpha_observed())
+    t = series.t
+    gaps = []
+    for j in range(series.n_joints):
+        gaps.append([[_num(float(t[a])), _num(float(t[b - 1]))] for a, b in _runs(~seen[:, j])])
+    return {"t_start_s": _num(float(t[0])), "t_end_s": _num(float(t[-1])), "ticks": len(series),
+            "share": [_num(float(s), 3) for s in seen.mean(axis=0)], "gaps_s": gaps}
+
+
+def build_report(
+    states: Iterable[Mapping[str, Any]] | TrialSeries,
+    *,
+    tolerance_deg: float = 5.0,
+    min_observable_share: float = 0.8,
+    frequency_tolerance: float = 0.02,
+    xi_tolerance: float = 0.05,
+    drift_tolerance_deg: float = 1.0,
+    phase_tolerance_deg: float = 10.0,
+    speed_tolerance: float = 0.05,
+    min_cycles: float = 1.0,
+    settle_cycles: float = SETTLE_CYCLES,
+) -> dict[str, Any]:
+    """Check every gait segment of a trial (recorded ``user_dict(state)`` dicts, in order) against the
+    paper's criteria. JSON-able; the format and the tolerances are documented in docs/trials.md.
+
+    ``frequency_tolerance`` and ``speed_tolerance`` are relative to the command; ``xi_tolerance`` is in
+    waves on the body; ``drift_tolerance_deg`` is wave phase per cycle, ``phase_tolerance_deg`` the worst
+    per-cycle phase away from the mean lag. Raises ValueError naming a bad tolerance or a malformed state.
+    """
+    tol = Tolerances(tolerance_deg, min_observable_share, frequency_tolerance, xi_tolerance,
+                     drift_tolerance_deg, phase_tolerance_deg, speed_tolerance, 0.1, min_cycles,
+                     settle_cycles)
+    tol.check()
+    states = list(states) if not isinstance(states, TrialSeries) else states
+    report: dict[str, Any] = {
+        "verdict": NOT_CHECKABLE, "reason": None, "tolerance_deg": tolerance_deg,
+        "min_observable_share": min_observable_share,
+        "tolerances": {k: v for k, v in vars(tol).items()
+                       if k not in ("tolerance_deg", "min_observable_share")},
+        "n_joints": None, "t_start_s": None, "t_end_s": None, "ticks": 0,
+        "segments": [], "failures": [], "observability": None,
+    }
+    if not isinstance(states, TrialSeries) and not states:
+        report["reason"] = "nothing was recorded"
+        return report
+    series = states if isinstance(states, TrialSeries) else TrialSeries.from_states(states)
+    report.update(n_joints=series.n_joints, t_start_s=_num(float(series.t[0])),
+                  t_end_s=_num(float(series.t[-1])), ticks=len(series),
+                  observability=observability_summary(series))
+    segments = [_segment_report(series, s, tol) for s in series.segments(settle_cycles=settle_cycles)]
+    report["segments"] = segments
+    report["failures"] = [f"segment {s['index']} ({s['gait']['name']}, {s['t_start_s']:g}-{s['t_end_s']:g} "
+                          f"s): {f}" for s in segments for f in s["failures"]]
+    verdicts = {s["verdict"] for s in segments}
+    if FAIL in verdicts:
+        report["verdict"] = FAIL
+        report["reason"] = f"{len(report['failures'])} check(s) failed"
+    elif PASS in verdicts:
+        report["verdict"] = PASS
+    elif segments:
+        report["reason"] = "no check could be made: " + "; ".join(
+            dict.fromkeys(r for s in segments for r in s["not_checkable"]))
+    else:
+        report["reason"] = ("no gait segment: the body never ran a gait steadily (running, full amplitude, "
+                            "slew finished, no transition, safety ok)")
+    return report
+
+
+def format_table(report: Mapping[str, Any]) -> str:
+    """The verdict table for a terminal: one row per check, aligned columns, then the verdicts."""
+    head = ("seg", "gait", "check", "joint", "commanded", "measured", "tolerance", "unit", "result")
+    rows: list[tuple[str, ...]] = []
+    for s in report.get("segments", []):
+        for c in s["checks"]:
+            joint = "" if c["joint"] is None else str(c["joint"])
+            rows.append((str(s["index"]), s["gait"]["name"], c["check"], joint,
+                         _cell(c["commanded"]), _cell(c["measured"]), _cell(c["tolerance"], "+- "), c["unit"],
+                         c["result"]))
+    widths = [max(len(h), *(len(r[k]) for r in rows)) if rows else len(h) for k, h in enumerate(head)]
+    lines = ["  ".join(v.ljust(widths[k]) for k, v in enumerate(r)).rstrip() for r in (head, *rows)]
+    lines.insert(1, "  ".join("-" * wd for wd in widths))
+    for s in report.get("segments", []):
+        lines.append(f"segment {s['index']} {s['gait']['name']} {s['t_start_s']:g}-{s['t_end_s']:g} s "
+                     f"({_cell(s['cycles'])} cycles): {s['verdict'].upper()}")
+        lines.extend(f"  fail: {r}" for r in s["failures"])
+        lines.extend(f"  not checkable: {r}" for r in s["not_checkable"])
+    tail = f"verdict: {str(report.get('verdict', NOT_CHECKABLE)).upper()}"
+    if report.get("reason"):
+        tail += f" ({report['reason']})"
+    lines.append(tail)
+    return "\n".join(lines) + "\n"
+
+
+def _cell(value: float | None, prefix: str = "") -> str:
+    return "" if value is None else f"{prefix}{value:.4g}"

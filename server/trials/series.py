@@ -1,0 +1,253 @@
+"""A recorded trial as per-tick numpy arrays in SI, and its gait segments.
+
+The input is what the recorder stores for every tick: ``server.core.state.user_dict(state)``, the JSON of
+``GET /api/state`` (degrees, unit in every key). Angles here are radians.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+import kinematics as kin
+from server.core.bounds import GAIT_OPTIONS, PARAM_BOUNDS
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
+
+_DEG = math.pi / 180.0
+
+SETTLE_CYCLES = 0.25
+"""Share of a wave cycle dropped at the start of each segment (see :meth:`TrialSeries.segments`)."""
+SETTLE_S = 0.5
+"""Seconds dropped at the start of a segment with no wave period (twisting, omega = 0)."""
+
+
+def gait_from_user(gait: Mapping[str, Any]) -> kin.GaitParams:
+    """The SI gait of a state's ``gait`` dict (user units, the bounds table's names)."""
+    try:
+        values: dict[str, Any] = {"name": gait["name"]}
+        for b in PARAM_BOUNDS.values():
+            v = gait[b.field]
+            values[b.attr] = b.to_si(v)
+        for k in GAIT_OPTIONS:
+            values[k] = bool(gait.get(k, False))
+    except KeyError as exc:
+        raise ValueError(f"gait is missing the field {exc.args[0]!r}: got keys {sorted(gait)}") from None
+    return kin.GaitParams(**values)
+
+
+def _frozen(a: npt.ArrayLike, dtype: Any) -> Any:
+    arr = np.array(a, dtype=dtype)
+    arr.flags.writeable = False
+    return arr
+
+
+def _angles(values: Any, n: int, what: str, tick: Any) -> list[float]:
+    """Degrees (None for unknown) -> radians (NaN); a missing list is all NaN."""
+    if values is None:
+        return [math.nan] * n
+    if len(values) != n:
+        raise ValueError(f"tick {tick}: joints.{what} has {len(values)} entries, expected {n}")
+    return [math.nan if v is None else float(v) * _DEG for v in values]
+
+
+def _key(value: Mapping[str, Any]) -> str:
+    return repr(sorted(value.items()))
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One gait segment: a maximal run of ticks where the body runs one target gait steadily."""
+
+    index: int
+    """Position among the trial's segments, from 0."""
+    start: int
+    """First tick of the run (an index into the series' arrays)."""
+    settled: int
+    """First tick the checks use: ``start`` plus the settling time."""
+    stop: int
+    """One past the last tick of the run."""
+    gait: Mapping[str, Any]
+    """The target gait, user units (the state's ``gait``)."""
+    params: kin.GaitParams
+    """The same gait in SI."""
+    morphology: Mapping[str, Any]
+    """The planes it ran in: ``{"name", "beta_deg"}``."""
+
+
+@dataclass(frozen=True, eq=False)
+class TrialSeries:
+    """Per-tick arrays (SI) of a recorded trial, in recording order. Per-joint arrays have shape (T, N)."""
+
+    t: FloatArray
+    """Gait-loop time, s."""
+    tick: IntArray
+    """Tick index."""
+    motion: npt.NDArray[np.str_]
+    """idle, running, transitioning or stopping."""
+    safety: npt.NDArray[np.str_]
+    """ok, estop or fault."""
+    alpha_cmd: FloatArray
+    """Commanded bend, rad."""
+    alpha_meas: FloatArray
+    """Measured bend, rad; NaN where the state had null (not observable) or no reading yet."""
+    observable: BoolArray
+    """Whether the joint's bend was known from a taut cable."""
+    beta_cmd: FloatArray
+    """Commanded absolute plane, rad."""
+    beta_meas: FloatArray
+    """Measured absolute plane, rad; NaN before the first reading."""
+    envelope: FloatArray
+    """Start/stop ramp, 0..1."""
+    measured_fresh: BoolArray
+    """Whether this tick's read succeeded (else the measured values are an older read's)."""
+    gait_id: IntArray
+    """Index of each tick's target gait in ``gaits``."""
+    effective_id: IntArray
+    """Index of each tick's effective gait (slewed, ramped) in ``gaits``."""
+    gaits: tuple[Mapping[str, Any], ...]
+    """The distinct gait dicts seen (user units), target and effective alike."""
+    morph_beta: FloatArray
+    """The morphology's absolute planes, rad."""
+    morph_name: npt.NDArray[np.str_]
+    """The morphology's name."""
+    transition: BoolArray
+    """Whether a morphology transition was in progress."""
+
+    @classmethod
+    def from_states(cls, states: Iterable[Mapping[str, Any]]) -> TrialSeries:
+        """Build the arrays from recorded state dicts (``user_dict(state)``), in order. Raises ValueError
+        naming the tick and the field when a state lacks a field or a per-joint list has the wrong length."""
+        cols: dict[str, list[Any]] = {k: [] for k in (
+            "t", "tick", "motion", "safety", "alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas",
+            "envelope", "fresh", "gait", "eff", "morph_beta", "morph_name", "transition")}
+        gaits: dict[str, int] = {}
+        gait_list: list[Mapping[str, Any]] = []
+
+        def gait_index(g: Mapping[str, Any]) -> int:
+            k = _key(g)
+            if k not in gaits:
+                gaits[k] = len(gait_list)
+                gait_list.append(dict(g))
+            return gaits[k]
+
+        n: int | None = None
+        for s in states:
+            tick = s.get("tick")
+            try:
+                j = s["joints"]
+                cmd = j["alpha_cmd_deg"]
+                n = len(cmd) if n is None else n
+                cols["t"].append(float(s["t"]))
+                cols["tick"].append(int(s["tick"]))
+                cols["motion"].append(str(s["motion"]))
+                cols["safety"].append(str(s["safety"]))
+                cols["alpha_cmd"].append(_angles(cmd, n, "alpha_cmd_deg", tick))
+                cols["alpha_meas"].append(_angles(j.get("alpha_meas_deg"), n, "alpha_meas_deg", tick))
+                obs = j.get("observable")
+                cols["observable"].append([False] * n if obs is None else [bool(o) for o in obs])
+                if len(cols["observable"][-1]) != n:
+                    raise ValueError(f"tick {tick}: joints.observable has {len(obs)} entries, expected {n}")
+                cols["beta_cmd"].append(_angles(j["beta_cmd_deg"], n, "beta_cmd_deg", tick))
+                cols["beta_meas"].append(_angles(j.get("beta_meas_deg"), n, "beta_meas_deg", tick))
+                cols["envelope"].append(float(s["envelope"]))
+                cols["fresh"].append(bool(j.get("measured_fresh", False)))
+                cols["gait"].append(gait_index(s["gait"]))
+                cols["eff"].append(gait_index(s["gait_effective"]))
+                morph = s["morphology"]
+                cols["morph_beta"].append(_angles(morph["beta_deg"], n, "morphology.beta_deg", tick))
+                cols["morph_name"].append(str(s["morphology"]["name"]))
+                cols["transition"].append(s.get("transition") is not None)
+            except KeyError as exc:
+                raise ValueError(f"tick {tick}: the state has no field {exc.args[0]!r}") from None
+        if not cols["t"]:
+            raise ValueError("states is empty: a trial needs at least one recorded state")
+        return cls(
+            t=_frozen(cols["t"], np.float64),
+            tick=_frozen(cols["tick"], np.int64),
+            motion=_frozen(cols["motion"], np.str_),
+            safety=_frozen(cols["safety"], np.str_),
+            alpha_cmd=_frozen(cols["alpha_cmd"], np.float64),
+            alpha_meas=_frozen(cols["alpha_meas"], np.float64),
+            observable=_frozen(cols["observable"], np.bool_),
+            beta_cmd=_frozen(cols["beta_cmd"], np.float64),
+            beta_meas=_frozen(cols["beta_meas"], np.float64),
+            envelope=_frozen(cols["envelope"], np.float64),
+            measured_fresh=_frozen(cols["fresh"], np.bool_),
+            gait_id=_frozen(cols["gait"], np.int64),
+            effective_id=_frozen(cols["eff"], np.int64),
+            gaits=tuple(gait_list),
+            morph_beta=_frozen(cols["morph_beta"], np.float64),
+            morph_name=_frozen(cols["morph_name"], np.str_),
+            transition=_frozen(cols["transition"], np.bool_),
+        )
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.alpha_cmd.shape[1])
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def alpha_observed(self) -> FloatArray:
+        """The measured bend that counts, rad: NaN where the joint was not observable or the read stale."""
+        ok = self.observable & self.measured_fresh[:, None] & np.isfinite(self.alpha_meas)
+        return np.where(ok, self.alpha_meas, np.nan)
+
+    def beta_observed(self) -> FloatArray:
+        """The measured planes that count, rad: NaN where the read was stale."""
+        return np.where(self.measured_fresh[:, None], self.beta_meas, np.nan)
+
+    def steady(self) -> BoolArray:
+        """Ticks where the body runs its target gait steadily: running, safety ok, no transition, the
+        start ramp done (envelope 1) and the slew finished (effective gait = target)."""
+        return (
+            (self.motion == "running")
+            & (self.safety == "ok")
+            & ~self.transition
+            & (self.envelope >= 1.0 - 1e-9)
+            & (self.gait_id == self.effective_id)
+        )
+
+    def segments(
+        self, *, settle_cycles: float = SETTLE_CYCLES, settle_s: float = SETTLE_S
+    ) -> tuple[Segment, ...]:
+        """The gait segments: maximal runs of :meth:`steady` ticks with one target gait and one morphology.
+
+        The body follows the command with a delay (the spools' tracking lag), so the first instants of a run
+        still show the ramp or the slew before it. The checks skip the first ``settle_cycles`` of a wave
+        period (``settle_s`` for twisting or omega = 0): ``Segment.settled``.
+        """
+        if not (settle_cycles >= 0 and settle_s >= 0):
+            raise ValueError(f"settle_cycles and settle_s must be >= 0, got {settle_cycles!r}, {settle_s!r}")
+        steady = self.steady()
+        morph = [f"{name}|{np.round(b, 9).tolist()}" for name, b in zip(self.morph_name, self.morph_beta,
+                                                                          strict=True)]
+        out: list[Segment] = []
+        i, total = 0, len(self)
+        while i < total:
+            if not steady[i]:
+                i += 1
+                continue
+            j = i + 1
+            while j < total and steady[j] and self.gait_id[j] == self.gait_id[i] and morph[j] == morph[i]:
+                j += 1
+            gait = self.gaits[int(self.gait_id[i])]
+            params = gait_from_user(gait)
+            periodic = params.name != "twisting" and params.omega != 0
+            wait = settle_cycles / abs(params.omega) if periodic else settle_s
+            settled = int(np.searchsorted(self.t[i:j], self.t[i] + wait - 1e-9)) + i
+            out.append(Segment(
+                index=len(out), start=i, settled=settled, stop=j, gait=gait, params=params,
+                morphology={"name": str(self.morph_name[i]),
+                            "beta_deg": [round(math.degrees(b), 6) for b in self.morph_beta[i]]},
+            ))
+            i = j
+        return tuple(out)

@@ -1,4 +1,4 @@
-"""`milr`: the console's command line (serve, emulate, scan, calibrate).
+"""`milr`: the console's command line (serve, emulate, scan, calibrate; trial, report, replay in trial_cli).
 
 Each subcommand parses its flags here and hands them to the module that owns the work,
 imported lazily so `milr scan` does not pay for FastAPI or viser. `serve` layers its flags
@@ -157,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--baud", type=int, default=DEFAULT_BAUD)
     calibrate.add_argument("--config", type=Path, required=True)
     calibrate.set_defaults(func=_calibrate)
+
+    from server.trial_cli import add_parsers  # trial, report, replay (their work is imported lazily)
+
+    add_parsers(sub, port_type=_port)
     return parser
 
 

@@ -160,7 +160,7 @@ def parse_script(raw: Mapping[str, Any], *, path: Path, geometry: kin.RobotGeome
     tolerance = raw.get("tolerance_deg")
     if tolerance is not None:
         tolerance = _positive(tolerance, hi=45.0, path=path, step=None, field="tolerance_deg")
-    settings = _settings(raw.get("settings", {}), path=path)
+    settings = parse_settings(raw.get("settings", {}), path=path)
     geometry = geometry or kin.RobotGeometry()
     margin = speed_margin if speed_margin is not None else settings.get(
         "speed_margin", ControllerConfig().speed_margin)
@@ -216,7 +216,8 @@ def _positive(value: Any, *, hi: float, path: Path, step: int | None, field: str
     return x
 
 
-def _settings(table: Any, *, path: Path) -> dict[str, Any]:
+def parse_settings(table: Any, *, path: Path) -> dict[str, Any]:
+    """The checked `[settings]` table: controller overrides, with `deadman_s` 0 always."""
     if not isinstance(table, Mapping):
         raise ScriptError(path, f"settings must be a table, got {table!r:.80}", field="settings")
     out: dict[str, Any] = {}

@@ -1,0 +1,231 @@
+"""`milr trial`, `milr report` and `milr replay`: trials from the command line, with no browser.
+
+``milr trial SCRIPT.toml`` checks the whole script first (exit 2 naming the file, the step and the field),
+builds the console headless (``server.app.build(settings, scene=False)``), takes the lease, records the
+trial, plays the steps with a progress bar, makes a controlled stop, finishes the recording (which
+computes the report) and prints the verdict table and where the files are: exit 0 when the report
+passes, 1 when it fails (or the robot could not carry on), 2 for a bad script or robot, 130 after
+Ctrl-C (a controlled stop, the recording finished and its notes marked interrupted).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+EXIT_PASS, EXIT_FAIL, EXIT_BAD, EXIT_INTERRUPTED = 0, 1, 2, 130
+DEFAULT_OUT = Path("trials")
+"""Where ``milr trial`` stores the trial when ``--out`` is not given (the same default as ``--data-dir``)."""
+
+
+def _err(command: str, message: str) -> None:
+    print(f"milr {command}: {message}", file=sys.stderr, flush=True)
+
+
+def _verdict_exit(report: Mapping[str, Any] | None) -> int:
+    # not_checkable is not a failure: nothing failed, and the table says what could not be checked.
+    return EXIT_FAIL if report is None or report.get("verdict") == "fail" else EXIT_PASS
+
+
+def _report_with(states: list[dict[str, Any]], tolerance_deg: float | None) -> dict[str, Any]:
+    from server.trials.report import build_report
+
+    return build_report(states, **({} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}))
+
+
+def run_trial(script_path: Path, *, backend: str | None = None, device: str | None = None,
+              out: Path | None = None, config_path: Path | None = None, progress: bool = True,
+              overrides: Mapping[str, Any] | None = None) -> int:
+    """``milr trial``; ``overrides`` are extra settings (tests: ``pacing``, ``emulator_process``)."""
+    from hardware.errors import HardwareError
+    from server.app import build
+    from server.settings import load_settings
+    from server.trials.script import ScriptError, parse_script, parse_settings, read_script, summary
+
+    try:
+        raw = read_script(script_path)
+        script_settings = parse_settings(raw.get("settings", {}), path=script_path)
+    except ScriptError as exc:
+        _err("trial", str(exc))
+        return EXIT_BAD
+    flags = {"backend": backend, "device": device, "config_path": config_path}
+    try:
+        settings = load_settings(flags=flags, overrides={**(overrides or {}), **script_settings})
+    except ValueError as exc:  # ConfigError is a ValueError
+        _err("trial", str(exc))
+        return EXIT_BAD
+    try:
+        script = parse_script(raw, path=script_path, geometry=settings.robot.geometry,
+                              speed_margin=settings.controller.speed_margin)
+    except ScriptError as exc:
+        _err("trial", str(exc))
+        return EXIT_BAD
+    print(f"milr trial: {script.name} ({script_path}), {len(script.steps)} steps; "
+          f"deadman off for the script (no operator heartbeat)", flush=True)
+    for line in summary(script):
+        print(f"  {line}", flush=True)
+    try:
+        console = build(settings, scene=False)
+    except (ValueError, HardwareError) as exc:
+        _err("trial", str(exc))
+        return EXIT_BAD
+    try:
+        console.start()
+        return _record_and_run(console, script, out or DEFAULT_OUT, progress=progress)
+    finally:
+        console.stop()
+
+
+def _record_and_run(console: Any, script: Any, out: Path, *, progress: bool) -> int:
+    from server.trials.recorder import TrialRecorder
+    from server.trials.runner import ScriptRunner, TrialAborted
+    from server.trials.store import TrialStore
+
+    controller = console.controller
+    store = TrialStore(out)
+    lease = controller.acquire_lease(f"script {script.name}"[:64])
+    recorder = TrialRecorder(controller, store, metadata=_metadata(console, script))
+    info = recorder.start(script.name, script.notes, source="script")
+    runner = ScriptRunner(controller, script, lease_id=lease.lease_id, progress=progress)
+    problem: str | None = None
+    interrupted = False
+    try:
+        runner.run()
+    except TrialAborted as exc:
+        problem = str(exc)
+    except KeyboardInterrupt:
+        interrupted = True
+        step = runner.step_number
+        print(f"\nmilr trial: interrupted at step {step}: controlled stop, finishing the recording",
+              file=sys.stderr, flush=True)
+        runner.stop()
+    finally:
+        if problem is not None:
+            runner.stop()
+        info = recorder.stop()
+    if interrupted:
+        info = _mark(store, info, f"[interrupted by the operator at step {runner.step_number}]")
+    elif problem is not None:
+        info = _mark(store, info, f"[aborted: {problem}]")
+    return _print_outcome(store, info, script, problem=problem, interrupted=interrupted)
+
+
+def _mark(store: Any, info: Any, note: str) -> Any:
+    marked = dataclasses.replace(info, notes=f"{info.notes} {note}".strip())
+    store.save(marked, sync=True)
+    return marked
+
+
+def _metadata(console: Any, script: Any) -> dict[str, dict[str, str]]:
+    from server.trials.script import summary
+
+    text = script.path.read_text(encoding="utf-8")
+    return {"script": {"path": str(script.path), "toml": text, "steps": "\n".join(summary(script)),
+                       "settings": repr(dict(script.settings))}}
+
+
+def _print_outcome(store: Any, info: Any, script: Any, *, problem: str | None, interrupted: bool) -> int:
+    from server.trials.mcapio import read_states
+    from server.trials.report import format_table
+
+    report = store.report(info.id)
+    mcap = store.mcap_path(info.id)
+    if report is not None and script.tolerance_deg is not None:
+        report = _report_with([s for _, s in read_states(mcap)], script.tolerance_deg)
+    if report is not None:
+        print(format_table(report), end="", flush=True)
+    else:
+        print(f"milr trial: no report ({info.report_error or info.error or 'nothing recorded'})", flush=True)
+    print(f"milr trial: {info.id}: {info.ticks} ticks, {info.duration_s:.1f} s, verdict "
+          f"{(report or {}).get('verdict', 'none')}", flush=True)
+    print(f"  mcap:   {mcap}", flush=True)
+    print(f"  report: {mcap.with_name('report.json')}", flush=True)
+    html = mcap.with_name("report.html")
+    if html.is_file():
+        print(f"  html:   {html}", flush=True)
+    if problem is not None:
+        _err("trial", f"the trial did not finish: {problem}")
+        return EXIT_FAIL
+    if interrupted:
+        return EXIT_INTERRUPTED
+    return _verdict_exit(report)
+
+
+def run_report(mcap: Path, *, html: Path | None = None, tolerance_deg: float | None = None) -> int:
+    """``milr report TRIAL.mcap``: the verdict table (exit 1 on fail), and the HTML page with ``--html``."""
+    from server.trials.mcapio import read_states
+    from server.trials.report import format_table
+
+    if tolerance_deg is not None and not (math.isfinite(tolerance_deg) and tolerance_deg > 0):
+        _err("report", f"--tolerance-deg must be a number > 0, got {tolerance_deg:g}")
+        return EXIT_BAD
+    try:
+        states = [s for _, s in read_states(Path(mcap))]
+    except (OSError, ValueError) as exc:
+        _err("report", f"{mcap}: cannot read the recording: {exc}")
+        return EXIT_BAD
+    try:
+        report = _report_with(states, tolerance_deg)
+    except ValueError as exc:
+        _err("report", f"{mcap}: {exc}")
+        return EXIT_BAD
+    print(format_table(report), end="", flush=True)
+    if html is not None:
+        from server.trials.html import render_html
+        from server.trials.series import TrialSeries
+
+        page = render_html(report, TrialSeries.from_states(states), title=Path(mcap).name)
+        try:
+            Path(html).write_text(page, encoding="utf-8")
+        except OSError as exc:
+            _err("report", f"cannot write {html}: {exc.strerror or exc}")
+            return EXIT_BAD
+        print(f"milr report: wrote {html}", flush=True)
+    return _verdict_exit(report)
+
+
+def run_replay(mcap: Path, *, port: int | None = None) -> int:
+    """``milr replay TRIAL.mcap``: the recorded trial in the 3D scene (``server.scene.replay``)."""
+    from server.scene.replay import serve_replay
+
+    return serve_replay(Path(mcap)) if port is None else serve_replay(Path(mcap), port=port)
+
+
+def add_parsers(sub: Any, *, port_type: Any) -> None:
+    """Register ``trial``, ``report`` and ``replay`` on the ``milr`` subparsers."""
+    import argparse
+
+    def tolerance(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be a number > 0, got {text}")
+        return value
+
+    trial = sub.add_parser("trial", help="run a scripted trial headless, record it and check it")
+    trial.add_argument("script", type=Path, help="trial script (TOML; see docs/trials.md)")
+    trial.add_argument("--backend", choices=("emulator", "dynamixel"), default=None)
+    trial.add_argument("--device", default=None, help="serial device of the U2D2 (dynamixel backend)")
+    trial.add_argument("--out", type=Path, default=None,
+                       help=f"trials directory (default ./{DEFAULT_OUT})")
+    trial.add_argument("--config", type=Path, default=None, help="robot config TOML")
+    trial.add_argument("--no-progress", action="store_true", help="no progress bar")
+    trial.set_defaults(func=lambda a: run_trial(a.script, backend=a.backend, device=a.device, out=a.out,
+                                                config_path=a.config, progress=not a.no_progress))
+
+    report = sub.add_parser("report", help="check a recorded trial: the verdict table, optionally HTML")
+    report.add_argument("mcap", type=Path, help="a trial's MCAP file")
+    report.add_argument("--html", type=Path, default=None, help="also write the report page here")
+    report.add_argument("--tolerance-deg", type=tolerance, default=None, help="amplitude tolerance, deg (5)")
+    report.set_defaults(func=lambda a: run_report(a.mcap, html=a.html, tolerance_deg=a.tolerance_deg))
+
+    replay = sub.add_parser("replay", help="replay a recorded trial in the 3D scene (the robot untouched)")
+    replay.add_argument("mcap", type=Path, help="a trial's MCAP file")
+    replay.add_argument("--port", type=port_type, default=None, help="HTTP port of the scene")
+    replay.set_defaults(func=lambda a: run_replay(a.mcap, port=a.port))

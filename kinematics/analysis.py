@@ -70,8 +70,7 @@ class FrequencyEstimate:
     windows: int
     """Windows whose phases the refinement fitted (per column, summed)."""
     phase_rms: float
-    """RMS of the window phases about the fitted phase line, radians: small when one steady frequency
-    explains the signal."""
+    """RMS of the window phases about the fitted phase line, radians (small: one steady frequency)."""
 
 
 @dataclass(frozen=True)
@@ -81,8 +80,8 @@ class PhaseDrift:
     cycle_start: tuple[float, ...]
     """Start time of each whole cycle, s."""
     lag: tuple[float, ...]
-    """Phase of the measured wave behind the reference in each cycle, radians, unwrapped from cycle to
-    cycle (NaN where the cycle had too few observable samples); 2 pi f x the delay."""
+    """Phase of the measured wave behind the reference per cycle, radians (2 pi f x the delay), unwrapped
+    over the cycles; NaN where a cycle had too few observable samples."""
     mean_lag: float
     """Mean of the finite lags, radians: a steady tracking delay, not a drift."""
     slope: float
@@ -102,7 +101,7 @@ class SpatialFit:
     phase0: float
     """Phase of the whole wave against the template at t = 0, radians (see :class:`WaveFit`)."""
     misfit: float
-    """Sum of squared wrapped phase residuals about the fitted line, rad^2."""
+    """Sum of squared wrapped phase residuals about the line, rad^2."""
 
 
 def _check_series(
@@ -129,8 +128,7 @@ def _basis(t: FloatArray, f: float) -> FloatArray:
 
 
 def _ls(t: FloatArray, x: FloatArray, f: float) -> tuple[FloatArray, FloatArray]:
-    """Least-squares [sin, cos, 1] coefficients for each column of x (shape (T,) or (T, K)), and residuals.
-    NaN samples are left out of their column's fit (and stay NaN in its residuals)."""
+    """Least-squares [sin, cos, 1] coefficients per column of x[T] or x[T, K], and residuals; NaN skipped."""
     basis = _basis(t, f)
     finite = np.isfinite(x)
     if np.all(finite):
@@ -147,8 +145,7 @@ def _ls(t: FloatArray, x: FloatArray, f: float) -> tuple[FloatArray, FloatArray]
 
 
 def _explained(t: FloatArray, x: FloatArray, f: float) -> float:
-    _, res = _ls(t, x, f)
-    return -float(np.sum(res * res))
+    return -float(np.sum(_ls(t, x, f)[1] ** 2))
 
 
 def _estimate_frequency(t: FloatArray, x: FloatArray) -> float:
@@ -235,17 +232,8 @@ def _window_phases(
     return phase, amp, tau
 
 
-def _unwrap_finite(values: FloatArray) -> FloatArray:
-    """np.unwrap along axis 0 over the finite entries of each column (NaN stay NaN)."""
-    out = np.array(values, dtype=np.float64)
-    for k in range(out.shape[1]):
-        m = np.isfinite(out[:, k])
-        out[m, k] = np.unwrap(out[m, k])
-    return out
-
-
 def estimate_frequency(
-    t: npt.ArrayLike, x: npt.ArrayLike, *, window_cycles: float = 1.0, iterations: int = 3
+    t: npt.ArrayLike, x: npt.ArrayLike, *, window_cycles: float = 1.0, iterations: int = 6
 ) -> FrequencyEstimate:
     """Dominant frequency of x[T] or x[T, K] (one common frequency for all columns) without knowing it.
 
@@ -266,33 +254,31 @@ def estimate_frequency(
     f, used, rms = f0, 0, math.nan
     span = float(tt[-1] - tt[0])
     for _ in range(max(1, iterations)):
-        nw = int(span * f / window_cycles)
-        if nw < 2:
-            raise ValueError(
-                f"x holds {span * f:.2f} cycles at {f:.4g} Hz: the phase-slope refinement needs at least "
-                f"{2 * window_cycles:g}"
-            )
+        if span * f < 1.0:
+            raise ValueError(f"x holds {span * f:.2f} cycles at {f:.4g} Hz: the phase-slope refinement "
+                             "needs at least 1")
+        nw = max(2, int(span * f / window_cycles))  # under 2 windows' worth: two shorter windows
         edges = tt[0] + np.arange(nw + 1) * (span / nw)
         edges[-1] = np.nextafter(tt[-1], np.inf)
         phase, amp, tau = _window_phases(tt, cols, f, edges, 0.5)
-        phase = _unwrap_finite(phase)
+        for k in range(phase.shape[1]):  # unwrap over the windows each column was seen in
+            seen = np.isfinite(phase[:, k])
+            phase[seen, k] = np.unwrap(phase[seen, k])
         m = np.isfinite(phase)
-        weight = np.where(m, np.nan_to_num(amp) ** 2, 0.0)
-        counts = m.sum(axis=0)
-        ok = counts >= 2
+        ok = m.sum(axis=0) >= 2
         if not np.any(ok):
             break
-        wsum = weight[:, ok].sum(axis=0)
-        tc = np.nan_to_num(tau[:, ok]) - (weight[:, ok] * np.nan_to_num(tau[:, ok])).sum(axis=0) / wsum
-        pc = np.nan_to_num(phase[:, ok]) - (weight[:, ok] * np.nan_to_num(phase[:, ok])).sum(axis=0) / wsum
-        w = weight[:, ok]
+        w = np.where(m, np.nan_to_num(amp) ** 2, 0.0)[:, ok]
+        tk, pk = np.nan_to_num(tau[:, ok]), np.nan_to_num(phase[:, ok])
+        tc = tk - (w * tk).sum(axis=0) / w.sum(axis=0)
+        pc = pk - (w * pk).sum(axis=0) / w.sum(axis=0)
         denom = float(np.sum(w * tc * tc))
         if denom <= 0:
             break
         slope = float(np.sum(w * tc * pc)) / denom
         resid = (pc - slope * tc)[m[:, ok]]
         rms = float(np.sqrt(np.mean(resid * resid))) if resid.size else math.nan
-        used = int(counts[ok].sum())
+        used = int(m[:, ok].sum())
         step = slope / (2.0 * math.pi)
         f = f + step
         if abs(step) < 1e-12 * max(f, 1.0):
@@ -332,14 +318,14 @@ def _wave_constants(gait: str, n: int, flip_compensation: bool) -> FloatArray:
     return c
 
 
-def _phase_line(idx: FloatArray, u: FloatArray) -> tuple[float, float, FloatArray]:
-    """Slope and intercept of wrapped phases u at joint indices idx (sorted, >= 2): each run of
-    neighbouring joints is unwrapped by its neighbour lags; runs are joined by the whole turn nearest the
-    mean neighbour lag x their gap; then a least-squares line."""
+def _phase_line(idx: FloatArray, u: FloatArray, guess: float) -> tuple[float, float, FloatArray]:
+    """Slope, intercept and unwrapped values of wrapped phases u at joint indices idx (sorted, >= 2): each
+    run of neighbouring joints is unwrapped by its neighbour lags; runs are joined by the whole turn nearest
+    the mean neighbour lag (``guess`` without any neighbours) x their gap; then a least-squares line."""
     steps = np.diff(idx)
     lags = _wrap(np.diff(u))
     adjacent = steps == 1
-    mean_lag = float(np.angle(np.mean(np.exp(1j * lags[adjacent])))) if np.any(adjacent) else 0.0
+    mean_lag = float(np.angle(np.mean(np.exp(1j * lags[adjacent])))) if np.any(adjacent) else guess
     jumps = np.where(adjacent, lags, mean_lag * steps + _wrap(np.diff(u) - mean_lag * steps))
     unwrapped = np.concatenate([[u[0]], u[0] + np.cumsum(jumps)])
     slope, intercept = np.polyfit(idx, unwrapped, 1)
@@ -347,11 +333,7 @@ def _phase_line(idx: FloatArray, u: FloatArray) -> tuple[float, float, FloatArra
 
 
 def fit_spatial_frequency(
-    phases: npt.ArrayLike,
-    gait: str,
-    *,
-    xi_hint: float | None = None,
-    flip_compensation: bool = False,
+    phases: npt.ArrayLike, gait: str, *, xi_hint: float | None = None, flip_compensation: bool = False
 ) -> SpatialFit:
     """xi and the wave's direction from per-joint phases (paper Eqs. 4, 6, 7).
 
@@ -361,7 +343,8 @@ def fit_spatial_frequency(
     the phase lag between neighbouring joints is 2 pi xi / N.
 
     In the sidewinding morphology (xi, omega) and (N/2 - xi, -omega) command the same joint angles (Eqs. 6,
-    7); the alias nearer ``xi_hint`` is returned, or without a hint the one with xi <= N/4.
+    7); the alias nearer ``xi_hint`` is returned, or without a hint the one with xi <= N/4. With no two
+    neighbouring joints finite, the lag over a gap is ambiguous: the turn nearest ``xi_hint`` is taken.
     ``flip_compensation`` adds pi to the joints whose amplitude the gait switch negates.
     """
     if gait not in GAITS or gait == "twisting":
@@ -378,7 +361,7 @@ def fit_spatial_frequency(
     candidates: list[tuple[float, int, float, float]] = []  # (misfit, direction, xi, phase0)
     for sign in (1, -1):
         u = ((math.pi - p) if sign > 0 else p) - c
-        slope, intercept, unwrapped = _phase_line(idx, u)
+        slope, intercept, unwrapped = _phase_line(idx, u, 2.0 * math.pi * (xi_hint or 0.0) / n)
         xi = slope * n / (2.0 * math.pi)
         if xi <= 0:
             continue  # the paper's xi is positive; the sign belongs to omega

@@ -22,6 +22,7 @@ import html
 import logging
 import time
 from collections.abc import Callable, Coroutine
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,7 @@ from server.core.state import Issue, State
 from server.scene.access import ProxyGate
 from server.scene.operators import SESSION_HEADER, Area, Operators, Placement, plain_html
 from server.scene.plots import Plots
+from server.scene.replay_panel import ReplayControls, ReplayDriver, list_trials
 from server.scene.view import Layer, RobotView
 
 log = logging.getLogger(__name__)
@@ -137,6 +139,8 @@ class ControlPanel:
         touch_hold_s: float = 1.0,
         session_header: str = SESSION_HEADER,
         console_url: str | None = None,
+        replay: ReplayDriver | None = None,
+        data_dir: Path | None = None,
     ) -> None:
         self.server = server
         self.controller = controller
@@ -154,6 +158,8 @@ class ControlPanel:
         )
         self.estop.on_click(self._command_cb(EStop, area="control", what="E-STOP"))
         self.status = gui.add_html(plain_html("mode: –"))
+        # Under the E-STOP, always in sight: says REPLAY while the view shows a recording.
+        self.replay_banner = gui.add_html("", visible=False)
 
         self.control_folder = gui.add_folder("Control")
         with self.control_folder:
@@ -246,6 +252,16 @@ class ControlPanel:
                 c = gui.add_checkbox(label, view.layer_visible(layer))
                 c.on_update(self._layer_toggled(layer))
                 self.layer_boxes[layer] = c
+
+        self.replay: ReplayControls | None = None
+        """The Replay tab (a recorded trial in the view; never a command), with a replay driver."""
+        if replay is not None:
+            with self.tabs.add_tab("Replay", viser.Icon.PLAYER_TRACK_NEXT):
+                self.replay = ReplayControls(
+                    gui, replay, banner=self.replay_banner,
+                    trials=lambda: [] if data_dir is None else list_trials(data_dir),
+                    authorised=lambda cid: self.operators.authorised(cid),
+                )
 
         self._motion_widgets: list[Any] = [
             self.run, self.home, *self.gait_buttons.values(), *self.sliders.values(),
@@ -434,6 +450,8 @@ class ControlPanel:
                 self._last_status = status
                 self.status.content = status
             self.plots.push()
+            if self.replay is not None:
+                self.replay.sync_live(state.mode)
         self.operators.sync(state)
 
     def record(self, state: State) -> None:

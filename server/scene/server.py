@@ -17,6 +17,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import viser
@@ -25,6 +26,7 @@ from server.core.state import State
 from server.scene.access import PROXY_SECRET_HEADER, ProxyGate, new_secret
 from server.scene.operators import SESSION_HEADER
 from server.scene.panel import ControlPanel
+from server.scene.replay_panel import ReplayDriver
 from server.scene.view import DrawnFrame, RobotView
 
 log = logging.getLogger(__name__)
@@ -50,6 +52,7 @@ class SceneServer:
         session_header: str = SESSION_HEADER,
         secret_header: str = PROXY_SECRET_HEADER,
         console_url: str | None = None,
+        data_dir: Path | None = None,
     ) -> None:
         if max_rate_hz <= 0 or gui_rate_hz <= 0:
             raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
@@ -74,9 +77,13 @@ class SceneServer:
         self.server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.view = RobotView(self.server, controller.geometry)
+        # Guards the pairing of the drawn nodes with the State they show (read by ``drawn``), and keeps
+        # the live drawing and a replay's apart: the live one is skipped while a replay is shown.
+        self._frame_lock = threading.Lock()
+        self.replay = ReplayDriver(self.view, rate_hz=max_rate_hz, lock=self._frame_lock)
         self.panel = ControlPanel(self.server, controller, view=self.view, gate=self.gate,
                                   plot_window_s=plot_window_s, session_header=session_header,
-                                  console_url=console_url)
+                                  console_url=console_url, replay=self.replay, data_dir=data_dir)
         self._min_frame_s = 1.0 / max_rate_hz
         self._gui_period_s = 1.0 / gui_rate_hz
         self._heartbeat_s = heartbeat_s
@@ -84,8 +91,6 @@ class SceneServer:
         self._latest_lock = threading.Lock()
         self._latest: State | None = None
         self._wake = threading.Event()
-        # Guards the pairing of the drawn nodes with the State they show (read by ``drawn``).
-        self._frame_lock = threading.Lock()
         self._last_drawn: State | None = None
         self._stop = threading.Event()
         self.frames_drawn = 0
@@ -129,9 +134,10 @@ class SceneServer:
                 if state is not None:
                     next_frame = now + self._min_frame_s
                     with self._frame_lock:
-                        self.view.draw_state(state)
-                        self._last_drawn = state
-                        self.frames_drawn += 1
+                        if not self.replay.active:
+                            self.view.draw_state(state)
+                            self._last_drawn = state
+                            self.frames_drawn += 1
                     self.panel.record(state)
                     if now >= next_gui:
                         next_gui = now + self._gui_period_s
@@ -168,6 +174,7 @@ class SceneServer:
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=5.0)
+        self.replay.close()
         self.panel.release_leases()
         self.server.stop()
 
@@ -181,15 +188,17 @@ def start_scene(
     session_header: str = SESSION_HEADER,
     console_host: str | None = None,
     console_port: int | None = None,
+    data_dir: Path | None = None,
 ) -> SceneServer:
     """Start viser on ``host`` (loopback) at ``port`` (0: a free one) and draw ``controller`` live.
 
-    ``console_host`` and ``console_port`` (the console's bind) only tell view-only clients where to go.
+    ``console_host`` and ``console_port`` (the console's bind) only tell view-only clients where to go;
+    ``data_dir`` is where the Replay tab finds the recorded trials (None: it lists none).
     """
     url = None if console_host is None or console_port is None else console_url(console_host, console_port)
     return SceneServer(
         controller, host=host, port=port, max_rate_hz=max_rate_hz, session_header=session_header,
-        console_url=url,
+        console_url=url, data_dir=data_dir,
     )
 
 

@@ -21,7 +21,7 @@ import viser
 import viser.transforms as vtf
 
 import kinematics as kin
-from server.core.state import State
+from server.core.state import JointsState, State
 from server.scene.cables import (
     DEFAULT_CABLE_STYLE,
     CableStyle,
@@ -125,7 +125,11 @@ def measured_bends(pose: RobotPose, bend_limit: float) -> MeasuredBends | None:
 
 def pose_from_state(state: State) -> RobotPose:
     """The arrays of the core's SI ``State`` (no unit conversion: both are SI)."""
-    j = state.joints
+    return pose_from_joints(state.joints)
+
+
+def pose_from_joints(j: JointsState) -> RobotPose:
+    """The arrays of one SI ``JointsState`` (live, or rebuilt from a recording by the replay)."""
     left, right = _arr(j.cable_left_meas), _arr(j.cable_right_meas)
     if left is None or right is None:
         left, right = _arr(j.cable_left_cmd), _arr(j.cable_right_cmd)

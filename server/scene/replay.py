@@ -1,0 +1,100 @@
+"""Replay of a recorded trial into the 3D scene: the commanded ghost and the measured body, as recorded.
+
+The parts: :mod:`server.scene.replay_player` (the recording as arrays, the play position),
+:mod:`server.scene.replay_panel` (the driver that draws it into a :class:`~server.scene.view.RobotView`
+from its own thread, and the widgets). The console's scene (:mod:`server.scene.server`) has them in its
+Replay tab; :func:`serve_replay` is ``milr replay TRIAL.mcap``: a viser server of its own, with no
+robot and no API. A replay only moves scene nodes: it never touches a controller or the bus.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import viser
+
+from server.scene.replay_panel import ReplayControls, ReplayDriver
+from server.scene.replay_player import (
+    DRAW_RATE_HZ,
+    MAX_SPEED,
+    Clock,
+    Recording,
+    ReplayError,
+    ReplayFrame,
+    ReplayPlayer,
+    load_recording,
+)
+from server.scene.view import RobotView
+
+__all__ = [
+    "DEFAULT_PORT", "DRAW_RATE_HZ", "MAX_SPEED", "Recording", "ReplayControls", "ReplayDriver", "ReplayError",
+    "ReplayFrame", "ReplayPlayer", "ReplayScene", "load_recording", "serve_replay",
+]
+
+DEFAULT_PORT = 8090
+"""``milr replay``'s viser port when none is given (the next free one if it is taken)."""
+
+
+class ReplayScene:
+    """``milr replay``'s own viser server: the robot view and the replay controls, no robot."""
+
+    def __init__(self, recording: Recording, *, host: str, port: int, clock: Clock = time.monotonic) -> None:
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL ourselves
+            self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR replay", verbose=False)
+        self.host, self.port = host, int(self.server.get_port())
+        self.server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
+        self.server.gui.main_panel.dock_right()
+        self.server.gui.main_panel.set_width(330)
+        body_len = recording.geometry.body_length_m
+        self.server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.view = RobotView(self.server, recording.geometry)
+        self.driver = ReplayDriver(self.view)
+        banner = self.server.gui.add_html("")
+        with self.server.gui.add_folder("Replay"):
+            self.controls = ReplayControls(self.server.gui, self.driver, banner=banner, clock=clock)
+        self.controls.open(recording, title=recording.path.name)
+
+    @property
+    def url(self) -> str:
+        shown = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
+        return f"http://[{shown}]:{self.port}/" if ":" in shown else f"http://{shown}:{self.port}/"
+
+    def stop(self) -> None:
+        self.driver.close()
+        self.server.stop()
+
+
+def serve_replay(path: Path, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT) -> int:
+    """``milr replay TRIAL.mcap``: serve the replay until Ctrl-C or SIGTERM (exit 0); 2 on a bad file."""
+    try:
+        recording = load_recording(Path(path))
+    except ReplayError as exc:
+        print(f"milr replay: {exc}", file=sys.stderr)
+        return 2
+    try:
+        scene = ReplayScene(recording, host=host, port=port)
+    except OSError as exc:
+        print(f"milr replay: cannot serve on {host}:{port}: {exc}", file=sys.stderr)
+        return 2
+    done = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
+    print(f"milr replay: {path}: {recording.duration_s:.1f} s, {len(recording)} frames "
+          f"({recording.states_read} states)", flush=True)
+    print(f"milr replay: open {scene.url}  (Ctrl-C to quit)", flush=True)
+    try:
+        while not done.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass  # Ctrl-C is how the user quits: a normal exit
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        scene.stop()
+    print("milr replay: stopped", flush=True)
+    return 0

@@ -12,6 +12,8 @@ host falls silent).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import json
 import logging
 import os
 import signal
@@ -31,7 +33,10 @@ from server.api.auth import is_loopback, new_token
 from server.api.http_limits import uvicorn_limits
 from server.api.logs import install_redaction
 from server.core import Controller, MotorIds
-from server.settings import Settings
+from server.settings import Settings, setting_values
+from server.trials.live import LiveServer, live_host
+from server.trials.recorder import TrialRecorder
+from server.trials.store import TrialStore
 
 log = logging.getLogger("milr.serve")
 
@@ -52,15 +57,28 @@ class Console:
     """The access token (None on a loopback bind: no token needed)."""
     scene: Any = None
     """The viser ``SceneServer`` (None when headless)."""
+    store: TrialStore | None = None
+    """The trials directory (``--data-dir``)."""
+    recorder: TrialRecorder | None = None
+    """The trial recorder (``/api/trials``), its thread running from ``build`` until :meth:`stop`."""
+    live: LiveServer | None = None
+    """The live Foxglove stream (``--foxglove-port``), or None."""
     _started: bool = field(default=False, repr=False)
 
     def start(self) -> None:
-        """Start the gait thread (the scene, when there is one, already draws from the snapshot)."""
+        """Recover the trials a killed server left unfinished, then start the gait thread (the scene, when
+        there is one, already draws from the snapshot)."""
+        if self.store is not None:
+            try:
+                self.store.recover_unfinished()
+            except OSError as exc:  # an unreadable data dir must not keep the robot from starting
+                log.error("trials: cannot look for unfinished trials in %s: %s", self.store.root, exc)
         self.controller.start()
         self._started = True
 
     def stop(self) -> None:
-        """Stop the scene, then the controller (controlled stop, torque off, port closed)."""
+        """Stop the scene, then the controller (controlled stop, torque off, port closed), then finish a
+        trial still recording (its controlled stop included) and the live stream."""
         if self.scene is not None:
             self.scene.stop()
             self.scene = None
@@ -70,6 +88,12 @@ class Console:
         else:
             # Never started: the robot was made (an emulator may be running) but never connected.
             self.controller.robot.close()
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
 
 
 def build(settings: Settings, *, token: str | None = None, scene: bool | None = None,
@@ -98,8 +122,46 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
                                           upstream_secret=scene_server.proxy_secret))
     app = create_app(controller, token=token, web_root=web_root, routers=routers,
                      allowed_origins=settings.server.allowed_origins)
-    console = Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server)
+    store = TrialStore(settings.server.data_dir)
+    recorder = TrialRecorder(controller, store, metadata=trial_metadata(settings))
+    app.state.trial_store, app.state.trial_recorder = store, recorder
+    console = Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server,
+                      store=store, recorder=recorder)
+    if settings.server.foxglove_port is not None:
+        try:
+            console.live = LiveServer(recorder, port=settings.server.foxglove_port,
+                                      host=live_host(settings.server.host, token=token is not None))
+        except OSError:
+            console.stop()
+            raise
     return console
+
+
+def trial_metadata(settings: Settings) -> dict[str, dict[str, str]]:
+    """The MCAP metadata every trial carries: the settings, the calibration and the software versions."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def ver(package: str) -> str:
+        try:
+            return version(package)
+        except PackageNotFoundError:
+            return "not installed"
+
+    robot = settings.robot
+    zeros = None if robot.zeros is None else {str(k): v for k, v in robot.zeros.items()}
+    calibration = {
+        "zeros": json.dumps(zeros), "signs": json.dumps({str(k): v for k, v in robot.signs.items()}),
+        "cable_left_ids": json.dumps(robot.cable_left_ids),
+        "cable_right_ids": json.dumps(robot.cable_right_ids), "roll_ids": json.dumps(robot.roll_ids),
+        "geometry": json.dumps(dataclasses.asdict(robot.geometry), default=str),
+        "source": str(robot.source) if robot.source else "(built-in defaults)",
+    }
+    return {
+        "settings": {k: json.dumps(v, default=str) for k, v in setting_values(settings).items()},
+        "calibration": calibration,
+        "software": {"morphing-milr": ver("morphing-milr"), "python": sys.version.split()[0],
+                     "foxglove-sdk": ver("foxglove-sdk"), "mcap": ver("mcap")},
+    }
 
 
 def shutdown_line(console: Console) -> str:
@@ -168,7 +230,7 @@ def serve(settings: Settings) -> int:
     token = None if is_loopback(host) else new_token()
     try:
         console = build(settings, token=token)
-    except (ValueError, HardwareError) as exc:  # ConfigError is a ValueError
+    except (ValueError, HardwareError, OSError) as exc:  # ConfigError is a ValueError; OSError: a port
         print(f"milr serve: {exc}", file=sys.stderr)
         return 2
     signals = _Signals(console)
@@ -181,6 +243,10 @@ def serve(settings: Settings) -> int:
             print(f"milr: {settings.backend} robot, gait loop {cfg.rate_hz:g} Hz, "
                   f"deadman {cfg.deadman_s:g} s", flush=True)
             print(f"milr: open {url}", flush=True)
+            print(f"milr: trials recorded into {settings.server.data_dir.resolve()}", flush=True)
+            if console.live is not None:
+                print(f"milr: live Foxglove stream on ws://{console.live.host}:{console.live.port} "
+                      f"(read-only)", flush=True)
             if token and host in ("0.0.0.0", "::"):
                 print("milr: (from another machine use this machine's address in place of 127.0.0.1)",
                       flush=True)

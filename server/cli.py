@@ -49,6 +49,15 @@ def _deadman_s(text: str) -> float:
     return timeout
 
 
+def _data_dir(text: str) -> Path:
+    path = Path(text)
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must be a directory path, got an empty string")
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"must be a directory, got {text!r}, which is a file")
+    return path
+
+
 def _baud(text: str) -> int:
     baud = int(_number(text, int))
     if baud not in BAUD_RATES.values():
@@ -68,6 +77,8 @@ def _serve(args: argparse.Namespace) -> int:
         "server.host": args.host,
         "server.port": args.port,
         "server.headless": args.headless,
+        "server.data_dir": args.data_dir,
+        "server.foxglove_port": args.foxglove_port,
         "controller.rate_hz": args.rate,
         "controller.deadman_s": args.deadman_s,
     }
@@ -128,6 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--config", type=Path, default=None, help="robot config TOML")
     serve.add_argument("--deadman-s", type=_deadman_s, default=None,
                        help="heartbeat timeout, s; 0 turns the deadman off")
+    serve.add_argument("--data-dir", type=_data_dir, default=None,
+                       help="where trials are recorded, one folder each (default ./trials)")
+    serve.add_argument("--foxglove-port", type=_port, default=None,
+                       help="also stream live to the Foxglove app on this WebSocket port (read-only; "
+                            "loopback unless the token is on); off by default")
     serve.add_argument("--print-config", action="store_true",
                        help="print every effective setting and where it came from, then exit")
     serve.set_defaults(func=_serve)

@@ -53,6 +53,10 @@ class ServerOptions:
     allowed_origins: tuple[str, ...] = ()
     """Origins (``scheme://host[:port]``) besides the console's own that may send commands and open its
     WebSockets, e.g. a reverse proxy's ``https://robot.lab.example``; their host names are served too."""
+    data_dir: Path = Path("trials")
+    """Where trials are recorded, one folder each (``--data-dir``; relative to the working directory)."""
+    foxglove_port: int | None = None
+    """Port of the live, read-only Foxglove WebSocket stream (``--foxglove-port``); None: off."""
 
     def __post_init__(self) -> None:
         origins = self.allowed_origins
@@ -68,6 +72,15 @@ class ServerOptions:
             raise ValueError(f"port must be an integer in 1..65535, got {self.port!r}")
         if not isinstance(self.headless, bool):
             raise ValueError(f"headless must be true or false, got {self.headless!r}")
+        if isinstance(self.data_dir, str) and self.data_dir.strip():  # a TOML string
+            object.__setattr__(self, "data_dir", Path(self.data_dir))
+        if not isinstance(self.data_dir, Path) or not str(self.data_dir).strip():
+            raise ValueError(f"data_dir must be a directory path, got {self.data_dir!r}")
+        if self.data_dir.exists() and not self.data_dir.is_dir():
+            raise ValueError(f"data_dir must be a directory, got {str(self.data_dir)!r}, which is a file")
+        fp = self.foxglove_port
+        if fp is not None and (isinstance(fp, bool) or not isinstance(fp, int) or not 1 <= fp <= 65535):
+            raise ValueError(f"foxglove_port must be an integer in 1..65535 (or unset: off), got {fp!r}")
 
 
 def _is_origin(origin: Any) -> bool:
@@ -105,6 +118,8 @@ FLAG_NAMES: Mapping[str, str] = MappingProxyType(
         "server.host": "--host",
         "server.port": "--port",
         "server.headless": "--headless",
+        "server.data_dir": "--data-dir",
+        "server.foxglove_port": "--foxglove-port",
         "controller.rate_hz": "--rate",
         "controller.deadman_s": "--deadman-s",
     }

@@ -209,6 +209,14 @@ class LeaseRequest(_Body):
     )
 
 
+class TrialRequest(_Body):
+    """``POST /api/trials``: start recording a trial."""
+
+    name: str = Field(description="Trial name, 1 to 64 characters; its slug ends the trial id.",
+                      examples=["sidewinding A_V 30"])
+    notes: str = Field(default="", description="Free notes, at most 2000 characters.")
+
+
 # ---------------------------------------------------------------------------------------------
 # Answers
 
@@ -289,6 +297,41 @@ class Invalid(BaseModel):
 
     detail: str = Field(description="Every problem joined with '; ': field, bound and value.")
     errors: list[FieldProblem] = Field(default_factory=list, description="One entry per invalid field.")
+
+
+class TrialSegment(BaseModel):
+    """A stretch of a trial with one commanded gait."""
+
+    gait: dict[str, Any] = Field(description="The gait target, user units (as in the state's gait).")
+    t_start_s: float = Field(description="Trial time of its first tick, s (0: the first recorded tick).")
+    t_end_s: float = Field(description="Trial time of its last tick, s.")
+
+
+class TrialInfo(BaseModel):
+    """One trial (docs/trials.md)."""
+
+    id: str = Field(description="UTC start and a slug of the name, e.g. 20260101T120000Z-sidewinding.")
+    name: str
+    notes: str
+    status: Literal["recording", "done", "recovered", "failed"] = Field(
+        description="recovered: the server died while recording and the file was rebuilt at the next start.")
+    started_at: str = Field(description="UTC start, ISO 8601.")
+    duration_s: float = Field(description="From the first to the last recorded tick, s.")
+    segments: list[TrialSegment]
+    verdict: str | None = Field(description="The report's verdict: pass, fail or not_checkable; null while "
+                                            "recording or without a report.")
+    error: str | None = Field(description="Why the recording failed (failed only), else null.")
+    dropped: int = Field(description="States the recorder's full queue dropped (the robot's loop is never "
+                                     "held up).")
+    ticks: int = Field(description="States recorded.")
+    source: str = Field(description="Who started it: api:<client>, script, ...")
+    report_error: str | None = Field(description="Why no report could be computed, else null.")
+
+
+class TrialDetail(TrialInfo):
+    """A trial and its report."""
+
+    report: dict[str, Any] | None = Field(description="The report JSON (docs/trials.md), null without one.")
 
 
 # ---------------------------------------------------------------------------------------------

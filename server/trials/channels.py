@@ -67,7 +67,7 @@ def command_message(event: CommandEvent) -> dict[str, Any]:
         "outcome": event.outcome,
         "message": event.message,
         "field": event.field,
-        "t_s": event.t,
+        "submitted_t": event.t,
         "params": command_params(event.command),
     }
 
@@ -82,7 +82,7 @@ def applied_only_message(record: Mapping[str, Any]) -> dict[str, Any]:
         "outcome": "accepted",
         "message": None,
         "field": None,
-        "t_s": record["submitted_t"],
+        "submitted_t": record["submitted_t"],
         "params": {},
     }
 

@@ -90,7 +90,7 @@ def command_schema() -> dict[str, Any]:
         "outcome": {"type": "string", "enum": ["accepted", "rejected"]},
         "message": _STR_OR_NULL,
         "field": _STR_OR_NULL,
-        "t_s": _NUMBER,
+        "submitted_t": _NUMBER,
         "params": {"type": "object"},
     })
 

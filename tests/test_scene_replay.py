@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Iterator
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -39,10 +40,12 @@ from server.scene.replay import (
 )
 from server.scene.replay_panel import list_trials
 from server.trials.mcapio import read_states
+from server.trials.store import TrialStore
 from tests.conftest import emulator_controller, wait_until
 from tests.e2e.stack import ViserWireClient
 
 ROOT = Path(__file__).resolve().parents[1]
+STARTED = datetime(2026, 1, 1, 12, 0, 0, tzinfo=UTC)
 TRIAL_ID = "20260101T120000Z-replay-test"
 
 
@@ -86,13 +89,16 @@ def run_and_record(ticks: int) -> list[State]:
 
 @pytest.fixture(scope="module")
 def recorded() -> Iterator[tuple[Path, list[dict[str, Any]]]]:
-    """A trial directory with one recording, and the recorded state dicts."""
+    """A data directory with one finished trial (``TrialStore``'s layout), and the recorded state dicts."""
     states = run_and_record(200)
     dicts = [json.loads(json.dumps(user_dict(s))) for s in states]
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / TRIAL_ID / "trial.mcap"
-        path.parent.mkdir()
+        store = TrialStore(Path(tmp))
+        info = store.create("replay test", "", source="test", now=STARTED)
+        assert info.id == TRIAL_ID
+        path = store.mcap_path(info.id)
         write_mcap(path, dicts, log_times_ns=[int(s.t * 1e9) for s in states])
+        store.save(dataclasses.replace(info, status="done", duration_s=states[-1].t - states[0].t))
         yield path, dicts
 
 
@@ -301,9 +307,12 @@ def test_replay_in_the_console_never_commands_and_the_estop_still_latches(
             before = controller.snapshot().last_command
 
             client.click(replay.refresh_button)
-            wait_until(lambda: TRIAL_ID in replay.trial.options, what="the trial to be listed")
-            client.set_value(replay.trial, TRIAL_ID)
-            wait_until(lambda: replay.trial.value == TRIAL_ID, what="the choice to arrive")
+            label = wait_until(
+                lambda: next((o for o in replay.trial.options if o.startswith(TRIAL_ID)), None),
+                what="the trial to be listed")
+            assert label.startswith(f"{TRIAL_ID} (done, ")
+            client.set_value(replay.trial, label)
+            wait_until(lambda: replay.trial.value == label, what="the choice to arrive")
             client.click(replay.load_button)
             wait_until(lambda: scene.replay.active and scene.replay.frames_drawn > 0, what="the replay")
             assert scene.replay.label.visible and scene.panel.replay_banner.visible
@@ -347,8 +356,12 @@ def test_list_trials_finds_the_recordings_of_the_data_dir(
     recorded: tuple[Path, list[dict[str, Any]]], tmp_path: Path
 ) -> None:
     root = recorded[0].parent.parent
-    assert [(c.label, c.path) for c in list_trials(root)] == [(TRIAL_ID, recorded[0])]
+    duration = recorded[1][-1]["t"] - recorded[1][0]["t"]
+    assert [(c.label, c.path) for c in list_trials(root)] == [
+        (f"{TRIAL_ID} (done, {duration:.0f} s)", recorded[0])]
     assert list_trials(tmp_path / "missing") == []
+    (tmp_path / "20260102T000000Z-no-file").mkdir()  # a trial folder without its files is not offered
+    assert list_trials(tmp_path) == []
 
 
 def test_milr_replay_serves_the_view_and_ctrl_c_exits_0(recorded: tuple[Path, list[dict[str, Any]]]) -> None:

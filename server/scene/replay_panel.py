@@ -31,6 +31,7 @@ from server.scene.replay_player import (
     load_recording,
 )
 from server.scene.view import RobotView
+from server.trials.store import TrialStore
 
 log = logging.getLogger(__name__)
 
@@ -39,8 +40,6 @@ SPEEDS: dict[str, float] = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1
 """The speed dropdown's choices, times real time."""
 AsyncCallback = Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]
 NO_TRIALS = "(no recorded trials)"
-TRIAL_FILE = "trial.mcap"
-"""A trial's recording inside its directory: ``<data-dir>/<trial-id>/trial.mcap``."""
 
 
 @dataclass(frozen=True)
@@ -52,11 +51,15 @@ class TrialChoice:
 
 
 def list_trials(root: Path) -> list[TrialChoice]:
-    """The recordings under the data directory ``root``, newest first (ids start with the UTC time)."""
-    if not root.is_dir():
-        return []
-    paths = sorted((p for p in root.glob(f"*/{TRIAL_FILE}") if p.is_file()), reverse=True)
-    return [TrialChoice(label=p.parent.name, path=p) for p in paths]
+    """The recordings of the data directory ``root`` (``TrialStore``'s listing, newest first), each
+    labelled with its status and length; a trial whose MCAP is missing is left out."""
+    store = TrialStore(root)
+    out: list[TrialChoice] = []
+    for info in store.list():
+        path = store.mcap_path(info.id)
+        if path.is_file():
+            out.append(TrialChoice(label=f"{info.id} ({info.status}, {info.duration_s:.0f} s)", path=path))
+    return out
 
 
 class ReplayDriver:

@@ -50,7 +50,7 @@ def _num(x: float | None, digits: int = 4) -> float | None:
     """A JSON number (NaN and inf are not JSON: None)."""
     if x is None or not math.isfinite(x):
         return None
-    return round(float(x), digits)
+    return round(float(x), digits) + 0.0  # + 0.0: no "-0" in the table
 
 
 def _fmt(x: float | None, digits: int) -> str:

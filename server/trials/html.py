@@ -234,8 +234,9 @@ def render_html(report: Mapping[str, Any], series: TrialSeries, *, title: str, n
         f"{tol_text}</p>",
         "<h2>Verdicts</h2>", _table(report),
         "<h2>Bend, commanded against measured</h2>",
-        '<p class="legend"><span style="color:#1f5fbf">blue: commanded</span><span style="color:#d9480f">orange: '
-        "measured</span><span>blue band: gait segment</span><span>grey: not observable</span></p>",
+        '<p class="legend"><span style="color:#1f5fbf">blue: commanded</span>'
+        '<span style="color:#d9480f">orange: measured</span><span>blue band: gait segment</span>'
+        "<span>grey: not observable</span></p>",
         _joint_plots(report, series, series.alpha_cmd, meas, "bend alpha"),
     ]
     if any(s["gait"]["name"] == "twisting" for s in report.get("segments", [])):

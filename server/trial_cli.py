@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +39,10 @@ def _report_with(states: list[dict[str, Any]], tolerance_deg: float | None) -> d
 
 def run_trial(script_path: Path, *, backend: str | None = None, device: str | None = None,
               out: Path | None = None, config_path: Path | None = None, progress: bool = True,
-              overrides: Mapping[str, Any] | None = None) -> int:
-    """``milr trial``; ``overrides`` are extra settings (tests: ``pacing``, ``emulator_process``)."""
+              overrides: Mapping[str, Any] | None = None,
+              on_start: Callable[[Any], None] | None = None) -> int:
+    """``milr trial``; ``overrides`` are extra settings (tests: ``pacing``, ``emulator_process``), and
+    ``on_start(console)`` runs once the robot is connected, before the recording (tests inject faults)."""
     from hardware.errors import HardwareError
     from server.app import build
     from server.settings import load_settings
@@ -75,6 +77,8 @@ def run_trial(script_path: Path, *, backend: str | None = None, device: str | No
         return EXIT_BAD
     try:
         console.start()
+        if on_start is not None:
+            on_start(console)
         return _record_and_run(console, script, out or DEFAULT_OUT, progress=progress)
     finally:
         console.stop()
@@ -106,7 +110,10 @@ def _record_and_run(console: Any, script: Any, out: Path, *, progress: bool) -> 
     finally:
         if problem is not None:
             runner.stop()
-        info = recorder.stop()
+        try:
+            info = recorder.stop()
+        finally:
+            recorder.close()
     if interrupted:
         info = _mark(store, info, f"[interrupted by the operator at step {runner.step_number}]")
     elif problem is not None:

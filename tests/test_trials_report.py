@@ -170,7 +170,10 @@ def test_nothing_observable_and_nothing_read_is_not_checkable() -> None:
     idle = build_report(_run(LU, 3.0, motion="idle", envelope=0.0))
     assert idle["verdict"] == "not_checkable" and idle["segments"] == []
     assert "no gait segment" in idle["reason"]
-    assert build_report([])["reason"] == "nothing was recorded"
+    empty = build_report([])
+    assert empty["verdict"] == "not_checkable" and empty["reason"] == "nothing was recorded"
+    page = render_html(empty, TrialSeries.from_states([]), title="empty <1>")
+    assert "nothing was recorded" in page and "empty &lt;1&gt;" in page and "<svg" not in page
 
 
 def test_a_gait_change_makes_two_segments_and_a_slew_is_left_out() -> None:

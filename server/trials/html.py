@@ -216,6 +216,10 @@ def render_html(report: Mapping[str, Any], series: TrialSeries, *, title: str, n
     ``title`` (the trial's name) and ``notes`` are escaped. The bend plots shade each gait segment in blue
     and, per joint, the ticks whose measurement does not count (not observable or stale) in grey; the
     measured line is broken there."""
+    if len(series) == 0:
+        return (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(title)}: trial "
+                f"report</title><style>{_CSS}</style></head><body><h1>{_e(title)}</h1>"
+                + (f"<p>{_e(notes)}</p>" if notes else "") + "<p>nothing was recorded</p></body></html>")
     meas = series.alpha_observed()
     verdict = str(report.get("verdict", "not_checkable"))
     reason = report.get("reason")

@@ -295,7 +295,6 @@ def build_report(
                      drift_tolerance_deg, phase_tolerance_deg, speed_tolerance, 0.1, min_cycles,
                      settle_cycles)
     tol.check()
-    states = list(states) if not isinstance(states, TrialSeries) else states
     report: dict[str, Any] = {
         "verdict": NOT_CHECKABLE, "reason": None, "tolerance_deg": tolerance_deg,
         "min_observable_share": min_observable_share,
@@ -304,10 +303,10 @@ def build_report(
         "n_joints": None, "t_start_s": None, "t_end_s": None, "ticks": 0,
         "segments": [], "failures": [], "observability": None,
     }
-    if not isinstance(states, TrialSeries) and not states:
+    series = states if isinstance(states, TrialSeries) else TrialSeries.from_states(states)
+    if len(series) == 0:
         report["reason"] = "nothing was recorded"
         return report
-    series = states if isinstance(states, TrialSeries) else TrialSeries.from_states(states)
     report.update(n_joints=series.n_joints, t_start_s=_num(float(series.t[0])),
                   t_end_s=_num(float(series.t[-1])), ticks=len(series),
                   observability=observability_summary(series))

@@ -124,7 +124,8 @@ class TrialSeries:
     @classmethod
     def from_states(cls, states: Iterable[Mapping[str, Any]]) -> TrialSeries:
         """Build the arrays from recorded state dicts (``user_dict(state)``), in order. Raises ValueError
-        naming the tick and the field when a state lacks a field or a per-joint list has the wrong length."""
+        naming the tick and the field when a state lacks a field or a per-joint list has the wrong length.
+        No states give an empty series (no ticks, no joints)."""
         cols: dict[str, list[Any]] = {k: [] for k in (
             "t", "tick", "motion", "safety", "alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas",
             "envelope", "fresh", "gait", "eff", "morph_beta", "morph_name", "transition")}
@@ -167,8 +168,10 @@ class TrialSeries:
                 cols["transition"].append(s.get("transition") is not None)
             except KeyError as exc:
                 raise ValueError(f"tick {tick}: the state has no field {exc.args[0]!r}") from None
-        if not cols["t"]:
-            raise ValueError("states is empty: a trial needs at least one recorded state")
+        n = n or 0
+        for k in ("alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas", "morph_beta"):
+            if not cols[k]:
+                cols[k] = np.zeros((0, n))  # an empty recording: shape (0, 0), no ticks and no joints
         return cls(
             t=_frozen(cols["t"], np.float64),
             tick=_frozen(cols["tick"], np.int64),

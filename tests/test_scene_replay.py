@@ -59,12 +59,15 @@ class FakeClock:
         return self.now
 
 
-def write_mcap(path: Path, states: list[dict[str, Any]], *, log_times_ns: list[int]) -> None:
+def write_mcap(path: Path, states: list[dict[str, Any]], *, log_times_ns: list[int],
+               metadata: dict[str, dict[str, str]] | None = None) -> None:
     """``/state`` messages as the recorder writes them (Foxglove SDK, JSON with a JSON schema), in small
     chunks, as the recorder's flushes make them, so a file cut short still holds whole chunks."""
     ctx = foxglove.Context()
     writer = foxglove.open_mcap(path, allow_overwrite=True, context=ctx,
                                 writer_options=foxglove.mcap.MCAPWriteOptions(chunk_size=32 * 1024))
+    for name, values in (metadata or {}).items():
+        writer.write_metadata(name, values)
     channel = foxglove.Channel("/state", schema={"type": "object"}, context=ctx)
     for ns, state in zip(log_times_ns, states, strict=True):
         channel.log(json.dumps(state).encode(), log_time=ns)
@@ -239,6 +242,24 @@ def test_a_joint_that_was_not_observable_is_drawn_at_the_middle_of_its_interval(
         np.testing.assert_allclose(s.view.module_poses("measured"), expected, atol=1e-9)
     finally:
         s.stop()
+
+
+def test_the_bodies_are_drawn_with_the_recorded_geometry(
+    recorded: tuple[Path, list[dict[str, Any]]], tmp_path: Path
+) -> None:
+    geometry = kin.RobotGeometry(module_length_m=0.15, diameter_m=0.08)
+    path = tmp_path / "geometry.mcap"
+    metadata = {"calibration": {"geometry": json.dumps(dataclasses.asdict(geometry))}}
+    write_mcap(path, recorded[1][:3], log_times_ns=[1, 2, 3], metadata=metadata)
+    assert load_recording(path).geometry == geometry
+    assert load_recording(recorded[0]).geometry == kin.RobotGeometry()  # none recorded: the defaults
+    bad = tmp_path / "bad_geometry.mcap"
+    write_mcap(bad, recorded[1][:1], log_times_ns=[1],
+               metadata={"calibration": {"geometry": json.dumps({"module_length_m": -1.0})}})
+    with pytest.raises(ReplayError) as exc:
+        load_recording(bad)
+    assert "metadata calibration.geometry is not a robot geometry" in str(exc.value)
+    assert "module_length_m" in str(exc.value)
 
 
 def test_a_file_cut_short_replays_what_was_written(

@@ -10,6 +10,7 @@ pause, speed, seek by bisection). Nothing here touches a controller or the bus.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import struct
@@ -28,7 +29,7 @@ import kinematics as kin
 from server.core.state import JointsState
 from server.scene.view import RobotPose, pose_from_joints
 from server.trials.channels import STATE_TOPIC
-from server.trials.mcapio import is_complete, read_states
+from server.trials.mcapio import is_complete, read_metadata, read_states
 
 log = logging.getLogger(__name__)
 
@@ -198,13 +199,29 @@ def _state_time(state: Any, where: str) -> float:
     return float(t)
 
 
+def recorded_geometry(path: Path) -> kin.RobotGeometry | None:
+    """The robot's geometry from the trial's ``calibration`` metadata (None when it has none)."""
+    text = read_metadata(path).get("calibration", {}).get("geometry")
+    if text is None:
+        return None
+    try:
+        values = json.loads(text)
+        if not isinstance(values, dict):
+            raise ValueError(f"expected an object, got {_short(values)}")
+        return kin.RobotGeometry(**values)
+    except (ValueError, TypeError) as exc:
+        raise ReplayError(f"{path}: metadata calibration.geometry is not a robot geometry: {exc}") from exc
+
+
 def load_recording(path: Path, *, rate_hz: float | None = DRAW_RATE_HZ,
                    geometry: kin.RobotGeometry | None = None) -> Recording:
     """Read ``path``'s states once, keeping at most ``rate_hz`` frames per second of recording (None: all).
 
-    The first and the last state are always kept. A file cut short (its writer killed) replays what
-    was flushed (``Recording.complete`` is False). Raises :class:`ReplayError` naming the file, the
-    state and the field for a file that is missing, not MCAP, unreadable, or holds no state.
+    The bodies are drawn with ``geometry`` (the console's robot), else the one the trial recorded, else
+    the built-in defaults. The first and the last state are always kept. A file cut short (its writer
+    killed) replays what was flushed (``Recording.complete`` is False). Raises :class:`ReplayError`
+    naming the file, the state and the field for a file that is missing, not MCAP, unreadable, or holds
+    no state.
     """
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ReplayError(f"rate_hz must be a finite number > 0 (or None for every state), got {rate_hz}")
@@ -260,7 +277,7 @@ def load_recording(path: Path, *, rate_hz: float | None = DRAW_RATE_HZ,
         log.warning("%s: %d states went back in time and were skipped", path, skipped)
     size = rows.size
     times = np.asarray(rows.times, dtype=np.float64)
-    geometry = geometry or kin.RobotGeometry(n_joints=rows.n)
+    geometry = geometry or recorded_geometry(path) or kin.RobotGeometry(n_joints=rows.n)
     if geometry.n_joints != rows.n:
         raise ReplayError(f"{path}: the recording has {rows.n} joints, the geometry {geometry.n_joints}")
     return Recording(

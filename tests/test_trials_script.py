@@ -19,7 +19,7 @@ import pytest
 
 from hardware.control_table import XL2430_W250
 from hardware.emulator import EmulatedMotor, Emulator
-from server.trial_cli import run_trial
+from server.trial_cli import run_report, run_trial
 from server.trials.script import ComplianceStep, GaitStep, MorphologyStep, ScriptError, WaitStep, load_script
 from tests.conftest import TEST_BUS_TOML
 
@@ -220,7 +220,7 @@ def test_injected_speed_cap_fails_that_joint(tmp_path: Path, bus_toml: Path,
 
     code = run_trial(path, out=out, config_path=bus_toml, progress=False, overrides=IN_PROCESS, on_start=cap)
     printed = capsys.readouterr().out
-    _, report, _ = _only_trial(out)
+    _, report, folder = _only_trial(out)
     assert code == 1, printed
     assert report["verdict"] == "fail"
     amplitudes = [c for c in report["segments"][0]["checks"] if c["check"] == "amplitude"]
@@ -230,6 +230,9 @@ def test_injected_speed_cap_fails_that_joint(tmp_path: Path, bus_toml: Path,
     assert joint2["measured"] < joint2["commanded"] - 5.0
     assert joint2["reason"].startswith("joint 2 amplitude")
     assert "verdict: FAIL" in printed
+    # milr report on the same file: the same failure, exit 1.
+    assert run_report(folder / "trial.mcap") == 1
+    assert "joint 2 amplitude" in capsys.readouterr().out
 
 
 def test_milr_trial_and_report_as_commands(tmp_path: Path, bus_toml: Path) -> None:
@@ -259,9 +262,8 @@ def test_milr_trial_and_report_as_commands(tmp_path: Path, bus_toml: Path) -> No
     assert "roll_speed" in shown.stdout and "verdict: PASS" in shown.stdout
     page = html.read_text()
     assert page.startswith("<!DOCTYPE html>") and "<svg" in page
-    # A tolerance no real measurement meets fails the same recording.
-    strict = subprocess.run(
-        [sys.executable, "-m", "server.cli", "report", str(folder / "trial.mcap"), "--tolerance-deg", "1e-9"],
+    tighter = subprocess.run(
+        [sys.executable, "-m", "server.cli", "report", str(folder / "trial.mcap"), "--tolerance-deg", "2.5"],
         capture_output=True, text=True, env=env, cwd=ROOT, timeout=120,
     )
-    assert strict.returncode == 1 and "verdict: FAIL" in strict.stdout
+    assert tighter.returncode == 0 and "+- 2.5" in tighter.stdout and "+- 5 " not in tighter.stdout

@@ -253,8 +253,8 @@ class TrialStore:
                 if TRIAL_ID.fullmatch(entry.name) and (entry / META_NAME).is_file():
                     try:
                         info = self.get(entry.name)
-                    except (OSError, ValueError, TypeError) as exc:
-                        log.warning("trials: skipping %s: unreadable %s (%s)", entry, META_NAME, exc)
+                    except (OSError, ValueError, TypeError, Rejected) as exc:
+                        log.warning("trials: skipping %s: %s", entry, exc)
                         continue
                     seen.add(info.id)
                     yield info

@@ -17,10 +17,17 @@ clients (one reads only every 0.5 s), runs lateral undulation, and then:
   the loop's skipped periods and lateness in that window and the e-stop's answer and wire times
   (target: oversize input costs the loop no tick).
 
+- recording (``--recording``, instead of the windows above): the same server, gait and clients, in
+  alternating windows of ``--recording-seconds`` (default 12 s, so the loop's last-1000-tick statistics
+  cover one window only) without and with a trial recording (``POST /api/trials``, stopped between
+  windows and given 2 s to compute its report); loop rate, p99 lateness and skipped periods per window,
+  their means per side and the ratio with/without (target: within noise, the ratio ~1).
+
 Figures are printed, not asserted (targets: rate >= 99.5 % of nominal, p99 lateness <= 2 ms,
 CPU < 30 % of one core, command latency p95 < 20 ms).
 
-Run: ``.venv/bin/python tests/benchmarks/bench_server.py [--seconds 20] [--commands 60]``
+Run: ``.venv/bin/python tests/benchmarks/bench_server.py [--seconds 20] [--commands 60]``,
+``... bench_server.py --recording [--rounds 2] [--recording-seconds 12]``
 """
 
 from __future__ import annotations
@@ -47,12 +54,68 @@ from tests.serve_process import ServeProcess, free_port, start_milr_serve  # noq
 
 
 def start_server(port: int, rate: float) -> ServeProcess:
-    cfg = Path(tempfile.mkdtemp()) / "robot.toml"
+    tmp = Path(tempfile.mkdtemp())
+    cfg = tmp / "robot.toml"
     # 1 Mbps, paced emulator. The emulated servos share the server process and a noisy 2-core
     # machine, so (as in the tests) their replies get a wider timeout than a real bus needs.
     cfg.write_text("[bus]\ntimeout_margin_ms = 30.0\nretries = 2\n")
-    args = ["--headless", "--port", str(port), "--rate", str(rate), "--deadman-s", "0"]
+    args = ["--headless", "--port", str(port), "--rate", str(rate), "--deadman-s", "0",
+            "--data-dir", str(tmp / "trials")]
     return start_milr_serve(args, config=cfg)
+
+
+async def recording_windows(http: httpx.AsyncClient, hdr: dict[str, str], *, seconds: float,
+                            rounds: int) -> dict[str, list[dict[str, float]]]:
+    """Alternating windows without and with a trial recording; the loop's figures at each window's end."""
+    out: dict[str, list[dict[str, float]]] = {"without": [], "with": []}
+    for k in range(rounds):
+        for side in ("without", "with"):
+            if side == "with":
+                r = await http.post("/api/trials", json={"name": f"bench {k}"}, headers=hdr)
+                if r.status_code != 201:
+                    raise SystemExit(f"could not start a recording: {r.status_code} {r.text}")
+            before = (await http.get("/api/state")).json()["loop"]
+            await asyncio.sleep(seconds)
+            loop = (await http.get("/api/state")).json()["loop"]
+            figures = {"rate_hz": loop["rate_hz"], "p99_ms": loop["lateness_p99_ms"],
+                       "skipped": loop["overruns"] - before["overruns"], "dropped": 0.0}
+            if side == "with":
+                r = await http.post("/api/trials/current/stop", headers=hdr, timeout=60)
+                figures["dropped"] = float(r.json()["dropped"]) if r.status_code == 200 else float("nan")
+                await asyncio.sleep(2.0)  # the report is computed at stop: settle before the next window
+            out[side].append(figures)
+    return out
+
+
+async def recording_run(http: httpx.AsyncClient, hdr: dict[str, str], args: argparse.Namespace) -> None:
+    windows = await recording_windows(http, hdr, seconds=args.recording_seconds, rounds=args.rounds)
+    final = (await http.get("/api/state")).json()
+    nominal = final["loop"]["nominal_rate_hz"]
+    load = os.getloadavg()
+    print(f"bench_server --recording: milr serve --headless, emulator paced at 1 Mbps, {nominal:g} Hz loop, "
+          f"{args.clients} WS clients; machine: {os.cpu_count()} cores, shared, load average "
+          f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print_recording(windows, seconds=args.recording_seconds, nominal=nominal)
+    if final["mode"] != "running":
+        print(f"  NOTE: mode at end {final['mode']}; faults {final['faults']}")
+
+
+def print_recording(windows: dict[str, list[dict[str, float]]], *, seconds: float, nominal: float) -> None:
+    print(f"  recording on/off, alternating {seconds:g} s windows ({len(windows['with'])} of each):")
+    means: dict[str, dict[str, float]] = {}
+    for side in ("without", "with"):
+        rows = windows[side]
+        for i, w in enumerate(rows):
+            print(f"    {side:7s} #{i}: rate {w['rate_hz']:7.2f} Hz  p99 {w['p99_ms']:6.3f} ms  skipped "
+                  f"{w['skipped']:3.0f}" + (f"  dropped {w['dropped']:.0f}" if side == "with" else ""))
+        means[side] = {k: float(np.mean([w[k] for w in rows])) for k in ("rate_hz", "p99_ms", "skipped")}
+    off, on = means["without"], means["with"]
+    print(f"    mean without: rate {off['rate_hz']:7.2f} Hz ({off['rate_hz'] / nominal * 100:6.2f} %)  "
+          f"p99 {off['p99_ms']:6.3f} ms  skipped {off['skipped']:.1f}")
+    print(f"    mean with:    rate {on['rate_hz']:7.2f} Hz ({on['rate_hz'] / nominal * 100:6.2f} %)  "
+          f"p99 {on['p99_ms']:6.3f} ms  skipped {on['skipped']:.1f}")
+    print(f"    ratio with/without: rate {on['rate_hz'] / off['rate_hz']:.4f}  "
+          f"p99 {on['p99_ms'] / off['p99_ms']:.3f}")
 
 
 async def ws_client(url: str, *, delay_s: float, counts: list[int], idx: int, stop: asyncio.Event,
@@ -196,7 +259,7 @@ async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> 
 
 
 async def run(args: argparse.Namespace) -> None:
-    io = bus_io_baseline() if args.baseline else None
+    io = bus_io_baseline() if args.baseline and not args.recording else None
     port = free_port()
     served = start_server(port, args.rate)
     proc, lines = served.proc, served.output
@@ -227,6 +290,11 @@ async def run(args: argparse.Namespace) -> None:
                                                    stop=stop, commands=written if i == 1 else None))
                      for i in range(args.clients)]
             await asyncio.sleep(3.0)  # settle: ramp done, clients connected
+            if args.recording:
+                await recording_run(http, hdr, args)
+                stop.set()
+                await asyncio.gather(*tasks, return_exceptions=True)
+                return
             before = (await http.get("/api/state")).json()["loop"]
             cpu0 = ps.cpu_times()
             threads0 = thread_cpu(proc.pid)
@@ -332,6 +400,10 @@ def main() -> None:
                    help="skip the oversize-input window after the main one")
     p.add_argument("--no-baseline", dest="baseline", action="store_false",
                    help="skip timing the bus I/O alone before the server run")
+    p.add_argument("--recording", action="store_true",
+                   help="compare the loop without and with a trial recording (instead of the main windows)")
+    p.add_argument("--recording-seconds", type=float, default=12.0, help="length of each recording window, s")
+    p.add_argument("--rounds", type=int, default=2, help="pairs of windows (without, with) for --recording")
     asyncio.run(run(p.parse_args()))
 
 

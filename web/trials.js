@@ -40,9 +40,15 @@ function fmtStart(iso) {
   return Number.isNaN(d.getTime()) ? String(iso ?? "–") : d.toLocaleString(undefined, { dateStyle: "short", timeStyle: "medium" });
 }
 
+/** A number at about three significant digits (a frequency tolerance may be 0.002 Hz), never "-0". */
+function num(x) {
+  const v = Math.abs(x) >= 100 ? Number(x.toFixed(1)) : Number(x.toPrecision(3));
+  return String(v === 0 ? 0 : v);
+}
+
 function fmtValue(x, unit) {
   if (typeof x !== "number" || !Number.isFinite(x)) return "–";
-  return `${Number(x.toFixed(2))}${unit ? ` ${unit}` : ""}`;
+  return `${num(x)}${unit ? ` ${unit}` : ""}`;
 }
 
 function trialPath(id, tail = "") {
@@ -56,13 +62,28 @@ function newestFirst(a, b) {
   return ka < kb ? 1 : ka > kb ? -1 : 0;
 }
 
-/** One check of a report as a short line: "joint 2 amplitude: 28.1 of 30 deg (±5): pass". */
+function checkName(c) {
+  return c.joint === null || c.joint === undefined ? String(c.check) : `joint ${c.joint} ${c.check}`;
+}
+
+/** One check of a report as a short line: "joint 2 amplitude: 21.3 of 30 deg (±5): FAIL: <reason>". */
 function checkLine(c) {
-  const joint = c.joint === null || c.joint === undefined ? "" : `joint ${c.joint} `;
-  const values = `${fmtValue(c.measured, c.unit)} of ${fmtValue(c.commanded, c.unit)}`;
-  const tol = typeof c.tolerance === "number" ? ` (±${Number(c.tolerance.toFixed(2))})` : "";
+  const tol = typeof c.tolerance === "number" ? ` (±${num(c.tolerance)})` : "";
   const reason = c.reason ? `: ${c.reason}` : "";
-  return `${joint}${c.check}: ${values}${tol}: ${RESULT_TEXT[c.result] ?? c.result}${reason}`;
+  return `${checkName(c)}: ${fmtValue(c.measured, c.unit)} of ${fmtValue(c.commanded, c.unit)}${tol}: ` +
+    `${RESULT_TEXT[c.result] ?? c.result}${reason}`;
+}
+
+/** The checks that could not be made, one line per reason: "not checkable (<reason>): joint 0 amplitude, ...". */
+function uncheckedLines(checks) {
+  const byReason = new Map();
+  for (const c of checks) {
+    if (c.result !== "not_checkable") continue;
+    const reason = c.reason || "no reason given";
+    if (!byReason.has(reason)) byReason.set(reason, []);
+    byReason.get(reason).push(checkName(c));
+  }
+  return [...byReason].map(([reason, names]) => `not checkable (${reason}): ${names.join(", ")}`);
 }
 
 /** The report's segments, compactly: one line each, then its failures and the checks it could not make. */
@@ -72,7 +93,8 @@ function renderReport(box, info) {
   if (info.notes) box.append(el("p", { className: "trial-notes", textContent: `notes: ${info.notes}` }));
   if (info.error) box.append(el("p", { className: "trial-error", textContent: `error: ${info.error}` }));
   if (!report || !Array.isArray(report.segments)) {
-    box.append(el("p", { className: "hint", textContent: "no report yet" }));
+    const why = info.report_error ? `no report: ${info.report_error}` : "no report yet";
+    box.append(el("p", { className: info.report_error ? "trial-error" : "hint", textContent: why }));
     return;
   }
   const list = el("ol", { className: "segments", start: 0 });
@@ -92,7 +114,7 @@ function renderReport(box, info) {
     const failures = Array.isArray(seg.failures) && seg.failures.length
       ? seg.failures.map((text) => ({ result: "fail", text: String(text) }))
       : checks.filter((c) => c.result === "fail").map((c) => ({ result: "fail", text: checkLine(c) }));
-    const unchecked = checks.filter((c) => c.result === "not_checkable").map((c) => ({ result: "not_checkable", text: checkLine(c) }));
+    const unchecked = uncheckedLines(checks).map((text) => ({ result: "not_checkable", text }));
     if (failures.length || unchecked.length) {
       const ul = el("ul");
       for (const f of [...failures, ...unchecked]) ul.append(el("li", { dataset: { result: f.result }, textContent: f.text }));
@@ -100,7 +122,7 @@ function renderReport(box, info) {
     }
     list.append(li);
   }
-  const tol = typeof report.tolerance_deg === "number" ? ` tolerance ±${report.tolerance_deg} deg` : "";
+  const tol = typeof report.tolerance_deg === "number" ? ` tolerance ±${num(report.tolerance_deg)} deg` : "";
   box.append(list, el("p", { className: "hint", textContent: `${report.segments.length} segment(s);${tol}` }));
 }
 
@@ -187,7 +209,8 @@ export function mountTrials(root, { lease, log = () => {} }) {
       if (rest.length) showError(actionErr, `${label} refused: ${rest.join("; ")}`);
     } else {
       const detail = err instanceof ApiError ? err.detail : String((err && err.message) || err);
-      const why = err instanceof ApiError && err.status === 409 && !lease() ? " (take control first: L)" : "";
+      const noLease = err instanceof ApiError && err.status === 409 && !lease() && !/take control/i.test(detail);
+      const why = noLease ? " (take control first: L)" : "";
       showError(actionErr, `${label} refused: ${detail}${why}`);
     }
     log("error", `${label} refused: ${err instanceof ApiError ? err.detail : err}`);
@@ -255,7 +278,7 @@ export function mountTrials(root, { lease, log = () => {} }) {
     const verdict = info.verdict ?? "";
     row.verdict.dataset.verdict = verdict;
     setText(row.verdict, VERDICT_TEXT[verdict] ?? "–");
-    c.status.title = info.error ? `error: ${info.error}` : "";
+    c.status.title = info.error ? `error: ${info.error}` : info.report_error ? `no report: ${info.report_error}` : "";
     // Files once the recording is finished; a failed one has no file to offer, only its reason.
     const kind = info.status === "done" || info.status === "recovered" ? "files" : info.status === "failed" ? "failed" : "none";
     if (row.kind !== kind) {

@@ -93,6 +93,7 @@ def test_record_a_trial_from_the_page_and_get_its_files_and_report(page: Page, s
         r.raise_for_status()
         info = r.json()
     assert info["status"] == "done" and info["verdict"] in VERDICT_TEXT
+    assert info["report"]["segments"], "a gait ran while recording: the report has a segment"
     expect(row.locator(".verdict")).to_have_text(VERDICT_TEXT[info["verdict"]])
     # The stopped trial's per-segment summary opens by itself, one line per segment of the report.
     detail = page.locator("#trial-list tr.detail").first

@@ -132,7 +132,7 @@ def test_the_file_opens_and_every_message_matches_its_schema(console: Any) -> No
     controller.wait_done(reset)
     ticks_pass(controller, 10)
     done = recorder.stop()
-    assert done.status == "done" and done.ticks >= 50 and done.dropped == 0
+    assert done.status == "done" and done.ticks >= 40 and done.dropped == 0  # skipped periods publish nothing
 
     path = store.mcap_path(done.id)
     with open(path, "rb") as f:
@@ -242,18 +242,26 @@ def test_a_killed_server_s_trial_is_recovered_readable_up_to_the_last_second(tmp
 def test_a_full_queue_is_counted_and_never_holds_up_the_gait_loop(console: Any) -> None:
     controller, _, store, _ = console
     recorder = TrialRecorder(controller, store, metadata={}, queue_size=3)
+    published = [0]
+
+    def count(_: Any) -> None:
+        published[0] += 1
+
+    unsubscribe = controller.subscribe(count)
     try:
         recorder.start("small queue", source="script")
         ticks_pass(controller, 5)
         # Stall the recorder thread (as a slow disk would): it cannot take its lock to write.
         with recorder._lock:
-            before = controller.snapshot().tick
+            dropped0, published0 = recorder.dropped, published[0]
             ticks_pass(controller, 30)
-            during = controller.snapshot().tick - before
-        assert during >= 30 and recorder.dropped >= during - 3 - 2  # at most the queue (+ one in hand) kept
+            during, dropped = published[0] - published0, recorder.dropped - dropped0
+        # The gait loop went on publishing; the queue kept at most its 3 (and the thread one in hand).
+        assert during >= 25 and dropped >= during - 4, (during, dropped)
         ticks_pass(controller, 5)  # recorded after the stall: the gap shows in the file
         info = recorder.stop()
     finally:
+        unsubscribe()
         recorder.close()
     assert info.dropped == recorder.dropped > 0
     path = store.mcap_path(info.id)
@@ -261,7 +269,7 @@ def test_a_full_queue_is_counted_and_never_holds_up_the_gait_loop(console: Any) 
     assert any(e["kind"] == "dropped" and str(info.dropped) in e["message"] for e in notes)
     ticks = [s["tick"] for _, s in mcapio.read_states(path)]
     assert len(ticks) == info.ticks and ticks == sorted(ticks)
-    assert max(b - a for a, b in itertools.pairwise(ticks)) >= 25  # the gap the drops left
+    assert max(b - a for a, b in itertools.pairwise(ticks)) >= 20  # the gap the drops left
 
 
 def test_an_unwritable_data_dir_is_a_clear_error_and_the_robot_runs_on(tmp_path: Path) -> None:

@@ -311,13 +311,13 @@ class TrialInfo(BaseModel):
     """One trial (docs/trials.md)."""
 
     id: str = Field(description="UTC start and a slug of the name, e.g. 20260101T120000Z-sidewinding.")
-    name: str
-    notes: str
+    name: str = Field(description="The name it was started with.")
+    notes: str = Field(description="The notes it was started with (a scripted trial adds how it ended).")
     status: Literal["recording", "done", "recovered", "failed"] = Field(
         description="recovered: the server died while recording and the file was rebuilt at the next start.")
     started_at: str = Field(description="UTC start, ISO 8601.")
     duration_s: float = Field(description="From the first to the last recorded tick, s.")
-    segments: list[TrialSegment]
+    segments: list[TrialSegment] = Field(description="One per run of the same gait target, in order.")
     verdict: str | None = Field(description="The report's verdict: pass, fail or not_checkable; null while "
                                             "recording or without a report.")
     error: str | None = Field(description="Why the recording failed (failed only), else null.")

@@ -206,7 +206,10 @@ class TrialRecorder:
             info = s.info
         if info.status == "failed":
             raise OSError(info.error)
-        return self.store.finish(info, status="done")
+        done = self.store.finish(info, status="done")
+        log.info("trials: %s done: %d ticks, %.1f s, verdict %s", done.id, done.ticks, done.duration_s,
+                 done.verdict)
+        return done
 
     def attach_live(self) -> None:
         """A live sink is attached to :attr:`channels` (``live.py``): publish every tick from now on."""

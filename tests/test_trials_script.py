@@ -20,7 +20,15 @@ import pytest
 from hardware.control_table import XL2430_W250
 from hardware.emulator import EmulatedMotor, Emulator
 from server.trial_cli import run_report, run_trial
-from server.trials.script import ComplianceStep, GaitStep, MorphologyStep, ScriptError, WaitStep, load_script
+from server.trials.script import (
+    ComplianceStep,
+    GaitStep,
+    MorphologyStep,
+    ScriptError,
+    StopStep,
+    WaitStep,
+    load_script,
+)
 from tests.conftest import TEST_BUS_TOML
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,15 +94,16 @@ def test_step_kinds_and_settings(tmp_path: Path) -> None:
                     '[[step]]\ngait = "lateral_undulation"\nA_deg = 20\nseconds = 2\n'
                     '[[step]]\nG = [0, 0.5, 1, 0.5, 0]\nseconds = 1\n'
                     '[[step]]\nbeta_deg = [0, 45, 90, 45, 0]\ntransition = "compliant"\n'
-                    '[[step]]\nwait = 0.5\n')
+                    '[[step]]\nwait = 0.5\n[[step]]\nstop = true\n')
     script = load_script(path)
     assert script.tolerance_deg == 4.0
     assert dict(script.settings) == {"tracking_tol_mm": 20, "deadman_s": 0.0}
-    gait, g, morph, wait = script.steps
+    gait, g, morph, wait, stop = script.steps
     assert isinstance(gait, GaitStep) and gait.seconds == 2 and gait.gait.omega == 0.2  # the API default
     assert isinstance(g, ComplianceStep) and g.G == (0.0, 0.5, 1.0, 0.5, 0.0)
     assert isinstance(morph, MorphologyStep) and morph.name == "custom" and morph.transition == "compliant"
     assert isinstance(wait, WaitStep) and wait.seconds == 0.5
+    assert isinstance(stop, StopStep)
 
 
 BAD_SCRIPTS = [
@@ -113,6 +122,7 @@ BAD_SCRIPTS = [
     ('[[step]]\nG = 4\n', 1, ["G must be <= 3", "got 4"]),
     ('[[step]]\nG = true\n', 1, ["G must be a number", "True"]),
     ('[[step]]\nwait = -1\n', 1, ["wait must be > 0", "-1"]),
+    ('[[step]]\nstop = 1\n', 1, ["stop must be true", "1"]),
     ('[[step]]\ngait = "rolling"\nseconds = 1\ntransition = "fast"\n', 1,
      ["transition must be one of", "fast"]),
     ('[[step]]\ngait = "rolling"\nseconds = 1\nwait = 2\n', 1, ["wait", "does one thing"]),
@@ -198,9 +208,11 @@ def test_example_trial_passes_on_the_emulator(name: str, tmp_path: Path, bus_tom
             assert seg["verdict"] == "pass", seg["failures"]
             amplitudes = [c for c in seg["checks"] if c["check"] == "amplitude"]
             assert len(amplitudes) == 5 and all(c["result"] == "pass" for c in amplitudes)
-        else:  # compliant lateral undulation: slack joints cannot be measured, so nothing there passes
-            assert seg["verdict"] == "not_checkable", seg
-            assert not any(c["result"] == "pass" for c in seg["checks"] if c["check"] == "amplitude")
+        else:  # compliant lateral undulation: slack joints cannot be measured, so no wave check passes
+            wave = [c for c in seg["checks"] if c["check"] in ("amplitude", "temporal_frequency",
+                                                              "spatial_frequency", "phase_drift")]
+            assert wave and all(c["result"] == "not_checkable" for c in wave), wave
+            assert all("slack" in r or "observable" in r for r in seg["not_checkable"]), seg["not_checkable"]
 
 
 def test_injected_speed_cap_fails_that_joint(tmp_path: Path, bus_toml: Path,

@@ -26,6 +26,7 @@ from server.trials.script import (
     GaitStep,
     MorphologyStep,
     Step,
+    StopStep,
     TrialScript,
     WaitStep,
     describe,
@@ -191,6 +192,11 @@ class ScriptRunner:
             self._morph(label, step, self._submit(SetMorphology(step.name, step.beta, step.transition)))
         elif isinstance(step, WaitStep):
             self._pause(label, step.seconds)
+        elif isinstance(step, StopStep):
+            state = self.stop()
+            self._check(state, label)
+            if state.motion != "idle":
+                raise TrialAborted(f"{label}: the robot did not come to rest ({self._why(state)})")
         else:  # pragma: no cover - the script parser makes only the four kinds
             raise TypeError(f"unknown step {step!r}")
 

@@ -37,6 +37,7 @@ _GAIT_KEYS = ("gait", "transition", *_DURATION_KEYS, *PARAM_BOUNDS, *GAIT_OPTION
 _MORPH_KEYS = ("morphology", "beta_deg", "transition")
 _G_KEYS = ("G", *_DURATION_KEYS)
 _WAIT_KEYS = ("wait",)
+_STOP_KEYS = ("stop",)
 _CONTROLLER_FIELDS = tuple(f.name for f in fields(ControllerConfig))
 
 
@@ -92,7 +93,12 @@ class WaitStep:
     seconds: float
 
 
-Step = GaitStep | MorphologyStep | ComplianceStep | WaitStep
+@dataclass(frozen=True)
+class StopStep:
+    """A controlled stop: the wave ramps out, the body ends straight, idle (the planes stay)."""
+
+
+Step = GaitStep | MorphologyStep | ComplianceStep | WaitStep | StopStep
 
 
 @dataclass(frozen=True)
@@ -118,7 +124,7 @@ def describe(step: Step) -> str:
     if isinstance(step, ComplianceStep):
         g = PARAM_BOUNDS["G"].from_si(step.G)
         return f"G = {g}"
-    return "wait"
+    return "stop" if isinstance(step, StopStep) else "wait"
 
 
 def read_script(path: Path | str) -> dict[str, Any]:
@@ -273,17 +279,17 @@ def _duration(entry: Mapping[str, Any], gait: kin.GaitParams, *,
 def _step(entry: Mapping[str, Any], *, target: kin.GaitParams, geometry: kin.RobotGeometry,
           margin: float) -> tuple[Step, kin.GaitParams]:
     """One step, checked, and the controller's gait target after it."""
-    kinds = [k for k in ("gait", "morphology", "beta_deg", "wait") if k in entry]
+    kinds = [k for k in ("gait", "morphology", "beta_deg", "wait", "stop") if k in entry]
     if "morphology" in kinds and "beta_deg" in kinds:
         kinds.remove("beta_deg")
     if len(kinds) > 1:
         raise _FieldError(kinds[1], f"a step does one thing; this one has both {kinds[0]!r} and {kinds[1]!r}")
     kind = kinds[0] if kinds else ("G" if "G" in entry else None)
     if kind is None:
-        raise _FieldError("step", "a step needs one of gait, morphology (or beta_deg), G or wait; "
+        raise _FieldError("step", "a step needs one of gait, morphology (or beta_deg), G, wait or stop; "
                           f"got keys {sorted(entry)}")
     known = {"gait": _GAIT_KEYS, "morphology": _MORPH_KEYS, "beta_deg": _MORPH_KEYS, "G": _G_KEYS,
-             "wait": _WAIT_KEYS}[kind]
+             "wait": _WAIT_KEYS, "stop": _STOP_KEYS}[kind]
     for key in entry:
         if key not in known:
             raise _FieldError(str(key), f"unknown key {key!r} in a {kind} step; "
@@ -321,6 +327,10 @@ def _step(entry: Mapping[str, Any], *, target: kin.GaitParams, geometry: kin.Rob
         check_gait(new, geometry=geometry, speed_margin=margin)
         cycles, seconds = _duration(entry, new, required=False)
         return ComplianceStep(new.G, cycles, seconds), new
+    if kind == "stop":
+        if entry["stop"] is not True:
+            raise _FieldError("stop", f"stop must be true, got {entry['stop']!r}")
+        return StopStep(), target
     seconds = _number(entry["wait"], "wait")
     if not 0 < seconds <= MAX_SECONDS:
         raise _FieldError("wait", f"wait must be > 0 and <= {MAX_SECONDS:g} s, got {seconds:g}")
@@ -366,6 +376,8 @@ def summary(script: TrialScript) -> list[str]:
             hold = (f", hold {step.cycles:g} cycles" if step.cycles is not None
                     else f", hold {step.seconds:g} s" if step.seconds is not None else "")
             lines.append(f"step {i}: {describe(step)}{hold}")
+        elif isinstance(step, StopStep):
+            lines.append(f"step {i}: controlled stop (body straight, idle)")
         else:
             lines.append(f"step {i}: wait {step.seconds:g} s")
     return lines

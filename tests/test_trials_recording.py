@@ -30,7 +30,8 @@ from mcap.reader import make_reader
 import kinematics as kin
 from server.core.commands import EStop, PatchGait, Reset, Run, Stop
 from server.core.errors import Rejected
-from server.trials import mcapio
+from server.core.state import user_dict
+from server.trials import channels, mcapio
 from server.trials.frames import ROOT_FRAME, UNOBSERVABLE_FRAME
 from server.trials.recorder import TrialRecorder
 from server.trials.store import TrialStore
@@ -125,8 +126,10 @@ def test_the_file_opens_and_every_message_matches_its_schema(console: Any) -> No
     with pytest.raises(Rejected):
         controller.submit(PatchGait((("A", math.radians(400.0)),)), source="viser:7", lease_id=lease)
     ticks_pass(controller, 40)
+    running = controller.snapshot()
     controller.submit(EStop(), source="api:127.0.0.1:2")
     wait_until(lambda: controller.snapshot().safety == "estop", what="the e-stop")
+    snapshots = [running, controller.snapshot()]
     reset = Reset()
     controller.submit(reset, source="script", lease_id=lease)
     controller.wait_done(reset)
@@ -173,6 +176,10 @@ def test_the_file_opens_and_every_message_matches_its_schema(console: Any) -> No
     events = [(e["kind"], e["action"], e["to"]) for e in by_topic["/events"]]
     assert ("motion", "initial", "idle") in events and ("motion", "changed", "running") in events
     assert ("safety", "changed", "estop") in events and ("safety", "changed", "ok") in events
+
+    # The recorder's cached walk gives exactly user_dict, the JSON of GET /api/state.
+    for state in (controller.snapshot(), *snapshots):
+        assert channels.state_message(state) == user_dict(state)
 
     # /tf: the commanded frames are the forward kinematics of the tick's recorded command.
     states = list(mcapio.read_states(path))

@@ -18,7 +18,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-import numpy.typing as npt
 from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
 
 import kinematics as kin
@@ -33,33 +32,36 @@ def frame_id(kind: str, module: int) -> str:
     return f"{kind}/module_{module}"
 
 
-def quaternion(rot: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
-    """``(x, y, z, w)`` of a 3x3 rotation matrix (Shepperd's method: the largest pivot, so no precision
-    is lost near 180 degrees)."""
-    m = rot
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+Matrix = Sequence[Sequence[float]]
+"""A 4x4 (or 3x3) matrix as nested lists: plain floats, several times faster than numpy at this size."""
+
+
+def quaternion(m: Matrix) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of the rotation in a 3x3 or 4x4 matrix (Shepperd's method: the largest pivot, so
+    no precision is lost near 180 degrees)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m[0][:3], m[1][:3], m[2][:3]
+    tr = m00 + m11 + m22
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        return ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
-    if m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        return (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
-    if m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        return ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
-    s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-    return ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
+        return ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
+    if m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        return (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    if m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        return ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
+    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+    return ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
 
 
-def _transform(stamp: Timestamp, parent: str, child: str,
-               pose: npt.NDArray[np.float64] | None) -> FrameTransform:
+def _transform(stamp: Timestamp, parent: str, child: str, pose: Matrix | None) -> FrameTransform:
     if pose is None:
         return FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
                               translation=Vector3(), rotation=Quaternion(w=1.0))
-    x, y, z, w = quaternion(pose[:3, :3])
-    px, py, pz = (float(v) for v in pose[:3, 3])
+    x, y, z, w = quaternion(pose)
     return FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
-                          translation=Vector3(x=px, y=py, z=pz), rotation=Quaternion(x=x, y=y, z=z, w=w))
+                          translation=Vector3(x=pose[0][3], y=pose[1][3], z=pose[2][3]),
+                          rotation=Quaternion(x=x, y=y, z=z, w=w))
 
 
 def known_modules(observable: Sequence[bool] | None, alpha_meas: Sequence[float | None] | None,
@@ -78,14 +80,14 @@ def frame_transforms(state: State, geometry: kin.RobotGeometry, log_time_ns: int
     stamp = Timestamp(sec=log_time_ns // 1_000_000_000, nsec=log_time_ns % 1_000_000_000)
     j = state.joints
     n = geometry.n_joints
-    cmd = kin.forward_kinematics(np.asarray(j.alpha_cmd), np.asarray(j.beta_cmd), geometry)
+    cmd = kin.forward_kinematics(np.asarray(j.alpha_cmd), np.asarray(j.beta_cmd), geometry).tolist()
     out = [_transform(stamp, ROOT_FRAME, frame_id("cmd", i), cmd[i]) for i in range(n + 1)]
     known = 0 if j.beta_meas is None else known_modules(j.observable, j.alpha_meas, n)
     meas = None
     if known:
         # Joints past the known prefix do not move the placed modules: any finite stand-in will do.
         alpha = [a if a is not None and i < known - 1 else 0.0 for i, a in enumerate(j.alpha_meas or ())]
-        meas = kin.forward_kinematics(np.asarray(alpha), np.asarray(j.beta_meas), geometry)
+        meas = kin.forward_kinematics(np.asarray(alpha), np.asarray(j.beta_meas), geometry).tolist()
     for i in range(n + 1):
         if meas is not None and i < known:
             out.append(_transform(stamp, ROOT_FRAME, frame_id("meas", i), meas[i]))

@@ -25,7 +25,7 @@ import foxglove
 from server.core.bounds import gait_to_user
 from server.core.controller import CommandEvent, Controller
 from server.core.errors import Rejected
-from server.core.state import State, user_dict
+from server.core.state import State
 from server.trials import channels as ch
 from server.trials.frames import frame_transforms
 from server.trials.schema import command_schema, event_schema, state_schema
@@ -294,7 +294,7 @@ class TrialRecorder:
         if self._tick_to_wall_ns is None:
             self._tick_to_wall_ns = time.time_ns() - round(state.t * 1e9)
         t_ns = self._tick_to_wall_ns + round(state.t * 1e9)
-        data = user_dict(state)
+        data = ch.state_message(state)
         self.channels.state.log(_json(data), log_time=t_ns)
         self.channels.tf.log(frame_transforms(state, self.controller.geometry, t_ns), log_time=t_ns)
         last = data["last_command"]

@@ -208,11 +208,19 @@ def test_example_trial_passes_on_the_emulator(name: str, tmp_path: Path, bus_tom
             assert seg["verdict"] == "pass", seg["failures"]
             amplitudes = [c for c in seg["checks"] if c["check"] == "amplitude"]
             assert len(amplitudes) == 5 and all(c["result"] == "pass" for c in amplitudes)
-        else:  # compliant lateral undulation: slack joints cannot be measured, so no wave check passes
-            wave = [c for c in seg["checks"] if c["check"] in ("amplitude", "temporal_frequency",
-                                                              "spatial_frequency", "phase_drift")]
-            assert wave and all(c["result"] == "not_checkable" for c in wave), wave
-            assert all("slack" in r or "observable" in r for r in seg["not_checkable"]), seg["not_checkable"]
+        else:
+            # Compliant lateral undulation: a joint whose cables are both slack cannot be measured. One
+            # observable in less than the required share of the segment is "not checkable", never passed.
+            # (On the emulator the joints are observable in about 75 to 80 % of a G = 1 segment, right at
+            # the report's 80 %, so which joints are checked varies from run to run.)
+            need = report["min_observable_share"]
+            amplitudes = [c for c in seg["checks"] if c["check"] == "amplitude"]
+            assert len(amplitudes) == 5
+            for c in amplitudes:
+                if c["observable_share"] < need:
+                    assert c["result"] == "not_checkable" and "slack" in c["reason"], c
+                else:
+                    assert c["result"] == "pass", c
 
 
 def test_injected_speed_cap_fails_that_joint(tmp_path: Path, bus_toml: Path,

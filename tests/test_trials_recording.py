@@ -248,7 +248,7 @@ def test_a_killed_server_s_trial_is_recovered_readable_up_to_the_last_second(tmp
 
 def test_a_full_queue_is_counted_and_never_holds_up_the_gait_loop(console: Any) -> None:
     controller, _, store, _ = console
-    recorder = TrialRecorder(controller, store, metadata={}, queue_size=3)
+    recorder = TrialRecorder(controller, store, metadata={}, queue_size=20)
     published = [0]
 
     def count(_: Any) -> None:
@@ -261,11 +261,12 @@ def test_a_full_queue_is_counted_and_never_holds_up_the_gait_loop(console: Any) 
         # Stall the recorder thread (as a slow disk would): it cannot take its lock to write.
         with recorder._lock:
             dropped0, published0 = recorder.dropped, published[0]
-            ticks_pass(controller, 30)
+            ticks_pass(controller, 80)
             during, dropped = published[0] - published0, recorder.dropped - dropped0
-        # The gait loop went on publishing; the queue kept at most its 3 (and the thread one in hand).
-        assert during >= 25 and dropped >= during - 4, (during, dropped)
-        ticks_pass(controller, 5)  # recorded after the stall: the gap shows in the file
+        # The gait loop went on publishing; the queue kept at most its 20, twice (the thread may have
+        # emptied it once, just before it blocked).
+        assert during >= 70 and dropped >= during - 2 * 20, (during, dropped)
+        ticks_pass(controller, 30)  # recorded after the stall: the gap shows in the file
         info = recorder.stop()
     finally:
         unsubscribe()

@@ -37,6 +37,9 @@ QUEUE_SIZE = 1000
 """States the queue holds (10 s at 100 Hz) before it drops."""
 FLUSH_S = 0.5
 """Longest time between two chunks reaching the disk, s (the issue's bound is 1 s)."""
+BATCH_S = 0.1
+"""How often the recorder thread takes the queued States, s (bench_server.py --recording: waking per
+tick, 100 times a second, raised the loop's p99 lateness by about 60 % under WebSocket load)."""
 META_EVERY_S = 1.0
 """How often the recording's ``meta.json`` (duration, segments, dropped) is refreshed, s."""
 NAME_CHARS, NOTES_CHARS = 64, 2000
@@ -106,11 +109,12 @@ class TrialRecorder:
 
     def __init__(self, controller: Controller, store: TrialStore, *,
                  metadata: Mapping[str, Mapping[str, str]], queue_size: int = QUEUE_SIZE,
-                 flush_s: float = FLUSH_S) -> None:
+                 flush_s: float = FLUSH_S, batch_s: float = BATCH_S) -> None:
         self.controller = controller
         self.store = store
         self.metadata = {k: dict(v) for k, v in metadata.items()}
         self.flush_s = flush_s
+        self.batch_s = batch_s
         self.channels = Channels()
         self.dropped = 0
         """States dropped by the full queue since start (written by the gait thread only)."""
@@ -241,16 +245,22 @@ class TrialRecorder:
 
     def _run(self) -> None:
         while not self._closed.is_set():
-            try:
-                item = self._queue.get(timeout=0.1)
-            except queue.Empty:
-                item = None
-            with self._lock:
+            # Wake a few times a second and take what has queued, rather than once per tick: the gait
+            # thread's puts then wake nobody, and the GIL changes hands 10 times a second, not 100.
+            self._closed.wait(self.batch_s)
+            items: list[State | object | None] = []
+            while True:
                 try:
-                    self._handle(item)
-                except Exception as exc:  # the recording fails visibly; the thread (and the robot) go on
-                    log.exception("trials: recorder error")
-                    self._session_failed(f"recording stopped: {exc}")
+                    items.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            with self._lock:
+                for item in items or [None]:
+                    try:
+                        self._handle(item)
+                    except Exception as exc:  # the recording fails visibly; the thread (and the robot) go on
+                        log.exception("trials: recorder error")
+                        self._session_failed(f"recording stopped: {exc}")
 
     def _handle(self, item: State | object | None) -> None:
         s = self._session

@@ -38,8 +38,9 @@ QUEUE_SIZE = 1000
 FLUSH_S = 0.5
 """Longest time between two chunks reaching the disk, s (the issue's bound is 1 s)."""
 BATCH_S = 0.1
-"""How often the recorder thread takes the queued States, s (bench_server.py --recording: waking per
-tick, 100 times a second, raised the loop's p99 lateness by about 60 % under WebSocket load)."""
+"""How often the recorder thread takes the queued States, s."""
+YIELD_S = 0.0005
+"""Pause before each State, s (shortened when a batch is long, so a batch never takes half its period)."""
 META_EVERY_S = 1.0
 """How often the recording's ``meta.json`` (duration, segments, dropped) is refreshed, s."""
 NAME_CHARS, NOTES_CHARS = 64, 2000
@@ -246,7 +247,7 @@ class TrialRecorder:
     def _run(self) -> None:
         while not self._closed.is_set():
             # Wake a few times a second and take what has queued, rather than once per tick: the gait
-            # thread's puts then wake nobody, and the GIL changes hands 10 times a second, not 100.
+            # thread's puts then wake nobody.
             self._closed.wait(self.batch_s)
             items: list[State | object | None] = []
             while True:
@@ -254,8 +255,13 @@ class TrialRecorder:
                     items.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            with self._lock:
-                for item in items or [None]:
+            pause = min(YIELD_S, 0.5 * self.batch_s / max(1, len(items)))
+            for item in items or [None]:
+                # Between two States the GIL is free: a gait thread waking at its deadline gets it at once
+                # instead of after Python's switch interval (bench_server.py --recording: without these
+                # pauses p99 lateness rose 1.5 to 1.8 times under WebSocket load, with them not at all).
+                time.sleep(pause)
+                with self._lock:
                     try:
                         self._handle(item)
                     except Exception as exc:  # the recording fails visibly; the thread (and the robot) go on

@@ -9,7 +9,6 @@ Because nothing here reads a clock, the ramps, phase continuity and transitions 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -17,10 +16,11 @@ import numpy as np
 import numpy.typing as npt
 
 import kinematics as kin
-from server.core.bounds import PARAM_BOUNDS
 from server.core.commands import Home, PatchGait, Run, SetGait, SetMorphology, Stop
 from server.core.config import ControllerConfig
 from server.core.modes import Motion
+from server.core.slew import blend as _blend
+from server.core.slew import slew_gait as slew_gait  # part of the planner's interface
 
 FloatArray = npt.NDArray[np.float64]
 _DEG = math.pi / 180.0
@@ -88,50 +88,6 @@ class PlanContext:
     @property
     def n(self) -> int:
         return int(self.geometry.n_joints)
-
-
-def _per_joint(f: Callable[[float, float], float], a: Any, b: Any) -> Any:
-    """``f(a, b)``, joint by joint when either is a per-joint tuple (a number stands for every joint)."""
-    if not (isinstance(a, tuple) or isinstance(b, tuple)):
-        return f(a, b)
-    n = len(a) if isinstance(a, tuple) else len(b)
-    xs = a if isinstance(a, tuple) else (a,) * n
-    ys = b if isinstance(b, tuple) else (b,) * n
-    return tuple(f(x, y) for x, y in zip(xs, ys, strict=True))
-
-
-def _slew(cur: Any, target: Any, max_step: float) -> Any:
-    """Move ``cur`` toward ``target`` by at most ``max_step`` (per joint when either is a tuple)."""
-    def one(c: float, t: float) -> float:
-        d = t - c
-        return t if abs(d) <= max_step else c + math.copysign(max_step, d)
-
-    return _per_joint(one, cur, target)
-
-
-def slew_gait(cur: kin.GaitParams, target: kin.GaitParams, *, dt: float, config: ControllerConfig,
-              G_target: float | None = None) -> kin.GaitParams:
-    """One tick of the slew limiter: every parameter with a ``slew`` in the bounds table ramps at that rate
-    (A, A_H, A_V and the offset in deg/s, xi and G per second, the roll speed in deg/s^2); the name follows
-    at once, and omega too (the phase accumulator keeps an omega change continuous) except that a faster
-    omega waits until the ramps are done. ``G_target`` overrides the target's G (transitions).
-
-    Why the wait: feasibility passed the old and the new parameter sets, and spool speed grows with both
-    |omega| and the amplitudes. Raising omega at once while a large amplitude is still ramping down would
-    pass through (new omega, old amplitude), which may be infeasible; keeping the old omega until then, or
-    lowering omega at once, never exceeds either checked set.
-    """
-    goal = target if G_target is None else replace(target, G=G_target)
-    if isinstance(cur.G, tuple) and not isinstance(goal.G, tuple):
-        goal = replace(goal, G=(goal.G,) * len(cur.G))  # one G for every joint, in the per-joint shape
-    ramped = {
-        b.attr: _slew(getattr(cur, b.attr), getattr(goal, b.attr), getattr(config, b.slew) * b.scale * dt)
-        for b in PARAM_BOUNDS.values() if b.slew is not None
-    }
-    nxt = replace(goal, **ramped)
-    if nxt != goal and abs(target.omega) > abs(cur.omega):
-        nxt = replace(nxt, omega=cur.omega)
-    return nxt
 
 
 def at_rest(gait: kin.GaitParams) -> kin.GaitParams:
@@ -331,9 +287,15 @@ def _transition_G(plan: Plan, cfg: ControllerConfig) -> float | None:
 LIMITS_RENEW_S = 0.1
 """How often the feasible ramp rates are derived again while a ramp runs, s (about 1 ms each)."""
 
-
-def _blend(cur: Any, nxt: Any, k: float) -> Any:
-    return _per_joint(lambda c, x: c + k * (x - c), cur, nxt)
+MIN_RAMP_SHARE = 0.1
+"""The slowest a ramp may go when the ramp bound leaves it no room, as a share of its rate: the bound
+(``kinematics.ramp_limits``) is conservative, and with a bent rest pose or G > 0 it takes the slack
+branch's slope for the whole wave. At the highest feasible omega that wave bound alone can exceed what
+the exact check left free at the target (``RAMP_RESERVE`` of the budget) part-way up the envelope, and
+the ramp would stall there for good (a compliant hand-back into rolling at 0.222 Hz stopped at
+e = 0.67). Only then does the ramp go on at this share: the target passed the exact check, and the
+budget is ``speed_margin`` x the no-load speed, so this can use part of the margin, never the motors'
+limit. With a straight rest pose the wave bound is exact and this never applies."""
 
 
 def _g_ramp_limits(eff: kin.GaitParams, G_goal: Any, alpha: FloatArray, ctx: PlanContext) -> kin.RampLimits:
@@ -344,14 +306,16 @@ def _g_ramp_limits(eff: kin.GaitParams, G_goal: Any, alpha: FloatArray, ctx: Pla
 
 
 def _feasible_ramp(plan: Plan, nxt: kin.GaitParams, e_step: float, dt: float,
-                   ctx: PlanContext) -> tuple[kin.GaitParams, float, Plan]:
+                   ctx: PlanContext) -> tuple[kin.GaitParams, float, Plan, bool]:
     """Shrink one tick's ramp steps (amplitudes, offset, xi, G, envelope) so that the spools, following the
-    wave and the ramps together, never need more than the speed margin (kinematics.ramp_limits)."""
+    wave and the ramps together, never need more than the speed margin (kinematics.ramp_limits).
+
+    The flag says the bound left the ramp no room (it went on at ``MIN_RAMP_SHARE``)."""
     cur = plan.eff
     e_moving = e_step > 0 and ((plan.motion == "running" and plan.envelope < 1.0)
                                or (plan.motion == "stopping" and plan.envelope > 0.0))
     if nxt == cur and not e_moving:
-        return nxt, e_step, plan
+        return nxt, e_step, plan, False
     age = plan.limits_age + dt
     limits = plan.limits
     moving_planes = plan.motion == "transitioning"
@@ -372,12 +336,16 @@ def _feasible_ramp(plan: Plan, nxt: kin.GaitParams, e_step: float, dt: float,
     steps = {"A": max(d("A"), d("A_h"), d("A_v")), "offset": d("offset"), "xi": d("xi"), "G": d("G"),
              "envelope": e_step if e_moving else 0.0}
     e_hi = min(1.0, plan.envelope + e_step) if plan.motion == "running" else plan.envelope
-    k = limits.scale(steps, dt, envelope=0.0 if moving_planes else e_hi)
+    e_wave = 0.0 if moving_planes else e_hi
+    k = limits.scale(steps, dt, envelope=e_wave)
+    stalled = limits.budget_m_s - e_wave * limits.wave_m_s < limits.reserve * limits.budget_m_s
+    if stalled:
+        k = max(k, MIN_RAMP_SHARE)  # the conservative bound would stall a feasible target for good
     if k >= 1.0:
-        return nxt, e_step, plan
+        return nxt, e_step, plan, stalled
     scaled = replace(nxt, **{a: _blend(getattr(cur, a), getattr(nxt, a), k)
                              for a in ("A", "A_h", "A_v", "offset", "xi", "G")})
-    return scaled, e_step * k, plan
+    return scaled, e_step * k, plan, stalled
 
 
 def step(plan: Plan, dt: float, *, ctx: PlanContext,
@@ -403,7 +371,7 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext,
         G_override = plan.hold_G
     eff = slew_gait(plan.eff, target, dt=dt, config=cfg, G_target=G_override)
     e_step = dt / cfg.ramp_s if plan.motion in ("running", "stopping") else 0.0
-    eff, e_step, plan = _feasible_ramp(plan, eff, e_step, dt, ctx)
+    eff, e_step, plan, stalled = _feasible_ramp(plan, eff, e_step, dt, ctx)
     plan = replace(plan, eff=eff)
     if plan.motion == "transitioning" and plan.transition is not None:
         tr = plan.transition
@@ -472,7 +440,10 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext,
             alpha_cmd=_frozen(np.clip(alpha, -limit, limit)),
             beta_cmd=_frozen(beta),
         )
-        if plan.hold_G is not None and (e >= 1.0 or plan.motion == "stopping"):
+        # The hand-back ends when the new wave is in, or early when the raised G leaves its fade-in no
+        # room: a gait feasible at its own G need not be at the transition's (rolling at 0.222 Hz is not
+        # at G = 1), and G coming down is what makes room.
+        if plan.hold_G is not None and (e >= 1.0 or plan.motion == "stopping" or stalled):
             plan = replace(plan, hold_G=None)
         if plan.motion == "stopping" and e <= 0.0:
             plan = replace(plan, motion="idle")

@@ -55,8 +55,11 @@ def run_trial(script_path: Path, *, backend: str | None = None, device: str | No
         _err("trial", str(exc))
         return EXIT_BAD
     flags = {"backend": backend, "device": device, "config_path": config_path}
+    # The console's own store and recorder record the trial (with its settings, calibration and software
+    # metadata), into --out.
+    data_dir = {"server.data_dir": Path(out or DEFAULT_OUT)}
     try:
-        settings = load_settings(flags=flags, overrides={**(overrides or {}), **script_settings})
+        settings = load_settings(flags=flags, overrides={**data_dir, **(overrides or {}), **script_settings})
     except ValueError as exc:  # ConfigError is a ValueError
         _err("trial", str(exc))
         return EXIT_BAD
@@ -79,21 +82,17 @@ def run_trial(script_path: Path, *, backend: str | None = None, device: str | No
         console.start()
         if on_start is not None:
             on_start(console)
-        return _record_and_run(console, script, out or DEFAULT_OUT, progress=progress)
+        return _record_and_run(console, script, progress=progress)
     finally:
         console.stop()
 
 
-def _record_and_run(console: Any, script: Any, out: Path, *, progress: bool) -> int:
-    from server.trials.recorder import TrialRecorder
+def _record_and_run(console: Any, script: Any, *, progress: bool) -> int:
     from server.trials.runner import ScriptRunner, TrialAborted
-    from server.trials.store import TrialStore
 
-    controller = console.controller
-    store = TrialStore(out)
+    controller, store, recorder = console.controller, console.store, console.recorder
     lease = controller.acquire_lease(f"script {script.name}"[:64])
-    recorder = TrialRecorder(controller, store, metadata=_metadata(console, script))
-    info = recorder.start(script.name, script.notes, source="script")
+    info = recorder.start(script.name, script.notes, source="script", metadata=_metadata(script))
     runner = ScriptRunner(controller, script, lease_id=lease.lease_id, progress=progress)
     problem: str | None = None
     interrupted = False
@@ -110,10 +109,7 @@ def _record_and_run(console: Any, script: Any, out: Path, *, progress: bool) -> 
     finally:
         if problem is not None:
             runner.stop()
-        try:
-            info = recorder.stop()
-        finally:
-            recorder.close()
+        info = recorder.stop(tolerance_deg=script.tolerance_deg)
     if interrupted:
         info = _mark(store, info, f"[interrupted by the operator at step {runner.step_number}]")
     elif problem is not None:
@@ -127,7 +123,7 @@ def _mark(store: Any, info: Any, note: str) -> Any:
     return marked
 
 
-def _metadata(console: Any, script: Any) -> dict[str, dict[str, str]]:
+def _metadata(script: Any) -> dict[str, dict[str, str]]:
     from server.trials.script import summary
 
     text = script.path.read_text(encoding="utf-8")
@@ -136,13 +132,10 @@ def _metadata(console: Any, script: Any) -> dict[str, dict[str, str]]:
 
 
 def _print_outcome(store: Any, info: Any, script: Any, *, problem: str | None, interrupted: bool) -> int:
-    from server.trials.mcapio import read_states
     from server.trials.report import format_table
 
-    report = store.report(info.id)
+    report = store.report(info.id)  # computed at the script's tolerance by recorder.stop
     mcap = store.mcap_path(info.id)
-    if report is not None and script.tolerance_deg is not None:
-        report = _report_with([s for _, s in read_states(mcap)], script.tolerance_deg)
     if report is not None:
         print(format_table(report), end="", flush=True)
     else:
@@ -195,11 +188,16 @@ def run_report(mcap: Path, *, html: Path | None = None, tolerance_deg: float | N
     return _verdict_exit(report)
 
 
-def run_replay(mcap: Path, *, port: int | None = None) -> int:
+def run_replay(mcap: Path, *, port: int | None = None, host: str = "127.0.0.1") -> int:
     """``milr replay TRIAL.mcap``: the recorded trial in the 3D scene (``server.scene.replay``)."""
-    from server.scene.replay import serve_replay
+    from server.api.auth import is_loopback
+    from server.scene.replay import DEFAULT_PORT, serve_replay
 
-    return serve_replay(Path(mcap)) if port is None else serve_replay(Path(mcap), port=port)
+    if not is_loopback(host):
+        # The replay has no token: it touches no robot, but anyone who reaches the port sees the trial.
+        print(f"milr replay: serving on {host}: anyone who can reach this port can watch the recording",
+              file=sys.stderr, flush=True)
+    return serve_replay(Path(mcap), host=host, port=DEFAULT_PORT if port is None else port)
 
 
 def add_parsers(sub: Any, *, port_type: Any) -> None:
@@ -234,5 +232,6 @@ def add_parsers(sub: Any, *, port_type: Any) -> None:
 
     replay = sub.add_parser("replay", help="replay a recorded trial in the 3D scene (the robot untouched)")
     replay.add_argument("mcap", type=Path, help="a trial's MCAP file")
-    replay.add_argument("--port", type=port_type, default=None, help="HTTP port of the scene")
-    replay.set_defaults(func=lambda a: run_replay(a.mcap, port=a.port))
+    replay.add_argument("--port", type=port_type, default=None, help="HTTP port of the scene (8090)")
+    replay.add_argument("--host", default="127.0.0.1", help="bind address (default loopback; no token)")
+    replay.set_defaults(func=lambda a: run_replay(a.mcap, port=a.port, host=a.host))

@@ -63,6 +63,8 @@ def emulator_controller(**overrides: Any) -> Iterator[Any]:
 
     config_path = overrides.pop("config_path", None)
     token = overrides.pop("token", None)
+    data_dir = tempfile.TemporaryDirectory(prefix="milr-trials-")  # never ./trials in the checkout
+    overrides.setdefault("server.data_dir", Path(data_dir.name))
     tmp = None
     if config_path is None:
         tmp = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)  # noqa: SIM115
@@ -79,6 +81,7 @@ def emulator_controller(**overrides: Any) -> Iterator[Any]:
         yield console.controller, console.app
     finally:
         console.stop()
+        data_dir.cleanup()
         if tmp is not None:
             Path(tmp.name).unlink()
 

@@ -49,11 +49,15 @@ LEASED_ROUTES = frozenset({
     ("PUT", "/api/gait"), ("PATCH", "/api/gait"), ("PUT", "/api/morphology"), ("POST", "/api/run"),
     ("POST", "/api/home"), ("POST", "/api/reset"), ("POST", "/api/reconnect"),
     ("POST", "/api/motors/{motor_id}/reboot"), ("POST", "/api/lease/heartbeat"), ("DELETE", "/api/lease"),
+    ("POST", "/api/trials"), ("POST", "/api/trials/current/stop"),
 })
 """Routes that need a valid lease id: without one they must never be accepted."""
 
 WITH_INPUT = frozenset({("PUT", "/api/gait"), ("PATCH", "/api/gait"), ("PUT", "/api/morphology"),
-                        ("POST", "/api/motors/{motor_id}/reboot"), ("POST", "/api/lease")})
+                        ("POST", "/api/motors/{motor_id}/reboot"), ("POST", "/api/lease"),
+                        ("POST", "/api/trials"), ("GET", "/api/trials/{trial_id}"),
+                        ("GET", "/api/trials/{trial_id}/mcap"), ("GET", "/api/trials/{trial_id}/csv"),
+                        ("GET", "/api/trials/{trial_id}/report.html")})
 """Routes with a body or a path parameter."""
 
 TIMED_OUT_OK = frozenset({("POST", "/api/reset"), ("POST", "/api/reconnect"),
@@ -157,6 +161,9 @@ ROUTES = (
     ("POST", "/api/stop"), ("POST", "/api/estop"), ("POST", "/api/home"), ("POST", "/api/reset"),
     ("POST", "/api/reconnect"), ("POST", "/api/motors/{motor_id}/reboot"), ("POST", "/api/lease"),
     ("GET", "/api/lease"), ("DELETE", "/api/lease"), ("POST", "/api/lease/heartbeat"),
+    ("POST", "/api/trials"), ("POST", "/api/trials/current/stop"), ("GET", "/api/trials"),
+    ("GET", "/api/trials/{trial_id}"), ("GET", "/api/trials/{trial_id}/mcap"),
+    ("GET", "/api/trials/{trial_id}/csv"), ("GET", "/api/trials/{trial_id}/report.html"),
 )
 """Every operation of the schema; ``test_every_endpoint_is_fuzzed`` keeps the list complete."""
 

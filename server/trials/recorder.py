@@ -163,9 +163,11 @@ class TrialRecorder:
                 return None
             return self._live_info(s)
 
-    def start(self, name: str, notes: str = "", *, source: str) -> TrialInfo:
+    def start(self, name: str, notes: str = "", *, source: str,
+              metadata: Mapping[str, Mapping[str, str]] | None = None) -> TrialInfo:
         """Start recording. ``Rejected("conflict")`` if one is recording, ``Rejected("invalid")`` for a bad
-        name or notes; OSError (with the path and the reason) when the data directory cannot take it."""
+        name or notes; OSError (with the path and the reason) when the data directory cannot take it.
+        ``metadata`` adds this trial's own records (a script's text) to the console's."""
         name = check_text(name, name="name", limit=NAME_CHARS, required=True)
         notes = check_text(notes, name="notes", limit=NOTES_CHARS, required=False)
         with self._lock:
@@ -181,7 +183,7 @@ class TrialRecorder:
             try:
                 writer = foxglove.open_mcap(path, context=self.channels.context,
                                             writer_options=foxglove.mcap.MCAPWriteOptions(compression_threads=0))
-                for record, values in self._metadata(info).items():
+                for record, values in {**self._metadata(info), **(metadata or {})}.items():
                     writer.write_metadata(record, values)
                 writer.flush()
             except (OSError, RuntimeError) as exc:
@@ -194,9 +196,10 @@ class TrialRecorder:
         log.info("trials: recording %s (%s)", info.id, path)
         return info
 
-    def stop(self, *, timeout_s: float = 30.0) -> TrialInfo:
+    def stop(self, *, timeout_s: float = 30.0, tolerance_deg: float | None = None) -> TrialInfo:
         """Stop recording: every State queued before this call is written, the file finished, the report
-        computed and stored. ``Rejected("conflict")`` when nothing is recording."""
+        computed (at ``tolerance_deg``, default the report's 5 deg) and stored. ``Rejected("conflict")``
+        when nothing is recording."""
         with self._lock:
             s = self._session
             if s is None or s.stopping:
@@ -211,7 +214,7 @@ class TrialRecorder:
             info = s.info
         if info.status == "failed":
             raise OSError(info.error)
-        done = self.store.finish(info, status="done")
+        done = self.store.finish(info, status="done", tolerance_deg=tolerance_deg)
         log.info("trials: %s done: %d ticks, %.1f s, verdict %s", done.id, done.ticks, done.duration_s,
                  done.verdict)
         return done

@@ -269,8 +269,9 @@ class TrialStore:
 
     # ------------------------------------------------------------------ finishing
 
-    def finish(self, info: TrialInfo, *, status: Status) -> TrialInfo:
-        """Segments, duration and the report from the trial's MCAP; ``meta.json`` saved with ``status``."""
+    def finish(self, info: TrialInfo, *, status: Status, tolerance_deg: float | None = None) -> TrialInfo:
+        """Segments, duration and the report (at ``tolerance_deg``, default the report's) from the trial's
+        MCAP; ``meta.json`` saved with ``status``."""
         mcap = self._dir(info.id) / MCAP_NAME
         segs = Segments()
         states: list[dict[str, Any]] = []
@@ -279,17 +280,19 @@ class TrialStore:
             states.append(state)
         info = replace(info, status=status, segments=segs.segments(), duration_s=segs.duration_s,
                        ticks=len(states))
-        verdict, problem = self._write_report(info, states)
+        verdict, problem = self._write_report(info, states, tolerance_deg=tolerance_deg)
         info = replace(info, verdict=verdict, report_error=problem)
         self.save(info, sync=True)
         return info
 
-    def _write_report(self, info: TrialInfo, states: list[dict[str, Any]]) -> tuple[str | None, str | None]:
+    def _write_report(self, info: TrialInfo, states: list[dict[str, Any]], *,
+                      tolerance_deg: float | None = None) -> tuple[str | None, str | None]:
         folder = self._dir(info.id)
         if not states:
             return None, "no state was recorded"
         try:
-            report, html = compute_report(states, title=f"{info.name} ({info.id})")
+            report, html = compute_report(states, title=f"{info.name} ({info.id})",
+                                          tolerance_deg=tolerance_deg)
         except Exception as exc:  # the recording stays good; the report's failure is shown, not hidden
             log.exception("trials: no report for %s", info.id)
             return None, f"the report could not be computed: {exc!r}"
@@ -327,12 +330,13 @@ class TrialStore:
         return failed
 
 
-def compute_report(states: Iterable[Mapping[str, Any]], *, title: str) -> tuple[dict[str, Any], str]:
+def compute_report(states: Iterable[Mapping[str, Any]], *, title: str,
+                   tolerance_deg: float | None = None) -> tuple[dict[str, Any], str]:
     """The report JSON and its HTML page for recorded states (``server.trials.report`` and ``html``)."""
     from server.trials.html import render_html
     from server.trials.report import build_report
     from server.trials.series import TrialSeries
 
     states = list(states)
-    report = build_report(states)
+    report = build_report(states, **({} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}))
     return report, render_html(report, TrialSeries.from_states(states), title=title)

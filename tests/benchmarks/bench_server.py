@@ -1,12 +1,13 @@
 """Benchmark: the gait loop under WebSocket load, server CPU, and command-to-bus latency.
 
-Method. ``milr serve --headless`` runs as a subprocess exactly as a user starts it: the emulator
-in the server process, paced at 1 Mbps, the loop at 100 Hz. This script connects 10 WebSocket
-clients (one reads only every 0.5 s), runs lateral undulation, and then:
+Method. ``milr serve --headless`` runs as a subprocess exactly as a user starts it: the emulator in
+its own child process (the default backend, as a U2D2 would be), paced at 1 Mbps, the loop at 100 Hz.
+This script connects 10 WebSocket clients (one reads only every 0.5 s), runs lateral undulation, and then:
 
 - loop figures: the server's own statistics from ``/api/state`` (``loop``: achieved rate and
   lateness p50/p99 over the last 1000 ticks, max since start, skipped periods);
-- CPU: psutil on the server process (user+system time over wall time, one core = 100 %);
+- CPU: psutil on the server process (user+system time over wall time, one core = 100 %), and on its
+  emulator child apart (on hardware the servos cost no host CPU);
 - command latency: for each ``PATCH /api/gait`` the client notes time.monotonic() just before
   sending; the controller stamps ``last_command.written_t`` with time.monotonic() right after the
   first goal-position Sync Write that carries the change. CLOCK_MONOTONIC is system-wide on
@@ -137,9 +138,9 @@ async def ws_client(url: str, *, delay_s: float, counts: list[int], idx: int, st
 
 def thread_cpu(pid: int) -> dict[str, float]:
     """CPU seconds per thread group of the server: the gait thread (named milr-gait), the main
-    thread (uvicorn's event loop) and everything else (the in-process emulator, viser, pools)."""
+    thread (uvicorn's event loop) and everything else (the trial recorder, pools; the emulator is a child)."""
     out = {"gait thread (host bus I/O + kinematics)": 0.0, "event loop (HTTP, WS)": 0.0,
-           "other (in-process emulator, ...)": 0.0}
+           "other (pools, recorder, ...)": 0.0}
     tick = os.sysconf("SC_CLK_TCK")
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
@@ -153,7 +154,7 @@ def thread_cpu(pid: int) -> dict[str, float]:
         elif task.name == str(pid):
             out["event loop (HTTP, WS)"] += secs
         else:
-            out["other (in-process emulator, ...)"] += secs
+            out["other (pools, recorder, ...)"] += secs
     return out
 
 
@@ -297,6 +298,8 @@ async def run(args: argparse.Namespace) -> None:
                 return
             before = (await http.get("/api/state")).json()["loop"]
             cpu0 = ps.cpu_times()
+            kids = ps.children(recursive=True)
+            kids0 = [k.cpu_times() for k in kids]
             threads0 = thread_cpu(proc.pid)
             wall0 = time.monotonic()
             counts0 = list(counts)
@@ -323,6 +326,7 @@ async def run(args: argparse.Namespace) -> None:
 
             wall = time.monotonic() - wall0
             cpu1 = ps.cpu_times()
+            kids1 = [k.cpu_times() for k in kids]
             threads1 = thread_cpu(proc.pid)
             state = (await http.get("/api/state")).json()
             loop = state["loop"]
@@ -336,10 +340,12 @@ async def run(args: argparse.Namespace) -> None:
 
     load = os.getloadavg()
     cpu = (cpu1.user - cpu0.user + cpu1.system - cpu0.system) / wall * 100.0
+    emu_cpu = sum(b.user - a.user + b.system - a.system
+                  for a, b in zip(kids0, kids1, strict=True)) / wall * 100.0
     lat = np.array([(written[i] - t0) * 1e3 for i, t0 in sent.items() if i in written])
     overruns = loop["overruns"] - before["overruns"]
     nominal = loop["nominal_rate_hz"]
-    print("bench_server: milr serve --headless, emulator in-process paced at 1 Mbps, "
+    print(f"bench_server: milr serve --headless, emulator in {len(kids)} child process(es) paced at 1 Mbps, "
           f"{nominal:g} Hz loop, {args.clients} WS clients (1 slow, reads every 0.5 s), "
           f"{wall:.1f} s window; machine: {os.cpu_count()} cores, shared, load average "
           f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
@@ -352,12 +358,11 @@ async def run(args: argparse.Namespace) -> None:
     print(f"  lateness p99       {loop['lateness_p99_ms']:8.3f} ms  (target <= 2 ms)")
     print(f"  lateness max       {loop['lateness_max_ms']:8.3f} ms  (since server start)")
     print(f"  skipped periods    {overruns:8d}     (in the window)")
-    print(f"  server CPU         {cpu:8.1f} %  of one core (target < 30 %)")
+    print(f"  server CPU         {cpu:8.1f} %  of one core (target < 30 %; the emulator child apart)")
+    print(f"  emulator child CPU {emu_cpu:8.1f} %  of one core (the servos' stand-in)")
     split = {name: (threads1.get(name, 0.0) - threads0.get(name, 0.0)) / wall * 100 for name in threads1}
     ranked = sorted(split.items(), key=lambda kv: -kv[1])
     print("    by thread: " + ", ".join(f"{k} {v:.1f} %" for k, v in ranked))
-    own = sum(v for k, v in split.items() if not k.startswith("other"))
-    print(f"    server without the emulator stand-in: {own:.1f} % (on hardware the servos cost no host CPU)")
     if lat.size:
         p50, p95 = np.percentile(lat, [50, 95])
         print(f"  PATCH->bus latency p50 {p50:6.2f} ms  p95 {p95:6.2f} ms  max {lat.max():6.2f} ms  "

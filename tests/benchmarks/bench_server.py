@@ -13,10 +13,11 @@ This script connects 10 WebSocket clients (one reads only every 0.5 s), runs lat
   first goal-position Sync Write that carries the change. CLOCK_MONOTONIC is system-wide on
   Linux, so the two are comparable across processes. The stamp is read from the WS stream.
 - oversize input (after the main window, gait still running): 10 MB and 50 MB ``PUT
-  /api/morphology`` bodies (sent in full by the client; the server answers 413 from the headers) and
-  16 MB ``/ws`` frames (refused from the frame header, close 1009), with an e-stop sent meanwhile;
-  the loop's skipped periods and lateness in that window and the e-stop's answer and wire times
-  (target: oversize input costs the loop no tick).
+  /api/morphology`` bodies (sent by the client until the server's 413, answered from the headers, ends
+  the connection) and 16 MB ``/ws`` frames (refused from the frame header, close 1009), all at once; the
+  loop's skipped periods during that burst against a control window as long just after it (target:
+  oversize input costs the loop no tick), then a second burst with an e-stop sent meanwhile, and its
+  answer and wire times.
 
 - recording (``--recording``, instead of the windows above): the same server, gait and clients, in
   alternating windows of ``--recording-seconds`` (default 12 s, so the loop's last-1000-tick statistics
@@ -217,24 +218,47 @@ async def oversize_frame(url: str, size: int) -> str:
         return f"{size // 2**20} MiB frame: {exc!r}"
 
 
-async def oversize_window(http: httpx.AsyncClient, port: int) -> dict[str, object]:
-    """Oversize bodies and frames against the running gait, an e-stop meanwhile; the loop's figures."""
-    before = (await http.get("/api/state")).json()["loop"]
+async def _oversize_burst(port: int) -> list[str]:
     url = f"ws://127.0.0.1:{port}/ws"
     sizes = (10 * 10**6, 50 * 10**6, 10 * 10**6, 50 * 10**6, 10 * 10**6)
     tasks = [asyncio.create_task(oversize_put(port, n)) for n in sizes]
     tasks += [asyncio.create_task(oversize_frame(url, 16 * 2**20)) for _ in range(3)]
-    await asyncio.sleep(0.5)  # the bodies are streaming in
+    return list(await asyncio.gather(*tasks))
+
+
+async def oversize_window(http: httpx.AsyncClient, port: int, hdr: dict[str, str]) -> dict[str, object]:
+    """Oversize bodies and frames against the running gait: the periods the loop skips during the burst
+    against a control window of the same length just before it (no e-stop in either: an e-stop's own
+    torque-off and read-back are not the input's cost), then a second burst with an e-stop sent meanwhile
+    for its latency."""
+    await http.post("/api/reset", headers=hdr)
+    await http.post("/api/run", headers=hdr)
+    await asyncio.sleep(3.0)  # the gait back at full amplitude after the e-stop series
+    start = (await http.get("/api/state")).json()["loop"]
     t0 = time.monotonic()
+    outcomes = await _oversize_burst(port)
+    burst_s = time.monotonic() - t0
+    after = (await http.get("/api/state")).json()["loop"]
+    await asyncio.sleep(1.0)
+    control0 = (await http.get("/api/state")).json()["loop"]
+    await asyncio.sleep(burst_s)
+    control1 = (await http.get("/api/state")).json()["loop"]
+    # The e-stop during a second burst.
+    second = asyncio.create_task(_oversize_burst(port))
+    await asyncio.sleep(0.5)  # the bodies are streaming in
+    t1 = time.monotonic()
     r = await http.post("/api/estop")
-    answer_ms = (time.monotonic() - t0) * 1e3
-    outcomes = await asyncio.gather(*tasks)
+    answer_ms = (time.monotonic() - t1) * 1e3
+    await second
     await asyncio.sleep(1.0)
     state = (await http.get("/api/state")).json()
     lc = state["last_command"] or {}
-    wire_ms = (lc["written_t"] - t0) * 1e3 if lc.get("kind") == "EStop" and lc.get("written_t") else None
-    return {"before": before, "after": state["loop"], "estop_status": r.status_code, "answer_ms": answer_ms,
-            "wire_ms": wire_ms, "outcomes": outcomes, "mode": state["mode"]}
+    wire_ms = (lc["written_t"] - t1) * 1e3 if lc.get("kind") == "EStop" and lc.get("written_t") else None
+    return {"burst_s": burst_s, "skipped": after["overruns"] - start["overruns"],
+            "control_skipped": control1["overruns"] - control0["overruns"],
+            "max_before": start["lateness_max_ms"], "max_after": after["lateness_max_ms"],
+            "estop_status": r.status_code, "answer_ms": answer_ms, "wire_ms": wire_ms,
+            "outcomes": outcomes, "mode": state["mode"]}
 
 
 async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> list[float]:
@@ -332,7 +356,7 @@ async def run(args: argparse.Namespace) -> None:
             loop = state["loop"]
             received = [c - c0 for c, c0 in zip(counts, counts0, strict=True)]
             estops = await estop_series(http, hdr, args.estops)
-            oversize = await oversize_window(http, port) if args.oversize else None
+            oversize = await oversize_window(http, port, hdr) if args.oversize else None
             stop.set()
             await asyncio.gather(*tasks, return_exceptions=True)
     finally:
@@ -377,18 +401,18 @@ async def run(args: argparse.Namespace) -> None:
     print(f"  WS msgs/s: fast clients {min(fast) / wall:.1f}..{max(fast) / wall:.1f}, slow client "
           f"{received[0] / wall:.1f} (stream rate 20 Hz)")
     if oversize is not None:
-        b, a = oversize["before"], oversize["after"]
         print("  oversize input (gait running): 3 x 10 MB and 2 x 50 MB PUT /api/morphology, 3 x 16 MiB /ws "
-              "frames, an e-stop sent meanwhile")
+              "frames at once")
         for line in oversize["outcomes"]:  # type: ignore[attr-defined]
             print(f"    {line}")
-        print(f"    skipped periods in the window {a['overruns'] - b['overruns']:d} (target 0); lateness "
-              f"p99 (last 1000 ticks) {a['lateness_p99_ms']:.3f} ms, max since start "
-              f"{b['lateness_max_ms']:.3f} -> {a['lateness_max_ms']:.3f} ms")
+        print(f"    skipped periods during the burst ({oversize['burst_s']:.2f} s) {oversize['skipped']} "
+              f"against {oversize['control_skipped']} in a control window as long (target: no more); "
+              f"lateness max since start {oversize['max_before']:.3f} -> {oversize['max_after']:.3f} ms")
         wire = oversize["wire_ms"]
         shown = f"{wire:.1f} ms" if isinstance(wire, float) else "not stamped"
-        print(f"    e-stop answered {oversize['estop_status']} in {oversize['answer_ms']:.1f} ms; torque-off "
-              f"on the wire {shown} after sending; mode then {oversize['mode']}")
+        print(f"    a second burst with an e-stop: answered {oversize['estop_status']} in "
+              f"{oversize['answer_ms']:.1f} ms; torque-off on the wire {shown} after sending; "
+              f"mode then {oversize['mode']}")
     if faults or state["mode"] != "running":
         print(f"  NOTE: {len(faults)} PATCH(es) refused by a fault (reset, continued): {faults[:3]}")
         print(f"  NOTE: mode at end {state['mode']}; faults {state['faults']}")

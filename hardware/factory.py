@@ -11,7 +11,8 @@ U2D2 and refuses to run without calibration zeros in the config.
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 from hardware.config import RobotConfig
 from hardware.robot import MilrRobot
@@ -64,8 +65,14 @@ def make_robot(
     from hardware.emulator import milr_emulator
 
     emulator = milr_emulator(config, baud=baud, pacing=pacing)
+    zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
+    return _on_emulator(emulator, config, zeros=zeros, baud=baud)
+
+
+def _on_emulator(emulator: Any, config: RobotConfig, *, zeros: Mapping[int, int], baud: int) -> MilrRobot:
+    """The robot driving ``emulator`` (in-process or child), calibrated to where it started; closing the
+    robot stops the emulator, and so does a failure to make it."""
     try:
-        zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
         # The stable path is a symlink that follows the pty across pull_port()/replug().
         calibrated = emulator_bus_options(config).with_zeros(zeros)
         robot = MilrRobot(calibrated, device=emulator.stable_path, baud=baud)
@@ -90,12 +97,4 @@ def _emulator_process(config: RobotConfig, *, baud: int, pacing: bool) -> MilrRo
             raise ValueError("config: an emulator in a child process reads the robot from its TOML; "
                              "this config has no file (config.source is None) and is not the default")
     emulator = EmulatorProcess(baud=baud, config_path=config.source, pacing=pacing).start()
-    try:
-        calibrated = emulator_bus_options(config).with_zeros(initial_positions(config))
-        robot = MilrRobot(calibrated, device=emulator.stable_path, baud=baud)
-    except BaseException:
-        emulator.stop()
-        raise
-    robot.emulator = emulator
-    robot.on_close.append(emulator.stop)
-    return robot
+    return _on_emulator(emulator, config, zeros=initial_positions(config), baud=baud)

@@ -23,7 +23,8 @@ Over the window (``--seconds``, default 30) it prints:
 - stalled clients dropped: after the window each stalled socket is drained; one the server closed ends
   in a close frame (its code shown) and EOF, one still open keeps streaming.
 
-Figures are printed, not asserted. Run: ``.venv/bin/python tests/benchmarks/bench_load.py [--seconds 30]``
+Figures are printed, not asserted. Run: ``.venv/bin/python tests/benchmarks/bench_load.py [--seconds 30]
+[--nice 19]`` (``--nice``: the clients yield the cores to the server, as clients on other machines would).
 """
 
 from __future__ import annotations
@@ -377,6 +378,9 @@ def main() -> None:
                         "where a U2D2 answers in hardware (the robot default is 4 ms: --robot-bus keeps it)")
     p.add_argument("--bus-retries", type=int, default=2, help="[bus] retries")
     p.add_argument("--robot-bus", action="store_true", help="keep the [bus] defaults milr calibrate writes")
+    p.add_argument("--nice", type=int, default=0,
+                   help="lower this script's priority by N once the server and the emulator run (as if the "
+                        "clients were on other machines, not on the server's two cores); 0 keeps it equal")
     args = p.parse_args()
     if args.robot_bus:
         args.bus_margin_ms = args.bus_retries = None
@@ -388,6 +392,9 @@ def main() -> None:
                                    "--deadman-s", "0"], config=config)
         try:
             base = wait_served(served, port)
+            if args.nice:
+                os.nice(args.nice)  # only this process: the server and the emulator started before
+                print(f"  (the clients run at niceness {os.nice(0)}; the server and the emulator at 0)")
             asyncio.run(measure(args, base, served, emulate))
         finally:
             code = served.stop()

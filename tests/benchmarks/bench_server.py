@@ -287,6 +287,8 @@ async def run(args: argparse.Namespace) -> None:
     io = bus_io_baseline() if args.baseline and not args.recording else None
     port = free_port()
     served = start_server(port, args.rate)
+    if args.nice:
+        os.nice(args.nice)  # only this process (the clients): the server and its emulator started before
     proc, lines = served.proc, served.output
     base = f"http://127.0.0.1:{port}"
     try:
@@ -370,6 +372,7 @@ async def run(args: argparse.Namespace) -> None:
     overruns = loop["overruns"] - before["overruns"]
     nominal = loop["nominal_rate_hz"]
     print(f"bench_server: milr serve --headless, emulator in {len(kids)} child process(es) paced at 1 Mbps, "
+          f"clients at niceness {os.nice(0)}, "
           f"{nominal:g} Hz loop, {args.clients} WS clients (1 slow, reads every 0.5 s), "
           f"{wall:.1f} s window; machine: {os.cpu_count()} cores, shared, load average "
           f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
@@ -429,6 +432,9 @@ def main() -> None:
                    help="skip the oversize-input window after the main one")
     p.add_argument("--no-baseline", dest="baseline", action="store_false",
                    help="skip timing the bus I/O alone before the server run")
+    p.add_argument("--nice", type=int, default=0,
+                   help="lower this script's priority by N once the server runs (as if the clients and the "
+                        "oversize sender were on other machines); 0 keeps it equal")
     p.add_argument("--recording", action="store_true",
                    help="compare the loop without and with a trial recording (instead of the main windows)")
     p.add_argument("--recording-seconds", type=float, default=12.0, help="length of each recording window, s")

@@ -70,12 +70,13 @@ class ServeProcess:
         return int(self.proc.returncode)
 
 
-def start_milr_serve(args: Sequence[str], *, config: Path) -> ServeProcess:
-    """Start ``milr serve <args> --config <config>`` from the repo root, output unbuffered."""
+def start_milr_serve(args: Sequence[str], *, config: Path, new_session: bool = False) -> ServeProcess:
+    """Start ``milr serve <args> --config <config>`` from the repo root, output unbuffered; with
+    ``new_session`` it leads its own process group, as a command started from a terminal does."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", *args, "--config", str(config)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=new_session,
     )
     served = ServeProcess(proc=proc)
 
@@ -90,10 +91,11 @@ def start_milr_serve(args: Sequence[str], *, config: Path) -> ServeProcess:
 
 
 @contextmanager
-def milr_serve(args: Sequence[str], *, config: Path, kill: bool = False) -> Iterator[ServeProcess]:
+def milr_serve(args: Sequence[str], *, config: Path, kill: bool = False,
+               new_session: bool = False) -> Iterator[ServeProcess]:
     """``start_milr_serve`` with cleanup: on exit a server still running is stopped with SIGINT
     (or killed at once with ``kill=True``, for tests that signal it themselves)."""
-    served = start_milr_serve(args, config=config)
+    served = start_milr_serve(args, config=config, new_session=new_session)
     try:
         yield served
     finally:

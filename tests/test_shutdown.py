@@ -6,6 +6,7 @@ And the whole output of a run never shows the token (outside the one URL line) n
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 from collections.abc import Iterator
@@ -26,12 +27,13 @@ CONFIRMED = re.compile(r"shut down: controlled stop, cable torque off, port clos
 
 
 @contextmanager
-def serving(tmp_path: Path, *args: str, toml: str = TEST_BUS_TOML) -> Iterator[tuple[ServeProcess, str]]:
+def serving(tmp_path: Path, *args: str, toml: str = TEST_BUS_TOML,
+            new_session: bool = False) -> Iterator[tuple[ServeProcess, str]]:
     cfg = tmp_path / "robot.toml"
     cfg.write_text(toml)
     port = free_port()
     flags = ["--headless", "--port", str(port), "--deadman-s", "0", *args]
-    with milr_serve(flags, config=cfg, kill=True) as s:
+    with milr_serve(flags, config=cfg, kill=True, new_session=new_session) as s:
         base = f"http://127.0.0.1:{port}"
         wait_until(lambda: _health(base, s.printed_token()), timeout_s=30,
                    what=lambda: f"the server to answer; output: {s.output}")
@@ -68,6 +70,19 @@ def test_a_signal_gives_a_controlled_stop_with_torque_off_read_back(tmp_path: Pa
         m = CONFIRMED.search(text)
         assert m and int(m.group(1)) == 15, text
         assert "Traceback" not in text
+
+
+def test_ctrl_c_in_a_terminal_reaches_the_server_but_not_its_emulator(tmp_path: Path) -> None:
+    """A terminal's Ctrl-C sends SIGINT to the whole foreground process group. The emulator child of the
+    default backend must not die with it, or the shutdown could not turn the cable torque off."""
+    with serving(tmp_path, new_session=True) as (served, base):
+        _run(base)
+        os.killpg(served.proc.pid, signal.SIGINT)  # the group the server leads, as a shell's job
+        assert served.proc.wait(timeout=30) == 0, "\n".join(served.output)
+        served.reader.join(timeout=5)  # type: ignore[union-attr]
+        text = "\n".join(served.output)
+        m = CONFIRMED.search(text)
+        assert m and int(m.group(1)) == 15, text
 
 
 def test_a_second_signal_during_the_shutdown_forces_the_exit(tmp_path: Path) -> None:

@@ -75,7 +75,10 @@ class EmulatorProcess:
         env[PARENT_ENV] = str(os.getpid())
         cmd = [sys.executable, "-m", "hardware.emulator", "--baud", str(self.baud), *self.extra_args]
         # Unbuffered bytes: a buffered reader would swallow the DEVICE= line that select() waits for.
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, bufsize=0, env=env, cwd=_REPO_ROOT)
+        # Its own session: a terminal's Ctrl-C (SIGINT to the whole foreground process group) must reach
+        # only the server, whose shutdown still needs the bus to turn the torque off and read it back.
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, bufsize=0, env=env, cwd=_REPO_ROOT,
+                                     start_new_session=True)
         lines = self._read_until("DEVICE=", self.start_timeout_s)
         self.device_path = lines[-1].removeprefix("DEVICE=")
         self.banner = lines[0]

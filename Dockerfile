@@ -4,6 +4,9 @@
 #   docker run --rm -p 8000:8000 --device /dev/ttyUSB0 milr \
 #       milr serve --host 0.0.0.0 --backend dynamixel --device /dev/ttyUSB0 --config /cfg/robot.toml
 # (mount the calibrated robot TOML with -v "$PWD/robot.toml:/cfg/robot.toml:ro")
+# Trials are recorded into the volume /data (keep them with -v "$PWD/trials:/data/trials"); a scripted
+# trial: docker run --rm -v "$PWD/trials:/data/trials" milr milr trial examples/trials/rolling.toml --out /data/trials
+# Live Foxglove: add -p 8765:8765 and --foxglove-port 8765 to the serve command.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -17,7 +20,9 @@ COPY kinematics ./kinematics
 COPY hardware ./hardware
 COPY server ./server
 COPY web ./web
+COPY examples ./examples
 RUN pip install .
+VOLUME /data
 
 EXPOSE 8000
-CMD ["milr", "serve", "--host", "0.0.0.0", "--port", "8000"]
+CMD ["milr", "serve", "--host", "0.0.0.0", "--port", "8000", "--data-dir", "/data/trials"]

@@ -6,7 +6,19 @@ head frame; rolling bases are commanded relative (beta_rel_i = beta_i - beta_(i-
 
 from __future__ import annotations
 
-from kinematics.analysis import SineFit, WaveFit, fit_gait_wave, fit_roll_speeds, fit_sinusoid
+from kinematics.analysis import (
+    FrequencyEstimate,
+    PhaseDrift,
+    SineFit,
+    SpatialFit,
+    WaveFit,
+    estimate_frequency,
+    fit_gait_wave,
+    fit_roll_speeds,
+    fit_sinusoid,
+    fit_spatial_frequency,
+    phase_drift,
+)
 from kinematics.cables import (
     alpha_from_cable,
     alpha_from_cables,
@@ -94,12 +106,15 @@ __all__ = [
     "TAUT_SIDES",
     "TRANSITION_MODES",
     "AlphaEstimate",
+    "FrequencyEstimate",
     "GaitName",
     "GaitParams",
     "MeasurementThresholds",
+    "PhaseDrift",
     "RampLimits",
     "RobotGeometry",
     "SineFit",
+    "SpatialFit",
     "Transition",
     "TransitionLimits",
     "TransitionPhase",
@@ -115,9 +130,11 @@ __all__ = [
     "compliant_cable_lengths",
     "compliant_cable_slopes",
     "estimate_alpha",
+    "estimate_frequency",
     "fit_gait_wave",
     "fit_roll_speeds",
     "fit_sinusoid",
+    "fit_spatial_frequency",
     "forward_kinematics",
     "gait_amplitudes",
     "gait_angles",
@@ -133,6 +150,7 @@ __all__ = [
     "module_centres",
     "morphology_beta",
     "peak_motor_speeds",
+    "phase_drift",
     "plan_transition",
     "plane_flip_signs",
     "ramp_limits",

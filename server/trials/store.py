@@ -12,6 +12,8 @@ import json
 import logging
 import os
 import re
+import subprocess
+import sys
 import threading
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import asdict, dataclass, replace
@@ -271,35 +273,18 @@ class TrialStore:
 
     def finish(self, info: TrialInfo, *, status: Status, tolerance_deg: float | None = None) -> TrialInfo:
         """Segments, duration and the report (at ``tolerance_deg``, default the report's) from the trial's
-        MCAP; ``meta.json`` saved with ``status``."""
-        mcap = self._dir(info.id) / MCAP_NAME
-        segs = Segments()
-        states: list[dict[str, Any]] = []
-        for _, state in mcapio.read_states(mcap):
-            segs.add(state)
-            states.append(state)
-        info = replace(info, status=status, segments=segs.segments(), duration_s=segs.duration_s,
-                       ticks=len(states))
-        verdict, problem = self._write_report(info, states, tolerance_deg=tolerance_deg)
-        info = replace(info, verdict=verdict, report_error=problem)
+        MCAP; ``meta.json`` saved with ``status``.
+
+        The reading and the analysis run in a child process (:func:`summarize`, ``python -m
+        server.trials.store``): a long trial's report is seconds to tens of seconds of Python and numpy
+        (about 1.5 s per 9000 ticks), which in this process would share the GIL with the gait thread."""
+        summary = summarize_in_child(self._dir(info.id), title=f"{info.name} ({info.id})",
+                                     tolerance_deg=tolerance_deg)
+        info = replace(info, status=status, segments=tuple(Segment(**seg) for seg in summary["segments"]),
+                       duration_s=summary["duration_s"], ticks=summary["ticks"],
+                       verdict=summary["verdict"], report_error=summary["report_error"])
         self.save(info, sync=True)
         return info
-
-    def _write_report(self, info: TrialInfo, states: list[dict[str, Any]], *,
-                      tolerance_deg: float | None = None) -> tuple[str | None, str | None]:
-        folder = self._dir(info.id)
-        if not states:
-            return None, "no state was recorded"
-        try:
-            report, html = compute_report(states, title=f"{info.name} ({info.id})",
-                                          tolerance_deg=tolerance_deg)
-        except Exception as exc:  # the recording stays good; the report's failure is shown, not hidden
-            log.exception("trials: no report for %s", info.id)
-            return None, f"the report could not be computed: {exc!r}"
-        _write_json(folder / REPORT_NAME, report)
-        _write_text(folder / HTML_NAME, html)
-        verdict = report.get("verdict")
-        return (verdict if isinstance(verdict, str) else None), None
 
     def recover_unfinished(self) -> list[TrialInfo]:
         """Trials whose ``meta.json`` still says ``recording`` (the server died): the MCAP is rewritten as a
@@ -330,6 +315,59 @@ class TrialStore:
         return failed
 
 
+FINISH_TIMEOUT_S = 600.0
+"""How long the child that computes a trial's report may take, s (a 30-minute trial takes about 30 s)."""
+
+
+def summarize(folder: Path, *, title: str, tolerance_deg: float | None = None) -> dict[str, Any]:
+    """Read ``folder``'s MCAP, write ``report.json`` and ``report.html``, and return the JSON summary
+    ``{segments, duration_s, ticks, verdict, report_error}`` (run in a child by :meth:`TrialStore.finish`)."""
+    segs = Segments()
+    states: list[dict[str, Any]] = []
+    for _, state in mcapio.read_states(folder / MCAP_NAME):
+        segs.add(state)
+        states.append(state)
+    verdict: str | None = None
+    problem: str | None = None
+    if not states:
+        problem = "no state was recorded"
+    else:
+        try:
+            report, html = compute_report(states, title=title, tolerance_deg=tolerance_deg)
+        except Exception as exc:  # the recording stays good; the report's failure is shown, not hidden
+            log.exception("trials: no report for %s", folder.name)
+            problem = f"the report could not be computed: {exc!r}"
+        else:
+            _write_json(folder / REPORT_NAME, report)
+            _write_text(folder / HTML_NAME, html)
+            verdict = report.get("verdict") if isinstance(report.get("verdict"), str) else None
+    return {"segments": [asdict(seg) for seg in segs.segments()], "duration_s": segs.duration_s,
+            "ticks": len(states), "verdict": verdict, "report_error": problem}
+
+
+def summarize_in_child(folder: Path, *, title: str, tolerance_deg: float | None = None) -> dict[str, Any]:
+    """:func:`summarize` in a child process; a child that fails gives a summary naming why."""
+    cmd = [sys.executable, "-m", "server.trials.store", str(folder), "--title", title]
+    if tolerance_deg is not None:
+        cmd += ["--tolerance-deg", repr(float(tolerance_deg))]
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])  # the package's parent, importable by the child
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=FINISH_TIMEOUT_S, env=env,
+                              check=False)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        why = f"the report process did not finish: {exc}"
+    else:
+        lines = done.stdout.strip().splitlines()
+        if done.returncode == 0 and lines:
+            return dict(json.loads(lines[-1]))
+        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        why = f"the report process failed (exit {done.returncode}): {tail}"
+    log.error("trials: %s: %s", folder.name, why)
+    return {"segments": [], "duration_s": 0.0, "ticks": 0, "verdict": None, "report_error": why}
+
+
 def compute_report(states: Iterable[Mapping[str, Any]], *, title: str,
                    tolerance_deg: float | None = None) -> tuple[dict[str, Any], str]:
     """The report JSON and its HTML page for recorded states (``server.trials.report`` and ``html``)."""
@@ -340,3 +378,22 @@ def compute_report(states: Iterable[Mapping[str, Any]], *, title: str,
     states = list(states)
     report = build_report(states, **({} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}))
     return report, render_html(report, TrialSeries.from_states(states), title=title)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m server.trials.store FOLDER --title T [--tolerance-deg X]``: :func:`summarize` as one
+    JSON line on stdout (the child of :meth:`TrialStore.finish`)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m server.trials.store")
+    p.add_argument("folder", type=Path)
+    p.add_argument("--title", required=True)
+    p.add_argument("--tolerance-deg", type=float, default=None)
+    args = p.parse_args(argv)
+    summary = summarize(args.folder, title=args.title, tolerance_deg=args.tolerance_deg)
+    print(json.dumps(summary, allow_nan=False), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

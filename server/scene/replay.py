@@ -30,7 +30,7 @@ from server.scene.replay_player import (
     ReplayPlayer,
     load_recording,
 )
-from server.scene.view import RobotView
+from server.scene.view import RobotView, lay_out
 
 __all__ = [
     "DEFAULT_PORT", "DRAW_RATE_HZ", "MAX_SPEED", "Recording", "ReplayControls", "ReplayDriver", "ReplayError",
@@ -48,12 +48,7 @@ class ReplayScene:
         with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL ourselves
             self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR replay", verbose=False)
         self.host, self.port = host, int(self.server.get_port())
-        self.server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
-        self.server.gui.main_panel.dock_right()
-        self.server.gui.main_panel.set_width(330)
-        body_len = recording.geometry.body_length_m
-        self.server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        lay_out(self.server, recording.geometry)
         self.view = RobotView(self.server, recording.geometry)
         self.driver = ReplayDriver(self.view)
         banner = self.server.gui.add_html("")

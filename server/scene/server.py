@@ -27,7 +27,7 @@ from server.scene.access import PROXY_SECRET_HEADER, ProxyGate, new_secret
 from server.scene.operators import SESSION_HEADER
 from server.scene.panel import ControlPanel
 from server.scene.replay_panel import ReplayDriver
-from server.scene.view import DrawnFrame, RobotView
+from server.scene.view import DrawnFrame, RobotView, lay_out
 
 log = logging.getLogger(__name__)
 
@@ -69,13 +69,7 @@ class SceneServer:
         self.gate = ProxyGate(self.server, self.proxy_secret, header=secret_header)
         log.info("3D scene: viser on %s:%d (loopback only), reached through /viser on the console's port",
                  host, self.port)
-        self.server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
-        # Docked, the panel leaves the 3D view its own (smaller) canvas instead of covering the robot.
-        self.server.gui.main_panel.dock_right()
-        self.server.gui.main_panel.set_width(330)
-        body_len = controller.geometry.body_length_m
-        self.server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        lay_out(self.server, controller.geometry)
         self.view = RobotView(self.server, controller.geometry)
         # Guards the pairing of the drawn nodes with the State they show (read by ``drawn``), and keeps
         # the live drawing and a replay's apart: the live one is skipped while a replay is shown.

@@ -50,6 +50,17 @@ Layer = Literal["measured", "commanded", "cables"]
 BODIES: tuple[Body, Body] = ("measured", "commanded")
 
 
+def lay_out(server: viser.ViserServer, geometry: kin.RobotGeometry) -> None:
+    """The scene's layout, live or replayed: the panel docked right (it leaves the 3D view its own
+    canvas instead of covering the robot), and a camera that frames the whole body."""
+    server.gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False)
+    server.gui.main_panel.dock_right()
+    server.gui.main_panel.set_width(330)
+    body_len = geometry.body_length_m
+    server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
+    server.initial_camera.look_at = (0.0, 0.0, 0.0)
+
+
 def wxyz_from_matrix(rot: FloatArray) -> FloatArray:
     """Unit quaternions (w, x, y, z) of rotation matrices, shape (..., 3, 3) -> (..., 4)."""
     return np.asarray(vtf.SO3.from_matrix(np.asarray(rot, dtype=np.float64)).wxyz, dtype=np.float64)

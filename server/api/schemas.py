@@ -36,9 +36,9 @@ from pydantic import (
 
 import kinematics as kin
 from server.core import state as core_state
-from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound, default_gait
+from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound
 from server.core.commands import PatchGait, SetGait, SetMorphology
-from server.core.validate import patched
+from server.core.validate import gait_from_user, user_changes
 
 # ---------------------------------------------------------------------------------------------
 # Request bodies
@@ -68,20 +68,6 @@ GaitName = Literal[GAIT_NAMES]  # type: ignore[valid-type]
 """The gait names (``kinematics.GAITS``): a type, so /docs lists them."""
 
 
-def _changes(values: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
-    """User-unit ``values`` (keyed by API field) as SI ``(GaitParams attribute, value)`` pairs."""
-    return tuple((k, v) if k in GAIT_OPTIONS else (PARAM_BOUNDS[k].attr, PARAM_BOUNDS[k].to_si(v))
-                 for k, v in values.items())
-
-
-def _gait_from_user(name: str, values: dict[str, Any]) -> kin.GaitParams:
-    """The SI gait of user-unit ``values`` (keyed by API field)."""
-    changes = _changes(values)
-    # GaitParams itself refuses a negative amplitude or a non-finite value with a plain ValueError: build
-    # it through the core's patch check, which names the field, the bound and the value (Rejected).
-    return patched(default_gait(name), changes)
-
-
 def _transition_field() -> Any:
     return Field(
         default=None, examples=["compliant"],
@@ -101,7 +87,9 @@ class GaitRequestBase(_Body):
     transition: str | None = _transition_field()
 
     def to_command(self) -> SetGait:
-        gait = _gait_from_user(self.name, {k: getattr(self, k) for k in (*PARAM_BOUNDS, *GAIT_OPTIONS)})
+        # GaitParams itself refuses a negative amplitude or a non-finite value with a plain ValueError: the
+        # core's patch check names the field, the bound and the value (Rejected).
+        gait = gait_from_user(self.name, {k: getattr(self, k) for k in (*PARAM_BOUNDS, *GAIT_OPTIONS)})
         return SetGait(gait, transition=self.transition)
 
 
@@ -121,7 +109,7 @@ class GaitPatchBase(_Body):
         return self
 
     def to_command(self) -> PatchGait:
-        return PatchGait(_changes(self.model_dump(exclude_none=True)))
+        return PatchGait(user_changes(self.model_dump(exclude_none=True)))
 
 
 def _number_or_list(field: str) -> Any:

@@ -9,11 +9,20 @@ and nothing changes. A valid command comes back normalised (a named morphology w
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from numbers import Real
 
 import kinematics as kin
-from server.core.bounds import BETA_BOUND, BY_ATTR, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound
+from server.core.bounds import (
+    BETA_BOUND,
+    BY_ATTR,
+    GAIT_NAMES,
+    GAIT_OPTIONS,
+    PARAM_BOUNDS,
+    Bound,
+    default_gait,
+)
 from server.core.commands import Command, PatchGait, RebootMotor, SetGait, SetMorphology
 from server.core.config import TRANSITION_MODES
 from server.core.errors import Rejected
@@ -118,6 +127,36 @@ def patched(target: kin.GaitParams, changes: tuple[tuple[str, object], ...]) -> 
             )
         values[attr] = _value(b, value)
     return replace(target, **values)
+
+
+def _numeric(value: object) -> bool:
+    def one(v: object) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    return one(value) or (isinstance(value, list | tuple) and all(one(v) for v in value))
+
+
+def user_changes(values: Mapping[str, object]) -> tuple[tuple[str, object], ...]:
+    """User-unit gait values keyed by their API field (``A_deg``, ``G``, ``flip_compensation`` ...) as SI
+    ``(GaitParams attribute, value)`` pairs for :func:`patched`. A key that is not a field, and a value
+    that is not a number (or a list of numbers), pass through unconverted, for :func:`patched` to refuse
+    by name."""
+    out: list[tuple[str, object]] = []
+    for key, value in values.items():
+        b = PARAM_BOUNDS.get(key)
+        if b is None or not _numeric(value):
+            out.append((b.attr if b is not None else key, value))
+        else:
+            out.append((b.attr, b.to_si(value)))
+    return tuple(out)
+
+
+def gait_from_user(name: str, values: Mapping[str, object]) -> kin.GaitParams:
+    """The SI gait of user-unit ``values`` (keyed by API field), on the whole-gait defaults
+    (``default_gait(name)``) for what they leave out; every key and value checked as in :func:`patched`."""
+    changes = user_changes(values)
+    base = default_gait(name)
+    return patched(base, changes) if changes else base
 
 
 def morphology(command: SetMorphology, *, n_joints: int) -> SetMorphology:

@@ -22,7 +22,7 @@ from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUND
 from server.core.commands import SetMorphology
 from server.core.config import TRANSITION_MODES, ControllerConfig
 from server.core.errors import Rejected
-from server.core.validate import check_gait, morphology, patched
+from server.core.validate import check_gait, gait_from_user, morphology, patched, user_changes
 
 MAX_CYCLES = 10_000.0
 """Longest step in cycles a script may ask for (a typo guard, not a physical limit)."""
@@ -299,7 +299,7 @@ def _step(entry: Mapping[str, Any], *, target: kin.GaitParams, geometry: kin.Rob
         if name not in GAIT_NAMES:
             raise _FieldError("gait", f"gait must be one of {', '.join(GAIT_NAMES)}, got {name!r}")
         values = {k: entry[k] for k in (*PARAM_BOUNDS, *GAIT_OPTIONS) if k in entry}
-        gait = _gait(name, values)
+        gait = gait_from_user(name, values)
         check_gait(gait, geometry=geometry, speed_margin=margin)
         cycles, seconds = _duration(entry, gait, required=True)
         return GaitStep(gait, _transition(entry), cycles, seconds), gait
@@ -322,8 +322,7 @@ def _step(entry: Mapping[str, Any], *, target: kin.GaitParams, geometry: kin.Rob
         assert checked.beta is not None
         return MorphologyStep(checked.name, checked.beta, mode), target
     if kind == "G":
-        bound = PARAM_BOUNDS["G"]
-        new = patched(target, (("G", bound.to_si(entry["G"]) if _numeric(entry["G"]) else entry["G"]),))
+        new = patched(target, user_changes({"G": entry["G"]}))
         check_gait(new, geometry=geometry, speed_margin=margin)
         cycles, seconds = _duration(entry, new, required=False)
         return ComplianceStep(new.G, cycles, seconds), new
@@ -335,27 +334,6 @@ def _step(entry: Mapping[str, Any], *, target: kin.GaitParams, geometry: kin.Rob
     if not 0 < seconds <= MAX_SECONDS:
         raise _FieldError("wait", f"wait must be > 0 and <= {MAX_SECONDS:g} s, got {seconds:g}")
     return WaitStep(seconds), target
-
-
-def _numeric(value: Any) -> bool:
-    def ok(v: Any) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool)
-
-    return ok(value) or (isinstance(value, list) and all(ok(v) for v in value))
-
-
-def _gait(name: str, values: Mapping[str, Any]) -> kin.GaitParams:
-    """The SI gait of user-unit ``values``, through the core's patch check (the API's messages)."""
-    changes: list[tuple[str, Any]] = []
-    for key, value in values.items():
-        if key in GAIT_OPTIONS:
-            changes.append((key, value))
-            continue
-        b = PARAM_BOUNDS[key]
-        changes.append((b.attr, b.to_si(value) if _numeric(value) else value))
-    # The API's whole-gait defaults (PUT /api/gait) for what the step leaves out.
-    base = default_gait(name)
-    return patched(base, tuple(changes)) if changes else base
 
 
 def summary(script: TrialScript) -> list[str]:

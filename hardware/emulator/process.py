@@ -11,7 +11,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 _REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -46,16 +46,13 @@ class EmulatorProcess:
 
     def __init__(self, *, baud: int = 1_000_000, extra_args: Sequence[str] = (),
                  config_path: Path | None = None, pacing: bool = True, start_timeout_s: float = 20.0,
-                 stop_timeout_s: float = 5.0,
-                 on_exit: Callable[[int], None] | None = None) -> None:
+                 stop_timeout_s: float = 5.0) -> None:
         self.baud = baud
         self.extra_args = tuple(str(a) for a in extra_args)
         if config_path is not None:
             self.extra_args += ("--config", str(config_path))
         if not pacing:
             self.extra_args += ("--no-pacing",)
-        self.on_exit = on_exit
-        """Called with the exit code (on a watcher thread) when the child exits without :meth:`stop`."""
         self.stable_path = ""
         """A symlink to the child's current pty that survives :meth:`pull_port` / :meth:`replug`."""
         self.start_timeout_s = start_timeout_s
@@ -92,8 +89,6 @@ class EmulatorProcess:
         if self.proc is proc:  # not stopped by us: the emulated robot is gone, like a pulled U2D2
             log.error("the emulator process (pid %d) exited with code %d: the emulated bus is gone; "
                       "restart the console", proc.pid, code)
-            if self.on_exit is not None:
-                self.on_exit(code)
 
     def _read_until(self, prefix: str, timeout_s: float) -> list[str]:
         """Read the child's stdout lines until one starts with ``prefix``; returns all lines read."""

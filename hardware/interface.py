@@ -34,6 +34,35 @@ class MotorStatus:
 
 
 @dataclass(frozen=True)
+class WorldTruth:
+    """Ground truth that only a physics backend knows (the real robot and the emulator report None).
+
+    World frame: z up, the ground at z = 0; the robot starts straight with its head module's head end at
+    the origin and its tail toward -x, so head-first motion is toward +x. SI units throughout.
+    """
+
+    sim_time_s: float
+    """Physics time since the model was (re)built, s."""
+    com_m: tuple[float, float, float]
+    """Centre of mass of the whole body, metres."""
+    modules_m: tuple[tuple[float, float, float], ...]
+    """Centre of each of the N+1 modules, head first, metres."""
+    head_origin_m: tuple[float, float, float]
+    """Origin of the head module's frame (its head end), metres: the pose the 3D scene draws from."""
+    head_quat_wxyz: tuple[float, float, float, float]
+    """Orientation of the head module's frame (x toward the tail, z up at beta = 0), unit quaternion."""
+    heading_rad: float
+    """Direction the body's mean axis points (tail to head) in the ground plane, from +x toward +y, rad."""
+    alpha_true_rad: tuple[float, ...]
+    """True bend angle of each joint (the physics' hinge positions), rad."""
+    beta_true_rad: tuple[float, ...]
+    """True absolute bending-plane angle of each joint (the rolling hinges, summed), rad."""
+    motor_power_w: float
+    """Positive mechanical power of all motors this instant, W: sum over spools of max(0, tension x
+    reel-in speed) plus over rolling bases of max(0, torque x speed) (no electrical losses)."""
+
+
+@dataclass(frozen=True)
 class MeasuredState:
     """One read of the whole robot. Fresh by construction: a failed read raises instead."""
 
@@ -53,6 +82,8 @@ class MeasuredState:
     """Present Current (126) of each rolling-base XC330, amperes."""
     motors: tuple[MotorStatus, ...] = field(default_factory=tuple)
     """Latest slow-rate status of every motor."""
+    world: WorldTruth | None = None
+    """Ground truth from a physics backend (``--backend sim``); None on the robot and the emulator."""
 
 
 @runtime_checkable

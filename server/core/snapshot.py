@@ -16,9 +16,11 @@ from server.core.state import (
     MotorState,
     State,
     TransitionState,
+    WorldState,
 )
 
 if TYPE_CHECKING:
+    from hardware.interface import MeasuredState
     from server.core.loop import GaitLoop
 
 
@@ -50,6 +52,15 @@ def _measured(loop: GaitLoop, now: float) -> dict[str, Any]:
         measured_fresh=loop.meas_fresh,
         measured_age_s=max(0.0, now - meas.timestamp),
     )
+
+
+def _world(meas: MeasuredState | None) -> WorldState | None:
+    w = None if meas is None else meas.world
+    if w is None:
+        return None
+    return WorldState(sim_time_s=w.sim_time_s, com_m=w.com_m, modules_m=w.modules_m,
+                      head_origin_m=w.head_origin_m, head_quat_wxyz=w.head_quat_wxyz, heading=w.heading_rad,
+                      alpha_true=w.alpha_true_rad, beta_true=w.beta_true_rad, motor_power_w=w.motor_power_w)
 
 
 def build_state(loop: GaitLoop, *, t: float) -> State:
@@ -98,4 +109,5 @@ def build_state(loop: GaitLoop, *, t: float) -> State:
         envelope=plan.envelope if plan.motion in ("running", "stopping") else 0.0,
         phase_rad=plan.phase, roll_angle_rad=plan.roll_angle, deadman_s=loop.config.deadman_s,
         estop_confirmed=loop.estop_confirmed,
+        world=_world(meas), arena=getattr(loop.robot, "arena", None),
     )

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
 import kinematics as kin
+from hardware.arenas import Arena
 from server.core.bounds import gait_to_user
 
 _DEG = math.pi / 180.0
@@ -190,6 +191,33 @@ class CommandRecord:
 
 
 @dataclass(frozen=True)
+class WorldState:
+    """Ground truth from a physics backend (``--backend sim``): what the real robot cannot know.
+
+    World frame: z up, ground at z = 0, the head's start at the origin, head-first motion toward +x.
+    """
+
+    sim_time_s: float
+    """Physics time, s."""
+    com_m: tuple[float, ...]
+    """Centre of mass of the body, [x, y, z] in metres."""
+    modules_m: tuple[tuple[float, ...], ...]
+    """The N+1 module centres, head first, each [x, y, z] in metres."""
+    head_origin_m: tuple[float, ...]
+    """Origin of the head module's frame (its head end), [x, y, z] in metres."""
+    head_quat_wxyz: tuple[float, ...]
+    """Orientation of the head module's frame, unit quaternion [w, x, y, z]."""
+    heading: float = _unit("heading_deg", _DEG)
+    """Direction of the body's mean axis (tail to head) in the ground plane, from +x toward +y, rad."""
+    alpha_true: tuple[float, ...] = _unit("alpha_true_deg", _DEG, default=())
+    """True bend angle of each joint, rad."""
+    beta_true: tuple[float, ...] = _unit("beta_true_deg", _DEG, default=())
+    """True absolute bending-plane angle of each joint, rad."""
+    motor_power_w: float = 0.0
+    """Positive mechanical power of all motors, W (spool tension x reel-in speed, base torque x speed)."""
+
+
+@dataclass(frozen=True)
 class State:
     """One tick's complete, immutable snapshot."""
 
@@ -238,8 +266,10 @@ class State:
     estop_confirmed: bool | None = None
     """With the e-stop latched: whether cable torque off reached the motors (false: retried until it does);
     null when no e-stop is latched."""
-    world: dict[str, Any] | None = None
-    """Ground-truth world pose from a physics backend; None on hardware and the emulator."""
+    world: WorldState | None = None
+    """Ground truth from a physics backend (``--backend sim``); None on hardware and the emulator."""
+    arena: Arena | None = None
+    """The physics backend's arena (ground, posts); None on hardware and the emulator."""
 
 
 def user_dict(value: Any) -> Any:

@@ -33,7 +33,7 @@ from kinematics import RobotGeometry
 FastSyncRead = Literal["auto", "on", "off"]
 
 DEFAULT_BAUD = 1_000_000
-SERVER_TABLES = ("controller", "server")
+SERVER_TABLES = ("controller", "server", "sim")
 """Top-level tables left to the server, exposed raw as ``RobotConfig.extra``."""
 
 

@@ -58,6 +58,42 @@ def _data_dir(text: str) -> Path:
     return path
 
 
+def sim_speed_arg(text: str) -> float:
+    """``--sim-speed``: a number in (0, 1000] or ``max`` (argparse exits 2 with the bound otherwise)."""
+    from server.settings import parse_sim_speed
+
+    try:
+        return parse_sim_speed(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("sim.speed ")) from None
+
+
+def sim_seed_arg(text: str) -> int:
+    seed = int(_number(text, int))
+    if not 0 <= seed < 2**32:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2^32), got {seed}")
+    return seed
+
+
+def add_sim_flags(parser: argparse.ArgumentParser) -> None:
+    """``--sim-speed``, ``--sim-seed`` and ``--arena``, shared by ``serve`` and ``trial``."""
+    from hardware.arenas import ARENA_KINDS
+
+    parser.add_argument("--sim-speed", type=sim_speed_arg, default=None, metavar="K",
+                        help="sim backend: physics seconds per wall second (default 1, real time), or "
+                             "'max' (lockstep, as fast as the machine goes)")
+    parser.add_argument("--sim-seed", type=sim_seed_arg, default=None, metavar="N",
+                        help="sim backend: seed of the twin's small initial perturbations (default 0)")
+    parser.add_argument("--arena", choices=ARENA_KINDS, default=None,
+                        help="sim backend: flat ground (default), a post lattice, or the "
+                             "environment-transition course (lattice, then open ground)")
+
+
+def sim_flags(args: argparse.Namespace) -> dict[str, object]:
+    """The settings the sim flags set (None: not given)."""
+    return {"sim.speed": args.sim_speed, "sim.seed": args.sim_seed, "sim.arena": args.arena}
+
+
 def _baud(text: str) -> int:
     baud = int(_number(text, int))
     if baud not in BAUD_RATES.values():
@@ -81,6 +117,7 @@ def _serve(args: argparse.Namespace) -> int:
         "server.foxglove_port": args.foxglove_port,
         "controller.rate_hz": args.rate,
         "controller.deadman_s": args.deadman_s,
+        **sim_flags(args),
     }
     try:
         settings = load_settings(flags=flags)
@@ -128,7 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
     # No defaults here: a flag given overrides the robot TOML, one left out lets the file (or the
     # settings' own default) decide. server.settings owns every default; --print-config shows them.
     serve = sub.add_parser("serve", help="run the console (emulated robot by default)")
-    serve.add_argument("--backend", choices=("emulator", "dynamixel"), default=None)
+    serve.add_argument("--backend", choices=("emulator", "dynamixel", "sim"), default=None,
+                       help="emulator (default), dynamixel (a U2D2), or sim (the MuJoCo twin: "
+                            "pip install 'morphing-milr[sim]')")
     serve.add_argument("--device", default=None, help="serial device of the U2D2 (dynamixel backend)")
     serve.add_argument("--baud", type=_baud, default=None, help="bus baud rate, bits/s")
     serve.add_argument("--host", default=None, help="bind address; non-loopback requires the token")
@@ -144,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--foxglove-port", type=_port, default=None,
                        help="also stream live to the Foxglove app on this WebSocket port (read-only; "
                             "loopback unless the token is on); off by default")
+    add_sim_flags(serve)
     serve.add_argument("--print-config", action="store_true",
                        help="print every effective setting and where it came from, then exit")
     serve.set_defaults(func=_serve)

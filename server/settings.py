@@ -10,6 +10,7 @@ An unknown key or a wrong-typed value is refused with the file, the table, the k
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
@@ -18,8 +19,8 @@ from types import MappingProxyType
 from typing import Any, Literal, get_args
 from urllib.parse import urlsplit
 
+from hardware.arenas import ARENA_KINDS, Arena
 from hardware.config import (
-    SERVER_TABLES,
     BusOptions,
     ConfigError,
     RobotConfig,
@@ -29,7 +30,7 @@ from hardware.config import (
 )
 from server.core.config import ControllerConfig
 
-Backend = Literal["emulator", "dynamixel"]
+Backend = Literal["emulator", "dynamixel", "sim"]
 BACKENDS: tuple[str, ...] = get_args(Backend)
 
 DEFAULT_SOURCE = "default"
@@ -83,6 +84,68 @@ class ServerOptions:
             raise ValueError(f"foxglove_port must be an integer in 1..65535 (or unset: off), got {fp!r}")
 
 
+MAX_SIM_SPEED = 1000.0
+"""Largest finite ``--sim-speed`` (``max`` is the lockstep mode, as fast as the machine goes)."""
+
+
+def parse_sim_speed(value: Any) -> float:
+    """``--sim-speed``: a number in (0, 1000], or ``"max"`` (math.inf: lockstep, as fast as possible)."""
+    if isinstance(value, str):
+        text = value.strip().lower()
+        if text == "max":
+            return math.inf
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"sim.speed must be a number in (0, {MAX_SIM_SPEED:g}] or 'max', "
+                             f"got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+        raise ValueError(f"sim.speed must be a number in (0, {MAX_SIM_SPEED:g}] or 'max', got {value!r}")
+    if math.isinf(value) and value > 0:
+        return math.inf
+    if not 0 < value <= MAX_SIM_SPEED:
+        raise ValueError(f"sim.speed must be in (0, {MAX_SIM_SPEED:g}] or 'max', got {value!r}")
+    return float(value)
+
+
+def parse_arena(value: Any) -> Arena:
+    """An :class:`Arena` from an Arena, a kind name (``"lattice"``) or a table of its fields."""
+    if isinstance(value, Arena):
+        return value
+    if isinstance(value, str):
+        if value not in ARENA_KINDS:
+            raise ValueError(f"sim.arena must be one of {', '.join(ARENA_KINDS)} (or a table of arena "
+                             f"fields), got {value!r}")
+        return Arena(kind=value)  # type: ignore[arg-type]
+    if isinstance(value, Mapping):
+        known = tuple(f.name for f in fields(Arena))
+        unknown = sorted(set(value) - set(known))
+        if unknown:
+            raise ValueError(f"sim.arena: unknown keys {unknown}; known keys: {', '.join(known)}")
+        return Arena(**value)
+    raise ValueError(f"sim.arena must be an arena kind ({', '.join(ARENA_KINDS)}) or a table of arena "
+                     f"fields, got {value!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimOptions:
+    """The physics twin (``--backend sim``, ``[sim]`` table; ``[sim.arena]`` for the arena's fields)."""
+
+    speed: float = 1.0
+    """Physics seconds per wall second (``--sim-speed``); math.inf (``max``): lockstep, every gait tick
+    advances exactly one period of physics, as fast as the machine goes (scripted trials, sweeps)."""
+    seed: int = 0
+    """Seeds the twin's small initial perturbations (``--sim-seed``)."""
+    arena: Arena = field(default_factory=Arena)
+    """Ground and obstacles (``--arena KIND``, or the ``[sim.arena]`` table)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "speed", parse_sim_speed(self.speed))
+        object.__setattr__(self, "arena", parse_arena(self.arena))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**32:
+            raise ValueError(f"sim.seed must be an integer in [0, 2^32), got {self.seed!r}")
+
+
 def _is_origin(origin: Any) -> bool:
     """``http(s)://host[:port]`` with nothing after it (what a browser sends as ``Origin``)."""
     if not isinstance(origin, str):
@@ -99,6 +162,7 @@ def _is_origin(origin: Any) -> bool:
 _CONTROLLER_FIELDS = tuple(f.name for f in fields(ControllerConfig))
 _SERVER_FIELDS = tuple(f.name for f in fields(ServerOptions))
 _BUS_FIELDS = tuple(f.name for f in fields(BusOptions))
+_SIM_FIELDS = tuple(f.name for f in fields(SimOptions))
 _TOP_FIELDS = ("backend", "device", "config_path", "pacing", "emulator_process")
 
 SETTING_NAMES: tuple[str, ...] = (
@@ -106,6 +170,7 @@ SETTING_NAMES: tuple[str, ...] = (
     *(f"server.{n}" for n in _SERVER_FIELDS),
     *(f"bus.{n}" for n in _BUS_FIELDS),
     *(f"controller.{n}" for n in _CONTROLLER_FIELDS),
+    *(f"sim.{n}" for n in _SIM_FIELDS),
 )
 """Every dotted setting name, in the order :func:`format_settings` lists them (the keys of ``sources``)."""
 
@@ -122,13 +187,16 @@ FLAG_NAMES: Mapping[str, str] = MappingProxyType(
         "server.foxglove_port": "--foxglove-port",
         "controller.rate_hz": "--rate",
         "controller.deadman_s": "--deadman-s",
+        "sim.speed": "--sim-speed",
+        "sim.seed": "--sim-seed",
+        "sim.arena": "--arena",
     }
 )
 """Dotted setting name -> the ``milr serve`` flag that sets it (the keys ``flags`` may hold)."""
 
 _SETTABLE = frozenset(
     {"backend", "device", "pacing", "emulator_process", "bus.baud",
-     *(n for n in SETTING_NAMES if n.startswith(("server.", "controller.")))}
+     *(n for n in SETTING_NAMES if n.startswith(("server.", "controller.", "sim.")))}
 )
 """Names the flag and override layers may set; the other bus options come from the TOML only."""
 
@@ -153,7 +221,7 @@ class Settings:
     """
 
     backend: Backend = "emulator"
-    """Which robot: the in-process Protocol 2.0 emulator, or real servos behind a U2D2."""
+    """Which robot: the Protocol 2.0 emulator, real servos behind a U2D2, or the MuJoCo twin (``sim``)."""
     device: str | None = None
     """Serial device of the U2D2 (dynamixel backend only)."""
     config_path: Path | None = None
@@ -170,6 +238,8 @@ class Settings:
     """Gait loop, safety layer and telemetry tunables."""
     server: ServerOptions = field(default_factory=ServerOptions)
     """Bind address, port and whether to run the 3D scene."""
+    sim: SimOptions = field(default_factory=SimOptions)
+    """The physics twin's speed, seed and arena (``--backend sim`` only)."""
     sources: Mapping[str, str] = field(default_factory=dict)
     """Dotted setting name (see :data:`SETTING_NAMES`) -> ``"default"``, ``"file <path>"``,
     ``"flag --name"``, ``"override"`` or (``config_path`` only) ``"argument"``."""
@@ -178,7 +248,7 @@ class Settings:
         for name in _TOP_FIELDS:
             _check_top(name, getattr(self, name))
         for name, kind in (("robot", RobotConfig), ("controller", ControllerConfig),
-                           ("server", ServerOptions)):
+                           ("server", ServerOptions), ("sim", SimOptions)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
         if self.backend == "dynamixel" and self.device is None:
@@ -202,6 +272,8 @@ def _validator(name: str) -> Callable[[Any], Any]:
         return check
     if group == "server":
         return lambda v: getattr(ServerOptions(**{key: v}), key)
+    if group == "sim":
+        return lambda v: getattr(SimOptions(**{key: v}), key)
     return lambda v: _check_top(name, v)
 
 
@@ -275,7 +347,19 @@ def load_settings(
         if key in bus_table:
             sources[f"bus.{key}"] = file_source
 
-    for table in SERVER_TABLES:
+    sim_table = robot.extra.get("sim", {})
+    if not isinstance(sim_table, Mapping):
+        raise ConfigError(f"{path}: [sim] must be a table, got {sim_table!r}")
+    for key, value in sim_table.items():
+        if key not in _SIM_FIELDS:
+            raise ConfigError(f"{path}: unknown key {key!r} in [sim]; known keys: {', '.join(_SIM_FIELDS)}")
+        try:
+            values[f"sim.{key}"] = _validator(f"sim.{key}")(value)
+        except ValueError as exc:
+            raise ConfigError(f"{path}: [sim] {exc}") from None
+        sources[f"sim.{key}"] = file_source
+
+    for table in ("controller", "server"):
         entries = robot.extra.get(table, {})
         if not isinstance(entries, Mapping):
             raise ConfigError(f"{path}: [{table}] must be a table, got {entries!r}")
@@ -331,6 +415,7 @@ def load_settings(
         robot=robot,
         controller=ControllerConfig(**group("controller.")),
         server=ServerOptions(**group("server.")),
+        sim=SimOptions(**group("sim.")),
         sources=sources,
     )
 
@@ -341,16 +426,18 @@ def _show(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
-        return f"{value:g}"
+        return "max" if value == math.inf else f"{value:g}"
     if isinstance(value, tuple):
         return ", ".join(map(str, value)) or "(none)"
+    if isinstance(value, Arena):
+        return value.kind if value == Arena(kind=value.kind) else repr(value)
     return str(value)
 
 
 def setting_values(settings: Settings) -> dict[str, Any]:
     """Dotted setting name -> effective value, in :data:`SETTING_NAMES` order."""
     groups: Mapping[str, Any] = {"server": settings.server, "bus": settings.robot.bus,
-                                 "controller": settings.controller}
+                                 "controller": settings.controller, "sim": settings.sim}
     out: dict[str, Any] = {}
     for name in SETTING_NAMES:
         group, _, key = name.rpartition(".")

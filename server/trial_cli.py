@@ -39,9 +39,10 @@ def _report_with(states: list[dict[str, Any]], tolerance_deg: float | None) -> d
 
 def run_trial(script_path: Path, *, backend: str | None = None, device: str | None = None,
               out: Path | None = None, config_path: Path | None = None, progress: bool = True,
-              overrides: Mapping[str, Any] | None = None,
+              overrides: Mapping[str, Any] | None = None, sim: Mapping[str, Any] | None = None,
               on_start: Callable[[Any], None] | None = None) -> int:
-    """``milr trial``; ``overrides`` are extra settings (tests: ``pacing``, ``emulator_process``), and
+    """``milr trial``; ``overrides`` are extra settings (tests: ``pacing``, ``emulator_process``), ``sim``
+    the ``--sim-speed``/``--sim-seed``/``--arena`` flags by setting name (``{"sim.speed": 4.0}``), and
     ``on_start(console)`` runs once the robot is connected, before the recording (tests inject faults)."""
     from hardware.errors import HardwareError
     from server.app import build
@@ -54,7 +55,7 @@ def run_trial(script_path: Path, *, backend: str | None = None, device: str | No
     except ScriptError as exc:
         _err("trial", str(exc))
         return EXIT_BAD
-    flags = {"backend": backend, "device": device, "config_path": config_path}
+    flags = {"backend": backend, "device": device, "config_path": config_path, **(sim or {})}
     # The console's own store and recorder record the trial (with its settings, calibration and software
     # metadata), into --out.
     data_dir = {"server.data_dir": Path(out or DEFAULT_OUT)}
@@ -215,14 +216,19 @@ def add_parsers(sub: Any, *, port_type: Any) -> None:
 
     trial = sub.add_parser("trial", help="run a scripted trial headless, record it and check it")
     trial.add_argument("script", type=Path, help="trial script (TOML; see docs/trials.md)")
-    trial.add_argument("--backend", choices=("emulator", "dynamixel"), default=None)
+    from server.cli import add_sim_flags, sim_flags
+
+    trial.add_argument("--backend", choices=("emulator", "dynamixel", "sim"), default=None,
+                       help="emulator (default), dynamixel (a U2D2), or sim (the MuJoCo twin)")
     trial.add_argument("--device", default=None, help="serial device of the U2D2 (dynamixel backend)")
     trial.add_argument("--out", type=Path, default=None,
                        help=f"trials directory (default ./{DEFAULT_OUT})")
     trial.add_argument("--config", type=Path, default=None, help="robot config TOML")
     trial.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_sim_flags(trial)
     trial.set_defaults(func=lambda a: run_trial(a.script, backend=a.backend, device=a.device, out=a.out,
-                                                config_path=a.config, progress=not a.no_progress))
+                                                config_path=a.config, progress=not a.no_progress,
+                                                sim=sim_flags(a)))
 
     report = sub.add_parser("report", help="check a recorded trial: the verdict table, optionally HTML")
     report.add_argument("mcap", type=Path, help="a trial's MCAP file")

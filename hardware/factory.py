@@ -5,19 +5,24 @@
 inject faults through ``robot.emulator``); it calibrates from the positions the emulator starts at (the
 emulated robot lies straight, planes aligned), and drives it through the very same MilrRobot and
 dynamixel-sdk code as the real robot. ``backend="dynamixel"`` opens a real
-U2D2 and refuses to run without calibration zeros in the config.
+U2D2 and refuses to run without calibration zeros in the config. ``backend="sim"`` is the MuJoCo twin
+(``hardware.sim``, the ``sim`` extra): cables, slack and obstacles are physical, and every read carries the
+ground truth (:class:`~hardware.interface.WorldTruth`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any, Literal
 
+from hardware.arenas import FLAT, Arena
 from hardware.config import RobotConfig
+from hardware.interface import Robot
 from hardware.robot import MilrRobot
 
-Backend = Literal["emulator", "dynamixel"]
+Backend = Literal["emulator", "dynamixel", "sim"]
 
 EMULATOR_MARGIN_MS = 20.0
 """Packet-deadline slack on the in-process emulator, ms. The emulator is a Python thread sharing a
@@ -34,6 +39,24 @@ def emulator_bus_options(config: RobotConfig) -> RobotConfig:
     slack = dataclasses.replace(b, timeout_margin_ms=max(b.timeout_margin_ms, EMULATOR_MARGIN_MS),
                                 retries=max(b.retries, EMULATOR_RETRIES))
     return dataclasses.replace(config, bus=slack)
+
+
+def make_sim_robot(config: RobotConfig, *, arena: Arena = FLAT, speed: float = 1.0, seed: int = 0,
+                   rate_hz: float = 100.0) -> Robot:
+    """The MuJoCo twin. ``speed`` is physics seconds per wall second; math.inf is lockstep: every read
+    advances exactly one gait period (``1 / rate_hz``) of physics, as fast as the machine goes.
+
+    Raises ValueError, naming the extra to install, when MuJoCo is missing.
+    """
+    from hardware.sim import SimRobot, require_mujoco
+
+    try:
+        require_mujoco()
+    except ImportError as exc:
+        raise ValueError(f"backend: {exc}") from None
+    if math.isinf(speed):
+        return SimRobot(config, arena=arena, seed=seed, lockstep_s=1.0 / rate_hz)
+    return SimRobot(config, arena=arena, speed=speed, seed=seed)
 
 
 def make_robot(
@@ -58,8 +81,10 @@ def make_robot(
             raise ValueError("device: the dynamixel backend needs --device (the U2D2's serial port)")
         # Raises NotCalibratedError, with the calibrate command, when the config has no zeros.
         return MilrRobot(config, device=device, baud=baud)
+    if backend == "sim":
+        raise ValueError("backend: the sim backend is made by make_sim_robot (its options differ)")
     if backend != "emulator":
-        raise ValueError(f"backend: must be 'emulator' or 'dynamixel', got {backend!r}")
+        raise ValueError(f"backend: must be 'emulator', 'dynamixel' or 'sim', got {backend!r}")
     if process:
         return _emulator_process(config, baud=baud, pacing=pacing)
     from hardware.emulator import milr_emulator

@@ -27,7 +27,8 @@ import uvicorn
 from fastapi import FastAPI
 
 from hardware.errors import HardwareError
-from hardware.factory import make_robot
+from hardware.factory import make_robot, make_sim_robot
+from hardware.interface import Robot
 from server.api import create_app
 from server.api.auth import is_loopback, new_token
 from server.api.http_limits import uvicorn_limits
@@ -101,14 +102,22 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
     """The console for ``settings``: the gait thread not yet started, the 3D scene (``scene``, by default
     unless headless) already listening on loopback behind the app's ``/viser`` proxy."""
     robot_cfg = settings.robot
+    robot: Robot
+    time_scale = 1.0
     if settings.backend == "emulator":
         robot = make_robot(backend="emulator", config=robot_cfg, pacing=settings.pacing,
                            process=settings.emulator_process)
+    elif settings.backend == "sim":
+        sim = settings.sim
+        robot = make_sim_robot(robot_cfg, arena=sim.arena, speed=sim.speed, seed=sim.seed,
+                               rate_hz=settings.controller.rate_hz)
+        time_scale = sim.speed  # the gait loop keeps pace with the physics: K ticks per period of wall time
     else:
         robot = make_robot(backend="dynamixel", config=robot_cfg, device=settings.device)
     controller = Controller(
         robot, geometry=robot_cfg.geometry, config=settings.controller, backend=settings.backend,
         motor_ids=MotorIds(robot_cfg.cable_left_ids, robot_cfg.cable_right_ids, robot_cfg.roll_ids),
+        time_scale=time_scale,
     )
     routers = []
     scene_server = None

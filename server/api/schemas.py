@@ -35,9 +35,11 @@ from pydantic import (
 )
 
 import kinematics as kin
+from hardware.arenas import Arena
 from server.core import state as core_state
 from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound
-from server.core.commands import PatchGait, SetGait, SetMorphology
+from server.core.commands import PatchGait, SetArena, SetGait, SetMorphology
+from server.core.errors import Rejected as CoreRejected
 from server.core.validate import gait_from_user, user_changes
 
 # ---------------------------------------------------------------------------------------------
@@ -195,6 +197,35 @@ class LeaseRequest(_Body):
         "refused (409, naming the holder and how long ago they were heard) while the holder is alive. "
         "Logged and shown to everyone; a moving robot makes a controlled stop.",
     )
+
+
+class ArenaRequest(_Body):
+    """``PUT /api/arena``: the twin's arena (``hardware.arenas.Arena``); fields left out take its defaults."""
+
+    kind: Literal["flat", "lattice", "transition"] = Field(
+        description="flat ground, a post lattice, or the environment-transition course (lattice, then open "
+        "ground).", examples=["lattice"])
+    friction: float | None = Field(default=None, description="Body-ground sliding friction, > 0.")
+    post_friction: float | None = Field(default=None, description="Body-post sliding friction, > 0.")
+    spacing_m: float | None = Field(default=None, description="Post centre-to-centre spacing, m, > 0.")
+    radius_m: float | None = Field(default=None, description="Post radius, m, < spacing_m / 2.")
+    rows: int | None = Field(default=None, description="Rows of posts along +x, 1 to 50.")
+    columns: int | None = Field(default=None, description="Posts per row, 1 to 50.")
+    start_m: float | None = Field(default=None, description="Head start to the first row, m, >= 0.")
+    height_m: float | None = Field(default=None, description="Post height, m, > 0.")
+    open_m: float | None = Field(default=None,
+                                 description="transition only: open ground after the posts, m, >= 0.")
+
+    def to_command(self) -> SetArena:
+        given = {k: v for k, v in self.model_dump().items() if v is not None}
+        try:
+            arena = Arena(**given)
+        except ValueError as exc:
+            # Arena names the field in its message ("arena.radius_m must be ...").
+            message = str(exc)
+            name = message.split(" ", 1)[0].removeprefix("arena.")
+            raise CoreRejected("invalid", message, field=name if name in given else "body") from None
+        return SetArena(arena)
 
 
 class TrialRequest(_Body):

@@ -11,6 +11,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import kinematics as kin
+from hardware.arenas import Arena
 
 
 @dataclass(frozen=True)
@@ -90,13 +91,23 @@ class Reconnect:
     done: Future[str] = field(default_factory=Future, compare=False)
 
 
-Command = SetGait | PatchGait | SetMorphology | Run | Stop | EStop | Reset | Home | RebootMotor | Reconnect
+@dataclass(frozen=True)
+class SetArena:
+    """Rebuild the physics twin's world with another arena; the body starts again from the start pose."""
+
+    arena: Arena
+    done: Future[str] = field(default_factory=Future, compare=False)
+
+
+Command = (SetGait | PatchGait | SetMorphology | Run | Stop | EStop | Reset | Home | RebootMotor | Reconnect
+           | SetArena)
 """Everything ``Controller.submit`` accepts."""
 
-LEASED: tuple[type, ...] = (SetGait, PatchGait, SetMorphology, Run, Home, Reset, RebootMotor, Reconnect)
+LEASED: tuple[type, ...] = (SetGait, PatchGait, SetMorphology, Run, Home, Reset, RebootMotor, Reconnect,
+                            SetArena)
 """Commands that can start or change motion, or re-arm the robot: only the lease holder may send them."""
 
-Reply = Reset | RebootMotor | Reconnect
+Reply = Reset | RebootMotor | Reconnect | SetArena
 """Commands whose caller waits for the gait thread's answer (``done``)."""
 
 

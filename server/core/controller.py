@@ -69,7 +69,10 @@ class Controller:
         backend: str = "emulator",
         motor_ids: MotorIds | None = None,
         clock: Callable[[], float] = time.monotonic,
+        time_scale: float = 1.0,
     ) -> None:
+        if not (time_scale > 0):  # also refuses nan
+            raise ValueError(f"time_scale must be > 0 (math.inf: lockstep), got {time_scale!r}")
         self.robot = robot
         self.geometry = geometry
         """``kinematics.RobotGeometry`` of the robot driven (read-only)."""
@@ -104,6 +107,7 @@ class Controller:
             next_seq=self._next_seq,
             on_gait_dropped=self._gait_dropped,
             initial_target=target,
+            time_scale=time_scale,
         )
         """The gait loop (owned by the gait thread once started; tests may tick it by hand instead)."""
         self._thread: threading.Thread | None = None
@@ -178,6 +182,7 @@ class Controller:
                 geometry=self.geometry,
                 speed_margin=self.config.speed_margin,
                 motor_ids=self.motor_ids.all if self.motor_ids else frozenset(),
+                backend=self.backend,
             )
             command = validate(command, ctx)
             if isinstance(command, SetGait):

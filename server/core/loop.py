@@ -10,6 +10,7 @@ t0 + kT, missed periods skipped and counted.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import sys
 import threading
@@ -21,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 import kinematics as kin
+from hardware.arenas import Arena
 from hardware.errors import HardwareError
 from hardware.interface import MeasuredState, Robot
 from server.core import motion
@@ -33,6 +35,7 @@ from server.core.commands import (
     Reconnect,
     Reset,
     Run,
+    SetArena,
     SetGait,
     SetMorphology,
     Stop,
@@ -95,8 +98,12 @@ class GaitLoop:
         next_seq: Callable[[], int],
         on_gait_dropped: Callable[[kin.GaitParams], None],
         initial_target: kin.GaitParams,
+        time_scale: float = 1.0,
     ) -> None:
         self.robot = robot
+        self.time_scale = time_scale
+        """Loop seconds per wall second: 1 with a real robot; K with a twin run K times faster; math.inf
+        for lockstep (no waiting: every tick follows the last at once, none is ever skipped)."""
         self.ctx = ctx
         self.config = ctx.config
         self.backend = backend
@@ -168,19 +175,31 @@ class GaitLoop:
         self.connect()
         try:
             period = self.period
+            lockstep = math.isinf(self.time_scale)
+            # Deadlines are in wall time; the loop's own time (State.t, dt) runs time_scale times faster.
+            wall = 0.0 if lockstep else period / self.time_scale
             t0 = time.monotonic()
             k = prev_k = 0
             while not stop.is_set():
-                deadline = t0 + k * period
-                self._wait_until(deadline)
+                deadline = t0 + k * wall
+                if lockstep:
+                    self._wait_until(0.0)  # an e-stop that came in during the last tick still acts now
+                else:
+                    self._wait_until(deadline)
                 start = time.monotonic()
                 self.tick(t=k * period, dt=(k - prev_k) * period, index=k)
                 started.set()
                 prev_k = k
                 end = time.monotonic()
-                nxt, skipped = next_tick(k, t0=t0, period=period, now=end)
-                late = tick_lateness(start=start, end=end, deadline=deadline, period=period, skipped=skipped)
-                self.stats.record(start=start, lateness=late, skipped=skipped)
+                if lockstep:
+                    # No deadlines: the achieved rate is counted in loop time (nominal while it runs).
+                    self.stats.record(start=t0 + k * period, lateness=0.0, skipped=0)
+                    k += 1
+                    continue
+                nxt, skipped = next_tick(k, t0=t0, period=wall, now=end)
+                late = tick_lateness(start=start, end=end, deadline=deadline, period=wall, skipped=skipped)
+                # The achieved rate is in loop time; lateness stays wall time (what the hardware would see).
+                self.stats.record(start=t0 + (start - t0) * self.time_scale, lateness=late, skipped=skipped)
                 k = nxt
         finally:
             try:
@@ -195,6 +214,9 @@ class GaitLoop:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
+                if self.wake.is_set():
+                    self.wake.clear()
+                    self._estop_now()
                 return
             if self.wake.wait(remaining):
                 self.wake.clear()
@@ -407,6 +429,8 @@ class GaitLoop:
             self._reply(cmd.done, lambda: self._reboot(cmd.motor_id))
         elif isinstance(cmd, Reconnect):
             self._reply(cmd.done, self._reconnect)
+        elif isinstance(cmd, SetArena):
+            self._reply(cmd.done, lambda: self._set_arena(cmd.arena))
 
     def _reply(self, done: Future[str], fn: Callable[[], str]) -> None:
         try:
@@ -428,6 +452,16 @@ class GaitLoop:
         self.issues.clear_faults()
         self.estop_latched = False
         self.estop_confirmed = None
+        self.tracking.clear()
+        return self.mode
+
+    def _set_arena(self, arena: Arena) -> str:
+        set_arena = getattr(self.robot, "set_arena", None)
+        if set_arena is None:
+            raise Rejected("conflict", f"arena: the {self.backend} backend has no arena")
+        set_arena(arena)
+        # The body starts again straight at the start pose: hold that, not the pose it had.
+        self._hold_measured()
         self.tracking.clear()
         return self.mode
 

@@ -18,6 +18,7 @@ from server.core.commands import (
     Reconnect,
     Reset,
     Run,
+    SetArena,
     SetGait,
     SetMorphology,
     Stop,
@@ -46,6 +47,7 @@ ALLOWED: dict[type, tuple[frozenset[str], frozenset[str]]] = {
     Reset: (_ANY_MOTION, frozenset({"estop", "fault"})),
     RebootMotor: (frozenset({"idle"}), _ANY_SAFETY),
     Reconnect: (frozenset({"idle"}), _ANY_SAFETY),
+    SetArena: (frozenset({"idle"}), _ANY_SAFETY),
     Stop: (_ANY_MOTION, _ANY_SAFETY),
     EStop: (_ANY_MOTION, _ANY_SAFETY),
 }

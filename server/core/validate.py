@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 from numbers import Real
 
 import kinematics as kin
+from hardware.arenas import Arena
 from server.core.bounds import (
     BETA_BOUND,
     BY_ATTR,
@@ -23,7 +24,7 @@ from server.core.bounds import (
     Bound,
     default_gait,
 )
-from server.core.commands import Command, PatchGait, RebootMotor, SetGait, SetMorphology
+from server.core.commands import Command, PatchGait, RebootMotor, SetArena, SetGait, SetMorphology
 from server.core.config import TRANSITION_MODES
 from server.core.errors import Rejected
 from server.core.feasibility import feasibility_problem
@@ -42,6 +43,8 @@ class Context:
     speed_margin: float
     motor_ids: frozenset[int]
     """Motors of the ID plan (empty: unknown, any ID is tried)."""
+    backend: str = "emulator"
+    """Which robot: only the physics twin (``sim``) has an arena to change."""
 
 
 def _number(value: object, *, field: str) -> float:
@@ -207,6 +210,14 @@ def validate(command: Command, ctx: Context) -> Command:
         return command
     if isinstance(command, SetMorphology):
         return morphology(command, n_joints=ctx.geometry.n_joints)
+    if isinstance(command, SetArena):
+        if ctx.backend != "sim":
+            raise Rejected("conflict", f"arena: only the physics twin has one (milr serve --backend sim); "
+                           f"this console drives the {ctx.backend} backend")
+        if not isinstance(command.arena, Arena):
+            raise Rejected("invalid", f"arena must be an Arena, got {type(command.arena).__name__}",
+                           field="arena")
+        return command
     if isinstance(command, RebootMotor):
         if isinstance(command.motor_id, bool) or not isinstance(command.motor_id, int):
             raise Rejected(

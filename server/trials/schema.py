@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import types
 from dataclasses import fields, is_dataclass
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import kinematics as kin
 from server.core import state as core_state
@@ -46,6 +46,8 @@ def _type_schema(tp: Any) -> dict[str, Any]:
         return {"type": "array", "items": _type_schema(get_args(tp)[0])}
     if origin is dict:
         return {"type": "object"}
+    if origin is Literal:
+        return {"enum": list(get_args(tp))}
     if tp is kin.GaitParams:
         return gait_schema()
     if isinstance(tp, type) and is_dataclass(tp):

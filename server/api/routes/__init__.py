@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from server.api.routes import gait, lease, motion, motors, state, trials, ws
+from server.api.routes import arena, gait, lease, motion, motors, state, trials, ws
 from server.api.schemas import Invalid, Rejected
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -19,7 +19,7 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 def api_router() -> APIRouter:
     """Every REST route, under ``/api``."""
     api = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
-    for module in (state, gait, motion, motors, lease, trials):
+    for module in (state, gait, motion, motors, lease, trials, arena):
         api.include_router(module.router)
     return api
 

@@ -88,7 +88,28 @@ def run_trial(script_path: Path, *, backend: str | None = None, device: str | No
         console.stop()
 
 
+@dataclasses.dataclass(frozen=True)
+class Recorded:
+    """What :func:`record_script` leaves behind."""
+
+    info: Any
+    """The finished trial's ``TrialInfo`` (its report computed at the script's tolerance)."""
+    problem: str | None
+    """Why the robot could not carry on (a fault, an e-stop, a transition that gave up), or None."""
+    interrupted: bool
+    """Ctrl-C stopped the script (a controlled stop; the notes name the step)."""
+
+
 def _record_and_run(console: Any, script: Any, *, progress: bool) -> int:
+    done = record_script(console, script, progress=progress)
+    return _print_outcome(console.store, done.info, script, problem=done.problem,
+                          interrupted=done.interrupted)
+
+
+def record_script(console: Any, script: Any, *, progress: bool) -> Recorded:
+    """Take the lease, record ``script`` played on the started ``console`` through the console's store, and
+    finish the recording (a controlled stop first when the robot could not carry on, or on Ctrl-C).
+    Shared by ``milr trial`` and ``milr sweep``."""
     from server.trials.runner import ScriptRunner, TrialAborted
 
     controller, store, recorder = console.controller, console.store, console.recorder
@@ -115,7 +136,7 @@ def _record_and_run(console: Any, script: Any, *, progress: bool) -> int:
         info = _mark(store, info, f"[interrupted by the operator at step {runner.step_number}]")
     elif problem is not None:
         info = _mark(store, info, f"[aborted: {problem}]")
-    return _print_outcome(store, info, script, problem=problem, interrupted=interrupted)
+    return Recorded(info=info, problem=problem, interrupted=interrupted)
 
 
 def _mark(store: Any, info: Any, note: str) -> Any:

@@ -1,0 +1,368 @@
+"""SimRobot: the MuJoCo twin behind :class:`hardware.interface.Robot`, with the semantics of MilrRobot.
+
+The servos are modelled where the physics cannot see them: each spool is a position servo whose
+position (the cable length its encoder reads) moves toward its goal at no more than the 2XL430's
+no-load speed, and each rolling base's reference moves toward its goal at the XC330's speed over the
+1:13 gear. A cable pulls the joint through a one-sided tendon actuator whose rest length is the spool's
+length less the pretension stretch; when the cable pulls harder than the spool's stall torque allows,
+the spool is back-driven (it pays out, and its encoder reads the longer cable). E-stopped, a spool is
+limp: it pulls nothing and turns only when a taut cable drags it round.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from hardware.arenas import FLAT, Arena
+from hardware.config import RobotConfig
+from hardware.control_table import TICKS_PER_REV
+from hardware.errors import HardwareError, PortLostError
+from hardware.interface import FloatArray, MeasuredState, MotorStatus, WorldTruth
+from hardware.sim import require_mujoco
+from hardware.sim.model import DEFAULT_PARAMS, SimParams, build_model, model_index, start_height_m
+from kinematics.cables import cable_lengths
+from kinematics.motors import MOTOR_MAX_SPEED_RAD_S
+
+MAX_CATCH_UP_S = 0.25
+"""Most physics time one read() steps in real-time mode, s; the rest is dropped (``lag_dropped_s``)."""
+
+SEED_YAW_DEG = 0.5
+"""A seed turns the start pose by up to this about z, degrees (seeds differ, each stays deterministic)."""
+SEED_FRICTION_JITTER = 0.02
+"""... and scales the ground friction by up to 1 +- this."""
+
+MOTOR_TEMPERATURE_C = 32.0
+"""Present Temperature every simulated motor reports, degrees C (plausible and constant)."""
+SUPPLY_VOLTAGE_V = 12.0
+"""Present Input Voltage every simulated motor reports, V (paper Table I: 12 V)."""
+
+_LIMP_SLACK_M = 1.0
+"""Rest length added to a limp cable: far longer than the body, so it never pulls."""
+
+
+class SimDivergedError(HardwareError):
+    """The physics produced a non-finite state (a blown-up step); rebuild with reconnect or set_arena."""
+
+    code = "sim_diverged"
+
+
+class SimRobot:
+    """The physics twin behind :class:`hardware.interface.Robot` (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: RobotConfig,
+        *,
+        arena: Arena = FLAT,
+        speed: float = 1.0,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        lockstep_s: float | None = None,
+        params: SimParams = DEFAULT_PARAMS,
+    ) -> None:
+        if isinstance(speed, bool) or not (isinstance(speed, int | float) and math.isfinite(speed)
+                                           and speed > 0):
+            raise ValueError(f"speed must be a finite number > 0, got {speed!r}")
+        if lockstep_s is not None and not (math.isfinite(lockstep_s) and lockstep_s > 0):
+            raise ValueError(f"lockstep_s must be a finite number > 0 or None, got {lockstep_s!r}")
+        self._mj = require_mujoco()
+        self.config = config
+        self.geometry = config.geometry
+        self.n_joints = config.n_joints
+        self.speed = float(speed)
+        self.seed = int(seed)
+        self.clock = clock
+        self.lockstep_s = lockstep_s
+        self.params = params
+        self.connected = False
+        """True between connect() and close()."""
+        self.ignored_commands = 0
+        """command() calls made while e-stopped (they move nothing)."""
+        self.lag_dropped_s = 0.0
+        """Physics time skipped because a read() came more than MAX_CATCH_UP_S late, s (real-time mode)."""
+        self.on_close: list[Callable[[], None]] = []
+        """Callables run by close() (as on MilrRobot)."""
+        self.emulator: object | None = None
+        """Always None: there is no bus emulator behind the twin."""
+        self._estopped = False
+        rng = np.random.default_rng(self.seed)
+        self._yaw0 = math.radians(SEED_YAW_DEG) * float(rng.uniform(-1.0, 1.0))
+        self._friction_scale = 1.0 + SEED_FRICTION_JITTER * float(rng.uniform(-1.0, 1.0))
+        g = self.geometry
+        self._straight_m = float(cable_lengths(0.0, g)[0])
+        self._tick_m = 2.0 * math.pi / TICKS_PER_REV * g.pulley_radius_m
+        self._roll_tick = 2.0 * math.pi / (TICKS_PER_REV * g.roll_gear_ratio)
+        cable_model = config.model_of(config.cable_left_ids[0]).name
+        roll_model = config.model_of(config.roll_ids[0]).name
+        self._spool_speed_m_s = MOTOR_MAX_SPEED_RAD_S.get(cable_model, MOTOR_MAX_SPEED_RAD_S["2XL430-W250"]) \
+            * g.pulley_radius_m
+        self._roll_speed = MOTOR_MAX_SPEED_RAD_S.get(roll_model, MOTOR_MAX_SPEED_RAD_S["XC330-T288"]) \
+            / g.roll_gear_ratio
+        self._f_stall = params.stall_force_n(g)
+        self._k = params.cable_stiffness_n_per_m
+        self._pre_m = params.pretension_n / self._k
+        self._motors = tuple(
+            MotorStatus(motor_id=mid, model=config.model_of(mid).name, temperature_c=MOTOR_TEMPERATURE_C,
+                        voltage_v=SUPPLY_VOLTAGE_V)
+            for mid in config.all_ids
+        )
+        self._arena = arena
+        self.model: Any = None
+        """The compiled ``mujoco.MjModel`` (rebuilt by set_arena)."""
+        self.data: Any = None
+        """The ``mujoco.MjData`` (None until connect())."""
+        self._build(arena)
+
+    # --- properties --------------------------------------------------------------------------------
+    @property
+    def estopped(self) -> bool:
+        """True from estop() until enable(): commands are ignored (and counted) meanwhile."""
+        return self._estopped
+
+    @property
+    def arena(self) -> Arena:
+        """The arena the model was built on."""
+        return self._arena
+
+    @property
+    def sim_time_s(self) -> float:
+        """Physics time since the model was built (0 before connect()), s."""
+        return 0.0 if self.data is None else float(self.data.time)
+
+    # --- the model ---------------------------------------------------------------------------------
+    def _build(self, arena: Arena) -> None:
+        p = self.params
+        params = dataclasses.replace(p, ground_friction_scale=p.ground_friction_scale * self._friction_scale)
+        self.model = build_model(self.geometry, arena, params=params)
+        n = self.n_joints
+        self._idx = idx = model_index(self.model, n)
+        # The cables are tendons and actuators 0 .. 2N-1 (left, right per joint): one contiguous slice.
+        inter = tuple(x for pair in zip(idx.tendons_left, idx.tendons_right, strict=True) for x in pair)
+        acts = tuple(x for pair in zip(idx.spools_left, idx.spools_right, strict=True) for x in pair)
+        cables = tuple(range(2 * n))
+        if inter != cables or acts != cables or idx.bases != tuple(range(2 * n, 3 * n)):
+            raise RuntimeError("the twin's model lists its cables out of order")
+        self._roll_q = np.array(idx.roll_qpos)
+        self._roll_v = np.array(idx.roll_qvel)
+        self._bend_q = np.array(idx.bend_qpos)
+        self._sites = np.array(idx.centre_sites)
+        self.data = None
+
+    def _reset_pose(self) -> None:
+        """Straight at the start pose, head end at the origin, tail toward -x, resting on the ground."""
+        mj = self._mj
+        self.data = d = mj.MjData(self.model)
+        n = self.n_joints
+        q = self._idx.root_qpos
+        # The head frame's x points to the tail: a half turn about z (plus the seed's small yaw).
+        yaw = math.pi + self._yaw0
+        d.qpos[q:q + 3] = (0.0, 0.0, start_height_m(self.geometry))
+        d.qpos[q + 3:q + 7] = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+        straight = self._straight_m
+        self._spool = np.full(2 * n, straight)
+        self._spool_prev = self._spool.copy()
+        self._goal = np.full(2 * n, straight)
+        self._roll_ref = np.zeros(n)
+        self._roll_goal = np.zeros(n)
+        mj.mj_forward(self.model, d)
+        self._apply_controls()
+        # Let the body settle into its ground contacts, then start the clock at zero.
+        for _ in range(round(self.params.settle_s / self.model.opt.timestep)):
+            self._step()
+        d.time = 0.0
+        self._target_s = 0.0
+        self.lag_dropped_s = 0.0
+        self._t0 = self.clock()
+
+    def _apply_controls(self) -> None:
+        d = self.data
+        n2 = 2 * self.n_joints
+        if self._estopped:
+            d.ctrl[:n2] = self._spool + _LIMP_SLACK_M
+        else:
+            d.ctrl[:n2] = self._spool - self._pre_m
+        d.ctrl[n2:] = self._roll_ref
+
+    def _step(self) -> None:
+        """One physics step with the servos moved first (the spools and the roll references)."""
+        d = self.data
+        dt = self.model.opt.timestep
+        n2 = 2 * self.n_joints
+        spool = self._spool
+        self._spool_prev[:] = spool
+        length = d.ten_length[:n2]
+        if self._estopped:
+            # Limp: a slack cable leaves the spool where it is; a taut one drags it round.
+            np.maximum(spool, length, out=spool)
+        else:
+            vmax = self._spool_speed_m_s * dt
+            spool += np.clip(self._goal - spool, -vmax, vmax)
+            # Back-driven: past its stall torque a spool pays out until the cable holds only that much.
+            np.maximum(spool, length + self._pre_m - self._f_stall / self._k, out=spool)
+        rmax = self._roll_speed * dt
+        self._roll_ref += np.clip(self._roll_goal - self._roll_ref, -rmax, rmax)
+        self._apply_controls()
+        self._mj.mj_step(self.model, d)
+
+    def _advance(self) -> None:
+        """Step the physics up to the time base's present."""
+        d = self.data
+        if self.lockstep_s is not None:
+            self._target_s += self.lockstep_s
+        else:
+            target = (self.clock() - self._t0) * self.speed - self.lag_dropped_s
+            behind = target - d.time
+            if behind > MAX_CATCH_UP_S:
+                self.lag_dropped_s += behind - MAX_CATCH_UP_S
+                target = d.time + MAX_CATCH_UP_S
+            self._target_s = max(self._target_s, target)
+        half = 0.5 * self.model.opt.timestep
+        while d.time < self._target_s - half:
+            self._step()
+        if not np.all(np.isfinite(d.qpos)):
+            raise SimDivergedError("the physics twin diverged (non-finite state); reconnect to rebuild it",
+                                   attempted="step the physics")
+
+    # --- lifecycle ---------------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Build the data, place the robot straight at the start pose, start the time base."""
+        self._reset_pose()
+        self.connected = True
+
+    def close(self) -> bool:
+        """Stop; safe to call twice. Always True: a simulated torque off cannot fail."""
+        self.connected = False
+        hooks, self.on_close = self.on_close, []
+        for hook in hooks:
+            hook()
+        return True
+
+    def reconnect(self) -> None:
+        """Re-connect without touching the physics (the twin has no port to lose)."""
+        if self.data is None:
+            self.connect()
+        self.connected = True
+
+    def set_arena(self, arena: Arena) -> None:
+        """Rebuild the model on ``arena``; the robot starts again at the start pose."""
+        self._arena = arena
+        self._build(arena)
+        if self.connected:
+            self._reset_pose()
+
+    # --- motion ------------------------------------------------------------------------------------
+    def command(self, cable_left_m: FloatArray, cable_right_m: FloatArray, roll_rel_rad: FloatArray) -> None:
+        """Goals of every spool and rolling base. Ignored (counted) while e-stopped."""
+        n = self.n_joints
+        left = np.asarray(cable_left_m, dtype=np.float64)
+        right = np.asarray(cable_right_m, dtype=np.float64)
+        roll = np.asarray(roll_rel_rad, dtype=np.float64)
+        for name, arr in (("cable_left_m", left), ("cable_right_m", right), ("roll_rel_rad", roll)):
+            if arr.shape != (n,):
+                raise ValueError(f"{name}: expected {n} values, got shape {arr.shape}")
+        if self._estopped:
+            self.ignored_commands += 1
+            return
+        self._goal[0::2] = left
+        self._goal[1::2] = right
+        self._roll_goal[:] = roll
+
+    def estop(self) -> None:
+        """Cable torque off at once: the spools go limp (the worm-geared rolling bases hold)."""
+        self._estopped = True
+        if self.data is not None:
+            self._apply_controls()
+
+    def enable(self) -> None:
+        """Hold the present positions and torque every motor on."""
+        if self.data is not None:
+            self._goal[:] = self._spool
+            self._roll_goal[:] = self._roll_ref
+        self._estopped = False
+        if self.data is not None:
+            self._apply_controls()
+
+    def reboot(self, motor_id: int) -> None:
+        """A no-op that keeps every position (a simulated motor latches no error)."""
+        if motor_id not in self.config.all_ids:
+            raise ValueError(
+                f"motor_id: {motor_id} is not in the robot's ID plan {list(self.config.all_ids)}"
+            )
+
+    # --- sensing -----------------------------------------------------------------------------------
+    def read(self) -> MeasuredState:
+        """Advance the physics (lockstep or the clock), then every motor's state and the ground truth."""
+        if self.data is None or not self.connected:
+            raise PortLostError("the physics twin is not connected", attempted="read present state")
+        self._advance()
+        mj, m, d = self._mj, self.model, self.data
+        n2 = 2 * self.n_joints
+        # Positions of bodies and sites for the state after the last step (mj_step leaves them one behind).
+        mj.mj_kinematics(m, d)
+        mj.mj_comPos(m, d)
+        straight, tick = self._straight_m, self._tick_m
+        # Encoder: whole ticks of the spool from the straight length, as MilrRobot decodes them.
+        cables = straight - np.round((straight - self._spool) / tick) * tick
+        tension = -d.actuator_force[:n2]
+        # Present Load counts 0.1 % of stall torque: tension x spool radius / stall torque, in permille.
+        permille = 1000.0 * self.geometry.pulley_radius_m / self.params.cable_stall_torque_nm
+        load = np.round(tension * permille) / 10.0
+        roll_q = d.qpos[self._roll_q]
+        roll = np.round(roll_q / self._roll_tick) * self._roll_tick
+        roll_torque = d.actuator_force[n2:]
+        current = np.round(roll_torque / (self.geometry.roll_gear_ratio * self.params.roll_kt_nm_per_a), 3)
+        return MeasuredState(
+            timestamp=self.clock(),
+            cable_left_m=tuple(cables[0::2].tolist()),
+            cable_right_m=tuple(cables[1::2].tolist()),
+            load_left=tuple(load[0::2].tolist()),
+            load_right=tuple(load[1::2].tolist()),
+            roll_rel_rad=tuple(roll.tolist()),
+            roll_current_a=tuple(current.tolist()),
+            motors=self._motors,
+            world=self._truth(tension, roll_q, roll_torque),
+        )
+
+    def _truth(self, tension: FloatArray, roll_q: FloatArray, roll_torque: FloatArray) -> WorldTruth:
+        d = self.data
+        head = self._idx.module_bodies[0]
+        centres = d.site_xpos[self._sites]
+        dt = self.model.opt.timestep
+        reel_in = (self._spool_prev - self._spool) / dt
+        power = float(np.maximum(tension * reel_in, 0.0).sum()
+                      + np.maximum(roll_torque * d.qvel[self._roll_v], 0.0).sum())
+        return WorldTruth(
+            sim_time_s=float(d.time),
+            com_m=tuple(d.subtree_com[head].tolist()),
+            modules_m=tuple(tuple(c) for c in centres.tolist()),
+            head_origin_m=tuple(d.xpos[head].tolist()),
+            head_quat_wxyz=tuple(d.xquat[head].tolist()),
+            heading_rad=body_heading(centres),
+            alpha_true_rad=tuple(d.qpos[self._bend_q].tolist()),
+            beta_true_rad=tuple(np.cumsum(roll_q).tolist()),
+            motor_power_w=power,
+        )
+
+
+def body_heading(centres: FloatArray) -> float:
+    """Direction of the body's mean axis in the ground plane, tail to head, rad (from +x toward +y).
+
+    The principal axis of the module centres' ground projection, signed so that it points from the tail
+    half toward the head half: a travelling wave does not swing it the way the head module's axis swings.
+    """
+    xy = np.asarray(centres, dtype=np.float64)[:, :2]
+    rel = xy - xy.mean(axis=0)
+    cov = rel.T @ rel
+    _, vecs = np.linalg.eigh(cov)
+    axis = vecs[:, 1]
+    half = len(xy) // 2
+    toward_head = xy[:half].mean(axis=0) - xy[-half:].mean(axis=0)
+    if float(axis @ toward_head) < 0:
+        axis = -axis
+    return math.atan2(float(axis[1]), float(axis[0]))

@@ -237,7 +237,7 @@ def add_parsers(sub: Any, *, port_type: Any) -> None:
 
     trial = sub.add_parser("trial", help="run a scripted trial headless, record it and check it")
     trial.add_argument("script", type=Path, help="trial script (TOML; see docs/trials.md)")
-    from server.cli import add_sim_flags, sim_flags
+    from server.cli_flags import add_sim_flags, sim_flags
 
     trial.add_argument("--backend", choices=("emulator", "dynamixel", "sim"), default=None,
                        help="emulator (default), dynamixel (a U2D2), or sim (the MuJoCo twin)")

@@ -312,7 +312,7 @@ class SimRobot:
         tension = -d.actuator_force[:n2]
         # Present Load counts 0.1 % of stall torque: tension x spool radius / stall torque, in permille.
         permille = 1000.0 * self.geometry.pulley_radius_m / self.params.cable_stall_torque_nm
-        load = np.round(tension * permille) / 10.0
+        load = np.round(tension * permille) / 10.0 + 0.0  # + 0.0: no -0.0 readings
         roll_q = d.qpos[self._roll_q]
         roll = np.round(roll_q / self._roll_tick) * self._roll_tick
         roll_torque = d.actuator_force[n2:]

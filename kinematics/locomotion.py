@@ -302,3 +302,41 @@ def locomotion_metrics(
                                             min_speed_m_s=min_speed_m_s),
         lattice=lattice,
     )
+
+
+@dataclass(frozen=True)
+class EstimateError:
+    """How far a measured bend was from the true one (:func:`estimate_error`), one joint or all pooled."""
+
+    samples: int
+    """Samples with both a measurement and the truth."""
+    rms: float
+    """RMS of measured - true, rad (NaN without samples)."""
+    max_abs: float
+    """Largest |measured - true|, rad (NaN without samples)."""
+    interval_samples: int
+    """Samples with both an interval [lo, hi] and the truth."""
+    interval_share: float
+    """Share of those where lo - tolerance <= true <= hi + tolerance (NaN without samples)."""
+
+
+def estimate_error(measured: npt.ArrayLike, true: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike, *,
+                   tolerance: float) -> EstimateError:
+    """The error of an estimate of one quantity against its truth: RMS and max over the samples where both
+    are finite (NaN: not measured), and the share of samples whose truth lies inside the interval [lo, hi]
+    the estimate allows, widened by ``tolerance`` each side (NaN bounds: no interval)."""
+    m, tr, a, b = (np.asarray(v, dtype=np.float64).ravel() for v in (measured, true, lo, hi))
+    if not (m.shape == tr.shape == a.shape == b.shape):
+        raise ValueError(f"measured, true, lo and hi must have one shape, got {m.shape}, {tr.shape}, "
+                         f"{a.shape}, {b.shape}")
+    if not (math.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"tolerance must be a finite number >= 0, got {tolerance!r}")
+    ok = np.isfinite(m) & np.isfinite(tr)
+    err = m[ok] - tr[ok]
+    boxed = np.isfinite(a) & np.isfinite(b) & np.isfinite(tr)
+    inside = (tr[boxed] >= a[boxed] - tolerance) & (tr[boxed] <= b[boxed] + tolerance)
+    return EstimateError(
+        samples=int(err.size), rms=float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
+        max_abs=float(np.max(np.abs(err))) if err.size else math.nan, interval_samples=int(inside.size),
+        interval_share=float(np.mean(inside)) if inside.size else math.nan,
+    )

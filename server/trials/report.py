@@ -8,15 +8,17 @@ samples count; a joint seen too little is "not_checkable", never passed. The for
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 import kinematics as kin
 from kinematics.analysis import estimate_frequency, fit_sinusoid, fit_spatial_frequency, phase_drift
-from server.trials.series import SETTLE_CYCLES, Segment, TrialSeries
+from server.trials import truth as gt
+from server.trials.series import SETTLE_CYCLES, FloatArray, Segment, TrialSeries, WorldSeries
 
 PASS, FAIL, NOT_CHECKABLE = "pass", "fail", "not_checkable"
 _WAVES = ("lateral_undulation", "sidewinding", "rolling")
@@ -77,6 +79,32 @@ def _check(check: str, joint: int | None, commanded: float | None, measured: flo
             "unit": unit, "tolerance": _num(tolerance), "result": result, "reason": reason, **extra}
 
 
+@dataclass(frozen=True)
+class _Source:
+    """Where the checks read the body's angles: the encoders (the verdict) or the physics twin's truth."""
+
+    alpha: FloatArray
+    """Bend per tick and joint, rad; NaN where it does not count."""
+    beta: FloatArray
+    """Absolute plane per tick and joint, rad; NaN where it does not count."""
+    unseen: Callable[[slice, int, float, float, float], str]
+    """Why a joint counts in too little of a window: (window, joint, share, needed share, max G)."""
+    read: str
+    """How a plane reading is got, for the reasons: "read" (encoders) or "known" (ground truth)."""
+
+
+def _encoder_source(series: TrialSeries) -> _Source:
+    return _Source(series.alpha_observed(), series.beta_observed(), partial(_unseen_reason, series), "read")
+
+
+def _truth_source(world: WorldSeries) -> _Source:
+    def unseen(w: slice, joint: int, share: float, need: float, G: float) -> str:
+        return (f"joint {joint} has ground truth in {100 * share:.0f} % of the segment (needs "
+                f"{100 * need:.0f} %)")
+
+    return _Source(world.alpha_true, world.beta_true, unseen, "known")
+
+
 def _unseen_reason(series: TrialSeries, w: slice, joint: int, share: float, need: float, G: float) -> str:
     fresh = series.measured_fresh[w]
     stale = float(np.mean(~fresh)) if fresh.size else 1.0
@@ -93,10 +121,11 @@ def _max_G(params: kin.GaitParams) -> float:
     return float(max(params.G)) if isinstance(params.G, tuple) else float(params.G)
 
 
-def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, out: dict[str, Any]) -> list[dict]:
+def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Source,
+                 out: dict[str, Any]) -> list[dict]:
     """Amplitude per joint, temporal and spatial frequency, phase drift (Eqs. 4, 6, 7)."""
     p, w = seg.params, slice(seg.settled, seg.stop)
-    t, cmd, meas = series.t[w], series.alpha_cmd[w], series.alpha_observed()[w]
+    t, cmd, meas = series.t[w], series.alpha_cmd[w], src.alpha[w]
     n = series.n_joints
     share = np.mean(np.isfinite(meas), axis=0) if len(t) else np.zeros(n)
     seen = [j for j in range(n) if share[j] >= tol.min_observable_share and share[j] > 0]
@@ -106,7 +135,7 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, out: dict[s
     short = None
     if cycles < max(tol.min_cycles, 1e-9) or len(t) < 8:
         short = f"the segment holds {cycles:.2f} cycles after settling (needs {tol.min_cycles:g})"
-    joint_reason = {j: _unseen_reason(series, w, j, float(share[j]), tol.min_observable_share, _max_G(p))
+    joint_reason = {j: src.unseen(w, j, float(share[j]), tol.min_observable_share, _max_G(p))
                     for j in range(n) if j not in seen}
     wave_reason = short or (None if seen else "no joint is observable enough: "
                             + "; ".join(joint_reason.values()))
@@ -164,10 +193,10 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, out: dict[s
     return checks
 
 
-def _beta_checks(series: TrialSeries, seg: Segment, tol: Tolerances) -> list[dict]:
+def _beta_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Source) -> list[dict]:
     """Each rolling-base angle against the morphology (worst error over the segment, wrapped)."""
     w = slice(seg.settled, seg.stop)
-    beta = series.beta_observed()[w]
+    beta = src.beta[w]
     checks = []
     for j in range(series.n_joints):
         col = beta[:, j]
@@ -175,7 +204,7 @@ def _beta_checks(series: TrialSeries, seg: Segment, tol: Tolerances) -> list[dic
         cmd = float(seg.morphology["beta_deg"][j])
         reason, measured = None, math.nan
         if share < tol.min_observable_share or share == 0:
-            reason = (f"joint {j} rolling base read in {100 * share:.0f} % of the segment "
+            reason = (f"joint {j} rolling base {src.read} in {100 * share:.0f} % of the segment "
                       f"(needs {100 * tol.min_observable_share:.0f} %)")
         else:
             err = (np.degrees(col[np.isfinite(col)]) - cmd + 180.0) % 360.0 - 180.0
@@ -185,17 +214,17 @@ def _beta_checks(series: TrialSeries, seg: Segment, tol: Tolerances) -> list[dic
     return checks
 
 
-def _bend_checks(series: TrialSeries, seg: Segment, tol: Tolerances) -> list[dict]:
+def _bend_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Source) -> list[dict]:
     """With no wave (twisting, omega = 0): each bend stays within the tolerance of the command."""
     w = slice(seg.settled, seg.stop)
-    meas, cmd = series.alpha_observed()[w], series.alpha_cmd[w]
+    meas, cmd = src.alpha[w], series.alpha_cmd[w]
     checks = []
     for j in range(series.n_joints):
         ok = np.isfinite(meas[:, j])
         share = float(np.mean(ok)) if ok.size else 0.0
         reason, worst, ref = None, math.nan, math.nan
         if share < tol.min_observable_share or share == 0:
-            reason = _unseen_reason(series, w, j, share, tol.min_observable_share, _max_G(seg.params))
+            reason = src.unseen(w, j, share, tol.min_observable_share, _max_G(seg.params))
         else:
             err = np.degrees(meas[ok, j] - cmd[ok, j])
             k = int(np.argmax(np.abs(err)))
@@ -206,16 +235,17 @@ def _bend_checks(series: TrialSeries, seg: Segment, tol: Tolerances) -> list[dic
     return checks
 
 
-def _speed_checks(series: TrialSeries, seg: Segment, tol: Tolerances, out: dict[str, Any]) -> list[dict]:
+def _speed_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Source,
+                  out: dict[str, Any]) -> list[dict]:
     """Twisting (Eq. 9): each base's speed relative to its predecessor against roll_speed."""
     w = slice(seg.settled, seg.stop)
-    t, beta = series.t[w], series.beta_observed()[w]
+    t, beta = series.t[w], src.beta[w]
     cmd = math.degrees(seg.params.roll_speed)
     fresh = np.all(np.isfinite(beta), axis=1)
     share = float(np.mean(fresh)) if fresh.size else 0.0
     reason = None
     if share < tol.min_observable_share or np.count_nonzero(fresh) < 4:
-        reason = (f"rolling bases read in {100 * share:.0f} % of the segment "
+        reason = (f"rolling bases {src.read} in {100 * share:.0f} % of the segment "
                   f"(needs {100 * tol.min_observable_share:.0f} %)")
     speeds = np.full(series.n_joints, np.nan)
     if reason is None:
@@ -234,23 +264,39 @@ def _verdict(checks: list[dict]) -> str:
     return PASS if PASS in results else NOT_CHECKABLE
 
 
-def _segment_report(series: TrialSeries, seg: Segment, tol: Tolerances) -> dict[str, Any]:
+def _criteria(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Source,
+              out: dict[str, Any]) -> None:
+    """The segment's checks from one source of angles, with their verdict, into ``out``."""
+    if seg.params.name == "twisting":
+        checks = _bend_checks(series, seg, tol, src) + _speed_checks(series, seg, tol, src, out)
+    elif seg.params.omega == 0:
+        checks = _bend_checks(series, seg, tol, src) + _beta_checks(series, seg, tol, src)
+    else:
+        checks = _wave_checks(series, seg, tol, src, out) + _beta_checks(series, seg, tol, src)
+    out["verdict"] = _verdict(checks)
+    out["failures"] = [c["reason"] for c in checks if c["result"] == FAIL]
+    out["not_checkable"] = [c["reason"] for c in checks if c["result"] == NOT_CHECKABLE]
+    out["checks"] = checks
+
+
+def _segment_report(series: TrialSeries, seg: Segment, tol: Tolerances, encoder: _Source,
+                    truth: gt.TruthContext | None) -> dict[str, Any]:
     out: dict[str, Any] = {
         "index": seg.index, "gait": dict(seg.gait), "morphology": dict(seg.morphology),
         "t_start_s": _num(float(series.t[seg.start])), "t_end_s": _num(float(series.t[seg.stop - 1])),
         "t_settled_s": _num(float(series.t[min(seg.settled, seg.stop - 1)])),
         "ticks": seg.stop - seg.settled, "cycles": None, "frequency_hz": None, "drift": None,
     }
-    if seg.params.name == "twisting":
-        checks = _bend_checks(series, seg, tol) + _speed_checks(series, seg, tol, out)
-    elif seg.params.omega == 0:
-        checks = _bend_checks(series, seg, tol) + _beta_checks(series, seg, tol)
-    else:
-        checks = _wave_checks(series, seg, tol, out) + _beta_checks(series, seg, tol)
-    out["verdict"] = _verdict(checks)
-    out["failures"] = [c["reason"] for c in checks if c["result"] == FAIL]
-    out["not_checkable"] = [c["reason"] for c in checks if c["result"] == NOT_CHECKABLE]
-    out["checks"] = checks
+    _criteria(series, seg, tol, encoder, out)
+    w = slice(seg.settled, seg.stop)
+    # ground truth (a physics backend): the same criteria on the true angles, apart from the verdict
+    if truth is not None and series.world is not None and series.world.present[w].any():
+        wave = seg.params.name != "twisting" and seg.params.omega != 0
+        out["locomotion"] = gt.locomotion_block(series, w, truth, omega_hz=seg.params.omega if wave else None)
+        block: dict[str, Any] = {"cycles": None, "frequency_hz": None, "drift": None}
+        _criteria(series, seg, tol, _truth_source(series.world), block)
+        block["estimate"] = gt.estimate_block(series, w, encoder.alpha, truth)
+        out["truth"] = block
     return out
 
 
@@ -283,6 +329,10 @@ def build_report(
     speed_tolerance: float = 0.05,
     min_cycles: float = 1.0,
     settle_cycles: float = SETTLE_CYCLES,
+    interval_tolerance_deg: float = 0.5,
+    body_length_m: float | None = None,
+    mass_kg: float | None = None,
+    metadata: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Check every gait segment of a trial (recorded ``user_dict(state)`` dicts, in order) against the
     paper's criteria. JSON-able; the format and the tolerances are documented in docs/trials.md.
@@ -290,7 +340,16 @@ def build_report(
     ``frequency_tolerance`` and ``speed_tolerance`` are relative to the command; ``xi_tolerance`` is in
     waves on the body; ``drift_tolerance_deg`` is wave phase per cycle, ``phase_tolerance_deg`` the worst
     per-cycle phase away from the mean lag. Raises ValueError naming a bad tolerance or a malformed state.
+
+    States that carry ground truth (``world``, a physics backend) add per segment a ``locomotion`` and a
+    ``truth`` block, and ``truth_verdict``; the verdict stays the encoders'. ``interval_tolerance_deg``
+    widens the cable interval the truth is checked against; ``body_length_m`` and ``mass_kg`` default to
+    the recorded geometry in ``metadata`` (the MCAP's records), else the paper's values.
     """
+    if not (isinstance(interval_tolerance_deg, int | float) and math.isfinite(interval_tolerance_deg)
+            and interval_tolerance_deg >= 0):
+        raise ValueError(f"interval_tolerance_deg must be a finite number >= 0, got "
+                         f"{interval_tolerance_deg!r}")
     tol = Tolerances(tolerance_deg, min_observable_share, frequency_tolerance, xi_tolerance,
                      drift_tolerance_deg, phase_tolerance_deg, speed_tolerance, 0.1, min_cycles,
                      settle_cycles)
@@ -310,7 +369,12 @@ def build_report(
     report.update(n_joints=series.n_joints, t_start_s=_num(float(series.t[0])),
                   t_end_s=_num(float(series.t[-1])), ticks=len(series),
                   observability=observability_summary(series))
-    segments = [_segment_report(series, s, tol) for s in series.segments(settle_cycles=settle_cycles)]
+    encoder, truth = _encoder_source(series), None
+    if series.world is not None:
+        truth = gt.context(series, metadata, body_length_m=body_length_m, mass_kg=mass_kg,
+                           interval_tolerance_deg=interval_tolerance_deg)
+    segments = [_segment_report(series, s, tol, encoder, truth)
+                for s in series.segments(settle_cycles=settle_cycles)]
     report["segments"] = segments
     report["failures"] = [f"segment {s['index']} ({s['gait']['name']}, {s['t_start_s']:g}-{s['t_end_s']:g} "
                           f"s): {f}" for s in segments for f in s["failures"]]
@@ -326,15 +390,35 @@ def build_report(
     else:
         report["reason"] = ("no gait segment: the body never ran a gait steadily (running, full amplitude, "
                             "slew finished, no transition, safety ok)")
+    if truth is not None:
+        report.update(verdict_basis=gt.VERDICT_BASIS, **_truth_verdict(segments),
+                      locomotion_model=truth.model(series.arena),
+                      locomotion=gt.locomotion_block(series, slice(0, len(series)), truth, omega_hz=None))
     return report
 
 
-def format_table(report: Mapping[str, Any]) -> str:
-    """The verdict table for a terminal: one row per check, aligned columns, then the verdicts."""
+def _truth_verdict(segments: list[dict[str, Any]]) -> dict[str, Any]:
+    """The trial's verdict against the ground truth, over the segments' truth blocks (as the verdict)."""
+    blocks = [(s, s["truth"]) for s in segments if "truth" in s]
+    failures = [f"segment {s['index']} ({s['gait']['name']}): {f}" for s, b in blocks for f in b["failures"]]
+    verdict = _verdict([{"result": b["verdict"]} for _, b in blocks])
+    reason = None
+    if verdict == FAIL:
+        reason = f"{len(failures)} check(s) failed against the ground truth"
+    elif not blocks:
+        reason = "no gait segment carries ground truth"
+    elif verdict == NOT_CHECKABLE:
+        reason = "no check against the ground truth could be made: " + "; ".join(
+            dict.fromkeys(r for _, b in blocks for r in b["not_checkable"]))
+    return {"truth_verdict": verdict, "truth_reason": reason, "truth_failures": failures}
+
+
+def _check_rows(segments: Iterable[Mapping[str, Any]], key: str | None = None) -> list[str]:
+    """Aligned rows, one per check of each segment (``key``: of that block of the segment instead)."""
     head = ("seg", "gait", "check", "joint", "commanded", "measured", "tolerance", "unit", "result")
     rows: list[tuple[str, ...]] = []
-    for s in report.get("segments", []):
-        for c in s["checks"]:
+    for s in segments:
+        for c in (s if key is None else s[key])["checks"]:
             joint = "" if c["joint"] is None else str(c["joint"])
             rows.append((str(s["index"]), s["gait"]["name"], c["check"], joint,
                          _cell(c["commanded"]), _cell(c["measured"]), _cell(c["tolerance"], "+- "), c["unit"],
@@ -342,11 +426,22 @@ def format_table(report: Mapping[str, Any]) -> str:
     widths = [max(len(h), *(len(r[k]) for r in rows)) if rows else len(h) for k, h in enumerate(head)]
     lines = ["  ".join(v.ljust(widths[k]) for k, v in enumerate(r)).rstrip() for r in (head, *rows)]
     lines.insert(1, "  ".join("-" * wd for wd in widths))
+    return lines
+
+
+def format_table(report: Mapping[str, Any]) -> str:
+    """The verdict table for a terminal: one row per check, aligned columns, then the verdicts (and, with
+    ground truth, the same against the truth, the encoder estimate's error and the locomotion)."""
+    lines = _check_rows(report.get("segments", []))
     for s in report.get("segments", []):
         lines.append(f"segment {s['index']} {s['gait']['name']} {s['t_start_s']:g}-{s['t_end_s']:g} s "
                      f"({_cell(s['cycles'])} cycles): {s['verdict'].upper()}")
         lines.extend(f"  fail: {r}" for r in s["failures"])
         lines.extend(f"  not checkable: {r}" for r in s["not_checkable"])
+    if "truth_verdict" in report:
+        lines += ["", "against the ground truth (physics twin):",
+                  *_check_rows([s for s in report["segments"] if "truth" in s], "truth"),
+                  *gt.summary_lines(report)]
     tail = f"verdict: {str(report.get('verdict', NOT_CHECKABLE)).upper()}"
     if report.get("reason"):
         tail += f" ({report['reason']})"

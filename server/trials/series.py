@@ -83,6 +83,71 @@ class Segment:
 
 
 @dataclass(frozen=True, eq=False)
+class WorldSeries:
+    """Per-tick ground truth of a physics backend (the states' ``world``), SI; NaN on a tick without it."""
+
+    present: BoolArray
+    """Whether the tick carried ground truth."""
+    sim_time: FloatArray
+    """Physics time, s."""
+    com: FloatArray
+    """Centre of mass, (T, 3), metres."""
+    modules: FloatArray
+    """Module centres, head first, (T, N+1, 3), metres."""
+    head_origin: FloatArray
+    """Origin of the head module's frame (its head end), (T, 3), metres."""
+    heading: FloatArray
+    """Direction of the body's mean axis (tail to head) from +x toward +y, rad."""
+    alpha_true: FloatArray
+    """True bend of each joint, (T, N), rad."""
+    beta_true: FloatArray
+    """True absolute bending plane of each joint, (T, N), rad."""
+    motor_power: FloatArray
+    """Positive mechanical power of all motors, W."""
+
+
+def _vector(values: Any, size: int, what: str, tick: Any) -> list[float]:
+    if values is None or len(values) != size:
+        got = "null" if values is None else f"{len(values)} entries"
+        raise ValueError(f"tick {tick}: world.{what} has {got}, expected {size}")
+    return [math.nan if v is None else float(v) for v in values]
+
+
+def _world_row(world: Mapping[str, Any] | None, n: int, tick: Any) -> dict[str, Any]:
+    """One tick's ground truth in SI (all NaN without it). Raises ValueError naming a missing field."""
+    if world is None:
+        return {"present": False, "sim_time": math.nan, "com": [math.nan] * 3,
+                "modules": [[math.nan] * 3] * (n + 1), "head_origin": [math.nan] * 3, "heading": math.nan,
+                "alpha_true": [math.nan] * n, "beta_true": [math.nan] * n, "motor_power": math.nan}
+    try:
+        modules = world["modules_m"]
+        if len(modules) != n + 1:
+            raise ValueError(f"tick {tick}: world.modules_m has {len(modules)} entries, expected {n + 1}")
+        return {
+            "present": True, "sim_time": float(world["sim_time_s"]),
+            "com": _vector(world["com_m"], 3, "com_m", tick),
+            "modules": [_vector(m, 3, "modules_m", tick) for m in modules],
+            "head_origin": _vector(world["head_origin_m"], 3, "head_origin_m", tick),
+            "heading": float(world["heading_deg"]) * _DEG,
+            "alpha_true": _angles(world["alpha_true_deg"] or None, n, "world.alpha_true_deg", tick),
+            "beta_true": _angles(world["beta_true_deg"] or None, n, "world.beta_true_deg", tick),
+            "motor_power": float(world["motor_power_w"]),
+        }
+    except KeyError as exc:
+        raise ValueError(f"tick {tick}: the state's world has no field {exc.args[0]!r}") from None
+
+
+def _world_series(rows: list[dict[str, Any]]) -> WorldSeries:
+    def col(k: str, dtype: Any = np.float64) -> Any:
+        return _frozen([r[k] for r in rows], dtype)
+
+    return WorldSeries(present=col("present", np.bool_), sim_time=col("sim_time"), com=col("com"),
+                       modules=col("modules"), head_origin=col("head_origin"), heading=col("heading"),
+                       alpha_true=col("alpha_true"), beta_true=col("beta_true"),
+                       motor_power=col("motor_power"))
+
+
+@dataclass(frozen=True, eq=False)
 class TrialSeries:
     """Per-tick arrays (SI) of a recorded trial, in recording order. Per-joint arrays have shape (T, N)."""
 
@@ -120,6 +185,15 @@ class TrialSeries:
     """The morphology's name."""
     transition: BoolArray
     """Whether a morphology transition was in progress."""
+    alpha_meas_lo: FloatArray
+    """Smallest bend the two cable readings allow, rad; NaN where the state had none."""
+    alpha_meas_hi: FloatArray
+    """Largest bend the two cable readings allow, rad; NaN where the state had none."""
+    world: WorldSeries | None = None
+    """Ground truth of a physics backend; None when no state carried any (the robot, the emulator)."""
+    arena: Mapping[str, Any] | None = None
+    """The physics backend's arena (the first state's that has one, user dict of ``hardware.arenas.Arena``),
+    or None."""
 
     @classmethod
     def from_states(cls, states: Iterable[Mapping[str, Any]]) -> TrialSeries:
@@ -128,7 +202,10 @@ class TrialSeries:
         No states give an empty series (no ticks, no joints)."""
         cols: dict[str, list[Any]] = {k: [] for k in (
             "t", "tick", "motion", "safety", "alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas",
-            "envelope", "fresh", "gait", "eff", "morph_beta", "morph_name", "transition")}
+            "envelope", "fresh", "gait", "eff", "morph_beta", "morph_name", "transition", "alpha_lo",
+            "alpha_hi")}
+        world_rows: list[dict[str, Any]] = []
+        arena: Mapping[str, Any] | None = None
         gaits: dict[str, int] = {}
         gait_list: list[Mapping[str, Any]] = []
 
@@ -166,10 +243,16 @@ class TrialSeries:
                 cols["morph_beta"].append(_angles(morph["beta_deg"], n, "morphology.beta_deg", tick))
                 cols["morph_name"].append(str(s["morphology"]["name"]))
                 cols["transition"].append(s.get("transition") is not None)
+                cols["alpha_lo"].append(_angles(j.get("alpha_meas_lo_deg"), n, "alpha_meas_lo_deg", tick))
+                cols["alpha_hi"].append(_angles(j.get("alpha_meas_hi_deg"), n, "alpha_meas_hi_deg", tick))
+                world_rows.append(_world_row(s.get("world"), n, tick))
+                if arena is None and s.get("arena") is not None:
+                    arena = dict(s["arena"])
             except KeyError as exc:
                 raise ValueError(f"tick {tick}: the state has no field {exc.args[0]!r}") from None
         n = n or 0
-        for k in ("alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas", "morph_beta"):
+        for k in ("alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas", "morph_beta", "alpha_lo",
+                  "alpha_hi"):
             if not cols[k]:
                 cols[k] = np.zeros((0, n))  # an empty recording: shape (0, 0), no ticks and no joints
         return cls(
@@ -190,6 +273,10 @@ class TrialSeries:
             morph_beta=_frozen(cols["morph_beta"], np.float64),
             morph_name=_frozen(cols["morph_name"], np.str_),
             transition=_frozen(cols["transition"], np.bool_),
+            alpha_meas_lo=_frozen(cols["alpha_lo"], np.float64),
+            alpha_meas_hi=_frozen(cols["alpha_hi"], np.float64),
+            world=_world_series(world_rows) if any(r["present"] for r in world_rows) else None,
+            arena=arena,
         )
 
     @property

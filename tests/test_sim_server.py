@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_sim_console_serves_world_truth_and_changes_its_arena_only_when_idle() -> None:
-    with emulator_controller(backend="sim") as (controller, app), live_server(app) as url, \
+    with emulator_controller(backend="sim") as (_controller, app), live_server(app) as url, \
             httpx.Client(base_url=url, timeout=30) as http:
         assert http.get("/api/health").json()["backend"] == "sim"
         s = wait_until(lambda: (st := http.get("/api/state").json())["world"] and st)
@@ -37,7 +37,8 @@ def test_the_sim_console_serves_world_truth_and_changes_its_arena_only_when_idle
         r = http.put("/api/arena", json={"kind": "lattice"})
         assert r.status_code == 409, r.text
         # A bad value names the field, the bound and the value; nothing changes.
-        r = http.put("/api/arena", json={"kind": "lattice", "spacing_m": 0.2, "radius_m": 0.15}, headers=lease)
+        bad = {"kind": "lattice", "spacing_m": 0.2, "radius_m": 0.15}
+        r = http.put("/api/arena", json=bad, headers=lease)
         assert r.status_code == 422, r.text
         assert r.json()["errors"][0]["field"] == "radius_m" and "0.15" in r.text and "0.1" in r.text
         r = http.put("/api/arena", json={"kind": "lattice", "rows": "4"}, headers=lease)

@@ -182,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     from server.trial_cli import add_parsers  # trial, report, replay (their work is imported lazily)
 
     add_parsers(sub, port_type=_port)
+    from server.sweep_cli import add_parser as add_sweep  # sweep (its work is imported lazily)
+
+    add_sweep(sub)
     return parser
 
 

@@ -28,7 +28,10 @@ This script connects 10 WebSocket clients (one reads only every 0.5 s), runs lat
 Figures are printed, not asserted (targets: rate >= 99.5 % of nominal, p99 lateness <= 2 ms,
 CPU < 30 % of one core, command latency p95 < 20 ms).
 
-Run: ``.venv/bin/python tests/benchmarks/bench_server.py [--seconds 20] [--commands 60]``,
+- the twin (``--backend sim``): the same windows with the MuJoCo twin in real time instead of the
+  emulator (no bus, so no baseline; the physics runs inside the server process, on the gait thread).
+
+Run: ``.venv/bin/python tests/benchmarks/bench_server.py [--seconds 20] [--commands 60] [--backend sim]``,
 ``... bench_server.py --recording [--rounds 2] [--recording-seconds 12]``
 """
 
@@ -55,14 +58,14 @@ sys.path.insert(0, str(ROOT))
 from tests.serve_process import ServeProcess, free_port, start_milr_serve  # noqa: E402 (needs the path above)
 
 
-def start_server(port: int, rate: float) -> ServeProcess:
+def start_server(port: int, rate: float, backend: str = "emulator") -> ServeProcess:
     tmp = Path(tempfile.mkdtemp())
     cfg = tmp / "robot.toml"
     # 1 Mbps, paced emulator. The emulated servos share the server process and a noisy 2-core
     # machine, so (as in the tests) their replies get a wider timeout than a real bus needs.
     cfg.write_text("[bus]\ntimeout_margin_ms = 30.0\nretries = 2\n")
     args = ["--headless", "--port", str(port), "--rate", str(rate), "--deadman-s", "0",
-            "--data-dir", str(tmp / "trials")]
+            "--data-dir", str(tmp / "trials"), "--backend", backend]
     return start_milr_serve(args, config=cfg)
 
 
@@ -284,9 +287,9 @@ async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> 
 
 
 async def run(args: argparse.Namespace) -> None:
-    io = bus_io_baseline() if args.baseline and not args.recording else None
+    io = bus_io_baseline() if args.baseline and not args.recording and args.backend == "emulator" else None
     port = free_port()
-    served = start_server(port, args.rate)
+    served = start_server(port, args.rate, args.backend)
     if args.nice:
         os.nice(args.nice)  # only this process (the clients): the server and its emulator started before
     proc, lines = served.proc, served.output
@@ -371,7 +374,9 @@ async def run(args: argparse.Namespace) -> None:
     lat = np.array([(written[i] - t0) * 1e3 for i, t0 in sent.items() if i in written])
     overruns = loop["overruns"] - before["overruns"]
     nominal = loop["nominal_rate_hz"]
-    print(f"bench_server: milr serve --headless, emulator in {len(kids)} child process(es) paced at 1 Mbps, "
+    robot = ("the MuJoCo twin in real time, in the server's process" if args.backend == "sim" else
+             f"emulator in {len(kids)} child process(es) paced at 1 Mbps")
+    print(f"bench_server: milr serve --headless, {robot}, "
           f"clients at niceness {os.nice(0)}, "
           f"{nominal:g} Hz loop, {args.clients} WS clients (1 slow, reads every 0.5 s), "
           f"{wall:.1f} s window; machine: {os.cpu_count()} cores, shared, load average "
@@ -435,6 +440,9 @@ def main() -> None:
     p.add_argument("--nice", type=int, default=0,
                    help="lower this script's priority by N once the server runs (as if the clients and the "
                         "oversize sender were on other machines); 0 keeps it equal")
+    p.add_argument("--backend", choices=("emulator", "sim"), default="emulator",
+                   help="the robot behind the server: the paced emulator (default) or the MuJoCo twin in "
+                        "real time (its physics then runs on the gait thread, in the server's CPU)")
     p.add_argument("--recording", action="store_true",
                    help="compare the loop without and with a trial recording (instead of the main windows)")
     p.add_argument("--recording-seconds", type=float, default=12.0, help="length of each recording window, s")

@@ -7,6 +7,9 @@
 # Trials are recorded into the volume /data (keep them with -v "$PWD/trials:/data/trials"); a scripted
 # trial: docker run --rm -v "$PWD/trials:/data/trials" milr milr trial examples/trials/rolling.toml --out /data/trials
 # Live Foxglove: add -p 8765:8765 and --foxglove-port 8765 to the serve command.
+# The MuJoCo twin is installed (the sim extra): docker run --rm -p 8000:8000 milr \
+#       milr serve --host 0.0.0.0 --backend sim --arena lattice --data-dir /data/trials
+# (the cluster extra, Ray, is not: `milr sweep --ray` runs from a machine that has it).
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -21,7 +24,7 @@ COPY hardware ./hardware
 COPY server ./server
 COPY web ./web
 COPY examples ./examples
-RUN pip install .
+RUN pip install '.[sim]'
 VOLUME /data
 
 EXPOSE 8000

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import html
 import logging
+import math
 import time
 from collections.abc import Callable, Coroutine
 from pathlib import Path
@@ -62,6 +63,24 @@ PHASE_TEXT = {
 """How the status names each transition phase."""
 
 AsyncCallback = Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]
+
+MEASURED_LABEL = "measured body"
+MEASURED_SIM_LABEL = "measured body (encoders: wireframe)"
+"""With the physics twin the true body is the solid and the encoders' estimate a wireframe over it."""
+
+
+def sim_legend_html(window_s: float) -> str:
+    """What each layer of the physics twin's view is (the Display tab)."""
+    items = (
+        "<b>solid</b>: the true body (the twin's ground truth, at its world pose)",
+        "<b>wireframe</b>: the encoders' estimate on the same head (fuchsia sweep: a joint the cables "
+        "cannot tell)",
+        "<b>translucent blue</b>: the commanded body",
+        f"<b>green line</b>: the head's track on the ground, the last {window_s:g} s or more",
+        "<b>grey posts</b>: the lattice; <b>sand</b>: the open ground of the transition course",
+    )
+    return ('<div style="font-size: 0.8rem; line-height: 1.4;">Physics twin:<br>· '
+            + "<br>· ".join(items) + "</div>")
 
 
 def gait_label(name: str) -> str:
@@ -113,6 +132,12 @@ def status_html(state: State) -> str:
         phase = html.escape(PHASE_TEXT.get(tr.phase, tr.phase))
         lines.append(f"transition <b>{html.escape(tr.mode)}</b>: {phase} · "
                      f"{tr.elapsed_s:.1f}/{tr.duration_s:.1f} s")
+    if state.world is not None:
+        w = state.world
+        arena = "" if state.arena is None else f" · arena <b>{html.escape(state.arena.kind)}</b>"
+        x, y = (w.com_m[0], w.com_m[1]) if len(w.com_m) >= 2 else (math.nan, math.nan)
+        lines.append(f"physics twin: t {w.sim_time_s:.1f} s · centre of mass ({x:.2f}, {y:.2f}) m · "
+                     f"heading {math.degrees(w.heading):.0f}° · motor power {w.motor_power_w:.1f} W{arena}")
     hidden = unobservable_joints(state)
     if hidden:
         lines.append(f"not observable: joint {', '.join(str(i) for i in hidden)} (both cables slack: "
@@ -245,13 +270,29 @@ class ControlPanel:
         with self.tabs.add_tab("Display", viser.Icon.EYE):
             self.layer_boxes: dict[Layer, viser.GuiCheckboxHandle] = {}
             layers: tuple[tuple[Layer, str], ...] = (
-                ("measured", "measured body"), ("commanded", "commanded ghost"),
+                ("measured", MEASURED_LABEL), ("commanded", "commanded ghost"),
                 ("cables", "cables (colour = load, grey = slack)"),
             )
-            for layer, label in layers:
-                c = gui.add_checkbox(label, view.layer_visible(layer))
+            window_s = view.trail_style.window_s
+            # The physics twin's layers: shown only while the view draws a twin's State.
+            sim_layers: tuple[tuple[Layer, str], ...] = (
+                ("true", "true body (physics twin)"), ("arena", "arena (posts, open ground)"),
+                ("trail", f"head trail (last {window_s:g} s)"),
+            )
+            for layer, label in (*layers, *sim_layers):
+                c = gui.add_checkbox(label, view.layer_visible(layer), visible=(layer, label) in layers)
                 c.on_update(self._layer_toggled(layer))
                 self.layer_boxes[layer] = c
+            self.follow_box = gui.add_checkbox(
+                "follow the body", view.follow, visible=False,
+                hint="Keep the body's centre of mass over the scene's origin (the world moves under it; "
+                "your camera is never moved). Off: world coordinates, the origin at the head's start.",
+            )
+            self.follow_box.on_update(self._on_follow)
+            self.sim_legend = gui.add_html(sim_legend_html(window_s), visible=False)
+            self._sim_widgets: list[Any] = [*(self.layer_boxes[k] for k, _ in sim_layers), self.follow_box,
+                                            self.sim_legend]
+            self._sim_shown = False
 
         self.replay: ReplayControls | None = None
         """The Replay tab (a recorded trial in the view; never a command), with a replay driver."""
@@ -398,6 +439,20 @@ class ControlPanel:
 
         return cb
 
+    async def _on_follow(self, event: viser.GuiEvent) -> None:
+        if self.operators.authorised(event.client_id):  # shared, like the layers
+            self.view.set_follow(bool(event.target.value))
+
+    def _sync_sim(self, state: State) -> None:
+        """Show the twin's layers and legend while the view draws a twin (live, or a replay of one)."""
+        sim = state.world is not None or self.view.shows_world()
+        if sim == self._sim_shown:
+            return
+        self._sim_shown = sim
+        for w in self._sim_widgets:
+            w.visible = sim
+        self.layer_boxes["measured"].label = MEASURED_SIM_LABEL if sim else MEASURED_LABEL
+
     def release_leases(self) -> None:
         """Give back every lease the panel took (at shutdown)."""
         self.operators.release_all()
@@ -442,6 +497,7 @@ class ControlPanel:
             self._sync_beta(state)
             self._sync_g(state)
             self.g_folder.visible = gait.name in PARAM_BOUNDS["G"].gaits
+            self._sync_sim(state)
             for w in self._motion_widgets:
                 w.disabled = blocked
             self.reset.visible = blocked

@@ -40,6 +40,9 @@ SPEEDS: dict[str, float] = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1
 """The speed dropdown's choices, times real time."""
 AsyncCallback = Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]
 NO_TRIALS = "(no recorded trials)"
+SEEK_GAP_S = 2.0
+"""Recorded time between two drawn frames beyond which the replay counts a seek (10x at 30 frames/s
+steps a third of a second)."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,7 @@ class ReplayDriver:
         with self.lock:
             self._active = False
             self.label.visible = False
+        self.view.clear_trail()  # the live trail starts again, not from where the replay was
 
     def draw_once(self) -> ReplayFrame | None:
         """Draw the player's current frame if it changed; the frame (None while inactive)."""
@@ -125,10 +129,18 @@ class ReplayDriver:
                 return None
             frame = player.frame()
             if frame.index != self._drawn_index:
-                self.view.draw(player.recording.pose(frame.index))
+                rec = player.recording
+                if rec.world_present is not None and self._seeked(rec, frame.index):
+                    self.view.clear_trail()  # a trail across a seek would be a path never crawled
+                self.view.draw(rec.pose(frame.index), arena=rec.arena(frame.index))
                 self._drawn_index = frame.index
                 self.frames_drawn += 1
             return frame
+
+    def _seeked(self, rec: Recording, index: int) -> bool:
+        """Whether frame ``index`` is not the next frames of the one drawn (a start, or a seek)."""
+        last = self._drawn_index
+        return last is None or index < last or rec.times_s[index] - rec.times_s[last] > SEEK_GAP_S
 
     def _run(self) -> None:
         next_gui = 0.0

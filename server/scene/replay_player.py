@@ -6,10 +6,15 @@ A trial's MCAP holds every tick's state on ``/state``, as the JSON of ``GET /api
 SI ``JointsState`` it was recorded from, so the view draws it through the live path
 (``pose_from_joints``). :class:`ReplayPlayer` keeps the play position from an injected clock (play,
 pause, speed, seek by bisection). Nothing here touches a controller or the bus.
+
+A physics twin's trial also holds ``world`` (the ground truth) and ``arena`` in every state: the head's
+world pose and the true joint angles are kept per frame, and each distinct arena once, so the replay
+draws the body at its world pose over its arena, as the live view did.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -26,8 +31,10 @@ import numpy.typing as npt
 from mcap.exceptions import McapError
 
 import kinematics as kin
-from server.core.state import JointsState
+from hardware.arenas import Arena
+from server.core.state import JointsState, WorldState
 from server.scene.view import RobotPose, pose_from_joints
+from server.scene.world import WorldPose, make_world_pose
 from server.trials.channels import STATE_TOPIC
 from server.trials.mcapio import is_complete, read_metadata, read_states
 
@@ -47,6 +54,13 @@ Clock = Callable[[], float]
 _JOINT_KEYS: dict[str, tuple[str, float]] = {
     f.name: (f.metadata.get("user", f.name), float(f.metadata.get("scale", 1.0))) for f in fields(JointsState)
 }
+_WORLD_KEYS: dict[str, tuple[str, float]] = {
+    f.name: (f.metadata.get("user", f.name), float(f.metadata.get("scale", 1.0))) for f in fields(WorldState)
+}
+_ARENA_FIELDS = frozenset(f.name for f in fields(Arena))
+_WORLD_VECTORS = {"head_origin_m": 3, "head_quat_wxyz": 4, "com_m": 3}
+"""The twin's per-frame vectors the replay keeps (WorldState field -> length); the true angles are per
+joint, ``sim_time_s`` a number."""
 _REQUIRED = ("alpha_cmd", "beta_cmd", "cable_left_cmd", "cable_right_cmd")
 _OPTIONAL = ("alpha_meas", "alpha_meas_lo", "alpha_meas_hi", "beta_meas", "cable_left_meas",
              "cable_right_meas", "load_left", "load_right")
@@ -92,6 +106,15 @@ class Recording:
     skipped: int = 0
     """States dropped because their ``t`` went back in time."""
     geometry: kin.RobotGeometry = field(default_factory=kin.RobotGeometry)
+    world: dict[str, FloatArray] = field(default_factory=dict)
+    """A twin's ground truth, SI: WorldState field -> (F, k) values (head_origin_m, head_quat_wxyz, com_m,
+    alpha_true, beta_true; sim_time_s is (F,)); empty for a recording without it."""
+    world_present: npt.NDArray[np.bool_] | None = None
+    """(F,) whether the state had ``world`` (None: no state had)."""
+    arenas: tuple[Arena, ...] = ()
+    """Each distinct arena of the recording, in the order met."""
+    arena_index: npt.NDArray[np.int64] | None = None
+    """(F,) index into ``arenas`` of each frame's arena, -1 for none (None: no state had one)."""
 
     def __len__(self) -> int:
         return int(self.times_s.shape[0])
@@ -118,9 +141,28 @@ class Recording:
             values["observable"] = tuple(bool(x) for x in self.observable[i])
         return JointsState(**values)
 
+    def world_pose(self, i: int) -> WorldPose | None:
+        """Frame ``i``'s ground truth (None for a frame, or a recording, without the twin)."""
+        if self.world_present is None or not self.world_present[i]:
+            return None
+        w = self.world
+        alpha, beta = w["alpha_true"][i], w["beta_true"][i]
+        return make_world_pose(
+            head_origin=w["head_origin_m"][i], head_wxyz=w["head_quat_wxyz"][i], com=w["com_m"][i],
+            sim_time_s=float(w["sim_time_s"][i]), alpha_true=alpha, beta_true=beta, n_joints=self.n_joints,
+        )
+
+    def arena(self, i: int) -> Arena | None:
+        """Frame ``i``'s arena (None for a frame, or a recording, without one)."""
+        if self.arena_index is None or self.arena_index[i] < 0:
+            return None
+        return self.arenas[int(self.arena_index[i])]
+
     def pose(self, i: int) -> RobotPose:
-        """What the view draws for frame ``i`` (the live path's ``pose_from_joints``)."""
-        return pose_from_joints(self.joints(i))
+        """What the view draws for frame ``i`` (the live path's ``pose_from_joints``, and the twin's pose)."""
+        pose = pose_from_joints(self.joints(i))
+        world = self.world_pose(i)
+        return pose if world is None else dataclasses.replace(pose, world=world)
 
 
 class _Rows:
@@ -132,6 +174,14 @@ class _Rows:
         self.present = {k: np.zeros(self.cap, dtype=bool) for k in self.cols}
         self.obs = np.zeros((self.cap, n), dtype=bool)
         self.obs_present = np.zeros(self.cap, dtype=bool)
+        self.world = {k: np.full((self.cap, m), np.nan) for k, m in
+                      (*_WORLD_VECTORS.items(), ("alpha_true", n), ("beta_true", n), ("sim_time_s", 1))}
+        self.world_present = np.zeros(self.cap, dtype=bool)
+        self.any_world = False
+        self.arenas: list[Arena] = []
+        self.arena_index = np.full(self.cap, -1, dtype=np.int64)
+        self._last_arena: tuple[Any, int] | None = None
+        """The last arena dict met and its index: a trial's arena rarely changes, so it is built once."""
         self.times: list[float] = []
         self.ticks: list[int] = []
         self.modes: list[str] = []
@@ -144,6 +194,52 @@ class _Rows:
             self.present[k] = np.concatenate([self.present[k], np.zeros_like(self.present[k])])
         self.obs = np.concatenate([self.obs, np.zeros_like(self.obs)])
         self.obs_present = np.concatenate([self.obs_present, np.zeros_like(self.obs_present)])
+        for k, a in self.world.items():
+            self.world[k] = np.concatenate([a, np.full_like(a, np.nan)])
+        self.world_present = np.concatenate([self.world_present, np.zeros_like(self.world_present)])
+        self.arena_index = np.concatenate([self.arena_index, np.full_like(self.arena_index, -1)])
+
+    def _add_world(self, i: int, world: Any, where: str) -> None:
+        """The twin's ground truth of one state (SI), or nothing when it has none."""
+        if world is None:
+            return
+        if not isinstance(world, dict):
+            raise ReplayError(f"{where}: world must be an object or null, got {_short(world)}")
+        for name, m in _WORLD_VECTORS.items():
+            key, scale = _WORLD_KEYS[name]
+            value = world.get(key)
+            if value is None or (isinstance(value, list) and any(x is None for x in value)):
+                raise ReplayError(f"{where}: world.{key} must be a list of {m} numbers, got {_short(value)}")
+            self.world[name][i] = _vector(value, m, f"{where}: world.{key}") * scale
+        key, _ = _WORLD_KEYS["sim_time_s"]
+        t = world.get(key)
+        if not isinstance(t, int | float) or isinstance(t, bool):
+            raise ReplayError(f"{where}: world.{key} must be a number of seconds, got {_short(t)}")
+        self.world["sim_time_s"][i] = float(t)
+        for name in ("alpha_true", "beta_true"):
+            key, scale = _WORLD_KEYS[name]
+            value = world.get(key)
+            if value:  # [] (the backend gave none): the true body is not drawn
+                self.world[name][i] = _vector(value, self.n, f"{where}: world.{key}") * scale
+        self.world_present[i] = True
+        self.any_world = True
+
+    def _add_arena(self, i: int, arena: Any, where: str) -> None:
+        if arena is None:
+            return
+        if self._last_arena is not None and arena == self._last_arena[0]:
+            self.arena_index[i] = self._last_arena[1]
+            return
+        if not isinstance(arena, dict):
+            raise ReplayError(f"{where}: arena must be an object or null, got {_short(arena)}")
+        try:
+            value = Arena(**{k: v for k, v in arena.items() if k in _ARENA_FIELDS})
+        except (TypeError, ValueError) as exc:
+            raise ReplayError(f"{where}: arena is not an arena: {exc}") from exc
+        if value not in self.arenas:
+            self.arenas.append(value)
+        self._last_arena = (arena, self.arenas.index(value))
+        self.arena_index[i] = self._last_arena[1]
 
     def add(self, state: dict[str, Any], t: float, where: str) -> None:
         if self.size == self.cap:
@@ -168,6 +264,8 @@ class _Rows:
                                   f"got {_short(obs)}")
             self.obs[i] = obs
             self.obs_present[i] = True
+        self._add_world(i, state.get("world"), where)
+        self._add_arena(i, state.get("arena"), where)
         self.times.append(t)
         tick = state.get("tick")
         self.ticks.append(int(tick) if isinstance(tick, int) else -1)
@@ -287,6 +385,11 @@ def load_recording(path: Path, *, rate_hz: float | None = DRAW_RATE_HZ,
         present={k: v[:size].copy() for k, v in rows.present.items()},
         observable=rows.obs[:size].copy(), observable_present=rows.obs_present[:size].copy(),
         states_read=count, complete=complete, skipped=skipped, geometry=geometry,
+        world={k: (v[:size, 0] if k == "sim_time_s" else v[:size]).copy() for k, v in rows.world.items()}
+        if rows.any_world else {},
+        world_present=rows.world_present[:size].copy() if rows.any_world else None,
+        arenas=tuple(rows.arenas),
+        arena_index=rows.arena_index[:size].copy() if rows.arenas else None,
     )
 
 

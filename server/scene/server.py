@@ -151,6 +151,7 @@ class SceneServer:
                 measured=self.view.module_poses("measured"),
                 commanded=self.view.module_poses("commanded"),
                 root=self.view.root_pose(),
+                true=self.view.module_poses("true") if "true" in self.view.bodies else None,
             )
 
     def wait_for_frame(self, *, after: int, timeout_s: float = 5.0) -> bool:

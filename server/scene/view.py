@@ -7,11 +7,17 @@ arrays straight from the core's SI ``State``.
 A joint whose bend the cables cannot tell (both slack, or the torque off) is never drawn as a confident
 solid: the measured chain takes the middle of the interval the readings allow, a fuchsia sweep at the
 joint spans that interval, and the housing of the module the joint carries turns fuchsia.
+
+With the physics twin (``RobotPose.world``, :mod:`server.scene.world`) the head frame sits at its true
+world pose instead: the true body is the solid, the encoders' estimate a wireframe (sweeps and tint as
+above), the commanded ghost on the same head, over the arena and the head's trail.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -21,6 +27,7 @@ import viser
 import viser.transforms as vtf
 
 import kinematics as kin
+from hardware.arenas import Arena
 from server.core.state import JointsState, State
 from server.scene.cables import (
     DEFAULT_CABLE_STYLE,
@@ -43,11 +50,21 @@ from server.scene.meshes import (
     module_parts,
     rolling_base_parts,
 )
+from server.scene.world import (
+    DEFAULT_TRAIL,
+    ArenaNodes,
+    Clock,
+    Trail,
+    TrailStyle,
+    WorldPose,
+    world_pose_from_state,
+)
 
 FloatArray = npt.NDArray[np.float64]
-Body = Literal["measured", "commanded"]
-Layer = Literal["measured", "commanded", "cables"]
+Body = Literal["measured", "commanded", "true"]
+Layer = Literal["measured", "commanded", "cables", "true", "arena", "trail"]
 BODIES: tuple[Body, Body] = ("measured", "commanded")
+"""The bodies every backend draws (``true`` exists only once a physics twin's State was drawn)."""
 
 
 def lay_out(server: viser.ViserServer, geometry: kin.RobotGeometry) -> None:
@@ -98,6 +115,8 @@ class RobotPose:
     load_left: FloatArray | None = None
     """Present Load of each left spool motor, percent."""
     load_right: FloatArray | None = None
+    world: WorldPose | None = None
+    """Ground truth from the physics twin (None on the other backends): places the head frame."""
 
 
 def _arr(v: tuple[float | None, ...] | None) -> FloatArray | None:
@@ -136,7 +155,11 @@ def measured_bends(pose: RobotPose, bend_limit: float) -> MeasuredBends | None:
 
 def pose_from_state(state: State) -> RobotPose:
     """The arrays of the core's SI ``State`` (no unit conversion: both are SI)."""
-    return pose_from_joints(state.joints)
+    pose = pose_from_joints(state.joints)
+    if state.world is None:
+        return pose
+    world = world_pose_from_state(state.world, n_joints=len(state.joints.alpha_cmd))
+    return dataclasses.replace(pose, world=world)
 
 
 def pose_from_joints(j: JointsState) -> RobotPose:
@@ -175,19 +198,22 @@ class _BodyNodes:
         self.base_paths: list[str] = []
         self.housings: list[viser.MeshHandle] = []
         """Module k's housing mesh (the whole ghost of the commanded body)."""
+        self.meshes: list[viser.MeshHandle] = []
+        """Every mesh of the body (restyled as a whole)."""
         base_parts = rolling_base_parts(geometry)
         parent = root
         for k in range(n + 1):
             if k > 0:
                 parent = f"{parent}/b{k - 1}"
                 base = scene.add_frame(parent, show_axes=False, position=(geometry.module_length_m, 0.0, 0.0))
-                _add_parts(scene, parent, base_parts, ghost=ghost)
+                self.meshes.extend(_add_parts(scene, parent, base_parts, ghost=ghost).values())
                 self.bases.append(base)
                 self.base_paths.append(parent)
             parent = f"{parent}/m{k}"
             self.modules.append(scene.add_frame(parent, show_axes=False))
             meshes = _add_parts(scene, parent, module_parts(geometry, k), ghost=ghost)
             self.housings.append(meshes["ghost" if ghost else "housing"])
+            self.meshes.extend(meshes.values())
         self._beta_rel: FloatArray | None = None
 
     def set_joints(self, alpha: FloatArray, beta: FloatArray) -> None:
@@ -277,12 +303,25 @@ class _Uncertainty:
         return tuple(self._shown)
 
 
+_NO_ARENA = object()
+"""What the view shows when there is no arena and no twin: the default ground only."""
+_GROUND_ONLY = object()
+"""A twin that named no arena: the world's ground grid, no course."""
+
+
 class RobotView:
     """Scene nodes of the robot, created once and then only moved (no nodes per tick).
 
     Scene tree: ``/ground`` grid; ``/robot`` placed so the measured body's virtual chassis
     (``kinematics.body_frame``) sits at the origin on the ground, with children ``measured``,
     ``commanded`` (the ghost) and ``cables``, all in the head frame; ``/body_frame`` axes.
+
+    With the physics twin (a pose with ``world``) ``/robot`` is the head's world pose instead, and the
+    twin's nodes are made on its first State: ``/robot/true`` (the true body, solid; the measured body
+    turns wireframe), ``/world/arena`` (ground sized to the course, posts, open ground; it replaces
+    ``/ground``) and ``/world/trail``. With ``follow`` on, ``/world`` and ``/robot`` are shifted by
+    :meth:`world_offset` so the centre of mass stays over the scene's origin: the camera (each user's
+    own orbit, never moved by the server) keeps the body in view as it travels.
     """
 
     def __init__(
@@ -291,17 +330,21 @@ class RobotView:
         geometry: kin.RobotGeometry,
         *,
         cable_style: CableStyle = DEFAULT_CABLE_STYLE,
+        trail_style: TrailStyle = DEFAULT_TRAIL,
+        clock: Clock = time.monotonic,
     ) -> None:
         self.server = server
         self.geometry = geometry
         self.cable_style = cable_style
+        self.trail_style = trail_style
+        self._clock = clock
         # Guards the drawing state below: the updater thread draws while GUI callbacks toggle layers.
         self._draw_lock = threading.Lock()
         self._previous_body: FloatArray | None = None
         scene = server.scene
         body_len = geometry.body_length_m
         scene.set_up_direction("+z")
-        scene.add_grid(
+        self.ground = scene.add_grid(
             "/ground", width=4 * body_len, height=4 * body_len, cell_size=0.05, section_size=0.25,
             plane="xy",
         )
@@ -321,8 +364,21 @@ class RobotView:
         self.body_frame_axes = scene.add_frame(
             "/body_frame", axes_length=0.12 * body_len, axes_radius=0.0025
         )
+        # The twin's nodes, made when its first State is drawn (none on the other backends).
+        self.world_frame: viser.FrameHandle | None = None
+        self.arena_nodes: ArenaNodes | None = None
+        self.trail: Trail | None = None
+        self._arena_key: object = _NO_ARENA
+        self._sim = False
+        self._has_true = False
+        self._follow = True
+        self._offset = np.zeros(3)
+        self._placed: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        """The last twin drawing: head pose, body-frame pose (world) and centre of mass."""
         self._has_measured = False
-        self._want: dict[str, bool] = {"measured": True, "commanded": True, "cables": True}
+        self._want: dict[str, bool] = {
+            "measured": True, "commanded": True, "cables": True, "true": True, "arena": True, "trail": True,
+        }
         self.draw(
             RobotPose(alpha_cmd=np.zeros(geometry.n_joints), beta_cmd=np.zeros(geometry.n_joints))
         )
@@ -330,7 +386,7 @@ class RobotView:
     # ----------------------------------------------------------------- layers
 
     def set_layer_visible(self, layer: Layer, visible: bool) -> None:
-        """Show or hide the measured solid, the commanded ghost or the cables."""
+        """Show or hide the measured solid, the commanded ghost, the cables, or a twin's layer."""
         with self._draw_lock:
             self._want[layer] = visible
             self._apply_visibility()
@@ -342,11 +398,116 @@ class RobotView:
         self.bodies["measured"].group.visible = self._want["measured"] and self._has_measured
         self.bodies["commanded"].group.visible = self._want["commanded"]
         self.cables.visible = self._want["cables"]
+        if "true" in self.bodies:
+            self.bodies["true"].group.visible = self._want["true"] and self._sim and self._has_true
+        if self.trail is not None:
+            self.trail.group.visible = self._want["trail"] and self._sim
+        if self.arena_nodes is not None:
+            self.arena_nodes.course.visible = self._want["arena"]
+
+    # ----------------------------------------------------------------- the twin's view
+
+    @property
+    def follow(self) -> bool:
+        """Whether the scene is shifted to keep the twin's body over the origin."""
+        return self._follow
+
+    def set_follow(self, on: bool) -> None:
+        """Follow the body (shift the world under it) or show world coordinates as they are."""
+        with self._draw_lock, self.server.atomic():
+            self._follow = bool(on)
+            if self._placed is not None:
+                self._place_world(*self._placed)
+
+    def shows_world(self) -> bool:
+        """Whether the last drawing placed the body at a physics twin's world pose."""
+        return self._sim
+
+    def world_offset(self) -> FloatArray:
+        """(3,) the shift from the twin's world frame to the scene's (zero with ``follow`` off)."""
+        with self._draw_lock:
+            return self._offset.copy()
+
+    def clear_trail(self) -> None:
+        """Forget the head's trail (a replay seeks)."""
+        with self._draw_lock, self.server.atomic():
+            if self.trail is not None:
+                self.trail.clear()
+                self.trail.flush(force=True)
+
+    def _ensure_world_frame(self) -> viser.FrameHandle:
+        if self.world_frame is None:
+            self.world_frame = self.server.scene.add_frame("/world", show_axes=False)
+        return self.world_frame
+
+    def _enter_sim(self) -> None:
+        """Make the twin's nodes on its first State, and restyle the measured body as the estimate."""
+        self._ensure_world_frame()
+        scene = self.server.scene
+        if "true" not in self.bodies:
+            self.bodies["true"] = _BodyNodes(scene, "/robot/true", self.geometry, ghost=False)
+        if self.trail is None:
+            self.trail = Trail(scene, "/world/trail", style=self.trail_style, clock=self._clock)
+        if not self._sim:
+            self._sim = True
+            self._style_measured(estimate=True)
+
+    def _leave_sim(self) -> None:
+        """Back to the heuristic placement (a replay of a recording without the twin, say)."""
+        self._sim = False
+        self._placed = None
+        self._offset = np.zeros(3)
+        if self.world_frame is not None:
+            self.world_frame.position = (0.0, 0.0, 0.0)
+        self.body_frame_axes.wxyz = (1.0, 0.0, 0.0, 0.0)
+        self._style_measured(estimate=False)
+        if self.trail is not None:
+            self.trail.clear()
+            self.trail.flush(force=True)
+
+    def _style_measured(self, *, estimate: bool) -> None:
+        # With the truth drawn solid, the encoders' estimate is a wireframe over it: where the two part
+        # is what the cables could not tell (the sweeps and tint still say which joints).
+        for mesh in self.bodies["measured"].meshes:
+            mesh.wireframe = estimate
+            mesh.cast_shadow = not estimate
+
+    def _show_arena(self, arena: Arena | None, *, sim: bool) -> None:
+        """Build the arena's nodes when it changed (by value); the trail starts again with it."""
+        key: object = arena if arena is not None else (_GROUND_ONLY if sim else _NO_ARENA)
+        if key == self._arena_key:
+            return
+        self._arena_key = key
+        if self.arena_nodes is not None:
+            self.arena_nodes.remove()
+            self.arena_nodes = None
+        if self.trail is not None:
+            self.trail.clear()
+            self.trail.flush(force=True)
+        if key is _NO_ARENA:
+            self.ground.visible = True
+            return
+        self._ensure_world_frame()
+        self.arena_nodes = ArenaNodes(self.server.scene, "/world/arena", arena,
+                                      body_length_m=self.geometry.body_length_m)
+        self.arena_nodes.course.visible = self._want["arena"]
+        self.ground.visible = False  # the world's own ground replaces the display ground
+
+    def _place_world(self, head: FloatArray, body_axes: FloatArray, com: FloatArray) -> None:
+        """Put the head frame and the body-frame axes at their world poses, shifted when following."""
+        self._placed = (head, body_axes, com)
+        self._offset = np.array([-com[0], -com[1], 0.0]) if self._follow else np.zeros(3)
+        self.root.wxyz = wxyz_from_matrix(head[:3, :3])
+        self.root.position = head[:3, 3] + self._offset
+        self.body_frame_axes.wxyz = wxyz_from_matrix(body_axes[:3, :3])
+        self.body_frame_axes.position = body_axes[:3, 3] + self._offset
+        if self.world_frame is not None:
+            self.world_frame.position = self._offset
 
     # ----------------------------------------------------------------- drawing
 
-    def draw(self, pose: RobotPose) -> None:
-        """Move every node to ``pose``, in one atomic batch for the clients."""
+    def draw(self, pose: RobotPose, *, arena: Arena | None = None) -> None:
+        """Move every node to ``pose``, in one atomic batch for the clients (``arena``: the twin's)."""
         g = self.geometry
         bends = measured_bends(pose, g.bend_limit_rad)
         has_meas = bends is not None
@@ -357,14 +518,27 @@ class RobotView:
         else:
             alpha_m = np.asarray(pose.alpha_cmd)
             frames_meas = kin.forward_kinematics(pose.alpha_cmd, pose.beta_cmd, g)
-        # The display frame: virtual chassis at the origin, lowest backbone point on the ground.
-        chassis = kin.body_frame(frames_meas, geometry=g, previous=self._previous_body)
+        world = pose.world
+        has_true = world is not None and world.alpha_true is not None and world.beta_true is not None
+        root, head, body_axes = np.eye(4), np.eye(4), np.eye(4)
+        lift = 0.0
+        if world is None:
+            # The display frame: virtual chassis at the origin, lowest backbone point on the ground.
+            chassis = kin.body_frame(frames_meas, geometry=g, previous=self._previous_body)
+            root = np.linalg.inv(chassis)
+            pts = kin.body_points(frames_meas, g)
+            z_world = (root[:3, :3] @ pts.T).T[:, 2] + root[2, 3]
+            lift = g.diameter_m / 2 - float(z_world.min())
+            root[2, 3] += lift
+        else:
+            # The twin knows where the head is: no guess. The chassis axes are the true body's.
+            frames_true = frames_meas
+            if world.alpha_true is not None and world.beta_true is not None:
+                frames_true = kin.forward_kinematics(world.alpha_true, world.beta_true, g)
+            chassis = kin.body_frame(frames_true, geometry=g, previous=self._previous_body)
+            head = world.head_matrix()
+            body_axes = head @ chassis
         self._previous_body = chassis
-        root = np.linalg.inv(chassis)
-        pts = kin.body_points(frames_meas, g)
-        z_world = (root[:3, :3] @ pts.T).T[:, 2] + root[2, 3]
-        lift = g.diameter_m / 2 - float(z_world.min())
-        root[2, 3] += lift
 
         cable_points: FloatArray | None = None
         colors: npt.NDArray[np.uint8] | None = None
@@ -380,9 +554,23 @@ class RobotView:
             colors = segment_colors(rgb, self.cable_style.segments)
 
         with self._draw_lock, self.server.atomic():
-            self.root.wxyz = wxyz_from_matrix(root[:3, :3])
-            self.root.position = root[:3, 3]
-            self.body_frame_axes.position = (0.0, 0.0, lift)
+            was_sim = self._sim
+            self._show_arena(arena, sim=world is not None)
+            if world is None:
+                if self._sim:
+                    self._leave_sim()
+                self.root.wxyz = wxyz_from_matrix(root[:3, :3])
+                self.root.position = root[:3, 3]
+                self.body_frame_axes.position = (0.0, 0.0, lift)
+            else:
+                self._enter_sim()
+                self._place_world(head, body_axes, world.com)
+                if has_true and world.alpha_true is not None and world.beta_true is not None:
+                    self.bodies["true"].set_joints(world.alpha_true, world.beta_true)
+                if self.trail is not None:
+                    head_xy = (float(world.head_origin[0]), float(world.head_origin[1]))
+                    self.trail.add(world.sim_time_s, head_xy)
+                    self.trail.flush()
             self.bodies["commanded"].set_joints(pose.alpha_cmd, pose.beta_cmd)
             if has_meas:
                 self.bodies["measured"].set_joints(alpha_m, np.asarray(pose.beta_meas))
@@ -390,13 +578,14 @@ class RobotView:
             if cable_points is not None and colors is not None:
                 self.cables.points = cable_points
                 self.cables.colors = colors
-            if has_meas != self._has_measured:
+            if has_meas != self._has_measured or has_true != self._has_true or was_sim != self._sim:
                 self._has_measured = has_meas
+                self._has_true = has_true
                 self._apply_visibility()
 
     def draw_state(self, state: State) -> None:
-        """Draw the core's SI ``State``."""
-        self.draw(pose_from_state(state))
+        """Draw the core's SI ``State`` (and the twin's arena, when it has one)."""
+        self.draw(pose_from_state(state), arena=state.arena)
 
     # ----------------------------------------------------------------- reading back (tests, tools)
 
@@ -411,7 +600,8 @@ class RobotView:
             return self.uncertainty.shown()
 
     def root_pose(self) -> FloatArray:
-        """4x4 pose of ``/robot`` (head frame) in the world."""
+        """4x4 pose of ``/robot`` (head frame) in the scene: with a twin, its world pose shifted by
+        :meth:`world_offset`."""
         with self._draw_lock:
             return pose_matrix(self.root.wxyz, self.root.position)
 
@@ -428,5 +618,7 @@ class DrawnFrame:
     """(N+1, 4, 4) module frames of the commanded ghost, head frame."""
     root: FloatArray
     """4x4 pose of the head frame (``/robot``) in the world."""
+    true: FloatArray | None = None
+    """(N+1, 4, 4) module frames of the twin's true body, head frame (None without a twin)."""
 
 

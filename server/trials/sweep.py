@@ -617,7 +617,8 @@ class Group:
     rows: tuple[Mapping[str, Any], ...]
 
     def count(self, key: str, value: str) -> int:
-        return sum(r.get(key) == value for r in self.rows)
+        """Rows whose ``key`` is ``value``; verdicts count only the finished runs (an error's is partial)."""
+        return sum(r.get(key) == value and (key != "verdict" or r.get("status") == "done") for r in self.rows)
 
     def mean(self, column: str) -> float | None:
         """Mean over the finished runs (a boolean column: the share that is true)."""

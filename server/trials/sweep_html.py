@@ -29,7 +29,8 @@ def _num(x: Any) -> float:
     return math.nan if value is None else value
 
 
-def _axes_svg(frame: _Frame, ticks: Sequence[tuple[float, str]], xlabel: str, ylabel: str) -> str:
+def _axes_svg(frame: _Frame, ticks: Sequence[tuple[float, str]], xlabel: str) -> str:
+    """The axes, y ticks and x ticks at the swept values (the metric's name is the plot's heading)."""
     b, r = _H - _PAD_B, _W - 12
     parts = [f'<path class="axis" d="M{_PAD_L},{_PAD_T} V{b} H{r}"/>']
     for v in _ticks(frame.y0, frame.y1):
@@ -39,7 +40,6 @@ def _axes_svg(frame: _Frame, ticks: Sequence[tuple[float, str]], xlabel: str, yl
         px = float(frame.x(pos))
         parts.append(f'<text x="{px:.1f}" y="{b + 13}" text-anchor="middle">{_e(label)}</text>')
     parts.append(f'<text x="{r}" y="{_H - 1}" text-anchor="end">{_e(xlabel)}</text>')
-    parts.append(f'<text x="2" y="{_PAD_T + 8}">{_e(ylabel)}</text>')
     return "".join(parts)
 
 
@@ -59,7 +59,7 @@ def metric_plot(grid: Grid, rows: Sequence[Mapping[str, Any]], metric: str, axis
     xs = sorted(pos.values())
     span = (xs[-1] - xs[0]) or 1.0
     frame = _Frame(xs[0] - 0.06 * span, xs[-1] + 0.06 * span, min(finite), max(finite), height=_H)
-    body = [_axes_svg(frame, [(pos[v], cell(v)) for v in values], axis, metric)]
+    body = [_axes_svg(frame, [(pos[v], cell(v)) for v in values], axis)]
     legend = []
     for k, (combo, members) in enumerate(series.items()):
         color = k % len(_COLORS)

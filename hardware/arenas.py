@@ -45,7 +45,10 @@ class Arena:
     columns: int = 5
     """Posts per row, across the direction of travel (centred on y = 0)."""
     start_m: float = 0.15
-    """Distance from the head's start to the first row, metres (+x)."""
+    """Distance from the head's start to the first row, metres (+x). Negative puts the first rows alongside
+    the body (x < 0), so that it starts inside the lattice: on isotropic ground an undulating body barely
+    advances (about 0.02 body lengths per cycle in the twin), so one that starts outside may never reach the
+    posts. A post must not stand on the straight start pose (the twin refuses such an arena)."""
     height_m: float = 0.15
     """Post height, metres (taller than the body is thick: they cannot be climbed)."""
     open_m: float = 1.0
@@ -59,11 +62,12 @@ class Arena:
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
                     or value <= 0:
                 raise ValueError(f"arena.{name} must be a finite number > 0, got {value!r}")
-        for name in ("start_m", "open_m"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
-                    or value < 0:
-                raise ValueError(f"arena.{name} must be a finite number >= 0, got {value!r}")
+        if isinstance(self.start_m, bool) or not isinstance(self.start_m, int | float) \
+                or not math.isfinite(self.start_m):
+            raise ValueError(f"arena.start_m must be a finite number, got {self.start_m!r}")
+        if isinstance(self.open_m, bool) or not isinstance(self.open_m, int | float) \
+                or not math.isfinite(self.open_m) or self.open_m < 0:
+            raise ValueError(f"arena.open_m must be a finite number >= 0, got {self.open_m!r}")
         for name in ("rows", "columns"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 50:

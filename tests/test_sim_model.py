@@ -199,6 +199,12 @@ def test_set_arena_rebuilds_with_posts_and_restarts() -> None:
     np.testing.assert_allclose(s.world.alpha_true_rad, 0.0, atol=0.5 * DEG)
     robot.set_arena(FLAT)
     assert robot.model.ngeom == GEO.n_joints + 2  # the ground and the modules
+    inside = Arena(kind="lattice", start_m=-0.6, columns=4, spacing_m=0.25)  # the body starts among posts
+    robot.set_arena(inside)
+    assert min(robot.data.geom_xpos[robot.model.geom("post0").id][:2]) < -0.3
+    with pytest.raises(ValueError, match=r"arena: post 2 at \(-0.6, 0\) m stands on the robot's start pose"):
+        robot.set_arena(Arena(kind="lattice", start_m=-0.6, columns=5, spacing_m=0.25))
+    assert robot.arena is inside
 
 
 def test_reboot_reconnect_close() -> None:

@@ -136,7 +136,20 @@ class SimRobot:
         return 0.0 if self.data is None else float(self.data.time)
 
     # --- the model ---------------------------------------------------------------------------------
+    def _check_clear(self, arena: Arena) -> None:
+        """Refuse an arena with a post on the straight start pose (the body would start inside it)."""
+        g = self.geometry
+        clear = 0.5 * g.diameter_m + arena.radius_m
+        for k, (x, y) in enumerate(arena.posts_xy()):
+            # Distance from the post's axis to the body's axis, the segment x in [-body length, 0] at y = 0.
+            dx = x - min(max(x, -g.body_length_m), 0.0)
+            if math.hypot(dx, y) < clear:
+                raise ValueError(f"arena: post {k} at ({x:g}, {y:g}) m stands on the robot's start pose (the "
+                                 f"straight body on y = 0 from x = {-g.body_length_m:g} to 0 m); move the "
+                                 f"columns off y = 0 (an even number of columns) or the rows ahead of x = 0")
+
     def _build(self, arena: Arena) -> None:
+        self._check_clear(arena)
         p = self.params
         params = dataclasses.replace(p, ground_friction_scale=p.ground_friction_scale * self._friction_scale)
         self.model = build_model(self.geometry, arena, params=params)
@@ -251,8 +264,8 @@ class SimRobot:
 
     def set_arena(self, arena: Arena) -> None:
         """Rebuild the model on ``arena``; the robot starts again at the start pose."""
+        self._build(arena)  # raises (keeping the old model) if a post stands on the start pose
         self._arena = arena
-        self._build(arena)
         if self.connected:
             self._reset_pose()
 

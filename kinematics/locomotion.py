@@ -2,7 +2,8 @@
 the body went, per wave cycle and per body length, how much it turned, and what it cost.
 
 These are the metrics the paper names for its next comparison: body lengths per cycle, heading change and
-the cost of transport. Pure numpy over arrays of samples; t must increase and every sample be finite (the
+the cost of transport; and :func:`estimate_error`, an estimate (the encoder-only bend) against its truth.
+Pure numpy over arrays of samples; t must increase and every sample be finite (the
 caller drops the ticks without ground truth). World frame as the twin's: z up, the ground plane is (x, y),
 the head starts at the origin and head-first motion is toward +x. Radians, metres, seconds, watts.
 """

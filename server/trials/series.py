@@ -204,7 +204,9 @@ class TrialSeries:
             "t", "tick", "motion", "safety", "alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas",
             "envelope", "fresh", "gait", "eff", "morph_beta", "morph_name", "transition", "alpha_lo",
             "alpha_hi")}
-        world_rows: list[dict[str, Any]] = []
+        # (tick, world) per state; turned into arrays only if some state has ground truth, so a recording
+        # from the robot or the emulator pays nothing for it
+        worlds: list[tuple[Any, Mapping[str, Any] | None]] = []
         arena: Mapping[str, Any] | None = None
         gaits: dict[str, int] = {}
         gait_list: list[Mapping[str, Any]] = []
@@ -245,7 +247,7 @@ class TrialSeries:
                 cols["transition"].append(s.get("transition") is not None)
                 cols["alpha_lo"].append(_angles(j.get("alpha_meas_lo_deg"), n, "alpha_meas_lo_deg", tick))
                 cols["alpha_hi"].append(_angles(j.get("alpha_meas_hi_deg"), n, "alpha_meas_hi_deg", tick))
-                world_rows.append(_world_row(s.get("world"), n, tick))
+                worlds.append((tick, s.get("world")))
                 if arena is None and s.get("arena") is not None:
                     arena = dict(s["arena"])
             except KeyError as exc:
@@ -275,7 +277,8 @@ class TrialSeries:
             transition=_frozen(cols["transition"], np.bool_),
             alpha_meas_lo=_frozen(cols["alpha_lo"], np.float64),
             alpha_meas_hi=_frozen(cols["alpha_hi"], np.float64),
-            world=_world_series(world_rows) if any(r["present"] for r in world_rows) else None,
+            world=(_world_series([_world_row(w, n, k) for k, w in worlds])
+                   if any(w is not None for _, w in worlds) else None),
             arena=arena,
         )
 

@@ -110,7 +110,7 @@ def _execute(tasks: list[Any], *, workers: int, use_ray: bool, ray_address: str 
     def on_row(row: dict[str, Any]) -> None:
         if row.get("status") in ("done", "error"):
             tally[row["status"]] += 1
-        if row.get("verdict") in ("pass", "fail"):
+        if row.get("status") == "done" and row.get("verdict") in ("pass", "fail"):
             tally[row["verdict"]] += 1
         if bar is not None:
             bar.set_postfix_str(", ".join(f"{k} {v}" for k, v in tally.items()), refresh=False)

@@ -136,13 +136,16 @@ def failed_row(point: Point, status: str, error: str) -> dict[str, Any]:
 
 _cancel: Any = None
 """The pool's cancel event, in a worker (set by the driver on Ctrl-C)."""
+_interruptible = True
+"""Whether Ctrl-C stops a run here: as in the driver (a driver started with SIGINT ignored, in the
+background of a script, keeps its workers deaf to it too)."""
 _running = threading.Event()
 """Set while this worker runs a point."""
 
 
-def _pool_init(cancel: Any) -> None:
-    global _cancel
-    _cancel = cancel
+def _pool_init(cancel: Any, interruptible: bool) -> None:
+    global _cancel, _interruptible
+    _cancel, _interruptible = cancel, interruptible
     # Idle, a worker ignores Ctrl-C (the driver decides); while it runs a point, the first one makes a
     # controlled stop (see _pool_run). The driver's cancel event reaches a worker the terminal's Ctrl-C
     # did not (a SIGINT to the driver alone).
@@ -153,7 +156,8 @@ def _pool_init(cancel: Any) -> None:
 def _watch_cancel() -> None:
     _cancel.wait()
     if _running.is_set():
-        _thread.interrupt_main(signal.SIGINT)  # a no-op once the run ignores SIGINT again
+        # Through the run's SIGINT handler; a no-op where SIGINT is ignored (after the first, or deaf).
+        _thread.interrupt_main(signal.SIGINT)
 
 
 def _interrupt_once(signum: int, frame: Any) -> None:
@@ -165,7 +169,8 @@ def _interrupt_once(signum: int, frame: Any) -> None:
 def _pool_run(task: RunTask) -> dict[str, Any]:
     if _cancel is not None and _cancel.is_set():
         return failed_row(task.point, "cancelled", "cancelled before it started (Ctrl-C)")
-    signal.signal(signal.SIGINT, _interrupt_once)
+    if _interruptible:
+        signal.signal(signal.SIGINT, _interrupt_once)
     _running.set()
     try:
         return run_point(task)
@@ -191,7 +196,8 @@ def run_local(tasks: Sequence[RunTask], *, workers: int, on_row: OnRow | None = 
     rows: dict[str, dict[str, Any]] = {}
     interrupted = False
     pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(tasks))), mp_context=ctx,
-                               initializer=_pool_init, initargs=(cancel,))
+                               initializer=_pool_init,
+                               initargs=(cancel, signal.getsignal(signal.SIGINT) is not signal.SIG_IGN))
     futures: dict[Future, RunTask] = {}
 
     def take(future: Future) -> None:

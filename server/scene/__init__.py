@@ -5,6 +5,7 @@ every panel action is a ``server.core.commands`` value handed to ``controller.su
 
 - :mod:`server.scene.view`: the scene nodes (measured solid, commanded ghost, cables), created once.
 - :mod:`server.scene.meshes`, :mod:`server.scene.cables`: their geometry.
+- :mod:`server.scene.world`: the physics twin's world pose, arena and head trail (``--backend sim``).
 - :mod:`server.scene.panel`: the shared widgets; :mod:`server.scene.operators`: the per-client ones
   and the lease of each operator (the page and the panel of one browser share one).
 - :mod:`server.scene.server`: :class:`SceneServer`, the updater thread, :func:`start_scene`.

@@ -1,4 +1,5 @@
-"""Replay of a recorded trial into the 3D scene: the commanded ghost and the measured body, as recorded.
+"""Replay of a recorded trial into the 3D scene: the commanded ghost and the measured body, as recorded
+(and a physics twin's trial at its world pose, over its arena).
 
 The parts: :mod:`server.scene.replay_player` (the recording as arrays, the play position),
 :mod:`server.scene.replay_panel` (the driver that draws it into a :class:`~server.scene.view.RobotView`

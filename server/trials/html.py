@@ -352,6 +352,11 @@ def _v(value: Any, digits: int = 3, none: str = "n/a") -> str:
     return none if value is None else (f"{value:.{digits}f}" if isinstance(value, float) else _e(value))
 
 
+def _sig(value: float | None, none: str = "n/a") -> str:
+    """Three significant digits (a twin's power may be milliwatts)."""
+    return none if value is None else f"{value:.3g}"
+
+
 def _locomotion_row(label: str, loc: Mapping[str, Any]) -> str:
     if "reason" in loc:
         return f'<tr><td>{_e(label)}</td><td colspan="10">{_e(loc["reason"])}</td></tr>'
@@ -367,8 +372,8 @@ def _locomotion_row(label: str, loc: Mapping[str, Any]) -> str:
         _v(loc["cycles"], 2, "-"),
         _v(loc["body_lengths_per_cycle"], 3, _e(loc["body_lengths_per_cycle_reason"] or "n/a")),
         _v(loc["heading_change_deg"], 1), _v(loc["path_length_m"]), _v(loc["mean_speed_m_s"], 4),
-        _v(loc["mean_power_w"], 2),
-        _v(loc["cost_of_transport"], 2, "inf: " + _e(loc["cost_of_transport_reason"] or "")), _e(lattice)]
+        _sig(loc["mean_power_w"]),
+        _sig(loc["cost_of_transport"], "inf: " + _e(loc["cost_of_transport_reason"] or "")), _e(lattice)]
     return f"<tr><td>{_e(label)}</td>" + "".join(f'<td class="num">{c}</td>' for c in cells) + "</tr>"
 
 

@@ -143,8 +143,9 @@ def locomotion_block(series: TrialSeries, w: slice, ctx: TruthContext, *,
         "body_length_m": _num(m.body_length_m), "body_lengths_per_cycle": _num(m.body_lengths_per_cycle, 5),
         "body_lengths_per_cycle_reason": None if cycles else "no wave cycles (twisting, omega 0, or a span "
                                                              "of several gaits)",
-        "mean_power_w": _num(m.mean_power_w), "mass_kg": _num(ctx.mass_kg),
-        "cost_of_transport": _num(c.value), "cost_of_transport_reason": c.reason, "lattice": None,
+        # power and cost to 6 decimals: the twin's powers can be milliwatts
+        "mean_power_w": _num(m.mean_power_w, 6), "mass_kg": _num(ctx.mass_kg),
+        "cost_of_transport": _num(c.value, 6), "cost_of_transport_reason": c.reason, "lattice": None,
     }
     if (lat := m.lattice) is not None:
         out["lattice"] = {"end_m": _num(lat.end_m), "max_head_x_m": _num(lat.max_head_x_m),
@@ -179,6 +180,10 @@ def _f(x: float | None, digits: int, unit: str = "") -> str:
     return "n/a" if x is None else f"{x:.{digits}f}{unit}"
 
 
+def _g(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.3g}"
+
+
 def locomotion_line(loc: Mapping[str, Any]) -> str:
     """One line of text for a locomotion block."""
     if "reason" in loc:
@@ -187,10 +192,10 @@ def locomotion_line(loc: Mapping[str, Any]) -> str:
              else f"({loc['axis_angle_reason']})")
     per = (f"{_f(loc['body_lengths_per_cycle'], 3)} body lengths/cycle over {_f(loc['cycles'], 2)} cycles"
            if loc["body_lengths_per_cycle"] is not None else "no body lengths per cycle")
-    cot = _f(loc["cost_of_transport"], 2) if loc["cost_of_transport"] is not None else "inf (did not move)"
+    cot = "inf (did not move)" if loc["cost_of_transport"] is None else f"{loc['cost_of_transport']:.3g}"
     text = (f"locomotion: CoM moved {_f(loc['displacement_m'], 3)} m {angle}, {per}; heading change "
             f"{_f(loc['heading_change_deg'], 1)} deg; path {_f(loc['path_length_m'], 3)} m, mean speed "
-            f"{_f(loc['mean_speed_m_s'], 4)} m/s; mean power {_f(loc['mean_power_w'], 2)} W, cost of "
+            f"{_f(loc['mean_speed_m_s'], 4)} m/s; mean power {_g(loc['mean_power_w'])} W, cost of "
             f"transport {cot}")
     if (lat := loc.get("lattice")) is not None:
         head = f"at {lat['t_head_through_s']:g} s" if lat["head_through"] else "no"

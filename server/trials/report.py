@@ -3,6 +3,9 @@
 Amplitudes and rolling-base angles within +-tolerance_deg of the command, temporal and spatial frequency as
 commanded, no phase drift over the cycles, and in twisting each base's speed as coded. Only observable
 samples count; a joint seen too little is "not_checkable", never passed. The format is in docs/trials.md.
+States with ground truth (a physics backend's ``world``) also get the same checks on the true angles, with
+their own ``truth_verdict``, and the locomotion metrics (``server.trials.truth``); the verdict stays the
+encoders'.
 """
 
 from __future__ import annotations

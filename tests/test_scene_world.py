@@ -145,6 +145,22 @@ def test_the_head_frame_sits_at_the_world_pose_and_the_true_body_is_the_solid(
     np.testing.assert_allclose(node_matrix(view.body_frame_axes), head @ chassis, atol=1e-6)
 
 
+def test_a_twin_without_true_angles_keeps_the_measured_body_solid_at_the_world_pose(
+    server: viser.ViserServer,
+) -> None:
+    view = RobotView(server, GEOM)
+    view.set_follow(False)
+    state = sim_state(1.0)
+    assert state.world is not None
+    view.draw_state(dataclasses.replace(state, world=dataclasses.replace(state.world, alpha_true=(),
+                                                                         beta_true=())))
+    np.testing.assert_allclose(view.root_pose(), head_matrix(state), atol=1e-6)
+    assert not view.bodies["true"].group.visible
+    assert not any(m.wireframe for m in view.bodies["measured"].meshes)
+    view.draw_state(sim_state(1.1))  # the truth arrives: it is the solid, the estimate a wireframe
+    assert view.bodies["true"].group.visible and all(m.wireframe for m in view.bodies["measured"].meshes)
+
+
 def test_following_shifts_the_world_under_the_body_and_keeps_their_relative_pose(
     server: viser.ViserServer,
 ) -> None:

@@ -371,6 +371,7 @@ class RobotView:
         self._arena_key: object = _NO_ARENA
         self._sim = False
         self._has_true = False
+        self._measured_wire = False
         self._follow = True
         self._offset = np.zeros(3)
         self._placed: tuple[FloatArray, FloatArray, FloatArray] | None = None
@@ -448,9 +449,7 @@ class RobotView:
             self.bodies["true"] = _BodyNodes(scene, "/robot/true", self.geometry, ghost=False)
         if self.trail is None:
             self.trail = Trail(scene, "/world/trail", style=self.trail_style, clock=self._clock)
-        if not self._sim:
-            self._sim = True
-            self._style_measured(estimate=True)
+        self._sim = True
 
     def _leave_sim(self) -> None:
         """Back to the heuristic placement (a replay of a recording without the twin, say)."""
@@ -460,14 +459,17 @@ class RobotView:
         if self.world_frame is not None:
             self.world_frame.position = (0.0, 0.0, 0.0)
         self.body_frame_axes.wxyz = (1.0, 0.0, 0.0, 0.0)
-        self._style_measured(estimate=False)
         if self.trail is not None:
             self.trail.clear()
             self.trail.flush(force=True)
 
     def _style_measured(self, *, estimate: bool) -> None:
         # With the truth drawn solid, the encoders' estimate is a wireframe over it: where the two part
-        # is what the cables could not tell (the sweeps and tint still say which joints).
+        # is what the cables could not tell (the sweeps and tint still say which joints). Without true
+        # angles the measured body stays the solid.
+        if estimate == self._measured_wire:
+            return
+        self._measured_wire = estimate
         for mesh in self.bodies["measured"].meshes:
             mesh.wireframe = estimate
             mesh.cast_shadow = not estimate
@@ -578,6 +580,7 @@ class RobotView:
             if cable_points is not None and colors is not None:
                 self.cables.points = cable_points
                 self.cables.colors = colors
+            self._style_measured(estimate=has_true)
             if has_meas != self._has_measured or has_true != self._has_true or was_sim != self._sim:
                 self._has_measured = has_meas
                 self._has_true = has_true

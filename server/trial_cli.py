@@ -31,10 +31,12 @@ def _verdict_exit(report: Mapping[str, Any] | None) -> int:
     return EXIT_FAIL if report is None or report.get("verdict") == "fail" else EXIT_PASS
 
 
-def _report_with(states: list[dict[str, Any]], tolerance_deg: float | None) -> dict[str, Any]:
+def _report_with(states: list[dict[str, Any]], tolerance_deg: float | None,
+                 metadata: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:
     from server.trials.report import build_report
 
-    return build_report(states, **({} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}))
+    options: dict[str, Any] = {} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}
+    return build_report(states, metadata=metadata, **options)
 
 
 def run_trial(script_path: Path, *, backend: str | None = None, device: str | None = None,
@@ -179,7 +181,7 @@ def _print_outcome(store: Any, info: Any, script: Any, *, problem: str | None, i
 
 def run_report(mcap: Path, *, html: Path | None = None, tolerance_deg: float | None = None) -> int:
     """``milr report TRIAL.mcap``: the verdict table (exit 1 on fail), and the HTML page with ``--html``."""
-    from server.trials.mcapio import read_states
+    from server.trials.mcapio import read_metadata, read_states
     from server.trials.report import format_table
 
     if tolerance_deg is not None and not (math.isfinite(tolerance_deg) and tolerance_deg > 0):
@@ -187,11 +189,12 @@ def run_report(mcap: Path, *, html: Path | None = None, tolerance_deg: float | N
         return EXIT_BAD
     try:
         states = [s for _, s in read_states(Path(mcap))]
+        metadata = read_metadata(Path(mcap))
     except (OSError, ValueError) as exc:
         _err("report", f"{mcap}: cannot read the recording: {exc}")
         return EXIT_BAD
     try:
-        report = _report_with(states, tolerance_deg)
+        report = _report_with(states, tolerance_deg, metadata)
     except ValueError as exc:
         _err("report", f"{mcap}: {exc}")
         return EXIT_BAD

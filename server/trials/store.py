@@ -333,7 +333,8 @@ def summarize(folder: Path, *, title: str, tolerance_deg: float | None = None) -
         problem = "no state was recorded"
     else:
         try:
-            report, html = compute_report(states, title=title, tolerance_deg=tolerance_deg)
+            metadata = mcapio.read_metadata(folder / MCAP_NAME)
+            report, html = compute_report(states, title=title, tolerance_deg=tolerance_deg, metadata=metadata)
         except Exception as exc:  # the recording stays good; the report's failure is shown, not hidden
             log.exception("trials: no report for %s", folder.name)
             problem = f"the report could not be computed: {exc!r}"
@@ -368,15 +369,17 @@ def summarize_in_child(folder: Path, *, title: str, tolerance_deg: float | None 
     return {"segments": [], "duration_s": 0.0, "ticks": 0, "verdict": None, "report_error": why}
 
 
-def compute_report(states: Iterable[Mapping[str, Any]], *, title: str,
-                   tolerance_deg: float | None = None) -> tuple[dict[str, Any], str]:
-    """The report JSON and its HTML page for recorded states (``server.trials.report`` and ``html``)."""
+def compute_report(states: Iterable[Mapping[str, Any]], *, title: str, tolerance_deg: float | None = None,
+                   metadata: Mapping[str, Mapping[str, Any]] | None = None) -> tuple[dict[str, Any], str]:
+    """The report JSON and its HTML page for recorded states (``server.trials.report`` and ``html``);
+    ``metadata`` (the recording's) gives the body length and mass of the locomotion metrics."""
     from server.trials.html import render_html
     from server.trials.report import build_report
     from server.trials.series import TrialSeries
 
     states = list(states)
-    report = build_report(states, **({} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}))
+    options: dict[str, Any] = {} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}
+    report = build_report(states, metadata=metadata, **options)
     return report, render_html(report, TrialSeries.from_states(states), title=title)
 
 

@@ -110,12 +110,12 @@ def test_taut_cables_read_pretension_and_a_slack_one_reads_zero() -> None:
     robot = _robot()
     straight = kin.cable_lengths(np.zeros(GEO.n_joints), GEO)
     taut = _settle(robot, *straight)
-    # Bent 30 deg, then 3 mm of slack on every left cable and a small torque (as the emulator's
-    # disturbance) pushing each joint onto its right cable, which alone holds it.
+    # A small torque (as the emulator's disturbance) presses every joint onto its right cable while it
+    # bends to 30 deg; then 3 mm of slack on every left cable: the right cables alone hold the joints.
+    robot.data.qfrc_applied[list(robot._idx.bend_qvel)] = -0.1  # N m, toward straight
     alpha = np.full(GEO.n_joints, 30 * DEG)
     left, right = kin.cable_lengths(alpha, GEO)
     _settle(robot, left, right)
-    robot.data.qfrc_applied[list(robot._idx.bend_qvel)] = -0.03  # N m, toward straight
     slack = _settle(robot, left + 0.003, right, seconds=2.0)
     est = kin.estimate_alpha(slack.cable_left_m, slack.cable_right_m, slack.load_left, slack.load_right,
                              geometry=GEO)

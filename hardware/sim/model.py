@@ -37,9 +37,9 @@ class SimParams:
     """Mass of one module, kg (paper Table I: 0.25 kg, 1.5 kg for six)."""
     base_mass_kg: float = 0.02
     """Part of a module's mass carried by its rolling base body (the turning housing), kg."""
-    cable_stiffness_n_per_m: float = 50_000.0
+    cable_stiffness_n_per_m: float = 200_000.0
     """Axial stiffness of a cable between its spool and its anchor, N/m."""
-    cable_damping_ns_per_m: float = 50.0
+    cable_damping_ns_per_m: float = 200.0
     """Axial damping of a taut cable, N s/m (MuJoCo treats it implicitly)."""
     pretension_n: float = 0.5
     """Tension of a taut cable at its commanded length, N (as the emulator: it reads 0.3 % load)."""
@@ -51,6 +51,9 @@ class SimParams:
     """Passive stiffness of a bending joint toward straight, N m/rad (the emulator's value)."""
     bend_armature: float = 1e-4
     """Added rotational inertia of a bending joint, kg m^2 (numerical stability of the stiff cables)."""
+    stop_timeconst_s: float = 0.004
+    """Time constant of the +-70 deg bend stop (modules colliding), s: two steps, MuJoCo's stiffest stable
+    setting, so a post pushing a joint into its stop overshoots it by a fraction of a degree."""
     roll_stall_torque_nm: float = 0.92
     """XC330-T288 stall torque, N m (at the motor, before the 1:13 worm gear)."""
     roll_kp_nm_per_rad: float = 200.0
@@ -143,7 +146,8 @@ def model_xml(geometry: RobotGeometry, arena: Arena = FLAT, *, params: SimParams
         lines.append(
             f'{pad}<joint name="bend{i}" type="hinge" axis="0 0 1" range="{_vec(-limit, limit)}" '
             f'damping="{_f(p.bend_damping_nms)}" stiffness="{_f(p.bend_stiffness_nm)}" '
-            f'armature="{_f(p.bend_armature)}"/>'
+            f'armature="{_f(p.bend_armature)}" solreflimit="{_vec(p.stop_timeconst_s, 1.0)}" '
+            f'solimplimit="0.99 0.999 0.001"/>'
         )
         module(i + 1, pad)
         lines.append(f'{pad}<site name="c{i}l_b" pos="{_vec(lj, -lc, 0)}" size="0.003"/>')

@@ -27,8 +27,8 @@ from server.core.commands import Run, SetGait
 from server.core.state import JointsState, LoopState, MorphologyState, State
 from server.scene import DrawnFrame, RobotView
 from server.scene.meshes import HOUSING_RGB, UNCERTAIN_RGB
-from server.scene.panel import slider_label
 from server.scene.plots import Plots, alpha_series_index
+from server.scene.status import slider_label
 from tests.conftest import wait_until
 from tests.e2e.stack import (
     VISER_SUBPROTOCOL,

@@ -23,7 +23,7 @@ from server.core.errors import Rejected
 from server.core.state import State
 from server.scene import SESSION_HEADER
 from server.scene.operators import Area
-from server.scene.panel import slider_label
+from server.scene.status import slider_label
 from tests.conftest import wait_until
 from tests.e2e.stack import Stack, ViserWireClient, encode, open_wire_client, running_stack
 

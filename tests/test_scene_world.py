@@ -25,9 +25,9 @@ import kinematics as kin
 from hardware.arenas import Arena
 from server.core.state import JointsState, LoopState, MorphologyState, State, WorldState, user_dict
 from server.scene import RobotView
-from server.scene.panel import MEASURED_LABEL, MEASURED_SIM_LABEL, status_html
 from server.scene.replay import ReplayDriver, ReplayPlayer, load_recording
 from server.scene.server import SceneServer
+from server.scene.status import MEASURED_LABEL, MEASURED_SIM_LABEL, status_html
 from server.scene.world import GROUND_AHEAD_M, TrailStyle
 from tests.conftest import wait_until
 from tests.test_scene_replay import write_mcap

@@ -3,7 +3,8 @@
 A thin client of the core: the view draws ``controller.snapshot()`` (radians, metres) as it is, and
 every panel action is a ``server.core.commands`` value handed to ``controller.submit``.
 
-- :mod:`server.scene.view`: the scene nodes (measured solid, commanded ghost, cables), created once.
+- :mod:`server.scene.view`: the scene nodes (measured solid, commanded ghost, cables), created once;
+  :mod:`server.scene.bodies` one body's nodes, :mod:`server.scene.poses` the SI poses they are drawn from.
 - :mod:`server.scene.meshes`, :mod:`server.scene.cables`: their geometry.
 - :mod:`server.scene.world`: the physics twin's world pose, arena and head trail (``--backend sim``).
 - :mod:`server.scene.panel`: the shared widgets; :mod:`server.scene.operators`: the per-client ones
@@ -20,8 +21,9 @@ console session in :data:`SESSION_HEADER`.
 from server.scene.access import PROXY_SECRET_HEADER, ProxyGate
 from server.scene.operators import SESSION_HEADER
 from server.scene.panel import ControlPanel
+from server.scene.poses import RobotPose, pose_from_state
 from server.scene.server import SceneServer, start_scene
-from server.scene.view import DrawnFrame, RobotPose, RobotView, pose_from_state
+from server.scene.view import DrawnFrame, RobotView
 
 __all__ = [
     "PROXY_SECRET_HEADER",

@@ -33,7 +33,7 @@ from mcap.exceptions import McapError
 import kinematics as kin
 from hardware.arenas import Arena
 from server.core.state import JointsState, WorldState
-from server.scene.view import RobotPose, pose_from_joints
+from server.scene.poses import RobotPose, pose_from_joints
 from server.scene.world import WorldPose, make_world_pose
 from server.trials.channels import STATE_TOPIC
 from server.trials.mcapio import is_complete, read_metadata, read_states

@@ -15,7 +15,6 @@ above), the commanded ghost on the same head, over the arena and the head's trai
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 from dataclasses import dataclass
@@ -24,11 +23,11 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 import viser
-import viser.transforms as vtf
 
 import kinematics as kin
 from hardware.arenas import Arena
-from server.core.state import JointsState, State
+from server.core.state import State
+from server.scene.bodies import BodyNodes, Uncertainty
 from server.scene.cables import (
     DEFAULT_CABLE_STYLE,
     CableStyle,
@@ -37,18 +36,12 @@ from server.scene.cables import (
     segment_colors,
     segments_from_polylines,
 )
-from server.scene.meshes import (
-    GHOST_OPACITY,
-    HOUSING_RGB,
-    UNCERTAIN_OPACITY,
-    UNCERTAIN_RGB,
-    MeshPart,
-    fan_faces,
-    fan_vertices,
-    ghost_parts,
-    layout,
-    module_parts,
-    rolling_base_parts,
+from server.scene.poses import (
+    RobotPose,
+    measured_bends,
+    pose_from_state,
+    pose_matrix,
+    wxyz_from_matrix,
 )
 from server.scene.world import (
     DEFAULT_TRAIL,
@@ -56,8 +49,6 @@ from server.scene.world import (
     Clock,
     Trail,
     TrailStyle,
-    WorldPose,
-    world_pose_from_state,
 )
 
 FloatArray = npt.NDArray[np.float64]
@@ -76,231 +67,6 @@ def lay_out(server: viser.ViserServer, geometry: kin.RobotGeometry) -> None:
     body_len = geometry.body_length_m
     server.initial_camera.position = (0.2 * body_len, -0.95 * body_len, 0.6 * body_len)
     server.initial_camera.look_at = (0.0, 0.0, 0.0)
-
-
-def wxyz_from_matrix(rot: FloatArray) -> FloatArray:
-    """Unit quaternions (w, x, y, z) of rotation matrices, shape (..., 3, 3) -> (..., 4)."""
-    return np.asarray(vtf.SO3.from_matrix(np.asarray(rot, dtype=np.float64)).wxyz, dtype=np.float64)
-
-
-def pose_matrix(wxyz: npt.ArrayLike, position: npt.ArrayLike) -> FloatArray:
-    """4x4 transform from a viser node's (wxyz, position)."""
-    out = np.eye(4)
-    out[:3, :3] = vtf.SO3(np.asarray(wxyz, dtype=np.float64)).as_matrix()
-    out[:3, 3] = np.asarray(position, dtype=np.float64)
-    return out
-
-
-@dataclass(frozen=True)
-class RobotPose:
-    """What one drawing of the robot needs, in SI units (radians, metres, percent)."""
-
-    alpha_cmd: FloatArray
-    """Commanded bend per joint, rad."""
-    beta_cmd: FloatArray
-    """Commanded absolute bending-plane angle per joint, rad."""
-    alpha_meas: FloatArray | None = None
-    """Measured bend per joint, rad (None before the first read; NaN where not observable)."""
-    alpha_meas_lo: FloatArray | None = None
-    """Smallest bend the cable readings allow per joint, rad (the estimate itself where observable)."""
-    alpha_meas_hi: FloatArray | None = None
-    """Largest bend the cable readings allow per joint, rad."""
-    observable: npt.NDArray[np.bool_] | None = None
-    """Per joint: the bend is known from a taut cable (None: wherever ``alpha_meas`` is finite)."""
-    beta_meas: FloatArray | None = None
-    """Measured absolute bending-plane angle per joint, rad."""
-    cable_left_m: FloatArray | None = None
-    """Cable lengths drawn on the measured body (measured, else commanded), metres."""
-    cable_right_m: FloatArray | None = None
-    load_left: FloatArray | None = None
-    """Present Load of each left spool motor, percent."""
-    load_right: FloatArray | None = None
-    world: WorldPose | None = None
-    """Ground truth from the physics twin (None on the other backends): places the head frame."""
-
-
-def _arr(v: tuple[float | None, ...] | None) -> FloatArray | None:
-    """SI tuple -> float array, a None entry (not observable) -> NaN."""
-    return None if v is None else np.array([np.nan if x is None else x for x in v], dtype=np.float64)
-
-
-@dataclass(frozen=True)
-class MeasuredBends:
-    """What the measured body is drawn with: finite bends, and where they are only a guess."""
-
-    alpha: FloatArray
-    """Bend drawn per joint, rad: the estimate, or the middle of [lo, hi] where not observable."""
-    observable: npt.NDArray[np.bool_]
-    lo: FloatArray
-    """Interval the readings allow, rad (lo == hi == alpha where observable)."""
-    hi: FloatArray
-
-
-def measured_bends(pose: RobotPose, bend_limit: float) -> MeasuredBends | None:
-    """The measured bends to draw (None before the first read). A joint without an interval (none was
-    reported) may be anywhere within the bend limit."""
-    if pose.alpha_meas is None or pose.beta_meas is None:
-        return None
-    a = np.asarray(pose.alpha_meas, dtype=np.float64)
-    obs = np.isfinite(a)
-    if pose.observable is not None:
-        obs &= np.asarray(pose.observable, dtype=bool)
-    lo = np.full_like(a, -bend_limit) if pose.alpha_meas_lo is None else np.asarray(pose.alpha_meas_lo, float)
-    hi = np.full_like(a, bend_limit) if pose.alpha_meas_hi is None else np.asarray(pose.alpha_meas_hi, float)
-    lo = np.where(np.isfinite(lo), lo, -bend_limit)
-    hi = np.where(np.isfinite(hi), hi, bend_limit)
-    lo, hi = np.where(obs, a, np.minimum(lo, hi)), np.where(obs, a, np.maximum(lo, hi))
-    return MeasuredBends(alpha=np.where(obs, a, 0.5 * (lo + hi)), observable=obs, lo=lo, hi=hi)
-
-
-def pose_from_state(state: State) -> RobotPose:
-    """The arrays of the core's SI ``State`` (no unit conversion: both are SI)."""
-    pose = pose_from_joints(state.joints)
-    if state.world is None:
-        return pose
-    world = world_pose_from_state(state.world, n_joints=len(state.joints.alpha_cmd))
-    return dataclasses.replace(pose, world=world)
-
-
-def pose_from_joints(j: JointsState) -> RobotPose:
-    """The arrays of one SI ``JointsState`` (live, or rebuilt from a recording by the replay)."""
-    left, right = _arr(j.cable_left_meas), _arr(j.cable_right_meas)
-    if left is None or right is None:
-        left, right = _arr(j.cable_left_cmd), _arr(j.cable_right_cmd)
-    return RobotPose(
-        alpha_cmd=np.asarray(j.alpha_cmd, dtype=np.float64),
-        beta_cmd=np.asarray(j.beta_cmd, dtype=np.float64),
-        alpha_meas=_arr(j.alpha_meas),
-        alpha_meas_lo=_arr(j.alpha_meas_lo),
-        alpha_meas_hi=_arr(j.alpha_meas_hi),
-        observable=None if j.observable is None else np.asarray(j.observable, dtype=bool),
-        beta_meas=_arr(j.beta_meas),
-        cable_left_m=left,
-        cable_right_m=right,
-        load_left=_arr(j.load_left),
-        load_right=_arr(j.load_right),
-    )
-
-
-class _BodyNodes:
-    """The nodes of one body drawing, nested as the kinematic chain of ``kinematics.forward``.
-
-    ``m0`` is the head frame; rolling base ``b<i>`` is a child of module i at Trans(l, 0, 0) Rx(beta_rel_i),
-    and module i+1 is a child of that base at Rz(alpha_i). So a tick only turns N modules about z
-    (and the bases when beta moves): no positions change and no world frames are sent.
-    """
-
-    def __init__(self, scene: viser.SceneApi, root: str, geometry: kin.RobotGeometry, *, ghost: bool) -> None:
-        n = geometry.n_joints
-        self.group = scene.add_frame(root, show_axes=False)
-        self.modules: list[viser.FrameHandle] = []
-        self.bases: list[viser.FrameHandle] = []
-        self.base_paths: list[str] = []
-        self.housings: list[viser.MeshHandle] = []
-        """Module k's housing mesh (the whole ghost of the commanded body)."""
-        self.meshes: list[viser.MeshHandle] = []
-        """Every mesh of the body (restyled as a whole)."""
-        base_parts = rolling_base_parts(geometry)
-        parent = root
-        for k in range(n + 1):
-            if k > 0:
-                parent = f"{parent}/b{k - 1}"
-                base = scene.add_frame(parent, show_axes=False, position=(geometry.module_length_m, 0.0, 0.0))
-                self.meshes.extend(_add_parts(scene, parent, base_parts, ghost=ghost).values())
-                self.bases.append(base)
-                self.base_paths.append(parent)
-            parent = f"{parent}/m{k}"
-            self.modules.append(scene.add_frame(parent, show_axes=False))
-            meshes = _add_parts(scene, parent, module_parts(geometry, k), ghost=ghost)
-            self.housings.append(meshes["ghost" if ghost else "housing"])
-            self.meshes.extend(meshes.values())
-        self._beta_rel: FloatArray | None = None
-
-    def set_joints(self, alpha: FloatArray, beta: FloatArray) -> None:
-        """Turn the chain to bends ``alpha`` and absolute planes ``beta`` (rad)."""
-        half = 0.5 * np.asarray(alpha, dtype=np.float64)
-        for node, c, s in zip(self.modules[1:], np.cos(half), np.sin(half), strict=True):
-            node.wxyz = (c, 0.0, 0.0, s)  # Rz(alpha_i)
-        beta_rel = kin.relative_roll(beta)
-        if self._beta_rel is None or not np.array_equal(beta_rel, self._beta_rel):
-            self._beta_rel = beta_rel
-            half = 0.5 * beta_rel
-            for node, c, s in zip(self.bases, np.cos(half), np.sin(half), strict=True):
-                node.wxyz = (c, s, 0.0, 0.0)  # Rx(beta_rel_i)
-
-    def module_frames(self) -> FloatArray:
-        """(N+1, 4, 4) module frames in the head frame, composed from the nodes' local poses."""
-        out = [pose_matrix(self.modules[0].wxyz, self.modules[0].position)]
-        for base, module in zip(self.bases, self.modules[1:], strict=True):
-            local = pose_matrix(base.wxyz, base.position) @ pose_matrix(module.wxyz, module.position)
-            out.append(out[-1] @ local)
-        return np.stack(out)
-
-
-def _add_parts(
-    scene: viser.SceneApi, parent: str, parts: list[MeshPart], *, ghost: bool
-) -> dict[str, viser.MeshHandle]:
-    if ghost:
-        g = ghost_parts(parts)
-        return {"ghost": scene.add_mesh_simple(
-            f"{parent}/ghost", g.vertices, g.faces, color=g.color, opacity=GHOST_OPACITY,
-            cast_shadow=False, receive_shadow=False,
-        )}
-    # Shadows on the ground only: self-shadowing costs a lot under software WebGL and adds little.
-    return {
-        p.name: scene.add_mesh_simple(
-            f"{parent}/{p.name}", p.vertices, p.faces, color=p.color, cast_shadow=True, receive_shadow=False
-        )
-        for p in parts
-    }
-
-
-class _Uncertainty:
-    """Per joint of the measured body: a fuchsia sweep over [lo, hi] and the carried module's tint.
-
-    The sweeps are children of the rolling bases (the frame after the roll, before the bend), created
-    once and hidden; a frame only toggles them and moves their vertices when the interval changes.
-    """
-
-    MOVE_RAD = np.radians(0.25)
-    """Smallest change of an interval edge that is re-sent (keeps a still interval off the wire)."""
-
-    def __init__(self, scene: viser.SceneApi, body: _BodyNodes, geometry: kin.RobotGeometry) -> None:
-        lay = layout(geometry)
-        self._radii = (1.15 * lay.radius, 1.1 * lay.length)
-        limit = geometry.bend_limit_rad
-        self.fans: list[viser.MeshHandle] = [
-            scene.add_mesh_simple(
-                f"{path}/uncertain", self._vertices(-limit, limit), fan_faces(), color=UNCERTAIN_RGB,
-                opacity=UNCERTAIN_OPACITY, side="double", cast_shadow=False, receive_shadow=False,
-                visible=False,
-            )
-            for path in body.base_paths
-        ]
-        self._housings = body.housings[1:]
-        self._shown = [False] * len(self.fans)
-        self._edges = [(np.nan, np.nan)] * len(self.fans)
-
-    def _vertices(self, lo: float, hi: float) -> npt.NDArray[np.float32]:
-        return fan_vertices(lo, hi, inner=self._radii[0], outer=self._radii[1])
-
-    def update(self, bends: MeasuredBends | None) -> None:
-        """Show the sweep (and tint) of exactly the joints that are not observable."""
-        for i, fan in enumerate(self.fans):
-            show = bends is not None and not bool(bends.observable[i])
-            if show and bends is not None:
-                lo, hi = float(bends.lo[i]), float(bends.hi[i])
-                old_lo, old_hi = self._edges[i]
-                if not (abs(lo - old_lo) < self.MOVE_RAD and abs(hi - old_hi) < self.MOVE_RAD):
-                    fan.vertices = self._vertices(lo, hi)
-                    self._edges[i] = (lo, hi)
-            if show != self._shown[i]:
-                self._shown[i] = show
-                fan.visible = show
-                self._housings[i].color = UNCERTAIN_RGB if show else HOUSING_RGB
-
-    def shown(self) -> tuple[bool, ...]:
-        return tuple(self._shown)
 
 
 _NO_ARENA = object()
@@ -349,11 +115,11 @@ class RobotView:
             plane="xy",
         )
         self.root = scene.add_frame("/robot", show_axes=False)
-        self.bodies: dict[str, _BodyNodes] = {
-            "measured": _BodyNodes(scene, "/robot/measured", geometry, ghost=False),
-            "commanded": _BodyNodes(scene, "/robot/commanded", geometry, ghost=True),
+        self.bodies: dict[str, BodyNodes] = {
+            "measured": BodyNodes(scene, "/robot/measured", geometry, ghost=False),
+            "commanded": BodyNodes(scene, "/robot/commanded", geometry, ghost=True),
         }
-        self.uncertainty = _Uncertainty(scene, self.bodies["measured"], geometry)
+        self.uncertainty = Uncertainty(scene, self.bodies["measured"], geometry)
         n_seg = 2 * geometry.n_joints * cable_style.segments
         self.cables = scene.add_line_segments(
             "/robot/cables",
@@ -446,7 +212,7 @@ class RobotView:
         self._ensure_world_frame()
         scene = self.server.scene
         if "true" not in self.bodies:
-            self.bodies["true"] = _BodyNodes(scene, "/robot/true", self.geometry, ghost=False)
+            self.bodies["true"] = BodyNodes(scene, "/robot/true", self.geometry, ghost=False)
         if self.trail is None:
             self.trail = Trail(scene, "/world/trail", style=self.trail_style, clock=self._clock)
         self._sim = True

@@ -6,8 +6,8 @@ the robot starts straight with its head end at the origin and its tail toward -x
 
 Every value here is chosen, not measured: the paper names the lattice experiments it builds on (Wang et
 al. 2023) but gives no post dimensions. The defaults are sized to this robot (0.70 m long, 6.5 cm
-thick): posts a little wider apart than half the body's wavelength at xi = 1.1, so that an undulating
-body can weave between them only by yielding.
+thick): the body starts inside the lattice, in a 0.2 m lane between posts 0.25 m apart, so an undulating
+body (1.1 waves of 0.64 m) presses on posts at every bend and gets through only by yielding.
 """
 
 from __future__ import annotations
@@ -36,16 +36,18 @@ class Arena:
     """Sliding friction coefficient between the body and the ground (isotropic). Chosen, not measured."""
     post_friction: float = 0.3
     """Sliding friction coefficient between the body and a post. Chosen, not measured."""
-    spacing_m: float = 0.35
+    spacing_m: float = 0.25
     """Centre-to-centre distance of neighbouring posts, metres."""
     radius_m: float = 0.025
     """Post radius, metres."""
-    rows: int = 4
+    rows: int = 8
     """Rows of posts along the direction of travel (+x)."""
-    columns: int = 5
-    """Posts per row, across the direction of travel (centred on y = 0)."""
-    start_m: float = 0.15
-    """Distance from the head's start to the first row, metres (+x). Negative puts the first rows alongside
+    columns: int = 4
+    """Posts per row, across the direction of travel (centred on y = 0). An even number leaves a lane on
+    y = 0, where the body starts."""
+    start_m: float = -0.6
+    """Distance from the head's start to the first row, metres (+x). The default starts the body inside the
+    lattice, in the lane between the middle columns. Negative puts the first rows alongside
     the body (x < 0), so that it starts inside the lattice: on isotropic ground an undulating body barely
     advances (about 0.02 body lengths per cycle in the twin), so one that starts outside may never reach the
     posts. A post must not stand on the straight start pose (the twin refuses such an arena)."""

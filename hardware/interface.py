@@ -58,8 +58,9 @@ class WorldTruth:
     beta_true_rad: tuple[float, ...]
     """True absolute bending-plane angle of each joint (the rolling hinges, summed), rad."""
     motor_power_w: float
-    """Positive mechanical power of all motors this instant, W: sum over spools of max(0, tension x
-    reel-in speed) plus over rolling bases of max(0, torque x speed) (no electrical losses)."""
+    """Positive mechanical power of all motors, W, averaged over the physics steps since the previous
+    read: per step, the sum over spools of max(0, tension x reel-in speed) plus over rolling bases of
+    max(0, torque x speed) (no electrical, gear or driver losses; power given back counts 0)."""
 
 
 @dataclass(frozen=True)

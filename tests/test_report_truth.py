@@ -235,7 +235,8 @@ def test_mass_and_body_length_come_from_the_recorded_geometry_or_are_given() -> 
 
 
 def test_the_lattice_traversal_names_when_the_head_and_the_body_got_through() -> None:
-    arena = Arena(kind="lattice", rows=2, columns=3)  # end at 0.15 + 0.35 + 0.025 = 0.525 m
+    # The lattice ends at 0.15 + 0.35 + 0.025 = 0.525 m.
+    arena = Arena(kind="lattice", rows=2, columns=3, spacing_m=0.35, start_m=0.15)
     v = 0.1
     states = _with_world(_run(LU, 14.0, measure=_exact), com=lambda t: (v * t - BODY / 2, 0.0), arena=arena)
     report = build_report(states)
@@ -268,7 +269,7 @@ def test_twisting_with_truth_checks_the_bases_against_the_true_planes_and_has_no
 
 
 def test_the_table_and_the_page_show_the_truth_blocks() -> None:
-    arena = Arena(kind="lattice", rows=2, columns=3)
+    arena = Arena(kind="lattice", rows=2, columns=3, spacing_m=0.35, start_m=0.15)
     states = _with_world(_run(LU, 8.0, measure=_exact), com=lambda t: (0.05 * t - 0.3, 0.01 * math.sin(t)),
                          true_bias_deg=(0.0, 0.0, 1.0, 0.0, 0.0), arena=arena)
     report = build_report(states)

@@ -273,3 +273,21 @@ def test_import_without_mujoco_gives_the_install_message() -> None:
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == MUJOCO_MISSING
     assert "pip install 'morphing-milr[sim]'" in MUJOCO_MISSING
+
+
+def test_motor_power_counts_the_work_of_every_step_and_nothing_while_still() -> None:
+    robot = _robot()
+    straight = kin.cable_lengths(np.zeros(GEO.n_joints), GEO)
+    still = [_settle(robot, *straight, seconds=DT).world.motor_power_w for _ in range(50)]
+    moving = []
+    for k in range(round(4.0 / DT)):  # one 0.25 Hz wave of 40 deg on every joint, dragged over the ground
+        alpha = np.full(GEO.n_joints, 40 * DEG * math.sin(2 * math.pi * 0.25 * k * DT))
+        robot.command(*kin.cable_lengths(alpha, GEO), np.zeros(GEO.n_joints))
+        moving.append(robot.read().world.motor_power_w)
+    print(f"\nmotor power: still max {max(still):.2e} W, moving mean {np.mean(moving):.3f} W, "
+          f"max {max(moving):.3f} W")
+    assert max(still) < 1e-3
+    # Dragging 1.5 kg against friction 0.6 takes a good fraction of a watt; the spools reach each tick's
+    # goal within a step or two, so a power sampled once at the end of the tick would read almost 0.
+    assert np.mean(moving) > 0.05
+    assert min(moving) >= 0.0

@@ -48,8 +48,9 @@ def test_the_sim_console_serves_world_truth_and_changes_its_arena_only_when_idle
         t_before = http.get("/api/state").json()["world"]["sim_time_s"]
         r = http.put("/api/arena", json={"kind": "lattice", "rows": 3, "columns": 4}, headers=lease)
         assert r.status_code == 200, r.text
-        got = http.get("/api/arena").json()
-        assert got["kind"] == "lattice" and len(got["posts_xy_m"]) == 12
+        # The reply comes from the gait thread's drain; the state shows the new world from that tick's end.
+        got = wait_until(lambda: (a := http.get("/api/arena").json())["kind"] == "lattice" and a)
+        assert len(got["posts_xy_m"]) == 12
         s = http.get("/api/state").json()
         assert s["arena"]["rows"] == 3 and s["world"]["sim_time_s"] < t_before  # rebuilt: time restarts
 

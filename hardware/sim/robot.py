@@ -180,6 +180,7 @@ class SimRobot:
         straight = self._straight_m
         self._spool = np.full(2 * n, straight)
         self._spool_prev = self._spool.copy()
+        self._work_j = self._work_s = 0.0
         self._goal = np.full(2 * n, straight)
         self._roll_ref = np.zeros(n)
         self._roll_goal = np.zeros(n)
@@ -189,6 +190,7 @@ class SimRobot:
         for _ in range(round(self.params.settle_s / self.model.opt.timestep)):
             self._step()
         d.time = 0.0
+        self._work_j = self._work_s = 0.0
         self._target_s = 0.0
         self.lag_dropped_s = 0.0
         self._t0 = self.clock()
@@ -222,6 +224,14 @@ class SimRobot:
         self._roll_ref += np.clip(self._roll_goal - self._roll_ref, -rmax, rmax)
         self._apply_controls()
         self._mj.mj_step(self.model, d)
+        # Motor work, step by step: a spool reaches its goal within a step or two of a tick, so a power
+        # sampled once per read would almost always see it at rest.
+        tension = -d.actuator_force[:n2]
+        reel_in = (self._spool_prev - spool) / dt
+        power = (float(np.maximum(tension * reel_in, 0.0).sum())
+                 + float(np.maximum(d.actuator_force[n2:] * d.qvel[self._roll_v], 0.0).sum()))
+        self._work_j += power * dt
+        self._work_s += dt
 
     def _advance(self) -> None:
         """Step the physics up to the time base's present."""
@@ -339,17 +349,16 @@ class SimRobot:
             roll_rel_rad=tuple(roll.tolist()),
             roll_current_a=tuple(current.tolist()),
             motors=self._motors,
-            world=self._truth(tension, roll_q, roll_torque),
+            world=self._truth(roll_q),
         )
 
-    def _truth(self, tension: FloatArray, roll_q: FloatArray, roll_torque: FloatArray) -> WorldTruth:
+    def _truth(self, roll_q: FloatArray) -> WorldTruth:
         d = self.data
         head = self._idx.module_bodies[0]
         centres = d.site_xpos[self._sites]
-        dt = self.model.opt.timestep
-        reel_in = (self._spool_prev - self._spool) / dt
-        power = float(np.maximum(tension * reel_in, 0.0).sum()
-                      + np.maximum(roll_torque * d.qvel[self._roll_v], 0.0).sum())
+        # The mean positive power over the steps since the last read (see _step).
+        power = self._work_j / self._work_s if self._work_s > 0 else 0.0
+        self._work_j = self._work_s = 0.0
         return WorldTruth(
             sim_time_s=float(d.time),
             com_m=tuple(d.subtree_com[head].tolist()),

@@ -211,7 +211,8 @@ class ArenaRequest(_Body):
     radius_m: float | None = Field(default=None, description="Post radius, m, < spacing_m / 2.")
     rows: int | None = Field(default=None, description="Rows of posts along +x, 1 to 50.")
     columns: int | None = Field(default=None, description="Posts per row, 1 to 50.")
-    start_m: float | None = Field(default=None, description="Head start to the first row, m, >= 0.")
+    start_m: float | None = Field(default=None, description="Head start to the first row along +x, m; "
+                                  "negative: the body starts inside the lattice.")
     height_m: float | None = Field(default=None, description="Post height, m, > 0.")
     open_m: float | None = Field(default=None,
                                  description="transition only: open ground after the posts, m, >= 0.")

@@ -44,7 +44,7 @@ def run_sweep(grid_path: Path, *, out: Path | None = None, workers: int | None =
     """``milr sweep``. ``use_ray`` runs on Ray at ``ray_address`` (None: a local Ray instance, or the one
     already initialised); ``overrides`` are extra settings for every run (tests: ``pacing``)."""
     from server.trials.sweep import GridError, cell, load_grid
-    from server.trials.sweep_exec import RunTask, import_ray
+    from server.trials.sweep_exec import RunTask, import_ray, probe
 
     workers = workers or os.cpu_count() or 1
     if workers < 1:
@@ -60,8 +60,13 @@ def run_sweep(grid_path: Path, *, out: Path | None = None, workers: int | None =
     if use_ray:
         try:
             import_ray()
+            if ray_address is not None:
+                probe(ray_address)  # before anything is written: a head that is not there fails at once
         except ImportError as exc:
             _err(str(exc))
+            return EXIT_BAD
+        except ConnectionError as exc:
+            _err(f"cannot connect to Ray at {ray_address}: {exc}")
             return EXIT_BAD
     out_dir = _out_dir(out, grid_path).resolve()
     runs = out_dir / "runs"
@@ -120,8 +125,8 @@ def _execute(tasks: list[Any], *, workers: int, use_ray: bool, ray_address: str 
         if use_ray:
             return run_ray(tasks, address=ray_address, workers=workers, on_row=on_row)
         return run_local(tasks, workers=workers, on_row=on_row)
-    except ConnectionError as exc:  # Ray could not reach the cluster
-        _err(f"cannot connect to Ray at {ray_address}: {exc}")
+    except ConnectionError as exc:  # Ray could not be started or reached
+        _err(f"cannot connect to Ray at {ray_address or 'a local instance'}: {exc}")
         return None
     finally:
         if bar is not None:

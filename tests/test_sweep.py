@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import re
+import socket
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -179,6 +180,17 @@ def test_the_ray_path_names_the_extra_when_ray_is_missing(tmp_path: Path, monkey
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
     assert run_sweep(SMOKE, out=tmp_path / "out", use_ray=True, progress=False) == 2
     assert "pip install 'morphing-milr[cluster]'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_ray_address_where_nothing_listens_exits_2_at_once(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    assert run_sweep(SMOKE, out=tmp_path / "out", use_ray=True, ray_address=address, progress=False) == 2
+    assert f"cannot connect to Ray at {address}" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 

@@ -13,6 +13,7 @@ import _thread
 import logging
 import multiprocessing
 import signal
+import socket
 import threading
 import time
 import traceback
@@ -244,18 +245,38 @@ def import_ray() -> Any:
     return ray
 
 
+def probe(address: str, *, timeout_s: float = 5.0) -> None:
+    """ConnectionError unless something listens at a ``host:port`` or ``ray://host:port`` address (Ray's
+    own connect waits minutes for a head that is not there); ``auto`` and the like are left to Ray."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(f"nothing answers at {host}:{port} ({exc.strerror or exc})") from None
+
+
 def run_ray(tasks: Sequence[RunTask], *, address: str | None, workers: int | None = None,
             on_row: OnRow | None = None, poll_s: float = 0.5) -> Outcome:
     """Every task as a Ray task (one CPU each) on the cluster at ``address``; ``None`` starts a local Ray
     instance with ``workers`` CPUs (tests). An already initialised Ray is used as it is and left running.
-    Ctrl-C cancels the pending tasks (a KeyboardInterrupt in the running ones: a controlled stop)."""
+    Ctrl-C cancels the pending tasks (a KeyboardInterrupt in the running ones: a controlled stop).
+    Raises ConnectionError when Ray cannot be started or reached."""
     ray = import_ray()
     owned = not ray.is_initialized()
     if owned:
         options: dict[str, Any] = {"log_to_driver": False}  # each run logs into its folder
         if address is None:
             options.update(num_cpus=workers, include_dashboard=False)
-        ray.init(address=address, **options)
+        if address is not None:
+            probe(address)
+        try:
+            ray.init(address=address, **options)
+        except KeyboardInterrupt:
+            return Outcome(_in_order(tasks, {}, True), True)
+        except Exception as exc:  # no cluster there, a bad address, a version mismatch
+            raise ConnectionError(_error_text(exc)) from exc
     rows: dict[str, dict[str, Any]] = {}
     interrupted = False
     remote = ray.remote(num_cpus=1, max_retries=0)(run_point)  # a failed run is a row, never retried

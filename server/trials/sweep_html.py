@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from server.trials.html import _CSS, _W, _e, _Frame, _path, _svg, _ticks
-from server.trials.sweep import STATUSES, Grid, cell, groups, numeric, summary_table
+from server.trials.sweep import STATUSES, Grid, cell, numeric, summary_table
 
 _H = 220
 _PAD_L, _PAD_T, _PAD_B = 52, 10, 24
@@ -138,6 +138,6 @@ def render_sweep_html(grid: Grid, rows: Sequence[Mapping[str, Any]], *, header: 
                 continue
             parts.extend(metric_plot(grid, rows, metric, a.key) for a in swept)
     shown = ["point_id", *grid.swept, "status", "verdict", *metrics, "wall_s", "error"]
-    parts += [f"<h2>Runs ({len(groups(grid, rows))} combinations)</h2>", _table(header, rows, shown),
+    parts += ["<h2>Runs</h2>", _table(header, rows, shown),
               "</body></html>"]
     return "".join(parts)

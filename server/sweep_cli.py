@@ -43,15 +43,16 @@ def run_sweep(grid_path: Path, *, out: Path | None = None, workers: int | None =
               progress: bool = True, overrides: Mapping[str, Any] | None = None) -> int:
     """``milr sweep``. ``use_ray`` runs on Ray at ``ray_address`` (None: a local Ray instance, or the one
     already initialised); ``overrides`` are extra settings for every run (tests: ``pacing``)."""
+    from server.sweep_exec import RunTask, check_grid, import_ray, probe
     from server.trials.sweep import GridError, cell, load_grid
-    from server.trials.sweep_exec import RunTask, import_ray, probe
 
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         _err(f"--workers must be >= 1, got {workers}")
         return EXIT_BAD
     try:
-        grid = load_grid(grid_path, config_path=config_path, overrides=overrides)
+        grid = load_grid(grid_path, config_path=config_path)
+        check_grid(grid, overrides=overrides)
     except GridError as exc:
         _err(str(exc))
         return EXIT_BAD
@@ -103,7 +104,7 @@ def run_sweep(grid_path: Path, *, out: Path | None = None, workers: int | None =
 
 def _execute(tasks: list[Any], *, workers: int, use_ray: bool, ray_address: str | None,
              progress: bool) -> Any:
-    from server.trials.sweep_exec import run_local, run_ray
+    from server.sweep_exec import run_local, run_ray
 
     bar = None
     if progress:
@@ -135,8 +136,8 @@ def _execute(tasks: list[Any], *, workers: int, use_ray: bool, ray_address: str 
 
 def _finish(grid: Any, rows: list[dict[str, Any]], out_dir: Path, *, interrupted: bool,
             facts: dict[str, Any]) -> int:
-    from server.trials.sweep import default_metrics, summary_table, write_csv
     from server.trials.sweep_html import render_sweep_html
+    from server.trials.sweep_table import default_metrics, summary_table, write_csv
 
     csv_path, html_path = out_dir / "sweep.csv", out_dir / "sweep.html"
     try:

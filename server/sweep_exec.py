@@ -1,4 +1,5 @@
-"""Running a sweep's points: one row per run (:func:`run_point`), on a local process pool or on Ray.
+"""Running a sweep's points: the checks of each point through the console's settings and core
+(:func:`check_grid`), one row per run (:func:`run_point`), on a local process pool or on Ray.
 
 One run is one headless console (``server.app.build(settings, scene=False)``) with the point's settings,
 recording the point's script through the console's store and runner exactly as ``milr trial`` does
@@ -23,7 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from server.trials.sweep import Point, base_row, point_settings, row_from_trial
+from server.trials.sweep import Grid, GridError, Point
+from server.trials.sweep_table import base_row, row_from_trial
 
 CLUSTER_EXTRA = "pip install 'morphing-milr[cluster]'"
 """What to install for ``--ray``."""
@@ -131,6 +133,84 @@ def _step_of(notes: str) -> str:
 def failed_row(point: Point, status: str, error: str) -> dict[str, Any]:
     """The row of a point that never produced one (cancelled, or its worker died)."""
     return {**base_row(point), "status": status, "verdict": None, "error": error, "wall_s": None}
+
+
+# ---------------------------------------------------------------------------------------------- checks
+
+
+def check_grid(grid: Grid, *, overrides: Mapping[str, Any] | None = None) -> None:
+    """The grid through the console's own checks before anything runs: the sim speed, then every point's
+    settings and script (:func:`point_settings`). GridError names the first refused point and how many."""
+    from server.settings import parse_sim_speed
+
+    if grid.speed is not None:
+        try:
+            parse_sim_speed(grid.speed)
+        except ValueError as exc:
+            raise GridError(grid.path, "sweep.speed", str(exc).removeprefix("sim.speed ")) from None
+    _check_points(grid.points, path=grid.path, config=grid.config_path, overrides=overrides or {})
+
+
+def _check_points(points: Sequence[Point], *, path: Path, config: Path | None,
+                  overrides: Mapping[str, Any]) -> None:
+    """Every point's settings and script through the console's own checks (``load_settings``, then
+    ``parse_script`` at the point's geometry and speed margin); the first bad point, and how many."""
+    first: GridError | None = None
+    bad = 0
+    for point in points:
+        try:
+            point_settings(point, config_path=config, data_dir=Path("."), overrides=overrides, path=path)
+        except GridError as exc:
+            bad += 1
+            first = first or exc
+    if first is not None:
+        more = f" ({bad} of {len(points)} points are refused)" if bad > 1 else ""
+        raise GridError(first.path, first.key, first.message + more)
+
+
+def point_settings(point: Point, *, config_path: Path | None, data_dir: Path,
+                   overrides: Mapping[str, Any] | None = None, path: Path | None = None) -> tuple[Any, Any]:
+    """(Settings, TrialScript) of one point, recording into ``data_dir``: the checks of ``milr trial``
+    (the script's ``[settings]`` over the point's). Raises GridError naming the point and the value."""
+    import tomllib
+
+    from server.settings import load_settings
+    from server.trials.script import ScriptError, parse_script, parse_settings
+
+    where = path or Path(f"{point.point_id}/script.toml")
+    raw = tomllib.loads(point.script_toml)
+    prefix = f"point {point.point_id} ({point.label()})"
+    try:
+        script_settings = parse_settings(raw.get("settings", {}), path=where)
+        settings = load_settings(config_path=config_path, overrides={
+            "server.data_dir": data_dir, **point.overrides(), **(overrides or {}), **script_settings})
+        script = parse_script(raw, path=where, geometry=settings.robot.geometry,
+                              speed_margin=settings.controller.speed_margin)
+    except ScriptError as exc:
+        step = f"step {exc.step}: " if exc.step is not None else ""
+        raise GridError(where, _axis_of(exc.field, point), f"{prefix}: {step}{exc.message}") from None
+    except ValueError as exc:  # ConfigError and the settings' own checks
+        raise GridError(where, _axis_in(str(exc), point), f"{prefix}: {exc}") from None
+    return settings, script
+
+
+def _axis_of(field: str | None, point: Point) -> str:
+    """The grid key behind a refused script field: its axis when swept, else the script's field."""
+    if field is None:
+        return "script"
+    for key, _ in point.params:
+        if field in (key, f"settings.{key.removeprefix('settings.')}") or key == f"settings.{field}":
+            return f"grid.{key}"
+    return f"script.{field}"
+
+
+def _axis_in(message: str, point: Point) -> str:
+    """The grid key a settings error is about: the first swept setting it names, else the settings."""
+    for key, _ in point.params:
+        name = {"seed": "sim.seed"}.get(key, key.removeprefix("settings."))
+        if name in message:
+            return f"grid.{key}"
+    return "settings"
 
 
 # ---------------------------------------------------------------------------------------------- local pool

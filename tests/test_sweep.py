@@ -16,8 +16,9 @@ from typing import Any
 import pytest
 
 from server.sweep_cli import run_sweep
-from server.trials.sweep import HEAD_COLUMNS, GridError, cell, load_grid
-from server.trials.sweep_exec import RunTask, run_point
+from server.sweep_exec import RunTask, run_point
+from server.trials.sweep import GridError, cell, load_grid
+from server.trials.sweep_table import HEAD_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "examples" / "sweeps" / "smoke.toml"

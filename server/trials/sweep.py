@@ -1,22 +1,18 @@
-"""Sweeps: a grid of scripted trials (``milr sweep GRID.toml``), its points and its table.
+"""Sweeps: the grid file of ``milr sweep GRID.toml`` and its points.
 
 A grid file names a base trial script (the format of ``examples/trials``), the axes to sweep (gait
 parameters in the API's units, arena fields, controller settings, seeds) and how the runs go (backend, sim
-speed, cycles). :func:`load_grid` checks all of it, and every expanded point's script through the core
-(:func:`server.trials.script.parse_script` at the point's settings), before anything runs: a bad grid is a
-:class:`GridError` naming the file, the key and the value. The points are the cartesian product of the
-axes in file order (the last axis varies fastest), each with a stable ``point_id``.
-
-One run makes one row (:func:`row_from_trial`): the point's parameters, the run's status, the report's
-verdict and its metrics (per segment: the checks, and the ``locomotion`` and ``truth`` blocks when the
-report has them), the wall time and the error. :func:`write_csv` writes the table; the format and the
-columns are in docs/sweeps.md.
+speed, cycles). :func:`load_grid` checks the file's own keys and values and expands it: the points are the
+cartesian product of the axes in file order (the last axis varies fastest), each with a stable
+``point_id`` and its whole script. A bad grid is a :class:`GridError` naming the file, the key and the
+value. Each point's settings and script are then checked through the console's own checks by
+``server.sweep_exec.check_grid`` (the top layer: it needs the settings), before anything runs. The rows
+and the table are in :mod:`server.trials.sweep_table`; the format in docs/sweeps.md.
 """
 
 from __future__ import annotations
 
 import copy
-import csv
 import itertools
 import math
 import tomllib
@@ -33,12 +29,6 @@ BACKENDS = ("sim", "emulator")
 """Backends a sweep may run on: the twin, or the emulator (never the one real robot, many times at once)."""
 MAX_POINTS = 100_000
 """Largest grid :func:`load_grid` expands."""
-STATUSES = ("done", "error", "interrupted", "cancelled")
-"""A row's ``status``: the run finished its script (its verdict is data), or did not, and why."""
-HEAD_COLUMNS = ("status", "verdict", "error", "wall_s", "trial_time_s", "ticks", "segments", "trial_dir")
-"""The CSV's columns after ``point_id`` and the axes; the metric columns follow (docs/sweeps.md)."""
-METRIC_BLOCKS = ("locomotion", "truth")
-"""A segment's report blocks copied into the row, when the report has them (the twin's world metrics)."""
 
 _TOP_KEYS = ("name", "notes", "script", "sweep", "grid")
 _SWEEP_KEYS = ("backend", "speed", "cycles", "config", "metrics", "arena")
@@ -128,9 +118,9 @@ def cell(value: Any) -> str:
     return str(value)
 
 
-def _plain(value: Any) -> Any:
+def plain(value: Any) -> Any:
     """TOML values with lists as tuples (immutable, comparable)."""
-    return tuple(_plain(v) for v in value) if isinstance(value, list) else value
+    return tuple(plain(v) for v in value) if isinstance(value, list) else value
 
 
 def _toml_value(value: Any) -> Any:
@@ -150,10 +140,9 @@ def _flatten(table: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, 
 # ---------------------------------------------------------------------------------------------- the file
 
 
-def load_grid(path: Path | str, *, config_path: Path | None = None,
-              overrides: Mapping[str, Any] | None = None) -> Grid:
+def load_grid(path: Path | str, *, config_path: Path | None = None) -> Grid:
     """Read, check and expand the grid at ``path``; ``config_path`` (``--config``) replaces the file's
-    ``[sweep] config``, ``overrides`` are extra settings every run gets (tests). Raises GridError."""
+    ``[sweep] config``. Raises GridError."""
     p = Path(path)
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
@@ -163,12 +152,11 @@ def load_grid(path: Path | str, *, config_path: Path | None = None,
         raise GridError(p, None, f"not UTF-8 text: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise GridError(p, None, f"not valid TOML: {exc}") from None
-    return parse_grid(raw, path=p, config_path=config_path, overrides=overrides)
+    return parse_grid(raw, path=p, config_path=config_path)
 
 
-def parse_grid(raw: Mapping[str, Any], *, path: Path, config_path: Path | None = None,
-               overrides: Mapping[str, Any] | None = None) -> Grid:
-    """The checked grid of an already-parsed TOML document (see :func:`load_grid`)."""
+def parse_grid(raw: Mapping[str, Any], *, path: Path, config_path: Path | None = None) -> Grid:
+    """The checked, expanded grid of an already-parsed TOML document (see :func:`load_grid`)."""
     _known(raw, _TOP_KEYS, path=path, where="the grid's top level", prefix="")
     name = raw.get("name", path.stem)
     if not isinstance(name, str) or not name.strip():
@@ -202,7 +190,6 @@ def parse_grid(raw: Mapping[str, Any], *, path: Path, config_path: Path | None =
         raise GridError(path, "grid", f"{count} points; at most {MAX_POINTS} (split the study)")
     points = _expand(axes, script=script, path=path, backend=backend, speed=speed, cycles=cycles,
                      base_arena=dict(base_arena))
-    _check_points(points, path=path, config=config, overrides=overrides or {})
     return Grid(path=path, name=name.strip(), notes=notes, backend=backend, speed=speed, cycles=cycles,
                 config_path=config, metrics=tuple(metrics), script_name=str(script.get("name", "")),
                 axes=axes, points=points)
@@ -215,16 +202,18 @@ def _known(table: Mapping[str, Any], known: Sequence[str], *, path: Path, where:
 
 
 def _speed(options: Mapping[str, Any], backend: str, path: Path) -> float | None:
-    from server.settings import parse_sim_speed
-
+    """``max`` as math.inf, a number as it is: its range is the settings' (``check_grid``)."""
     if backend != "sim":
         if "speed" in options:
             raise GridError(path, "sweep.speed", f"the speed is the sim backend's; backend is {backend!r}")
         return None
-    try:
-        return parse_sim_speed(options.get("speed", "max"))
-    except ValueError as exc:
-        raise GridError(path, "sweep.speed", str(exc).removeprefix("sim.speed ")) from None
+    value = options.get("speed", "max")
+    if isinstance(value, str) and value.strip().lower() == "max":
+        return math.inf
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise GridError(path, "sweep.speed", f"must be \"max\" or physics seconds per wall second, "
+                        f"got {value!r}")
+    return float(value)
 
 
 def _cycles(value: Any, path: Path) -> float | None:
@@ -316,19 +305,19 @@ def _axes(table: Any, *, path: Path, backend: str, script: Mapping[str, Any]) ->
         if not isinstance(values, list) or not values:
             raise GridError(path, where, "must be a non-empty list of values (one per point), "
                             f"got {values!r:.80}")
-        plain = tuple(_plain(v) for v in values)
-        for i, v in enumerate(plain):
-            if v in plain[:i]:
+        given = tuple(plain(v) for v in values)
+        for i, v in enumerate(given):
+            if v in given[:i]:
                 raise GridError(path, where, f"the value {cell(v)} is given twice")
         if key == "seed":
-            for v in plain:
+            for v in given:
                 if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**32:
                     raise GridError(path, where, f"seeds must be integers in [0, 2^32), got {v!r}")
         if key == "gait":
-            for v in plain:
+            for v in given:
                 if v not in GAIT_NAMES:
                     raise GridError(path, where, f"must be one of {', '.join(GAIT_NAMES)}, got {v!r}")
-        axes.append(Axis(key=key, values=plain))
+        axes.append(Axis(key=key, values=given))
     return tuple(axes)
 
 
@@ -418,242 +407,3 @@ def _apply(script: Mapping[str, Any], params: tuple[tuple[str, Any], ...], *,
             step.pop("seconds", None)
             step["cycles"] = cycles
     return out
-
-
-def _check_points(points: Sequence[Point], *, path: Path, config: Path | None,
-                  overrides: Mapping[str, Any]) -> None:
-    """Every point's settings and script through the console's own checks (``load_settings``, then
-    ``parse_script`` at the point's geometry and speed margin); the first bad point, and how many."""
-    first: GridError | None = None
-    bad = 0
-    for point in points:
-        try:
-            point_settings(point, config_path=config, data_dir=Path("."), overrides=overrides, path=path)
-        except GridError as exc:
-            bad += 1
-            first = first or exc
-    if first is not None:
-        more = f" ({bad} of {len(points)} points are refused)" if bad > 1 else ""
-        raise GridError(first.path, first.key, first.message + more)
-
-
-def point_settings(point: Point, *, config_path: Path | None, data_dir: Path,
-                   overrides: Mapping[str, Any] | None = None, path: Path | None = None) -> tuple[Any, Any]:
-    """(Settings, TrialScript) of one point, recording into ``data_dir``: the checks of ``milr trial``
-    (the script's ``[settings]`` over the point's). Raises GridError naming the point and the value."""
-    from server.settings import load_settings
-    from server.trials.script import ScriptError, parse_script, parse_settings
-
-    where = path or Path(f"{point.point_id}/script.toml")
-    raw = tomllib.loads(point.script_toml)
-    prefix = f"point {point.point_id} ({point.label()})"
-    try:
-        script_settings = parse_settings(raw.get("settings", {}), path=where)
-        settings = load_settings(config_path=config_path, overrides={
-            "server.data_dir": data_dir, **point.overrides(), **(overrides or {}), **script_settings})
-        script = parse_script(raw, path=where, geometry=settings.robot.geometry,
-                              speed_margin=settings.controller.speed_margin)
-    except ScriptError as exc:
-        step = f"step {exc.step}: " if exc.step is not None else ""
-        raise GridError(where, _axis_of(exc.field, point), f"{prefix}: {step}{exc.message}") from None
-    except ValueError as exc:  # ConfigError and the settings' own checks
-        raise GridError(where, _axis_in(str(exc), point), f"{prefix}: {exc}") from None
-    return settings, script
-
-
-def _axis_of(field: str | None, point: Point) -> str:
-    """The grid key behind a refused script field: its axis when swept, else the script's field."""
-    if field is None:
-        return "script"
-    for key, _ in point.params:
-        if field in (key, f"settings.{key.removeprefix('settings.')}") or key == f"settings.{field}":
-            return f"grid.{key}"
-    return f"script.{field}"
-
-
-def _axis_in(message: str, point: Point) -> str:
-    """The grid key a settings error is about: the first swept setting it names, else the settings."""
-    for key, _ in point.params:
-        name = {"seed": "sim.seed"}.get(key, key.removeprefix("settings."))
-        if name in message:
-            return f"grid.{key}"
-    return "settings"
-
-
-# ---------------------------------------------------------------------------------------------- rows
-
-
-def base_row(point: Point) -> dict[str, Any]:
-    """The row of a point before it ran: its id and parameters."""
-    return {"point_id": point.point_id, **dict(point.params)}
-
-
-def row_from_trial(report: Mapping[str, Any] | None, info: Any) -> dict[str, Any]:
-    """The report's part of a row: the verdict, the trial's length and each segment's metrics, flattened
-    as ``seg<i>.<name>`` (its locomotion block as ``seg<i>.locomotion.<key>``, the truth block's verdict and
-    encoder-estimate error as ``seg<i>.truth.<key>``). A block the report lacks is simply absent."""
-    report = report or {}
-    out: dict[str, Any] = {
-        "verdict": report.get("verdict"),
-        "trial_time_s": _round(getattr(info, "duration_s", None)),
-        "ticks": getattr(info, "ticks", None),
-    }
-    if "truth_verdict" in report:
-        out["truth_verdict"] = report["truth_verdict"]
-    segments = [s for s in report.get("segments") or () if isinstance(s, Mapping)]
-    out["segments"] = len(segments)
-    for n, seg in enumerate(segments):
-        i = seg.get("index", n)
-        gait = seg.get("gait")
-        out[f"seg{i}.gait"] = gait.get("name") if isinstance(gait, Mapping) else None
-        out.update(_criteria(seg, f"seg{i}."))
-        if isinstance(seg.get("locomotion"), Mapping):
-            out.update(_scalars(seg["locomotion"], f"seg{i}.locomotion."))
-        truth = seg.get("truth")
-        if isinstance(truth, Mapping):
-            out.update(_criteria(truth, f"seg{i}.truth.", lengths=False))
-            estimate = truth.get("estimate")
-            if isinstance(estimate, Mapping):  # the pooled figures (its per-joint list stays in the report)
-                out.update(_scalars({k: v for k, v in estimate.items() if k != "joints"},
-                                    f"seg{i}.truth.estimate."))
-    if isinstance(report.get("locomotion"), Mapping):  # the whole trial's motion
-        out.update(_scalars(report["locomotion"], "locomotion."))
-    return out
-
-
-def _criteria(block: Mapping[str, Any], prefix: str, *, lengths: bool = True) -> dict[str, Any]:
-    """A segment's (or its truth block's) verdict and check counts, and its cycles and frequency."""
-    checks = [c for c in block.get("checks") or () if isinstance(c, Mapping)]
-    out: dict[str, Any] = {f"{prefix}verdict": block.get("verdict")}
-    if lengths:
-        out[f"{prefix}cycles"] = _round(block.get("cycles"))
-        out[f"{prefix}frequency_hz"] = _round(block.get("frequency_hz"))
-    out[f"{prefix}checks_failed"] = sum(c.get("result") == "fail" for c in checks)
-    out[f"{prefix}checks_not_checkable"] = sum(c.get("result") == "not_checkable" for c in checks)
-    return out
-
-
-def _round(x: Any) -> Any:
-    """A float to 6 digits (NaN and inf: None); anything else as it is."""
-    if isinstance(x, float):
-        return round(x, 6) + 0.0 if math.isfinite(x) else None
-    return x
-
-
-def _scalars(block: Mapping[str, Any], prefix: str) -> dict[str, Any]:
-    """Numbers, strings and booleans of a block (nested blocks dotted; lists of scalars kept as lists)."""
-    out: dict[str, Any] = {}
-    for key, value in block.items():
-        if isinstance(value, Mapping):
-            out.update(_scalars(value, f"{prefix}{key}."))
-        elif isinstance(value, list | tuple):
-            if all(v is None or isinstance(v, int | float | str | bool) for v in value):
-                out[f"{prefix}{key}"] = [_round(v) for v in value]
-        elif value is None or isinstance(value, int | float | str | bool):
-            out[f"{prefix}{key}"] = _round(value)
-    return out
-
-
-def columns(grid: Grid, rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The CSV header: ``point_id``, the axes, :data:`HEAD_COLUMNS`, then every metric column any row has
-    (in first-seen order, rows in point order)."""
-    head = ["point_id", *grid.swept, *HEAD_COLUMNS]
-    seen = dict.fromkeys(head)
-    for row in rows:
-        for key in row:
-            seen.setdefault(key)
-    return list(seen)
-
-
-def write_csv(grid: Grid, rows: Sequence[Mapping[str, Any]], path: Path) -> list[str]:
-    """One row per point, in point order; returns the header."""
-    header = columns(grid, rows)
-    tmp = path.with_name(path.name + ".part")
-    with tmp.open("w", newline="", encoding="utf-8") as f:
-        writer = csv.writer(f)
-        writer.writerow(header)
-        for row in rows:
-            writer.writerow([cell(row.get(k)) for k in header])
-    tmp.replace(path)  # never a half-written table beside a finished sweep
-    return header
-
-
-DEFAULT_METRICS = ("locomotion.body_lengths_per_cycle", "locomotion.heading_change_deg",
-                   "locomotion.axis_angle_deg", "locomotion.cost_of_transport",
-                   "locomotion.lattice.head_through", "locomotion.lattice.max_head_x_m",
-                   "truth.estimate.rms_deg")
-"""The world metrics plotted by default, per segment (``seg<i>.`` + these), when the rows have them."""
-
-
-def default_metrics(grid: Grid, header: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The columns to plot: the grid's ``metrics``, else :data:`DEFAULT_METRICS` of every segment the rows
-    have values for (metric first, then segment), else the wall time."""
-    if grid.metrics:
-        return list(grid.metrics)
-    found = []
-    for metric in DEFAULT_METRICS:
-        for column in header:
-            seg, _, rest = column.partition(".")
-            if rest == metric and seg.startswith("seg") and any(numeric(r.get(column)) for r in rows):
-                found.append(column)
-    return found or ["wall_s"]
-
-
-def numeric(x: Any) -> float | None:
-    """A plottable number (a boolean counts 0 or 1, so its mean is a share), or None."""
-    if isinstance(x, bool):
-        return float(x)
-    return float(x) if isinstance(x, int | float) and math.isfinite(x) else None
-
-
-# ---------------------------------------------------------------------------------------------- summary
-
-
-@dataclass(frozen=True)
-class Group:
-    """The runs of one parameter combination, seeds pooled (a line of the summary)."""
-
-    params: tuple[tuple[str, Any], ...]
-    rows: tuple[Mapping[str, Any], ...]
-
-    def count(self, key: str, value: str) -> int:
-        """Rows whose ``key`` is ``value``; verdicts count only the finished runs (an error's is partial)."""
-        return sum(r.get(key) == value and (key != "verdict" or r.get("status") == "done") for r in self.rows)
-
-    def mean(self, column: str) -> float | None:
-        """Mean over the finished runs (a boolean column: the share that is true)."""
-        xs = [x for r in self.rows if r.get("status") == "done" and (x := numeric(r.get(column))) is not None]
-        return sum(xs) / len(xs) if xs else None
-
-
-def groups(grid: Grid, rows: Sequence[Mapping[str, Any]]) -> list[Group]:
-    """Rows grouped by every axis but ``seed``, in point order."""
-    keys = [k for k in grid.swept if k != "seed"]
-    out: dict[tuple[Any, ...], list[Mapping[str, Any]]] = {}
-    for row in rows:
-        out.setdefault(tuple(_plain(row.get(k)) for k in keys), []).append(row)
-    return [Group(tuple(zip(keys, combo, strict=True)), tuple(rs)) for combo, rs in out.items()]
-
-
-def summary_table(grid: Grid, rows: Sequence[Mapping[str, Any]], metrics: Sequence[str], *,
-                  max_lines: int = 60) -> str:
-    """The printed summary: one line per parameter combination (seeds pooled) with the run counts and the
-    mean of the first metrics over the finished runs."""
-    shown = list(metrics[:3])
-    head = [k for k in grid.swept if k != "seed"] + ["runs", "pass", "fail", "n/c", "errors"] + shown
-    lines = []
-    for g in groups(grid, rows):
-        errors = len(g.rows) - g.count("status", "done")
-        nc = g.count("verdict", "not_checkable")
-        values = [cell(v) for _, v in g.params] + [str(len(g.rows)), str(g.count("verdict", "pass")),
-                                                   str(g.count("verdict", "fail")), str(nc), str(errors)]
-        values += ["" if g.mean(m) is None else f"{g.mean(m):.4g}" for m in shown]
-        lines.append(values)
-    more = len(lines) - max_lines
-    lines = lines[:max_lines]
-    widths = [max(len(h), *(len(r[i]) for r in lines)) if lines else len(h) for i, h in enumerate(head)]
-    text = ["  ".join(v.ljust(widths[i]) for i, v in enumerate(r)).rstrip() for r in (head, *lines)]
-    text.insert(1, "  ".join("-" * w for w in widths))
-    if more > 0:
-        text.append(f"... {more} more combinations in the CSV")
-    return "\n".join(text) + "\n"

@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from server.trials.html import _CSS, _W, _e, _Frame, _path, _svg, _ticks
-from server.trials.sweep import STATUSES, Grid, cell, numeric, summary_table
+from server.trials.sweep import Grid, cell
+from server.trials.sweep_table import STATUSES, numeric, summary_table
 
 _H = 220
 _PAD_L, _PAD_T, _PAD_B = 52, 10, 24

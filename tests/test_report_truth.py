@@ -296,3 +296,19 @@ def test_the_table_and_the_page_show_the_truth_blocks() -> None:
                    "positive mechanical power", "1.5 kg", "encoder-only criteria"):
         assert needle in text_of_page
     assert "http" not in page.replace('xmlns="http://www.w3.org/2000/svg"', "")
+
+
+def test_true_joints_that_hold_no_wave_fail_their_amplitudes_and_name_why_there_is_no_frequency() -> None:
+    # At a high G the slack band can swallow the whole wave: the true joints only creep. The encoders'
+    # readings are the command here, so only the truth side sees it.
+    states = _with_world(_run(LU, 10.0, measure=_exact), com=lambda t: (0.0, 0.0))
+    for s in states:
+        s["world"]["alpha_true_deg"] = [0.5 * s["t"] + j for j in range(5)]  # a slow drift, no wave
+    report = build_report(states)
+    (seg,) = report["segments"]
+    assert report["verdict"] == "pass" and report["truth_verdict"] == "fail"
+    truth = {(c["check"], c["joint"]): c for c in seg["truth"]["checks"]}
+    freq = truth[("temporal_frequency", None)]
+    assert freq["result"] == "not_checkable" and "no wave in the measured joints" in freq["reason"]
+    amplitudes = [c for (kind, _), c in truth.items() if kind == "amplitude"]
+    assert len(amplitudes) == 5 and all(c["result"] == "fail" and c["measured"] < 5 for c in amplitudes)

@@ -144,8 +144,15 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
                             + "; ".join(joint_reason.values()))
     checks: list[dict] = []
     f_meas, direction = math.nan, 0
+    freq_reason = wave_reason
     if wave_reason is None:
-        f_meas = estimate_frequency(t, meas[:, seen], window_cycles=min(1.0, cycles / 2)).frequency_hz
+        try:
+            f_meas = estimate_frequency(t, meas[:, seen], window_cycles=min(1.0, cycles / 2)).frequency_hz
+        except ValueError as exc:
+            # The joints are seen but hold no wave (e.g. a slack band wider than the wave at a high G): no
+            # frequency to name; the amplitudes, fitted at the commanded one, show how little they follow.
+            freq_reason = f"no wave in the measured joints to take a frequency from ({exc})"
+    f_fit = f_meas if math.isfinite(f_meas) else f_cmd
     amp_deg = math.degrees
     for j in range(n):
         a_cmd = math.nan
@@ -154,7 +161,7 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
         reason = short or joint_reason.get(j)
         a_meas = math.nan
         if reason is None:
-            a_meas = fit_sinusoid(t, meas[:, j], frequency_hz=f_meas).amplitude
+            a_meas = fit_sinusoid(t, meas[:, j], frequency_hz=f_fit).amplitude
         checks.append(_check("amplitude", j, amp_deg(a_cmd), amp_deg(a_meas), "deg", tol.tolerance_deg,
                              label="amplitude", reason=reason, observable_share=_num(share[j], 3)))
     xi_reason = wave_reason or (None if len(seen) >= 2 else f"spatial frequency needs 2 observable joints, "
@@ -163,7 +170,7 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
     if xi_reason is None:
         phases = np.full(n, np.nan)
         for j in seen:
-            phases[j] = fit_sinusoid(t, meas[:, j], frequency_hz=f_meas).phase
+            phases[j] = fit_sinusoid(t, meas[:, j], frequency_hz=f_fit).phase
         try:
             spatial = fit_spatial_frequency(phases, p.name, xi_hint=p.xi,
                                             flip_compensation=p.flip_compensation)
@@ -175,7 +182,7 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
     signed = f_meas * (direction or (1 if p.omega >= 0 else -1))
     checks.append(_check("temporal_frequency", None, p.omega, signed, "Hz",
                          tol.frequency_tolerance * abs(p.omega), label="temporal frequency", digits=3,
-                         reason=wave_reason, direction_known=bool(direction)))
+                         reason=freq_reason, direction_known=bool(direction)))
     drift_reason = wave_reason
     slope = worst = math.nan
     if drift_reason is None:

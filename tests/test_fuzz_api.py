@@ -49,7 +49,7 @@ LEASED_ROUTES = frozenset({
     ("PUT", "/api/gait"), ("PATCH", "/api/gait"), ("PUT", "/api/morphology"), ("POST", "/api/run"),
     ("POST", "/api/home"), ("POST", "/api/reset"), ("POST", "/api/reconnect"),
     ("POST", "/api/motors/{motor_id}/reboot"), ("POST", "/api/lease/heartbeat"), ("DELETE", "/api/lease"),
-    ("POST", "/api/trials"), ("POST", "/api/trials/current/stop"),
+    ("POST", "/api/trials"), ("POST", "/api/trials/current/stop"), ("PUT", "/api/arena"),
 })
 """Routes that need a valid lease id: without one they must never be accepted."""
 
@@ -57,7 +57,7 @@ WITH_INPUT = frozenset({("PUT", "/api/gait"), ("PATCH", "/api/gait"), ("PUT", "/
                         ("POST", "/api/motors/{motor_id}/reboot"), ("POST", "/api/lease"),
                         ("POST", "/api/trials"), ("GET", "/api/trials/{trial_id}"),
                         ("GET", "/api/trials/{trial_id}/mcap"), ("GET", "/api/trials/{trial_id}/csv"),
-                        ("GET", "/api/trials/{trial_id}/report.html")})
+                        ("GET", "/api/trials/{trial_id}/report.html"), ("PUT", "/api/arena")})
 """Routes with a body or a path parameter."""
 
 TIMED_OUT_OK = frozenset({("POST", "/api/reset"), ("POST", "/api/reconnect"),
@@ -164,6 +164,7 @@ ROUTES = (
     ("POST", "/api/trials"), ("POST", "/api/trials/current/stop"), ("GET", "/api/trials"),
     ("GET", "/api/trials/{trial_id}"), ("GET", "/api/trials/{trial_id}/mcap"),
     ("GET", "/api/trials/{trial_id}/csv"), ("GET", "/api/trials/{trial_id}/report.html"),
+    ("GET", "/api/arena"), ("PUT", "/api/arena"),
 )
 """Every operation of the schema; ``test_every_endpoint_is_fuzzed`` keeps the list complete."""
 

@@ -6,6 +6,7 @@ A real uvicorn serves the app built by ``server.app.build`` (as ``milr serve``) 
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -114,3 +115,42 @@ def test_without_mujoco_the_console_still_works_and_says_how_to_get_the_twin(tmp
         "print(c.controller.snapshot().backend, c.controller.snapshot().mode); c.stop()")
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["emulator", "idle"]
+
+
+def test_fuzzed_arena_bodies_on_the_twin_never_5xx_and_a_refusal_changes_nothing() -> None:
+    """PUT /api/arena from the live schema (valid and schema-violating bodies, as schemathesis makes them),
+    idle with the lease on the twin, where a valid one really rebuilds the world."""
+    import schemathesis
+    from hypothesis import HealthCheck, Phase, given, settings
+    from hypothesis import strategies as st
+    from schemathesis.generation import GenerationMode
+
+    with emulator_controller(backend="sim") as (controller, app), live_server(app) as url:
+        lease = controller.acquire_lease("fuzzer").lease_id
+        operation = schemathesis.openapi.from_url(f"{url}/openapi.json")["/api/arena"]["PUT"]
+        seen: dict[int, int] = {}
+
+        @settings(max_examples=40, deadline=None, phases=[Phase.explicit, Phase.generate],
+                  suppress_health_check=list(HealthCheck))
+        @given(case=st.one_of(operation.as_strategy(GenerationMode.POSITIVE),
+                              operation.as_strategy(GenerationMode.NEGATIVE)))
+        def run(case: object) -> None:
+            controller.heartbeat(lease)
+            before = controller.snapshot().arena
+            case.headers = {**(case.headers or {}), "X-Lease": lease}  # type: ignore[attr-defined]
+            response = case.call(base_url=url, timeout=30)  # type: ignore[attr-defined]
+            seen[response.status_code] = seen.get(response.status_code, 0) + 1
+            assert response.status_code < 500, response.text
+            if response.status_code >= 400:
+                assert "detail" in response.json()
+                start = controller.snapshot().tick
+                wait_until(lambda: controller.snapshot().tick >= start + 2)
+                assert controller.snapshot().arena == before
+            else:
+                assert response.status_code == 200
+                kind = json.loads(response.request.body)["kind"]  # the body sent: the new world has it
+                wait_until(lambda: controller.snapshot().arena.kind == kind)
+
+        run()
+    # Both sides were exercised: rebuilt worlds and refused bodies.
+    assert seen.get(200, 0) > 0 and sum(v for k, v in seen.items() if 400 <= k < 500) > 0, seen

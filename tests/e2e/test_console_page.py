@@ -440,9 +440,16 @@ def test_the_joints_card_shows_not_observable_with_the_interval(page: Page, serv
         # An interval, lo <= hi, within the bend limit.
         lo, hi = (int(v) for v in INTERVAL.match(cell.inner_text()).groups())  # type: ignore[union-attr]
         assert -71 <= lo <= hi <= 71
-        # Observable joints show a number, never the interval.
-        shown = page.locator('#joints tbody tr[data-observable="true"] td:nth-child(3)').all_inner_texts()
-        assert all(re.fullmatch(r"-?\d+\.\d°", t) for t in shown), shown
+        # Observable joints show a number, never the interval: each row's flag and text read in one go,
+        # polled, since the table is redrawn at 20 Hz (one CI run saw a flagged row with the other text).
+        def rows_agree() -> list[list[str]] | None:
+            rows = page.evaluate("""() => [...document.querySelectorAll('#joints tbody tr')].map(
+                tr => [tr.dataset.observable, tr.cells[2].innerText])""")
+            ok = all(re.fullmatch(r"-?\d+\.\d°", text) for flag, text in rows if flag == "true") and all(
+                INTERVAL.match(text) for flag, text in rows if flag == "false")
+            return rows if ok else None
+
+        wait_until(rows_agree, timeout_s=5.0, what="every observable joint showing a number")
     finally:
         restore_defaults(served, page)
 

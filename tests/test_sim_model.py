@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -16,11 +17,8 @@ import kinematics as kin
 from hardware.arenas import FLAT, Arena
 from hardware.config import default_config
 from hardware.interface import Robot
-
-mujoco = pytest.importorskip("mujoco")
-
-from hardware.sim import MUJOCO_MISSING, SimRobot  # noqa: E402
-from hardware.sim.model import build_model, model_index  # noqa: E402
+from hardware.sim import MUJOCO_MISSING, SimRobot
+from hardware.sim.model import build_model, model_index
 
 CFG = default_config()
 GEO = CFG.geometry

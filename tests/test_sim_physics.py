@@ -15,17 +15,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
-import pytest
 
 import kinematics as kin
 from hardware.arenas import FLAT, Arena
 from hardware.config import default_config
-from server.core import Controller, ControllerConfig, MotorIds, Rejected, Run, SetGait, State
-
-pytest.importorskip("mujoco")
-
 from hardware.sim import SimRobot
 from hardware.sim.model import DEFAULT_PARAMS
+from server.core import Controller, ControllerConfig, MotorIds, Rejected, Run, SetGait, State
 
 FloatArray = npt.NDArray[np.float64]
 DEG = math.pi / 180

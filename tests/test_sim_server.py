@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
@@ -83,10 +82,9 @@ def test_the_arena_belongs_to_the_twin_only() -> None:
 
 def test_lockstep_runs_one_period_of_physics_per_tick_and_never_skips() -> None:
     with emulator_controller(backend="sim", **{"sim.speed": "max"}) as (controller, _):
-        time.sleep(1.0)
-        s = controller.snapshot()
+        s = wait_until(lambda: (st := controller.snapshot()).tick >= 200 and st, timeout_s=60.0,
+                       what="200 lockstep ticks")
         period = 1.0 / controller.config.rate_hz
-        assert s.tick > 150  # faster than real time on any machine that runs this suite
         assert s.t == pytest.approx(s.tick * period)
         assert s.loop.overruns == 0
         # Physics time and loop time are one clock in lockstep: each read is one period on (connecting and

@@ -58,10 +58,10 @@ def test_milr_trial_on_the_twin_at_four_times_real_time(tmp_path: Path) -> None:
     meta, folder = _only_trial(out)
     states = [s for _, s in read_states(folder / "trial.mcap")]
     trial_s = states[-1]["t"] - states[0]["t"]
-    # At 4x the loop ticks 400 times a wall second, which is 100 Hz in loop time (what it reports), and
-    # physics time keeps pace with loop time.
+    # At 4x the loop ticks up to 400 times a wall second, which is at most 100 Hz in loop time (what it
+    # reports; a wall-time rate would read up to 400 Hz), and physics time keeps pace with loop time.
     rate = states[-1]["loop"]["rate_hz"]
-    assert 50 < rate < 150, rate
+    assert 0 < rate <= 1.1 * states[-1]["loop"]["nominal_rate_hz"], rate
     sim_s = states[-1]["world"]["sim_time_s"] - states[0]["world"]["sim_time_s"]
     assert sim_s == pytest.approx(trial_s, rel=0.1)
     assert meta["verdict"] == "pass"

@@ -22,9 +22,7 @@ from typing import Any
 
 from hardware.arenas import FLAT, Arena
 from kinematics.geometry import RobotGeometry
-
-G_ACCEL = 9.81
-"""Gravity, m/s^2."""
+from kinematics.locomotion import GRAVITY_M_S2, MODULE_MASS_KG
 
 
 @dataclass(frozen=True)
@@ -33,7 +31,7 @@ class SimParams:
 
     timestep_s: float = 0.002
     """Physics step, s: five steps per 10 ms controller tick."""
-    module_mass_kg: float = 0.25
+    module_mass_kg: float = MODULE_MASS_KG
     """Mass of one module, kg (paper Table I: 0.25 kg, 1.5 kg for six)."""
     base_mass_kg: float = 0.02
     """Part of a module's mass carried by its rolling base body (the turning housing), kg."""
@@ -105,7 +103,7 @@ def model_xml(geometry: RobotGeometry, arena: Arena = FLAT, *, params: SimParams
         '<mujoco model="morphing_milr">',
         '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{_f(p.timestep_s)}" integrator="implicitfast" cone="elliptic" '
-        f'solver="Newton" iterations="{p.solver_iterations}" gravity="0 0 {_f(-G_ACCEL)}"/>',
+        f'solver="Newton" iterations="{p.solver_iterations}" gravity="0 0 {_f(-GRAVITY_M_S2)}"/>',
         '  <visual><global offwidth="640" offheight="480"/></visual>',
         "  <worldbody>",
         # Ground and posts take priority, so their friction (not the body's) sets each contact's.

@@ -198,9 +198,13 @@ class RobotView:
     def clear_trail(self) -> None:
         """Forget the head's trail (a replay seeks)."""
         with self._draw_lock, self.server.atomic():
-            if self.trail is not None:
-                self.trail.clear()
-                self.trail.flush(force=True)
+            self._restart_trail()
+
+    def _restart_trail(self) -> None:
+        """Empty the trail and send that at once (the caller holds the draw lock)."""
+        if self.trail is not None:
+            self.trail.clear()
+            self.trail.flush(force=True)
 
     def _ensure_world_frame(self) -> viser.FrameHandle:
         if self.world_frame is None:
@@ -225,9 +229,7 @@ class RobotView:
         if self.world_frame is not None:
             self.world_frame.position = (0.0, 0.0, 0.0)
         self.body_frame_axes.wxyz = (1.0, 0.0, 0.0, 0.0)
-        if self.trail is not None:
-            self.trail.clear()
-            self.trail.flush(force=True)
+        self._restart_trail()
 
     def _style_measured(self, *, estimate: bool) -> None:
         # With the truth drawn solid, the encoders' estimate is a wireframe over it: where the two part
@@ -249,9 +251,7 @@ class RobotView:
         if self.arena_nodes is not None:
             self.arena_nodes.remove()
             self.arena_nodes = None
-        if self.trail is not None:
-            self.trail.clear()
-            self.trail.flush(force=True)
+        self._restart_trail()
         if key is _NO_ARENA:
             self.ground.visible = True
             return
@@ -304,7 +304,7 @@ class RobotView:
             if world.alpha_true is not None and world.beta_true is not None:
                 frames_true = kin.forward_kinematics(world.alpha_true, world.beta_true, g)
             chassis = kin.body_frame(frames_true, geometry=g, previous=self._previous_body)
-            head = world.head_matrix()
+            head = pose_matrix(world.head_wxyz, world.head_origin)
             body_axes = head @ chassis
         self._previous_body = chassis
 

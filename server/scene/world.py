@@ -22,7 +22,6 @@ import numpy as np
 import numpy.typing as npt
 import trimesh
 import viser
-import viser.transforms as vtf
 
 from hardware.arenas import Arena
 from server.core.state import WorldState
@@ -63,13 +62,6 @@ class WorldPose:
     """True bend per joint, rad (None when the backend gave none)."""
     beta_true: FloatArray | None = None
     """True absolute bending-plane angle per joint, rad."""
-
-    def head_matrix(self) -> FloatArray:
-        """4x4 pose of the head frame in the world."""
-        out = np.eye(4)
-        out[:3, :3] = vtf.SO3(self.head_wxyz).as_matrix()
-        out[:3, 3] = self.head_origin
-        return out
 
 
 def make_world_pose(

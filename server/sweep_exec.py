@@ -97,7 +97,7 @@ def run_point(task: RunTask) -> dict[str, Any]:
         row.update(row_from_trial(report, done.info))
         row["trial_dir"] = str(store.mcap_path(done.info.id).parent.relative_to(task.out_dir))
         if done.interrupted:
-            row.update(status="interrupted", error=f"interrupted at step {_step_of(done.info.notes)}")
+            row.update(status="interrupted", error=f"interrupted at step {done.step}")
         elif done.problem is not None:
             row["error"] = done.problem  # the robot could not carry on: the script did not finish
         elif done.info.error or done.info.report_error:
@@ -123,11 +123,6 @@ def run_point(task: RunTask) -> dict[str, Any]:
             handler.close()
     row["wall_s"] = round(time.monotonic() - started, 3)
     return row
-
-
-def _step_of(notes: str) -> str:
-    marker = "[interrupted by the operator at step "
-    return notes.split(marker, 1)[1].split("]", 1)[0] if marker in notes else "?"
 
 
 def failed_row(point: Point, status: str, error: str) -> dict[str, Any]:

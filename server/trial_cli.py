@@ -100,6 +100,8 @@ class Recorded:
     """Why the robot could not carry on (a fault, an e-stop, a transition that gave up), or None."""
     interrupted: bool
     """Ctrl-C stopped the script (a controlled stop; the notes name the step)."""
+    step: int
+    """The step the script was at when it stopped (1-based, as the notes name it); 0 once every step ran."""
 
 
 def _record_and_run(console: Any, script: Any, *, progress: bool) -> int:
@@ -138,7 +140,7 @@ def record_script(console: Any, script: Any, *, progress: bool) -> Recorded:
         info = _mark(store, info, f"[interrupted by the operator at step {runner.step_number}]")
     elif problem is not None:
         info = _mark(store, info, f"[aborted: {problem}]")
-    return Recorded(info=info, problem=problem, interrupted=interrupted)
+    return Recorded(info=info, problem=problem, interrupted=interrupted, step=runner.step_number)
 
 
 def _mark(store: Any, info: Any, note: str) -> Any:

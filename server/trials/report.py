@@ -22,6 +22,7 @@ import kinematics as kin
 from kinematics.analysis import estimate_frequency, fit_sinusoid, fit_spatial_frequency, phase_drift
 from server.trials import truth as gt
 from server.trials.series import SETTLE_CYCLES, FloatArray, Segment, TrialSeries, WorldSeries
+from server.trials.series import json_number as _num
 
 PASS, FAIL, NOT_CHECKABLE = "pass", "fail", "not_checkable"
 _WAVES = ("lateral_undulation", "sidewinding", "rolling")
@@ -49,13 +50,6 @@ class Tolerances:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         if self.min_observable_share > 1:
             raise ValueError(f"min_observable_share must be <= 1, got {self.min_observable_share!r}")
-
-
-def _num(x: float | None, digits: int = 4) -> float | None:
-    """A JSON number (NaN and inf are not JSON: None)."""
-    if x is None or not math.isfinite(x):
-        return None
-    return round(float(x), digits) + 0.0  # + 0.0: no "-0" in the table
 
 
 def _fmt(x: float | None, digits: int) -> str:

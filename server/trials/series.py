@@ -82,6 +82,13 @@ class Segment:
     """The planes it ran in: ``{"name", "beta_deg"}``."""
 
 
+def json_number(x: float | None, digits: int = 4) -> float | None:
+    """A number for the report's JSON, rounded (NaN and inf are not JSON: None; + 0.0: no "-0")."""
+    if x is None or not math.isfinite(x):
+        return None
+    return round(float(x), digits) + 0.0
+
+
 @dataclass(frozen=True, eq=False)
 class WorldSeries:
     """Per-tick ground truth of a physics backend (the states' ``world``), SI; NaN on a tick without it."""

@@ -20,6 +20,7 @@ import kinematics as kin
 from hardware.arenas import Arena
 from kinematics.locomotion import MIN_SPEED_M_S
 from server.trials.series import FloatArray, TrialSeries
+from server.trials.series import json_number as _num
 
 POWER_MODEL = ("the physics twin's motor_power_w: the positive mechanical power of all motors, per spool "
                "max(0, cable tension x reel-in speed) plus per rolling base max(0, torque x speed); no "
@@ -28,13 +29,6 @@ POWER_MODEL = ("the physics twin's motor_power_w: the positive mechanical power 
                "duration")
 VERDICT_BASIS = ("the verdict is the encoder-only criteria; truth_verdict checks the same criteria against "
                  "the physics twin's ground truth (alpha_true, beta_true) and does not change it")
-
-
-def _num(x: float | None, digits: int = 4) -> float | None:
-    """A JSON number, as the report's (NaN and inf are not JSON: None)."""
-    if x is None or not math.isfinite(x):
-        return None
-    return round(float(x), digits) + 0.0
 
 
 @dataclass(frozen=True)

@@ -306,6 +306,24 @@ def test_a_motor_that_does_not_follow_its_goal_is_a_fault_naming_it(rig: Rig) ->
     assert fault.motor_id == 5 and "motor 5" in fault.message
 
 
+def test_the_tracking_hold_runs_in_loop_time_not_on_the_wall_clock(rig: Rig) -> None:
+    # A twin in lockstep runs many ticks per wall second: the hold must count the robot's time (t), so a
+    # spool that stays off its goal is a fault after tracking_hold_s of ticks even with the clock frozen.
+    c, clock = rig
+    lease = _leased_run(c, clock)
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    emu.motors[5].write_item("Torque_Enable", 0)
+    t = clock.now
+    for _ in range(round(5 * c.config.tracking_hold_s / DT)):
+        c.heartbeat(lease)
+        t += DT
+        c.loop.tick(t=t, dt=DT)  # clock.now never moves
+        if c.snapshot().safety == "fault":
+            break
+    fault = next(f for f in c.snapshot().faults if f.code == "motor_not_following")
+    assert fault.motor_id == 5
+
+
 def test_an_estop_that_cannot_reach_the_bus_says_so_and_is_retried(rig: Rig) -> None:
     c, clock = rig
     _leased_run(c, clock)

@@ -134,6 +134,9 @@ class GaitLoop:
         self.stats = LoopStats(nominal_rate_hz=self.config.rate_hz)
         self.period = 1.0 / self.config.rate_hz
         self.tick_index = 0
+        self.loop_t = 0.0
+        """Loop time of the tick being run, s (``State.t``): physics time on a twin run faster than real
+        time."""
         self.last_meas: MeasuredState | None = None
         self.last_estimate: kin.AlphaEstimate | None = None
         self.meas_fresh = False
@@ -181,11 +184,8 @@ class GaitLoop:
             t0 = time.monotonic()
             k = prev_k = 0
             while not stop.is_set():
-                deadline = t0 + k * wall
-                if lockstep:
-                    self._wait_until(0.0)  # an e-stop that came in during the last tick still acts now
-                else:
-                    self._wait_until(deadline)
+                deadline = t0 + k * wall  # lockstep: t0, already past, so no wait (an e-stop still acts)
+                self._wait_until(deadline)
                 start = time.monotonic()
                 self.tick(t=k * period, dt=(k - prev_k) * period, index=k)
                 started.set()
@@ -232,6 +232,7 @@ class GaitLoop:
     def tick(self, *, t: float, dt: float, index: int | None = None) -> State:
         """One read -> update -> write cycle at loop time ``t``, ``dt`` after the previous one."""
         self.tick_index = self.tick_index + 1 if index is None else index
+        self.loop_t = t
         try:
             self._tick(dt)
         except Exception as exc:
@@ -280,7 +281,9 @@ class GaitLoop:
             return
         self._accept_read(meas)
         if self.safety == "ok":
-            self._check_tracking(meas, now)
+            # How long a motor has been off its goal is the robot's time, not the operator's: loop time,
+            # which a twin at --sim-speed K (or lockstep) runs faster than the wall clock.
+            self._check_tracking(meas, self.loop_t)
 
     def _accept_read(self, meas: MeasuredState) -> None:
         self.last_meas = meas

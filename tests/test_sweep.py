@@ -23,8 +23,9 @@ from server.trials.sweep_table import HEAD_COLUMNS
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "examples" / "sweeps" / "smoke.toml"
 
-# Two gait points that run, and two that fault at once on the twin (a 0.001 mm tracking tolerance, held for
-# 0.05 s, that no spool keeps): the core accepts the script, the robot cannot carry on: an error row.
+# Two gait points that run, and two that fault early on the twin (a 0.001 mm tracking tolerance, held for
+# 0.05 s of loop time, that no spool keeps: one encoder tick is 15 um of cable): the core accepts the script,
+# the robot cannot carry on: an error row.
 GRID = """\
 name = "sweep test"
 [sweep]

@@ -22,7 +22,12 @@ from typing import Any
 
 from hardware.arenas import FLAT, Arena
 from kinematics.geometry import RobotGeometry
-from kinematics.locomotion import GRAVITY_M_S2, MODULE_MASS_KG
+from kinematics.locomotion import MODULE_MASS_KG
+
+G_ACCEL = 9.81
+"""Gravity of the twin's world, m/s^2. Not kinematics.GRAVITY_M_S2 (9.80665, the report's): the twin's
+results and tests were made at 9.81, and its lattice runs are chaotic enough that 0.02 % more gravity
+moves a contact-driven sample past a tolerance (tests/test_sim_physics.py Q4)."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +108,7 @@ def model_xml(geometry: RobotGeometry, arena: Arena = FLAT, *, params: SimParams
         '<mujoco model="morphing_milr">',
         '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{_f(p.timestep_s)}" integrator="implicitfast" cone="elliptic" '
-        f'solver="Newton" iterations="{p.solver_iterations}" gravity="0 0 {_f(-GRAVITY_M_S2)}"/>',
+        f'solver="Newton" iterations="{p.solver_iterations}" gravity="0 0 {_f(-G_ACCEL)}"/>',
         '  <visual><global offwidth="640" offheight="480"/></visual>',
         "  <worldbody>",
         # Ground and posts take priority, so their friction (not the body's) sets each contact's.

@@ -171,14 +171,32 @@ def viser_client_ids(scene: SceneServer) -> set[int]:
     return set(scene.server.get_clients())
 
 
+def _client_id_of(stack: Stack, client: ViserWireClient, *, what: str) -> int:
+    """The viser client id of ``client``'s own connection, once the panel knows it.
+
+    Told apart by the per-client widgets viser sent this socket (its operator's "Take control" button), not
+    by which id appeared since some moment: a socket the test closed just before can still register late
+    on a loaded machine, and its id would then look new.
+    """
+
+    def own() -> tuple[int] | None:  # a tuple: client id 0 is falsy
+        with client._gui_lock:
+            seen = {m.get("uuid") for m in client.gui_messages}
+        with stack.scene.panel.operators._operators_lock:
+            operators = list(stack.scene.panel.operators._operators.items())
+        mine = [cid for cid, op in operators if op.take._impl.uuid in seen]
+        assert len(mine) <= 1, f"one socket was sent the widgets of several operators: {mine}"
+        return (mine[0],) if mine and mine[0] in viser_client_ids(stack.scene) else None
+
+    (client_id,) = wait_until(own, what=what)
+    return client_id
+
+
 def open_wire_client(stack: Stack, *, headers: dict[str, str] | None = None) -> tuple[ViserWireClient, int]:
     """A wire client through the proxy, and its viser client id once the panel knows it."""
-    before = viser_client_ids(stack.scene)
     client = ViserWireClient(f"{stack.ws_url}/viser", headers=headers)
     try:
-        new = wait_until(lambda: viser_client_ids(stack.scene) - before, what="the viser client to register")
-        (client_id,) = new
-        wait_until(lambda: stack.scene.panel.operators.get(client_id), what="the panel to see the client")
+        client_id = _client_id_of(stack, client, what="the panel to see the viser client")
     except BaseException:
         client.close()
         raise
@@ -188,12 +206,9 @@ def open_wire_client(stack: Stack, *, headers: dict[str, str] | None = None) -> 
 def open_direct_client(stack: Stack, *, headers: dict[str, str] | None = None) -> tuple[ViserWireClient, int]:
     """A wire client straight on viser's loopback port (no proxy, so no proxy secret), once the panel
     knows it: what any local user who found the port with ``ss -ltn`` could open."""
-    before = viser_client_ids(stack.scene)
     client = ViserWireClient(f"ws://127.0.0.1:{stack.scene.port}", headers=headers)
     try:
-        (client_id,) = wait_until(lambda: viser_client_ids(stack.scene) - before,
-                                  what="the direct viser client to register")
-        wait_until(lambda: stack.scene.panel.operators.get(client_id), what="the panel to see the client")
+        client_id = _client_id_of(stack, client, what="the panel to see the direct viser client")
     except BaseException:
         client.close()
         raise

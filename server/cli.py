@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hardware.control_table import BAUD_RATES
+from hardware.emulator.core import REALTIME_PRIORITY as EMULATOR_REALTIME_PRIORITY
 from server.cli_flags import add_sim_flags, sim_flags
 
 DEFAULT_BAUD = 1_000_000
@@ -108,6 +109,7 @@ def _emulate(args: argparse.Namespace) -> int:
         overload_motor=args.overload_motor,
         latency_ms=args.latency_ms,
         no_pacing=args.no_pacing,
+        realtime_priority=args.realtime_priority,
     )
 
 
@@ -164,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="raise the overload error bit on this motor (repeatable)")
     emulate.add_argument("--latency-ms", type=float, default=0.0, help="extra delay before each reply")
     emulate.add_argument("--no-pacing", action="store_true", help="reply at once instead of at wire speed")
+    emulate.add_argument("--realtime-priority", type=int, default=EMULATOR_REALTIME_PRIORITY, metavar="P",
+                         help=f"SCHED_FIFO priority of the paced wire thread, 1..99; 0: time-shared (default "
+                              f"{EMULATOR_REALTIME_PRIORITY}; needs CAP_SYS_NICE or an rtprio limit)")
     emulate.set_defaults(func=_emulate)
 
     scan = sub.add_parser("scan", help="list the servos that answer on a bus")

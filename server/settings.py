@@ -265,9 +265,14 @@ def _validator(name: str) -> Callable[[Any], Any]:
     if group == "controller":
         # Each ControllerConfig bound concerns one field, so a one-field instance checks a value alone
         # and its error can be blamed on the layer that brought the value in.
+        spec = ControllerConfig.__dataclass_fields__.get(key)
+        whole = spec is not None and type(spec.default) is int
+
         def check(v: Any) -> Any:
             value = getattr(ControllerConfig(**{key: v}), key)
-            return value if isinstance(value, bool | str) else float(value)
+            if isinstance(value, bool | str):
+                return value
+            return int(value) if whole else float(value)
 
         return check
     if group == "server":

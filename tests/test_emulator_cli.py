@@ -114,6 +114,7 @@ def test_run_emulator_in_process_until_stopped(capsys: pytest.CaptureFixture[str
         ({"overload_motor": [0]}, "--overload-motor 0: no such motor ID"),
         ({"corrupt_crc_every": -2}, "--corrupt-crc-every must be >= 0"),
         ({"latency_ms": -1.0}, "--latency-ms must be >= 0"),
+        ({"realtime_priority": 100}, "--realtime-priority must be in [0, 99] (0: normal priority), got 100"),
     ],
 )
 def test_bad_arguments_exit_2_naming_the_flag(kwargs: dict[str, object], message: str,

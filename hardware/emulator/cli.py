@@ -10,10 +10,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hardware.control_table import BAUD_REGISTER_BY_RATE, HardwareErrorBit
+from hardware.emulator.core import REALTIME_PRIORITY
+from hardware.os_thread import check_realtime_priority
 
 
 def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[int], corrupt_crc_every: int,
                  overload_motor: Sequence[int], latency_ms: float, no_pacing: bool,
+                 realtime_priority: int = REALTIME_PRIORITY,
                  stop_event: threading.Event | None = None) -> int:
     """Start the MILR emulator, print its device path, serve until SIGINT/SIGTERM (or ``stop_event``).
 
@@ -37,6 +40,11 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
     if not latency_ms >= 0:
         print(f"milr emulate: --latency-ms must be >= 0, got {latency_ms}", file=sys.stderr)
         return 2
+    try:
+        check_realtime_priority(realtime_priority, field="--realtime-priority")
+    except ValueError as exc:
+        print(f"milr emulate: {exc}", file=sys.stderr)
+        return 2
     config = None
     if config_path is not None:
         from hardware.config import load_config
@@ -46,7 +54,8 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
         except ValueError as exc:
             print(f"milr emulate: {exc}", file=sys.stderr)
             return 2
-    emulator = milr_emulator(config, baud=baud, pacing=not no_pacing, start=False)
+    emulator = milr_emulator(config, baud=baud, pacing=not no_pacing, start=False,
+                             realtime_priority=realtime_priority)
     known = sorted(emulator.motors)
     for flag, ids in (("--drop-motor", drop_motor), ("--overload-motor", overload_motor)):
         for mid in ids:
@@ -79,7 +88,8 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
         emulator.faults.latency_s = latency_ms / 1000.0
         path = emulator.device_path
         print(f"MILR emulator: {len(known)} motors on {path} at {baud} baud"
-              f"{'' if not no_pacing else ' (no pacing)'}; stable link {emulator.stable_path}; Ctrl-C stops")
+              f"{'' if not no_pacing else ' (no pacing)'}; stable link {emulator.stable_path}; "
+              f"wire thread at {emulator.scheduling}; Ctrl-C stops")
         print(f"DEVICE={path}", flush=True)
         stop.wait()  # signals interrupt the wait and run their handlers here
     finally:
@@ -99,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overload-motor", type=int, action="append", default=[], metavar="ID")
     p.add_argument("--latency-ms", type=float, default=0.0)
     p.add_argument("--no-pacing", action="store_true")
+    p.add_argument("--realtime-priority", type=int, default=REALTIME_PRIORITY, metavar="P")
     return p
 
 
@@ -107,5 +118,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_emulator(
         baud=args.baud, config_path=args.config, drop_motor=args.drop_motor,
         corrupt_crc_every=args.corrupt_crc_every, overload_motor=args.overload_motor,
-        latency_ms=args.latency_ms, no_pacing=args.no_pacing,
+        latency_ms=args.latency_ms, no_pacing=args.no_pacing, realtime_priority=args.realtime_priority,
     )

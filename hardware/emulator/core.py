@@ -26,9 +26,13 @@ from hardware.emulator.pacing import (
     wire_time_s,
 )
 from hardware.emulator.pty_link import PtyLink
+from hardware.os_thread import check_realtime_priority
 from hardware.protocol import BROADCAST_ID, CrcFailure, Packet, PacketReader, StatusError
 
-__all__ = ["BITS_PER_BYTE", "Emulator", "EmulatorStats", "MotorsArg", "Plant", "sleep_until", "wire_time_s"]
+__all__ = [
+    "BITS_PER_BYTE", "REALTIME_PRIORITY", "Emulator", "EmulatorStats", "MotorsArg", "Plant", "sleep_until",
+    "wire_time_s",
+]
 
 
 class Plant(Protocol):
@@ -40,6 +44,10 @@ class Plant(Protocol):
 
 MotorsArg = Mapping[int, MotorModel | EmulatedMotor] | Iterable[EmulatedMotor]
 
+REALTIME_PRIORITY = 30
+"""SCHED_FIFO priority the paced wire thread asks for: above the gait thread's default 20, since servos
+answer on time whatever the host is doing."""
+
 
 class Emulator(PacedTransport, InstructionHandlers):
     """Dynamixel devices behind a pty, answering dynamixel-sdk exactly as a U2D2 bus would.
@@ -48,14 +56,19 @@ class Emulator(PacedTransport, InstructionHandlers):
     motor's Baud Rate register is set to ``baud`` at construction. ``pacing`` sends each reply when
     its last byte would have arrived on a real bus at ``baud`` (instruction wire time + Return Delay
     Time + reply wire time); off, replies go out at once. ``plant`` couples the motors.
+    ``realtime_priority``: what the paced wire thread asks for (``hardware.os_thread``; 0: time-shared).
     """
 
     def __init__(self, motors: MotorsArg, *, baud: int = 1_000_000, pacing: bool = True,
-                 plant: Plant | None = None) -> None:
+                 plant: Plant | None = None, realtime_priority: int = REALTIME_PRIORITY) -> None:
         if baud not in BAUD_REGISTER_BY_RATE:
             raise ValueError(f"baud {baud} is not a Dynamixel rate {sorted(BAUD_REGISTER_BY_RATE)}")
         self.baud = baud
         self.pacing = pacing
+        self.realtime_priority = check_realtime_priority(realtime_priority)
+        """SCHED_FIFO priority asked for the wire thread when paced (0: time-shared)."""
+        self.scheduling = "not started"
+        """What the wire thread got: ``SCHED_FIFO <priority>`` or ``normal priority (<why>)``."""
         self.plant = plant
         self._motors: list[EmulatedMotor] = []
         if isinstance(motors, Mapping):

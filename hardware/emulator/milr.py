@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from hardware.config import RobotConfig, default_config
-from hardware.emulator.core import Emulator
+from hardware.emulator.core import REALTIME_PRIORITY, Emulator
 from hardware.emulator.motor import EmulatedMotor
 from hardware.emulator.plant import MilrPlant
 
@@ -22,7 +22,7 @@ def initial_positions(config: RobotConfig | None = None) -> dict[int, int]:
 
 
 def milr_emulator(config: RobotConfig | None = None, *, baud: int = 1_000_000, pacing: bool = True,
-                  start: bool = True) -> Emulator:
+                  start: bool = True, realtime_priority: int = REALTIME_PRIORITY) -> Emulator:
     """The MILR robot's bus, started (unless ``start=False``), with the MILR plant.
 
     IDs, signs, models and geometry come from ``config`` (a ``hardware.config.RobotConfig``), or
@@ -40,7 +40,7 @@ def milr_emulator(config: RobotConfig | None = None, *, baud: int = 1_000_000, p
     plant = MilrPlant(geometry=config.geometry, cable_left_ids=config.cable_left_ids,
                       cable_right_ids=config.cable_right_ids, roll_ids=config.roll_ids,
                       signs=config.signs, zeros=zeros)
-    emulator = Emulator(motors, baud=baud, pacing=pacing, plant=plant)
+    emulator = Emulator(motors, baud=baud, pacing=pacing, plant=plant, realtime_priority=realtime_priority)
     if start:
         emulator.start()
     return emulator

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from hardware.emulator.faults import Faults
 from hardware.emulator.motor import EmulatedMotor
 from hardware.emulator.pty_link import PtyLink
+from hardware.os_thread import name_os_thread, request_realtime
 from hardware.protocol import CrcFailure, Packet, PacketReader
 
 BITS_PER_BYTE = 10
@@ -99,6 +100,8 @@ class PacedTransport:
     _wake_w: int
     _stopping: threading.Event
     _bus_free_at: float
+    realtime_priority: int
+    scheduling: str
 
     def _handle(self, item: Packet | CrcFailure, now: float) -> list[Reply]:
         """The replies to one received packet (the Emulator answers it)."""
@@ -110,6 +113,11 @@ class PacedTransport:
         self._reader.clear()
         self._thread = threading.Thread(target=self._run, name="dxl-emulator", daemon=True)
         self._thread.start()
+        assert self._thread.native_id is not None  # set once start() returns
+        # The servos answer on time whatever the host does: the wire thread runs ahead of time-shared
+        # threads when the kernel allows it (an unpaced emulator has no timing to keep).
+        priority = self.realtime_priority if self.pacing else 0
+        self.scheduling = request_realtime(priority, tid=self._thread.native_id)
 
     def _stop_thread(self) -> None:
         thread = self._thread
@@ -130,6 +138,7 @@ class PacedTransport:
     # --- the thread ----------------------------------------------------------------------------
 
     def _run(self) -> None:
+        name_os_thread("dxl-emulator")
         master = self._link.master_fd
         while not self._stopping.is_set():
             try:

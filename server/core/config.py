@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, fields
 
 import kinematics as kin
+from hardware.os_thread import check_realtime_priority
 
 TRANSITION_MODES: tuple[str, ...] = ("home", "compliant")
 """How a transition reorients the planes (see ``ControllerConfig.transition_mode``)."""
@@ -63,6 +64,10 @@ class ControllerConfig:
     """Measured state: a cable counts as taut only with at least this reel-in Present Load, percent."""
     load_margin_pct: float = 0.2
     """Measured state: ... and only when it pulls harder than the other cable by this much, percent."""
+    realtime_priority: int = 20
+    """SCHED_FIFO priority of the gait thread, 1..99; 0 leaves it time-shared. Real-time priority keeps
+    a loaded machine from delaying a tick; it needs CAP_SYS_NICE or an rtprio limit, and without them
+    the loop runs at normal priority and the log says so (docs/reliability.md)."""
     unwind_turns: bool = False
     """Roll the bases back through every whole turn they made (cables or wiring that must not twist);
     by default they take the short way, which the slip rings allow."""
@@ -83,6 +88,7 @@ class ControllerConfig:
         if self.transition_mode not in TRANSITION_MODES:
             raise ValueError(f"transition_mode must be one of {', '.join(TRANSITION_MODES)}, "
                              f"got {self.transition_mode!r}")
+        check_realtime_priority(self.realtime_priority)
         if self.rate_hz <= 0 or self.rate_hz > 1000:
             raise ValueError(f"rate_hz must be in (0, 1000], got {self.rate_hz:g}")
         if self.deadman_s < 0:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import math
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -25,6 +24,7 @@ import kinematics as kin
 from hardware.arenas import Arena
 from hardware.errors import HardwareError
 from hardware.interface import MeasuredState, Robot
+from hardware.os_thread import name_os_thread, request_realtime
 from server.core import motion
 from server.core.commands import (
     Command,
@@ -67,18 +67,6 @@ class Queued:
     """Who sent it (``api:host:port``, ``viser:<client>``, ``script``, ``deadman``, ``shutdown``)."""
     submitted_t: float
     """Controller clock when it was accepted, s."""
-
-
-def _name_os_thread(name: str) -> None:
-    """Name the OS thread (Linux prctl PR_SET_NAME) so top, psutil and the benchmarks can tell it apart."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(15, name.encode()[:15], 0, 0, 0)
-    except (OSError, AttributeError) as exc:  # cosmetic only; say so and carry on
-        log.debug("could not name the gait thread: %r", exc)
 
 
 class GaitLoop:
@@ -134,6 +122,8 @@ class GaitLoop:
         self.stats = LoopStats(nominal_rate_hz=self.config.rate_hz)
         self.period = 1.0 / self.config.rate_hz
         self.tick_index = 0
+        self.scheduling = "not started"
+        """What the gait thread runs at: ``SCHED_FIFO <priority>`` or ``normal priority (<why>)``."""
         self.loop_t = 0.0
         """Loop time of the tick being run, s (``State.t``): physics time on a twin run faster than real
         time."""
@@ -174,7 +164,8 @@ class GaitLoop:
 
     def run(self, stop: threading.Event, started: threading.Event) -> None:
         """The gait thread's body: connect, then tick on absolute deadlines until ``stop``; then close."""
-        _name_os_thread("milr-gait")
+        name_os_thread("milr-gait")
+        self.scheduling = self._request_realtime()
         self.connect()
         try:
             period = self.period
@@ -208,6 +199,23 @@ class GaitLoop:
                 self.close_confirmed = False
                 self.close_problem = str(exc)
                 log.error("robot.close() failed during shutdown: %s", exc)
+
+    def _request_realtime(self) -> str:
+        """Ask for SCHED_FIFO (``realtime_priority``) and log what the gait thread got.
+
+        Only for a loop that keeps the wall clock's pace: a twin run faster (or in lockstep) computes
+        physics without a pause, and at real-time priority it would starve the rest of the machine.
+        """
+        priority = int(self.config.realtime_priority)
+        if self.time_scale > 1.0:
+            got = f"normal priority (the loop runs {self.time_scale:g} times faster than the wall clock)"
+        else:
+            got = request_realtime(priority)
+        refused = priority > 0 and not got.startswith("SCHED_FIFO")
+        # On the robot a refused priority costs ticks under load: say so loudly there, quietly elsewhere.
+        level = logging.WARNING if refused and self.backend == "dynamixel" else logging.INFO
+        log.log(level, "gait thread: %s", got)
+        return got
 
     def _wait_until(self, deadline: float) -> None:
         """Sleep until ``deadline``, but cut cable torque at once if an e-stop arrives meanwhile."""

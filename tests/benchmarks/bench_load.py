@@ -13,6 +13,9 @@ and runs lateral undulation. This script connects, all on loopback:
 
 Over the window (``--seconds``, default 30) it prints:
 
+- scheduling: the policy the kernel holds for the server's gait thread and the emulator's wire thread
+  (SCHED_FIFO where permitted, see ``hardware.os_thread``; ``--realtime-priority 0`` runs the baseline
+  with both time-shared);
 - loop rate: ticks counted in the state stream over the window's monotonic time, as % of nominal (target
   >= 99.5 %), and the periods the loop skipped (``loop.overruns``);
 - lateness: the loop's own p99 over its last 1000 ticks, sampled every 2 s (the worst sample; target
@@ -55,6 +58,7 @@ import websockets
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from hardware.os_thread import thread_scheduling  # noqa: E402 (needs the path above)
 from tests.serve_process import ServeProcess, free_port, start_milr_serve, wait_served  # noqa: E402 (needs the path above)
 
 CLI = [sys.executable, "-m", "server.cli"]
@@ -73,10 +77,11 @@ class Emulate:
 
 
 @contextlib.contextmanager
-def milr_emulate(timeout_s: float = 30.0) -> Iterator[Emulate]:
+def milr_emulate(timeout_s: float = 30.0, *, realtime_priority: int | None = None) -> Iterator[Emulate]:
     """``milr emulate`` in its own process until the block ends (SIGINT, then kill)."""
-    proc = subprocess.Popen([*CLI, "emulate"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    extra = [] if realtime_priority is None else ["--realtime-priority", str(realtime_priority)]
+    proc = subprocess.Popen([*CLI, "emulate", *extra], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     output: list[str] = []
     found = threading.Event()
 
@@ -104,9 +109,10 @@ def milr_emulate(timeout_s: float = 30.0) -> Iterator[Emulate]:
         reader.join(timeout=5)
 
 
-def calibrated_config(device: str, folder: Path, *, margin_ms: float | None, retries: int | None) -> Path:
+def calibrated_config(device: str, folder: Path, *, margin_ms: float | None, retries: int | None,
+                      realtime_priority: int | None = None) -> Path:
     """A robot TOML with the emulator's zeros, written by ``milr calibrate`` as on the robot; then the
-    bus's reply margin and retries set, unless None (keep the robot defaults)."""
+    bus's reply margin and retries, and the gait thread's priority, set unless None (the defaults)."""
     config = folder / "robot.toml"
     done = subprocess.run([*CLI, "calibrate", "--device", device, "--config", str(config)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
@@ -117,6 +123,8 @@ def calibrated_config(device: str, folder: Path, *, margin_ms: float | None, ret
         data["bus"]["timeout_margin_ms"] = margin_ms
     if retries is not None:
         data["bus"]["retries"] = retries
+    if realtime_priority is not None:
+        data.setdefault("controller", {})["realtime_priority"] = realtime_priority
     config.write_text(tomli_w.dumps(data))
     return config
 
@@ -257,6 +265,15 @@ async def start_gait(http: httpx.AsyncClient, lease: str, *, attempts: int = 3) 
     raise RuntimeError(f"the gait did not start: mode {state['mode']}; faults met {met + state['faults']}")
 
 
+def thread_policy(pid: int, comm: str) -> str:
+    """The scheduling policy of the thread named ``comm`` in process ``pid`` (as the kernel holds it)."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            if (task / "comm").read_text().strip() == comm:
+                return thread_scheduling(int(task.name))
+    return f"no thread named {comm}"
+
+
 def cpu_s(proc: psutil.Process) -> float:
     t = proc.cpu_times()
     return t.user + t.system
@@ -333,6 +350,9 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
           f"milr serve against milr emulate ({emulate.device}) in its own process; {wall:.1f} s window")
     print(f"  machine: {os.cpu_count()} cores, shared; load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"  scheduling         server gait thread {thread_policy(served.proc.pid, 'milr-gait')}, "
+          f"emulator wire thread {thread_policy(emulate.proc.pid, 'dxl-emulator')}; every other thread "
+          f"time-shared (--realtime-priority 0 measures without)")
     print(f"  loop rate          {rate:8.2f} Hz = {rate / nominal * 100:6.2f} % of {nominal:g} Hz "
           f"(target >= 99.5 %): {skipped} of {deadlines} periods skipped; the loop's own last-1000-tick "
           f"figure {loop1['rate_hz']:.2f} Hz; the first client saw {streamed} ticks go by")
@@ -378,15 +398,20 @@ def main() -> None:
                         "where a U2D2 answers in hardware (the robot default is 4 ms: --robot-bus keeps it)")
     p.add_argument("--bus-retries", type=int, default=2, help="[bus] retries")
     p.add_argument("--robot-bus", action="store_true", help="keep the [bus] defaults milr calibrate writes")
+    p.add_argument("--realtime-priority", type=int, default=None, metavar="P",
+                   help="SCHED_FIFO priority of the server's gait thread ([controller] realtime_priority) "
+                        "and of the emulator's wire thread; 0 keeps both time-shared (default: the "
+                        "defaults, 20 and 30, where the kernel allows them)")
     p.add_argument("--nice", type=int, default=0,
                    help="lower this script's priority by N once the server and the emulator run (as if the "
                         "clients were on other machines, not on the server's two cores); 0 keeps it equal")
     args = p.parse_args()
     if args.robot_bus:
         args.bus_margin_ms = args.bus_retries = None
-    with tempfile.TemporaryDirectory() as tmp, milr_emulate() as emulate:
+    priority = args.realtime_priority
+    with tempfile.TemporaryDirectory() as tmp, milr_emulate(realtime_priority=priority) as emulate:
         config = calibrated_config(emulate.device, Path(tmp), margin_ms=args.bus_margin_ms,
-                                   retries=args.bus_retries)
+                                   retries=args.bus_retries, realtime_priority=priority)
         port = free_port()
         served = start_milr_serve(["--backend", "dynamixel", "--device", emulate.device, "--port", str(port),
                                    "--deadman-s", "0"], config=config)

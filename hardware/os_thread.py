@@ -1,0 +1,76 @@
+"""The OS side of the threads that keep time with the bus: their names, and real-time scheduling.
+
+A thread that waits on the serial port (the gait thread, the emulator's wire thread) must run the
+moment its bytes arrive. Under the default time-sharing policy the kernel may first finish another
+thread's slice: on a busy two-core machine that is milliseconds, and a tick of the gait loop then
+overruns its period. ``SCHED_FIFO`` puts the thread ahead of every time-shared one. It needs
+``CAP_SYS_NICE`` or an ``rtprio`` limit (``/etc/security/limits.d``), which root has and a plain user
+usually does not; without it the thread stays at normal priority and the caller says so.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+
+log = logging.getLogger(__name__)
+
+MAX_REALTIME_PRIORITY = 99
+"""The highest ``SCHED_FIFO`` priority Linux takes (1 is the lowest; 0 means time-sharing here)."""
+
+
+def name_os_thread(name: str) -> None:
+    """Name the calling OS thread (Linux ``prctl(PR_SET_NAME)``, 15 bytes) for top, psutil and /proc."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(15, name.encode()[:15], 0, 0, 0)
+    except (OSError, AttributeError) as exc:  # cosmetic only; say so and carry on
+        log.debug("could not name the thread %r: %r", name, exc)
+
+
+def check_realtime_priority(value: object, *, field: str = "realtime_priority") -> int:
+    """``value`` as a priority: an integer in [0, 99]. ValueError names ``field``, the bound and the value."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
+        raise ValueError(f"{field} must be a whole number in [0, {MAX_REALTIME_PRIORITY}], got {value!r}")
+    priority = int(value)
+    if not 0 <= priority <= MAX_REALTIME_PRIORITY:
+        raise ValueError(f"{field} must be in [0, {MAX_REALTIME_PRIORITY}] (0: normal priority), "
+                         f"got {priority}")
+    return priority
+
+
+def request_realtime(priority: int, *, tid: int = 0) -> str:
+    """Put OS thread ``tid`` (0: the calling one) under ``SCHED_FIFO`` at ``priority`` (0: leave it
+    time-shared).
+
+    Returns what the thread runs at, for the log: ``"SCHED_FIFO 20"``, or ``"normal priority (...)"``
+    with the reason when the kernel refused or the platform has no real-time policy.
+    """
+    priority = check_realtime_priority(priority)
+    if priority == 0:
+        return "normal priority (real-time priority turned off)"
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal priority (this platform has no SCHED_FIFO)"
+    try:
+        # Linux schedules threads, not processes: a thread id (0: the caller) names one thread.
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return (f"normal priority (SCHED_FIFO {priority} refused: it needs CAP_SYS_NICE or an rtprio "
+                f"limit of at least {priority})")
+    except OSError as exc:
+        return f"normal priority (SCHED_FIFO {priority} failed: {exc.strerror or exc})"
+    return f"SCHED_FIFO {priority}"
+
+
+def thread_scheduling(tid: int) -> str:
+    """The scheduling policy and priority of OS thread ``tid`` (any process), e.g. ``"SCHED_FIFO 20"``."""
+    policy = os.sched_getscheduler(tid)
+    names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
+    name = names.get(policy, f"policy {policy}")
+    if policy in (os.SCHED_FIFO, os.SCHED_RR):
+        return f"{name} {os.sched_getparam(tid).sched_priority}"
+    return name

@@ -1,0 +1,169 @@
+"""Real-time scheduling of the threads that keep time with the bus: what they ask for, what they get,
+that the log tells the truth about it, and that bad priorities are refused naming the field.
+
+Each outcome is read back from the kernel (``sched_getscheduler`` of the thread), never taken from
+our own return value. Whether this machine grants SCHED_FIFO depends on who runs the suite (root does);
+the refused path is forced in a child process that gives the privilege up first.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hardware.emulator import EmulatorProcess
+from hardware.os_thread import check_realtime_priority, request_realtime, thread_scheduling
+from server.settings import ConfigError, load_settings
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _in_a_thread(call: Callable[[], str]) -> tuple[str, str]:
+    """Run ``call`` in a fresh thread; what it returned and the thread's policy read back before it ends."""
+    out: dict[str, str] = {}
+
+    def body() -> None:
+        out["got"] = call()
+        out["policy"] = thread_scheduling(threading.get_native_id())
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(10)
+    return out["got"], out["policy"]
+
+
+def _granted_here() -> bool:
+    got, _ = _in_a_thread(lambda: request_realtime(1))
+    return got == "SCHED_FIFO 1"
+
+
+def test_what_request_realtime_returns_is_what_the_kernel_set() -> None:
+    got, policy = _in_a_thread(lambda: request_realtime(20))
+    if got == "SCHED_FIFO 20":
+        assert policy == "SCHED_FIFO 20"
+    else:
+        assert got.startswith("normal priority (SCHED_FIFO 20 refused"), got
+        assert policy == "SCHED_OTHER"
+    # The caller's own thread is untouched: the policy is per thread.
+    assert thread_scheduling(threading.get_native_id()) == "SCHED_OTHER"
+
+
+def test_priority_zero_leaves_the_thread_time_shared() -> None:
+    got, policy = _in_a_thread(lambda: request_realtime(0))
+    assert got == "normal priority (real-time priority turned off)"
+    assert policy == "SCHED_OTHER"
+
+
+_UNPRIVILEGED = """
+import os, resource, sys, threading
+sys.path.insert(0, sys.argv[1])
+from hardware.os_thread import request_realtime, thread_scheduling   # first: nobody may not read them
+if os.geteuid() == 0:
+    os.setgroups([]); os.setgid(65534); os.setuid(65534)   # root keeps CAP_SYS_NICE: give it up
+resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))          # and no rtprio allowance either
+print(request_realtime(20)); print(thread_scheduling(threading.get_native_id()))
+"""
+
+
+def test_without_the_privilege_the_thread_stays_time_shared_and_says_why() -> None:
+    done = subprocess.run([sys.executable, "-c", _UNPRIVILEGED, str(ROOT)], capture_output=True, text=True,
+                          timeout=60, cwd="/")
+    assert done.returncode == 0, done.stderr
+    got, policy = done.stdout.splitlines()
+    assert got == ("normal priority (SCHED_FIFO 20 refused: it needs CAP_SYS_NICE or an rtprio limit "
+                   "of at least 20)")
+    assert policy == "SCHED_OTHER"
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    (100, "realtime_priority must be in [0, 99] (0: normal priority), got 100"),
+    (-1, "realtime_priority must be in [0, 99] (0: normal priority), got -1"),
+    (2.5, "realtime_priority must be a whole number in [0, 99], got 2.5"),
+    ("20", "realtime_priority must be a whole number in [0, 99], got '20'"),
+])
+def test_a_bad_priority_is_refused_naming_the_field_the_bound_and_the_value(value: object,
+                                                                           message: str) -> None:
+    with pytest.raises(ValueError) as exc:
+        check_realtime_priority(value)
+    assert str(exc.value) == message
+
+
+def test_the_robot_toml_sets_the_gait_threads_priority_and_a_bad_one_is_a_config_error(
+    tmp_path: Path,
+) -> None:
+    good = tmp_path / "good.toml"
+    good.write_text("[controller]\nrealtime_priority = 7\n")
+    settings = load_settings(config_path=good)
+    priority = settings.controller.realtime_priority
+    assert priority == 7 and isinstance(priority, int)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller]\nrealtime_priority = 120\n")
+    with pytest.raises(ConfigError) as exc:
+        load_settings(config_path=bad)
+    assert "realtime_priority" in str(exc.value) and "[0, 99]" in str(exc.value) and "120" in str(exc.value)
+
+
+def _gait_thread_policy() -> str:
+    (gait,) = [t for t in threading.enumerate() if t.name == "gait"]
+    assert gait.native_id is not None
+    return thread_scheduling(gait.native_id)
+
+
+@pytest.mark.parametrize("priority", [20, 0])
+def test_the_gait_thread_runs_at_what_its_log_line_says(
+    make_controller: Callable[..., tuple[Any, Any]], caplog: pytest.LogCaptureFixture, priority: int
+) -> None:
+    caplog.set_level(logging.INFO, logger="server.core.loop")
+    controller, _ = make_controller(realtime_priority=priority)
+    policy = _gait_thread_policy()
+    said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("gait thread: ")]
+    assert said == [f"gait thread: {controller.loop.scheduling}"]
+    if priority == 0:
+        assert policy == "SCHED_OTHER"
+        assert controller.loop.scheduling == "normal priority (real-time priority turned off)"
+    elif _granted_here():
+        assert policy == "SCHED_FIFO 20" and controller.loop.scheduling == "SCHED_FIFO 20"
+    else:
+        assert policy == "SCHED_OTHER"
+        assert controller.loop.scheduling.startswith("normal priority (SCHED_FIFO")
+
+
+def test_the_paced_emulators_wire_thread_asks_for_its_priority_and_prints_what_it_got() -> None:
+    with EmulatorProcess(extra_args=("--realtime-priority", "25")) as emu:
+        assert emu.proc is not None
+        tasks = Path(f"/proc/{emu.proc.pid}/task").iterdir()
+        tids = {int(t.name): (t / "comm").read_text().strip() for t in tasks}
+        (wire,) = [tid for tid, comm in tids.items() if comm == "dxl-emulator"]
+        policy = thread_scheduling(wire)
+        said = emu.banner.partition("wire thread at ")[2].partition(";")[0]
+        if said == "SCHED_FIFO 25":
+            assert policy == "SCHED_FIFO 25"
+        else:
+            assert said.startswith("normal priority (SCHED_FIFO 25 refused"), emu.banner
+            assert policy == "SCHED_OTHER"
+        assert _granted_here() == (said == "SCHED_FIFO 25")
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test process itself never changed
+
+
+def test_a_loop_faster_than_the_wall_clock_never_asks_for_real_time(
+    make_controller: Callable[..., tuple[Any, Any]],
+) -> None:
+    # A twin at --sim-speed 10 computes physics without pausing: at SCHED_FIFO it would starve the
+    # machine. The request is made on the calling thread, so this thread's policy shows the outcome.
+    controller, _ = make_controller()
+    loop = controller.loop
+    loop.time_scale = 10.0
+    try:
+        got = loop._request_realtime()
+    finally:
+        loop.time_scale = 1.0
+    assert got == "normal priority (the loop runs 10 times faster than the wall clock)"
+    assert thread_scheduling(threading.get_native_id()) == "SCHED_OTHER"

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import json
 import logging
 import os
@@ -231,6 +232,19 @@ class _Server(uvicorn.Server):
         yield
 
 
+def freeze_startup_heap() -> None:
+    """Collect once, then move every object alive after start-up out of the collector's sight.
+
+    A full collection walks every object the process holds, and start-up (FastAPI, viser, the scene's
+    meshes, numpy, MuJoCo) leaves hundreds of thousands: one took 35 ms, on whichever thread allocated
+    last, the gait thread included, or holding the GIL it needs. Those objects live as long as the
+    process, so freezing them loses nothing; objects made later are collected as before.
+    """
+    gc.collect()
+    gc.freeze()
+    log.info("startup heap frozen: %d objects out of the collector's sight", gc.get_freeze_count())
+
+
 def serve(settings: Settings) -> int:
     """``milr serve``: build, start, serve until Ctrl-C or SIGTERM, shut down cleanly."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -245,6 +259,7 @@ def serve(settings: Settings) -> int:
     signals = _Signals(console)
     with signals.installed():
         try:
+            freeze_startup_heap()  # before the gait thread runs: the one full collection stalls nobody
             console.start()
             cfg = console.controller.config
             shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host

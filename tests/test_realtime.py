@@ -1,5 +1,6 @@
 """Real-time scheduling of the threads that keep time with the bus: what they ask for, what they get,
-that the log tells the truth about it, and that bad priorities are refused naming the field.
+that the log tells the truth about it, and that bad priorities are refused naming the field. And the
+start-up heap that ``milr serve`` hides from the garbage collector.
 
 Each outcome is read back from the kernel (``sched_getscheduler`` of the thread), never taken from
 our own return value. Whether this machine grants SCHED_FIFO depends on who runs the suite (root does);
@@ -8,6 +9,7 @@ the refused path is forced in a child process that gives the privilege up first.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import subprocess
@@ -21,6 +23,7 @@ import pytest
 
 from hardware.emulator import EmulatorProcess
 from hardware.os_thread import check_realtime_priority, request_realtime, thread_scheduling
+from server.app import freeze_startup_heap
 from server.settings import ConfigError, load_settings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -167,3 +170,20 @@ def test_a_loop_faster_than_the_wall_clock_never_asks_for_real_time(
         loop.time_scale = 1.0
     assert got == "normal priority (the loop runs 10 times faster than the wall clock)"
     assert thread_scheduling(threading.get_native_id()) == "SCHED_OTHER"
+
+
+def test_the_startup_heap_is_frozen_so_a_full_collection_walks_only_what_came_later(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    caplog.set_level(logging.INFO, logger="milr.serve")
+    assert gc.get_freeze_count() == 0
+    try:
+        freeze_startup_heap()
+        frozen = gc.get_freeze_count()
+        # This test process has imported numpy, FastAPI and the rest: far more than a few objects.
+        assert frozen > 50_000
+        assert f"startup heap frozen: {frozen} objects out of the collector's sight" in caplog.text
+        # What a full collection now tracks: only objects made after the freeze.
+        assert len(gc.get_objects()) < frozen
+    finally:
+        gc.unfreeze()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 import threading
@@ -80,6 +81,10 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
         previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, toggle_port)
     try:
         emulator.start()
+        # Its objects live as long as the process: a full collection that walks them all stalls the
+        # wire thread for milliseconds, which real servos never do (server.app.freeze_startup_heap).
+        gc.collect()
+        gc.freeze()
         for mid in drop_motor:
             emulator.faults.drop(mid)
         for mid in overload_motor:

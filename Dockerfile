@@ -1,9 +1,10 @@
 # Morphing MILR console: `milr serve` on all interfaces (token required, printed at start).
 #   docker build -t milr .
 #   docker run --rm -p 8000:8000 milr                                  # emulated robot
-#   docker run --rm -p 8000:8000 --device /dev/ttyUSB0 milr \
+#   docker run --rm -p 8000:8000 --device /dev/ttyUSB0 --cap-add SYS_NICE milr \
 #       milr serve --host 0.0.0.0 --backend dynamixel --device /dev/ttyUSB0 --config /cfg/robot.toml
-# (mount the calibrated robot TOML with -v "$PWD/robot.toml:/cfg/robot.toml:ro")
+# (mount the calibrated robot TOML with -v "$PWD/robot.toml:/cfg/robot.toml:ro"; SYS_NICE lets the gait
+# thread run at real-time priority, which Docker's default capabilities refuse)
 # Trials are recorded into the volume /data (keep them with -v "$PWD/trials:/data/trials"); a scripted
 # trial: docker run --rm -v "$PWD/trials:/data/trials" milr milr trial examples/trials/rolling.toml --out /data/trials
 # Live Foxglove: add -p 8765:8765 and --foxglove-port 8765 to the serve command.

@@ -327,3 +327,26 @@ def test_the_per_joint_g_editor_sends_one_patch_with_a_value_per_joint(stack: St
                    what="the editor to follow the state")
     finally:
         client.close()
+
+
+def test_assign_sets_a_prop_only_when_it_changes() -> None:
+    from server.scene.props import assign
+
+    class Handle:  # stands in for a viser handle: only the attribute protocol matters here
+        def __init__(self) -> None:
+            self.sets: list[tuple[str, object]] = []
+            object.__setattr__(self, "visible", False)
+
+        def __setattr__(self, name: str, value: object) -> None:
+            if name != "sets":
+                self.sets.append((name, value))
+            object.__setattr__(self, name, value)
+
+    h = Handle()
+    assign(h, "visible", False)
+    assert h.sets == []
+    assign(h, "visible", True)
+    assert h.sets == [("visible", True)] and h.visible is True
+    object.__setattr__(h, "visible", math.nan)  # what a client may have sent: never equal, so put back
+    assign(h, "visible", True)
+    assert h.sets[-1] == ("visible", True)

@@ -36,6 +36,7 @@ import viser
 from server.core.errors import Rejected
 from server.core.state import State
 from server.scene.access import ProxyGate, handshake_header
+from server.scene.props import assign
 
 log = logging.getLogger(__name__)
 
@@ -361,7 +362,7 @@ class Operators:
                     continue  # keeps its view-only note; no Take or Release
                 mine = holder is not None and self._grant_locked(op) is not None
                 with _gone_quietly(op.client_id):
-                    op.lease_text.content = plain_html(self.lease_line(holder, mine=mine))
-                    op.take.visible = not mine
-                    op.take.disabled = holder is not None
-                    op.release.visible = mine
+                    assign(op.lease_text, "content", plain_html(self.lease_line(holder, mine=mine)))
+                    assign(op.take, "visible", not mine)
+                    assign(op.take, "disabled", holder is not None)
+                    assign(op.release, "visible", mine)

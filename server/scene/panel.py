@@ -36,6 +36,7 @@ from server.core.state import State
 from server.scene.access import ProxyGate
 from server.scene.operators import SESSION_HEADER, Area, Operators, Placement, plain_html
 from server.scene.plots import Plots
+from server.scene.props import assign
 from server.scene.replay_panel import ReplayControls, ReplayDriver, list_trials
 from server.scene.status import (
     MEASURED_LABEL,
@@ -345,7 +346,7 @@ class ControlPanel:
     def _sync_g(self, state: State) -> None:
         for i, v in enumerate(g_values(state.gait, self.n)):
             if self._fresh(f"G{i}"):
-                self.g_inputs[i].value = v
+                assign(self.g_inputs[i], "value", v)
 
     def _layer_toggled(self, layer: Layer) -> AsyncCallback:
         async def cb(event: viser.GuiEvent) -> None:
@@ -394,7 +395,7 @@ class ControlPanel:
         beta = state.morphology.beta
         for i, h in enumerate(self.beta_inputs):
             if self._fresh(f"beta{i}") and i < len(beta):
-                h.value = BETA_BOUND.from_si(float(beta[i]))
+                assign(h, "value", BETA_BOUND.from_si(float(beta[i])))
 
     def sync(self, state: State) -> None:
         """Make every widget show ``state`` (called at the GUI rate from the updater thread)."""
@@ -403,19 +404,19 @@ class ControlPanel:
         with self.server.atomic():
             for key, s in self.sliders.items():
                 if self._fresh(key):
-                    s.value = self._slider_value(key, state)
-                s.visible = gait.name in PARAM_BOUNDS[key].gaits
+                    assign(s, "value", self._slider_value(key, state))
+                assign(s, "visible", gait.name in PARAM_BOUNDS[key].gaits)
             for name, b in self.gait_buttons.items():
-                b.color = "blue" if name == gait.name else "gray"
+                assign(b, "color", "blue" if name == gait.name else "gray")
             for name, b in self.morph_buttons.items():
-                b.color = "blue" if name == state.morphology.name else "gray"
+                assign(b, "color", "blue" if name == state.morphology.name else "gray")
             self._sync_beta(state)
             self._sync_g(state)
-            self.g_folder.visible = gait.name in PARAM_BOUNDS["G"].gaits
+            assign(self.g_folder, "visible", gait.name in PARAM_BOUNDS["G"].gaits)
             self._sync_sim(state)
             for w in self._motion_widgets:
-                w.disabled = blocked
-            self.reset.visible = blocked
+                assign(w, "disabled", blocked)
+            assign(self.reset, "visible", blocked)
             status = status_html(state)
             if status != self._last_status:
                 self._last_status = status

@@ -248,10 +248,11 @@ class ReplayControls:
         for w in (self.play_button, self.pause_button, self.time, self.live_button):
             if w is not None:
                 w.disabled = False
-        self.driver.start(player, title=title)
-        player.play()
+        # The banner first: once the driver starts, the view draws the recording at once.
         self.banner.content = _banner(title, self._live_mode)
         self.banner.visible = True
+        self.driver.start(player, title=title)
+        player.play()
         self.sync(player.frame())
         return player
 

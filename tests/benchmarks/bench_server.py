@@ -15,9 +15,9 @@ This script connects 10 WebSocket clients (one reads only every 0.5 s), runs lat
 - oversize input (after the main window, gait still running): 10 MB and 50 MB ``PUT
   /api/morphology`` bodies (sent by the client until the server's 413, answered from the headers, ends
   the connection) and 16 MB ``/ws`` frames (refused from the frame header, close 1009), all at once; the
-  loop's skipped periods during that burst against a control window as long just after it (target:
-  oversize input costs the loop no tick), then a second burst with an e-stop sent meanwhile, and its
-  answer and wire times.
+  loop's skipped periods during that burst against a control window as long just after it, summed over
+  ``--bursts`` (5) bursts (target: oversize input costs the loop no tick), then one more burst with an
+  e-stop sent meanwhile, and its answer and wire times.
 
 - recording (``--recording``, instead of the windows above): the same server, gait and clients, in
   alternating windows of ``--recording-seconds`` (default 12 s, so the loop's last-1000-tick statistics
@@ -229,24 +229,32 @@ async def _oversize_burst(port: int) -> list[str]:
     return list(await asyncio.gather(*tasks))
 
 
-async def oversize_window(http: httpx.AsyncClient, port: int, hdr: dict[str, str]) -> dict[str, object]:
-    """Oversize bodies and frames against the running gait: the periods the loop skips during the burst
-    against a control window of the same length just before it (no e-stop in either: an e-stop's own
-    torque-off and read-back are not the input's cost), then a second burst with an e-stop sent meanwhile
-    for its latency."""
+async def oversize_window(http: httpx.AsyncClient, port: int, hdr: dict[str, str], *,
+                          bursts: int) -> dict[str, object]:
+    """Oversize bodies and frames against the running gait: the periods the loop skips during each of
+    ``bursts`` bursts against a control window of the same length 1 s after each (no e-stop in either:
+    an e-stop's own torque-off and read-back are not the input's cost), then one more burst with an
+    e-stop sent meanwhile for its latency."""
     await http.post("/api/reset", headers=hdr)
     await http.post("/api/run", headers=hdr)
     await asyncio.sleep(3.0)  # the gait back at full amplitude after the e-stop series
-    start = (await http.get("/api/state")).json()["loop"]
-    t0 = time.monotonic()
-    outcomes = await _oversize_burst(port)
-    burst_s = time.monotonic() - t0
-    after = (await http.get("/api/state")).json()["loop"]
-    await asyncio.sleep(1.0)
-    control0 = (await http.get("/api/state")).json()["loop"]
-    await asyncio.sleep(burst_s)
-    control1 = (await http.get("/api/state")).json()["loop"]
-    # The e-stop during a second burst.
+    per_burst: list[tuple[float, int, int]] = []
+    outcomes: list[str] = []
+    first = (await http.get("/api/state")).json()["loop"]
+    for _ in range(bursts):
+        start = (await http.get("/api/state")).json()["loop"]
+        t0 = time.monotonic()
+        outcomes = await _oversize_burst(port)
+        burst_s = time.monotonic() - t0
+        after = (await http.get("/api/state")).json()["loop"]
+        await asyncio.sleep(1.0)
+        control0 = (await http.get("/api/state")).json()["loop"]
+        await asyncio.sleep(burst_s)
+        control1 = (await http.get("/api/state")).json()["loop"]
+        per_burst.append((burst_s, after["overruns"] - start["overruns"],
+                          control1["overruns"] - control0["overruns"]))
+    last = (await http.get("/api/state")).json()["loop"]
+    # The e-stop during one more burst.
     second = asyncio.create_task(_oversize_burst(port))
     await asyncio.sleep(0.5)  # the bodies are streaming in
     t1 = time.monotonic()
@@ -257,11 +265,9 @@ async def oversize_window(http: httpx.AsyncClient, port: int, hdr: dict[str, str
     state = (await http.get("/api/state")).json()
     lc = state["last_command"] or {}
     wire_ms = (lc["written_t"] - t1) * 1e3 if lc.get("kind") == "EStop" and lc.get("written_t") else None
-    return {"burst_s": burst_s, "skipped": after["overruns"] - start["overruns"],
-            "control_skipped": control1["overruns"] - control0["overruns"],
-            "max_before": start["lateness_max_ms"], "max_after": after["lateness_max_ms"],
-            "estop_status": r.status_code, "answer_ms": answer_ms, "wire_ms": wire_ms,
-            "outcomes": outcomes, "mode": state["mode"]}
+    return {"per_burst": per_burst, "max_before": first["lateness_max_ms"],
+            "max_after": last["lateness_max_ms"], "estop_status": r.status_code, "answer_ms": answer_ms,
+            "wire_ms": wire_ms, "outcomes": outcomes, "mode": state["mode"]}
 
 
 async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> list[float]:
@@ -361,7 +367,7 @@ async def run(args: argparse.Namespace) -> None:
             loop = state["loop"]
             received = [c - c0 for c, c0 in zip(counts, counts0, strict=True)]
             estops = await estop_series(http, hdr, args.estops)
-            oversize = await oversize_window(http, port, hdr) if args.oversize else None
+            oversize = await oversize_window(http, port, hdr, bursts=args.bursts) if args.oversize else None
             stop.set()
             await asyncio.gather(*tasks, return_exceptions=True)
     finally:
@@ -413,9 +419,13 @@ async def run(args: argparse.Namespace) -> None:
               "frames at once")
         for line in oversize["outcomes"]:  # type: ignore[attr-defined]
             print(f"    {line}")
-        print(f"    skipped periods during the burst ({oversize['burst_s']:.2f} s) {oversize['skipped']} "
-              f"against {oversize['control_skipped']} in a control window as long (target: no more); "
-              f"lateness max since start {oversize['max_before']:.3f} -> {oversize['max_after']:.3f} ms")
+        per_burst: list[tuple[float, int, int]] = oversize["per_burst"]  # type: ignore[assignment]
+        during = sum(b[1] for b in per_burst)
+        control = sum(b[2] for b in per_burst)
+        print(f"    skipped periods during {len(per_burst)} bursts of {min(b[0] for b in per_burst):.2f}-"
+              f"{max(b[0] for b in per_burst):.2f} s: {during} ({', '.join(str(b[1]) for b in per_burst)}) "
+              f"against {control} in control windows as long (target: no more); lateness max since start "
+              f"{oversize['max_before']:.3f} -> {oversize['max_after']:.3f} ms")
         wire = oversize["wire_ms"]
         shown = f"{wire:.1f} ms" if isinstance(wire, float) else "not stamped"
         print(f"    a second burst with an e-stop: answered {oversize['estop_status']} in "
@@ -435,6 +445,7 @@ def main() -> None:
     p.add_argument("--rate", type=float, default=100.0)
     p.add_argument("--no-oversize", dest="oversize", action="store_false",
                    help="skip the oversize-input window after the main one")
+    p.add_argument("--bursts", type=int, default=5, help="oversize bursts, each against its control window")
     p.add_argument("--no-baseline", dest="baseline", action="store_false",
                    help="skip timing the bus I/O alone before the server run")
     p.add_argument("--nice", type=int, default=0,

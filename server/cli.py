@@ -110,6 +110,7 @@ def _emulate(args: argparse.Namespace) -> int:
         latency_ms=args.latency_ms,
         no_pacing=args.no_pacing,
         realtime_priority=args.realtime_priority,
+        freeze_heap=True,
     )
 
 

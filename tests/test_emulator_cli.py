@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import select
 import subprocess
@@ -104,6 +105,7 @@ def test_run_emulator_in_process_until_stopped(capsys: pytest.CaptureFixture[str
         stop.set()
         runner.join(timeout=10)
     assert codes == [0]
+    assert gc.get_freeze_count() == 0  # in a caller's process it leaves the collector alone
 
 
 @pytest.mark.parametrize(

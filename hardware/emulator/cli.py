@@ -17,14 +17,15 @@ from hardware.os_thread import check_realtime_priority
 
 def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[int], corrupt_crc_every: int,
                  overload_motor: Sequence[int], latency_ms: float, no_pacing: bool,
-                 realtime_priority: int = REALTIME_PRIORITY,
+                 realtime_priority: int = REALTIME_PRIORITY, freeze_heap: bool = False,
                  stop_event: threading.Event | None = None) -> int:
     """Start the MILR emulator, print its device path, serve until SIGINT/SIGTERM (or ``stop_event``).
 
     Prints ``MILR emulator: 15 motors on /dev/pts/N at 1000000 baud`` and ``DEVICE=/dev/pts/N``
     (for scripts) on stdout. SIGUSR1 pulls the port (prints ``PULLED``); the next SIGUSR1 plugs a
     new pty in (prints a new ``DEVICE=`` line; the stable link follows). Returns 0 on a clean stop,
-    2 on bad arguments (message on stderr).
+    2 on bad arguments (message on stderr). ``freeze_heap`` (the command lines set it) hides the started
+    emulator's objects from the garbage collector, for a process that runs nothing else.
     """
     from hardware.emulator.milr import milr_emulator
     from hardware.emulator.process import die_with_parent
@@ -81,10 +82,12 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
         previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, toggle_port)
     try:
         emulator.start()
-        # Its objects live as long as the process: a full collection that walks them all stalls the
-        # wire thread for milliseconds, which real servos never do (server.app.freeze_startup_heap).
-        gc.collect()
-        gc.freeze()
+        if freeze_heap:
+            # In its own process its objects live as long as it does: a full collection that walks them
+            # all stalls the wire thread for milliseconds, which servos never do (as in
+            # server.app.freeze_startup_heap). Not when a caller (a test) runs it inside its own process.
+            gc.collect()
+            gc.freeze()
         for mid in drop_motor:
             emulator.faults.drop(mid)
         for mid in overload_motor:
@@ -124,4 +127,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         baud=args.baud, config_path=args.config, drop_motor=args.drop_motor,
         corrupt_crc_every=args.corrupt_crc_every, overload_motor=args.overload_motor,
         latency_ms=args.latency_ms, no_pacing=args.no_pacing, realtime_priority=args.realtime_priority,
+        freeze_heap=True,
     )

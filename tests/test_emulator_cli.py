@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import os
 import select
+import signal
 import subprocess
 import sys
 import threading
@@ -17,6 +18,7 @@ from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
 from hardware.emulator import EmulatorProcess
 from hardware.emulator.cli import run_emulator
 from hardware.protocol import ALERT_BIT
+from tests.conftest import wait_until
 from tests.emulator_fixtures import open_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -127,3 +129,60 @@ def test_bad_arguments_exit_2_naming_the_flag(kwargs: dict[str, object], message
     args.update(kwargs)
     assert run_emulator(**args) == 2  # type: ignore[arg-type]
     assert message in capsys.readouterr().err
+
+
+def _start_emulator_child() -> tuple[subprocess.Popen[bytes], list[str]]:
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+    child = subprocess.Popen([sys.executable, "-m", "hardware.emulator", "--no-pacing"],
+                             stdout=subprocess.PIPE, bufsize=0, env=env, cwd=REPO)
+    return child, _lines_until(child, "DEVICE=", [])
+
+
+def _lines_until(child: subprocess.Popen[bytes], prefix: str, lines: list[str]) -> list[str]:
+    assert child.stdout is not None
+    while not (lines and lines[-1].startswith(prefix)):
+        ready, _, _ = select.select([child.stdout], [], [], 20)
+        assert ready, f"no {prefix} line: {lines}"
+        line = child.stdout.readline()
+        assert line, f"exited early: {lines}"
+        lines.append(line.decode().strip())
+    return lines
+
+
+def test_a_burst_of_signals_still_stops_the_emulator() -> None:
+    # The handlers once called Event.set; a signal arriving inside that call ran the handler again,
+    # which waited for the lock its own outer call held: 2 of 10 such bursts hung the process.
+    for _ in range(8):
+        child, _ = _start_emulator_child()
+        try:
+            for _ in range(200):
+                os.kill(child.pid, signal.SIGTERM)
+                os.kill(child.pid, signal.SIGINT)
+            assert child.wait(timeout=10) == 0
+        finally:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+            assert child.stdout is not None
+            child.stdout.close()
+
+
+def test_sigusr1_pulls_the_port_and_the_next_one_plugs_a_new_one_in() -> None:
+    child, lines = _start_emulator_child()
+    try:
+        first = lines[-1].removeprefix("DEVICE=")
+        child.send_signal(signal.SIGUSR1)
+        lines = _lines_until(child, "PULLED", lines)
+        wait_until(lambda: not os.path.exists(first), what="the pulled pty to vanish")
+        child.send_signal(signal.SIGUSR1)
+        lines = _lines_until(child, "DEVICE=", lines)
+        port = open_port(lines[-1].removeprefix("DEVICE="), 1_000_000)
+        try:
+            assert PacketHandler(2.0).ping(port, 15)[:2] == (1220, COMM_SUCCESS)
+        finally:
+            port.closePort()
+    finally:
+        child.terminate()
+        assert child.wait(timeout=10) == 0
+        assert child.stdout is not None
+        child.stdout.close()

@@ -14,6 +14,9 @@ from hardware.control_table import BAUD_REGISTER_BY_RATE, HardwareErrorBit
 from hardware.emulator.core import REALTIME_PRIORITY
 from hardware.os_thread import check_realtime_priority
 
+SIGNAL_POLL_S = 0.05
+"""How often the main thread looks at the signals its handlers noted, s (the latency of Ctrl-C)."""
+
 
 def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[int], corrupt_crc_every: int,
                  overload_motor: Sequence[int], latency_ms: float, no_pacing: bool,
@@ -66,20 +69,22 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
                 return 2
     stop = stop_event or threading.Event()
 
-    def toggle_port(*_: object) -> None:
-        # Runs in the main thread, which is only waiting on `stop`: safe to pull or replug here.
+    def toggle_port() -> None:
         if emulator.port_open:
             emulator.pull_port()
             print("PULLED (port closed; SIGUSR1 plugs a new one in)", flush=True)
         else:
             print(f"DEVICE={emulator.replug()}", flush=True)
 
+    # A handler only notes the signal: it runs between two bytecodes of the main thread, possibly inside
+    # an earlier handler, so one that took a lock (Event.set does) could wait on itself forever. A burst
+    # of SIGTERM and SIGINT hung `milr emulate` that way. The main thread acts on what was noted.
+    received: list[int] = []
     previous = {}
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: stop.set())
         # SIGUSR1 pulls the port (the pty vanishes); the next SIGUSR1 plugs a new one in.
-        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, toggle_port)
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
+            previous[sig] = signal.signal(sig, lambda signum, _frame: received.append(signum))
     try:
         emulator.start()
         if freeze_heap:
@@ -99,7 +104,12 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
               f"{'' if not no_pacing else ' (no pacing)'}; stable link {emulator.stable_path}; "
               f"wire thread at {emulator.scheduling}; Ctrl-C stops")
         print(f"DEVICE={path}", flush=True)
-        stop.wait()  # signals interrupt the wait and run their handlers here
+        while not stop.wait(SIGNAL_POLL_S):
+            while received:
+                if received.pop(0) == signal.SIGUSR1:
+                    toggle_port()
+                else:
+                    stop.set()
     finally:
         emulator.stop()
         for sig, handler in previous.items():

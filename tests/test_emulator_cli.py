@@ -59,25 +59,11 @@ def test_milr_emulate_command_prints_the_device() -> None:
     cmd = [sys.executable, "-m", "server.cli", "emulate", "--no-pacing", "--baud", "57600"]
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, bufsize=0, env=env, cwd=REPO)
     try:
-        assert child.stdout is not None
-        lines = []
-        while not any(line.startswith("DEVICE=") for line in lines):
-            ready, _, _ = select.select([child.stdout], [], [], 20)
-            assert ready, f"no DEVICE= line: {lines}"
-            line = child.stdout.readline()
-            assert line, f"exited early: {lines}"
-            lines.append(line.decode().strip())
+        lines = _lines_until(child, "DEVICE=", [])
         assert lines[0].startswith("MILR emulator: 15 motors on /dev/pts/") and "57600 baud" in lines[0]
-        path = lines[-1].removeprefix("DEVICE=")
-        port = open_port(path, 57600)
-        try:
-            assert PacketHandler(2.0).ping(port, 15)[:2] == (1220, COMM_SUCCESS)
-        finally:
-            port.closePort()
+        _ping_the_last_motor(lines[-1].removeprefix("DEVICE="), 57600)
     finally:
-        child.terminate()
-        assert child.wait(timeout=10) == 0
-        child.stdout.close()
+        _terminate(child)
 
 
 def test_run_emulator_in_process_until_stopped(capsys: pytest.CaptureFixture[str]) -> None:
@@ -176,13 +162,21 @@ def test_sigusr1_pulls_the_port_and_the_next_one_plugs_a_new_one_in() -> None:
         wait_until(lambda: not os.path.exists(first), what="the pulled pty to vanish")
         child.send_signal(signal.SIGUSR1)
         lines = _lines_until(child, "DEVICE=", lines)
-        port = open_port(lines[-1].removeprefix("DEVICE="), 1_000_000)
-        try:
-            assert PacketHandler(2.0).ping(port, 15)[:2] == (1220, COMM_SUCCESS)
-        finally:
-            port.closePort()
+        _ping_the_last_motor(lines[-1].removeprefix("DEVICE="), 1_000_000)
     finally:
-        child.terminate()
-        assert child.wait(timeout=10) == 0
-        assert child.stdout is not None
-        child.stdout.close()
+        _terminate(child)
+
+
+def _ping_the_last_motor(path: str, baud: int) -> None:
+    port = open_port(path, baud)
+    try:
+        assert PacketHandler(2.0).ping(port, 15)[:2] == (1220, COMM_SUCCESS)  # an XC330-T288
+    finally:
+        port.closePort()
+
+
+def _terminate(child: subprocess.Popen[bytes]) -> None:
+    child.terminate()
+    assert child.wait(timeout=10) == 0
+    assert child.stdout is not None
+    child.stdout.close()

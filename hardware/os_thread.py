@@ -1,4 +1,5 @@
-"""The OS side of the threads that keep time with the bus: their names, and real-time scheduling.
+"""The OS side of the threads that keep time with the bus: their names, real-time scheduling, and a
+garbage collector that does not stall them.
 
 A thread that waits on the serial port (the gait thread, the emulator's wire thread) must run the
 moment its bytes arrive. Under the default time-sharing policy the kernel may first finish another
@@ -10,9 +11,11 @@ usually does not; without it the thread stays at normal priority and the caller 
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import sys
+from pathlib import Path
 
 log = logging.getLogger(__name__)
 
@@ -74,3 +77,28 @@ def thread_scheduling(tid: int) -> str:
     if policy in (os.SCHED_FIFO, os.SCHED_RR):
         return f"{name} {os.sched_getparam(tid).sched_priority}"
     return name
+
+
+def thread_named(pid: int, comm: str) -> int | None:
+    """The OS thread id of the thread named ``comm`` (``name_os_thread``) in process ``pid``, or None."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            if (task / "comm").read_text().strip() == comm:
+                return int(task.name)
+        except OSError:  # the thread ended while we looked
+            continue
+    return None
+
+
+def freeze_startup_heap() -> None:
+    """Collect once, then move every object alive after start-up out of the collector's sight.
+
+    A full collection walks every object the process holds, and start-up (FastAPI, viser, the scene's
+    meshes, numpy, MuJoCo) leaves hundreds of thousands: one took 35 ms, on whichever thread allocated
+    last, the gait thread included, or holding the GIL it needs. Those objects live as long as the
+    process, so freezing them loses nothing; objects made later are collected as before. Only for a
+    process that runs nothing else (``milr serve``, ``milr emulate``), never inside a caller's.
+    """
+    gc.collect()
+    gc.freeze()
+    log.info("startup heap frozen: %d objects out of the collector's sight", gc.get_freeze_count())

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import gc
 import json
 import logging
 import os
@@ -30,6 +29,7 @@ from fastapi import FastAPI
 from hardware.errors import HardwareError
 from hardware.factory import make_robot, make_sim_robot
 from hardware.interface import Robot
+from hardware.os_thread import freeze_startup_heap
 from server.api import create_app
 from server.api.auth import is_loopback, new_token
 from server.api.http_limits import uvicorn_limits
@@ -230,19 +230,6 @@ class _Server(uvicorn.Server):
     @contextlib.contextmanager
     def capture_signals(self) -> Iterator[None]:
         yield
-
-
-def freeze_startup_heap() -> None:
-    """Collect once, then move every object alive after start-up out of the collector's sight.
-
-    A full collection walks every object the process holds, and start-up (FastAPI, viser, the scene's
-    meshes, numpy, MuJoCo) leaves hundreds of thousands: one took 35 ms, on whichever thread allocated
-    last, the gait thread included, or holding the GIL it needs. Those objects live as long as the
-    process, so freezing them loses nothing; objects made later are collected as before.
-    """
-    gc.collect()
-    gc.freeze()
-    log.info("startup heap frozen: %d objects out of the collector's sight", gc.get_freeze_count())
 
 
 def serve(settings: Settings) -> int:

@@ -22,8 +22,13 @@ from typing import Any
 import pytest
 
 from hardware.emulator import EmulatorProcess
-from hardware.os_thread import check_realtime_priority, request_realtime, thread_scheduling
-from server.app import freeze_startup_heap
+from hardware.os_thread import (
+    check_realtime_priority,
+    freeze_startup_heap,
+    request_realtime,
+    thread_named,
+    thread_scheduling,
+)
 from server.settings import ConfigError, load_settings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,9 +147,8 @@ def test_the_gait_thread_runs_at_what_its_log_line_says(
 def test_the_paced_emulators_wire_thread_asks_for_its_priority_and_prints_what_it_got() -> None:
     with EmulatorProcess(extra_args=("--realtime-priority", "25")) as emu:
         assert emu.proc is not None
-        tasks = Path(f"/proc/{emu.proc.pid}/task").iterdir()
-        tids = {int(t.name): (t / "comm").read_text().strip() for t in tasks}
-        (wire,) = [tid for tid, comm in tids.items() if comm == "dxl-emulator"]
+        wire = thread_named(emu.proc.pid, "dxl-emulator")
+        assert wire is not None
         policy = thread_scheduling(wire)
         said = emu.banner.partition("wire thread at ")[2].partition(";")[0]
         if said == "SCHED_FIFO 25":
@@ -175,7 +179,7 @@ def test_a_loop_faster_than_the_wall_clock_never_asks_for_real_time(
 def test_the_startup_heap_is_frozen_so_a_full_collection_walks_only_what_came_later(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    caplog.set_level(logging.INFO, logger="milr.serve")
+    caplog.set_level(logging.INFO, logger="hardware.os_thread")
     assert gc.get_freeze_count() == 0  # nothing run in this process froze it (run_emulator must not)
     try:
         freeze_startup_heap()

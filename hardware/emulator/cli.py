@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import gc
 import signal
 import sys
 import threading
@@ -12,7 +11,7 @@ from pathlib import Path
 
 from hardware.control_table import BAUD_REGISTER_BY_RATE, HardwareErrorBit
 from hardware.emulator.core import REALTIME_PRIORITY
-from hardware.os_thread import check_realtime_priority
+from hardware.os_thread import check_realtime_priority, freeze_startup_heap
 
 SIGNAL_POLL_S = 0.05
 """How often the main thread looks at the signals its handlers noted, s (the latency of Ctrl-C)."""
@@ -87,12 +86,8 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
             previous[sig] = signal.signal(sig, lambda signum, _frame: received.append(signum))
     try:
         emulator.start()
-        if freeze_heap:
-            # In its own process its objects live as long as it does: a full collection that walks them
-            # all stalls the wire thread for milliseconds, which servos never do (as in
-            # server.app.freeze_startup_heap). Not when a caller (a test) runs it inside its own process.
-            gc.collect()
-            gc.freeze()
+        if freeze_heap:  # a full collection would stall the wire thread, which servos never do
+            freeze_startup_heap()
         for mid in drop_motor:
             emulator.faults.drop(mid)
         for mid in overload_motor:

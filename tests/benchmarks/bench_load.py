@@ -58,7 +58,7 @@ import websockets
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from hardware.os_thread import thread_scheduling  # noqa: E402 (needs the path above)
+from hardware.os_thread import thread_named, thread_scheduling  # noqa: E402 (needs the path above)
 from tests.serve_process import ServeProcess, free_port, start_milr_serve, wait_served  # noqa: E402 (needs the path above)
 
 CLI = [sys.executable, "-m", "server.cli"]
@@ -267,11 +267,8 @@ async def start_gait(http: httpx.AsyncClient, lease: str, *, attempts: int = 3) 
 
 def thread_policy(pid: int, comm: str) -> str:
     """The scheduling policy of the thread named ``comm`` in process ``pid`` (as the kernel holds it)."""
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        with contextlib.suppress(OSError):
-            if (task / "comm").read_text().strip() == comm:
-                return thread_scheduling(int(task.name))
-    return f"no thread named {comm}"
+    tid = thread_named(pid, comm)
+    return f"no thread named {comm}" if tid is None else thread_scheduling(tid)
 
 
 def cpu_s(proc: psutil.Process) -> float:

@@ -428,7 +428,7 @@ async def run(args: argparse.Namespace) -> None:
               f"{oversize['max_before']:.3f} -> {oversize['max_after']:.3f} ms")
         wire = oversize["wire_ms"]
         shown = f"{wire:.1f} ms" if isinstance(wire, float) else "not stamped"
-        print(f"    a second burst with an e-stop: answered {oversize['estop_status']} in "
+        print(f"    one more burst with an e-stop: answered {oversize['estop_status']} in "
               f"{oversize['answer_ms']:.1f} ms; torque-off on the wire {shown} after sending; "
               f"mode then {oversize['mode']}")
     if faults or state["mode"] != "running":
@@ -458,7 +458,10 @@ def main() -> None:
                    help="compare the loop without and with a trial recording (instead of the main windows)")
     p.add_argument("--recording-seconds", type=float, default=12.0, help="length of each recording window, s")
     p.add_argument("--rounds", type=int, default=2, help="pairs of windows (without, with) for --recording")
-    asyncio.run(run(p.parse_args()))
+    args = p.parse_args()
+    if args.bursts < 1:
+        p.error(f"--bursts must be >= 1, got {args.bursts}")
+    asyncio.run(run(args))
 
 
 if __name__ == "__main__":

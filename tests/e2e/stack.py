@@ -182,11 +182,11 @@ def _client_id_of(stack: Stack, client: ViserWireClient, *, what: str) -> int:
     def own() -> tuple[int] | None:  # a tuple: client id 0 is falsy
         with client._gui_lock:
             seen = {m.get("uuid") for m in client.gui_messages}
-        with stack.scene.panel.operators._operators_lock:
-            operators = list(stack.scene.panel.operators._operators.items())
-        mine = [cid for cid, op in operators if op.take._impl.uuid in seen]
+        operators = stack.scene.panel.operators
+        mine = [cid for cid in viser_client_ids(stack.scene)
+                if (op := operators.get(cid)) is not None and op.take._impl.uuid in seen]
         assert len(mine) <= 1, f"one socket was sent the widgets of several operators: {mine}"
-        return (mine[0],) if mine and mine[0] in viser_client_ids(stack.scene) else None
+        return (mine[0],) if mine else None
 
     (client_id,) = wait_until(own, what=what)
     return client_id

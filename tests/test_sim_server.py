@@ -147,7 +147,10 @@ def test_fuzzed_arena_bodies_on_the_twin_never_5xx_and_a_refusal_changes_nothing
             else:
                 assert response.status_code == 200
                 kind = json.loads(response.request.body)["kind"]  # the body sent: the new world has it
-                wait_until(lambda: controller.snapshot().arena.kind == kind)
+                assert controller.robot.arena.kind == kind
+                # The reply comes before the next tick's snapshot; a world of the same kind (another
+                # open_m) would pass a kind check at once, and the next example would read a stale one.
+                wait_until(lambda: controller.snapshot().arena == controller.robot.arena)
 
         run()
     # Both sides were exercised: rebuilt worlds and refused bodies.

@@ -127,11 +127,14 @@ class BusSync(BusLink):
         return None
 
     def read_state(self) -> dict[int, MotorSample]:
-        """Load/current, velocity and position of every motor: one transaction per model group."""
+        """Load/current, velocity and position of every motor: one transaction per model group, with
+        :attr:`between_exchanges` called between them."""
         if not self._groups:
             raise PortLostError(f"{self.device}: bus not set up (call check_models first)", attempted="read")
         out: dict[int, MotorSample] = {}
-        for group in self._groups:
+        for k, group in enumerate(self._groups):
+            if k and self.between_exchanges is not None:
+                self.between_exchanges()
             reader = group.state
             self._read_group(group, reader, f"{'fast ' if group.fast else ''}sync read of 126..135")
             for mid in group.ids:

@@ -6,6 +6,7 @@ MuJoCo twin) implements :class:`Robot`. Arrays are per joint, i = 0..N-1 from th
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -116,3 +117,11 @@ class Robot(Protocol):
 
     def reconnect(self) -> None:
         """Close and reopen the port, then redo connect()."""
+
+
+@runtime_checkable
+class Interruptible(Protocol):
+    """A robot whose read is several bus transactions, and that can act between them."""
+
+    def interrupt_with(self, hook: Callable[[], None] | None) -> None:
+        """Call ``hook`` between the transactions of :meth:`Robot.read` (on the gait thread); None: stop."""

@@ -190,6 +190,11 @@ class MilrRobot:
         # EEPROM (Return Delay Time, Operating Mode) survives a reboot; check it all the same.
         bus.configure_motor(motor_id)
 
+    def interrupt_with(self, hook: Callable[[], None] | None) -> None:
+        """Call ``hook`` between the bus transactions of :meth:`read` (between the model groups' reads,
+        and before a health read): an e-stop then waits for one transaction, not for a whole read."""
+        self.bus.between_exchanges = hook
+
     # --- sensing -----------------------------------------------------------------------------------
     def read(self) -> MeasuredState:
         """Every motor's state, fresh: a failed read raises a typed error, never returns old values.

@@ -332,3 +332,36 @@ def test_deadlines_scale_with_the_baud_rate(emulator: Emulator) -> None:
             b.close()
     assert deadlines[1_000_000] == pytest.approx(234 * 10 / 1000)  # 10 bits per byte at 1 Mbps, in ms
     assert deadlines[57_600] == pytest.approx(deadlines[1_000_000] * 1_000_000 / 57_600)
+
+
+def test_between_exchanges_runs_between_the_group_reads_and_may_write(
+    bus: DynamixelBus, emulator: Emulator
+) -> None:
+    """The hook an e-stop uses: called after one group's reply and before the next group's request,
+    and a write it makes goes on the wire there (read back from the emulator's arrival order)."""
+    received = emulator.keep_received()
+    reads = (protocol.Instruction.SYNC_READ, protocol.Instruction.FAST_SYNC_READ)
+    seen: list[int] = []
+    xl = [mid for mid, model in bus.motors.items() if model.name == XL2430_W250.name]
+    assert xl and len(bus.groups) == 2
+    bus.torque_on(xl)
+    _wait_until(lambda: all(emulator.motors[m].torque_on for m in xl), what="XL430 torque on")
+    received.clear()
+
+    def hook() -> None:
+        seen.append(sum(r.instruction in reads for r in received))
+        bus.torque_off(xl)
+
+    bus.between_exchanges = hook
+    bus.read_state()
+    assert seen == [1] * (len(bus.groups) - 1)  # after the first group's read, before any other
+    order = [(r.instruction, int.from_bytes(r.address, "little")) for r in received]
+    torque_off = (protocol.Instruction.SYNC_WRITE, 64)
+    assert order.index(torque_off) == 1 and len(order) == len(bus.groups) + 1
+    assert all(order[k][0] in reads for k in (0, 2))
+    _wait_until(lambda: not any(emulator.motors[m].torque_on for m in xl), what="XL430 torque off")
+
+    seen.clear()
+    bus.between_exchanges = None
+    bus.read_state()
+    assert seen == []

@@ -7,13 +7,17 @@ Protocol 2.0 to the emulator on a pty (replying at once). Only the clock is ours
 from __future__ import annotations
 
 import math
+import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import pytest
 
 from hardware.config import load_config
+from hardware.emulator import Received
 from hardware.factory import make_robot
+from hardware.protocol import Instruction
 from server.core import (
     Controller,
     ControllerConfig,
@@ -349,11 +353,43 @@ def test_an_estop_wakes_the_gait_thread_instead_of_waiting_for_a_deadline(rig: R
     emu = c.robot.emulator  # type: ignore[attr-defined]
     c.submit(EStop(), source="test")
     assert c.loop.wake.is_set()
-    c.loop._wait_until(float("-inf"))  # the deadline is past: returns at once, nothing else runs
-    assert any(emu.motors[i].torque_on for i in c.motor_ids.cable_left)
-    c.loop.wake.set()
-    c.loop._estop_now()  # what the woken thread does before its deadline
-    assert c.loop.estop_latched and c.loop.estop_confirmed
+    c.loop._wait_until(time.monotonic() + 0.05)  # the torque off happens on waking, not at the deadline
+    assert c.loop.estop_latched and c.loop.estop_confirmed and not c.loop.wake.is_set()
+    assert c.snapshot().last_command.kind != "EStop"  # type: ignore[union-attr]  # torque off before the drain
     # A Sync Write has no reply: the emulator applies it in its own thread a moment later.
     cables = (*c.motor_ids.cable_left, *c.motor_ids.cable_right)  # type: ignore[union-attr]
     wait_until(lambda: all(not emu.motors[i].torque_on for i in cables), what="cable torque off")
+    _tick(c, clock)
+    assert c.snapshot().last_command.kind == "EStop"  # type: ignore[union-attr]
+
+
+class _EStopOnFirstRead(deque[Received]):
+    """The emulator's arrival log, submitting an e-stop when the first read of a tick arrives: on the
+    emulator's thread, before that read is answered, so the e-stop lands mid-read every time."""
+
+    def __init__(self, controller: Controller) -> None:
+        super().__init__(maxlen=100)
+        self.controller = controller
+        self.fired = False
+
+    def append(self, item: Received) -> None:
+        super().append(item)
+        if not self.fired and item.instruction in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ):
+            self.fired = True
+            self.controller.submit(EStop(), source="test")
+
+
+def test_an_estop_during_a_tick_cuts_torque_between_the_reads(rig: Rig) -> None:
+    """Torque off goes out after the transaction in flight, not after the tick's other reads."""
+    c, clock = rig
+    _leased_run(c, clock)
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    log = emu.received = _EStopOnFirstRead(c)
+    _tick(c, clock)
+    assert log.fired and c.loop.estop_latched and c.loop.estop_confirmed
+    order = [(r.instruction, int.from_bytes(r.address, "little")) for r in log]
+    goal, torque_off = (Instruction.SYNC_WRITE, 116), (Instruction.SYNC_WRITE, 64)
+    assert order[0] == goal and order[2] == torque_off, order
+    assert order[1][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
+    assert order[3][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)  # the tick's read went on
+    assert c.snapshot().mode == "estop"

@@ -10,7 +10,9 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from typing import Protocol
 
 from hardware.control_table import BAUD_REGISTER_BY_RATE, MotorModel
@@ -30,8 +32,8 @@ from hardware.os_thread import check_realtime_priority
 from hardware.protocol import BROADCAST_ID, CrcFailure, Packet, PacketReader, StatusError
 
 __all__ = [
-    "BITS_PER_BYTE", "REALTIME_PRIORITY", "Emulator", "EmulatorStats", "MotorsArg", "Plant", "sleep_until",
-    "wire_time_s",
+    "BITS_PER_BYTE", "REALTIME_PRIORITY", "Emulator", "EmulatorStats", "MotorsArg", "Plant", "Received",
+    "sleep_until", "wire_time_s",
 ]
 
 
@@ -40,6 +42,20 @@ class Plant(Protocol):
 
     def update(self, motors: Mapping[int, EmulatedMotor], now: float) -> None:
         """Bring the plant to ``now`` from the motors' positions; set each motor's external_load."""
+
+
+@dataclass(frozen=True)
+class Received:
+    """One well-formed instruction as it reached the emulated bus."""
+
+    t: float
+    """time.monotonic() when its last byte was framed, s."""
+    id: int
+    """Packet ID (0xFE broadcast)."""
+    instruction: int
+    """Instruction byte (e.g. 0x83 Sync Write)."""
+    address: bytes
+    """Its first two parameter bytes: the start address for reads and writes (little endian)."""
 
 
 MotorsArg = Mapping[int, MotorModel | EmulatedMotor] | Iterable[EmulatedMotor]
@@ -87,6 +103,8 @@ class Emulator(PacedTransport, InstructionHandlers):
         self.stats = EmulatorStats()
         self.errors: list[BaseException] = []
         """Exceptions the emulator thread met (each also printed to stderr); empty when healthy."""
+        self.received: deque[Received] | None = None
+        """The latest well-formed instructions in arrival order, when :meth:`keep_received` turned it on."""
         self._link = PtyLink()
         self._reader = PacketReader(max_length=4096)
         self._thread: threading.Thread | None = None
@@ -114,6 +132,11 @@ class Emulator(PacedTransport, InstructionHandlers):
         self._stop_thread()
         self._link.close()
         self._link.remove_link()
+
+    def keep_received(self, n: int = 1000) -> deque[Received]:
+        """Keep the latest ``n`` instructions received (what reached the wire, in order); returns them."""
+        self.received = deque(maxlen=n)
+        return self.received
 
     def pull_port(self) -> None:
         """Unplug: close both ends of the pty. The host's next read or write fails and the device
@@ -213,5 +236,7 @@ class Emulator(PacedTransport, InstructionHandlers):
             counts = self.stats.by_instruction
             counts[item.instruction] = counts.get(item.instruction, 0) + 1
             self._last_rx = now
+            if self.received is not None:
+                self.received.append(Received(now, item.id, item.instruction, item.params[:2]))
             # Every motor is at `now`: goals and torque written here take effect from now on.
             return self._dispatch(item, now)

@@ -2,6 +2,9 @@
 
 Routes declare what they need (``Leased`` for a motion command, ``Unleased`` for stop and e-stop,
 ``Session`` for the lease routes) instead of reading headers and cookies themselves.
+
+Every dependency is ``async def``: FastAPI runs a plain ``def`` dependency in its thread pool, and a hop
+there and back per dependency cost an e-stop milliseconds on a busy 2-core machine. None of them blocks.
 """
 
 from __future__ import annotations
@@ -19,12 +22,12 @@ from server.core.commands import Command, Reply
 from server.core.controller import Controller
 
 
-def get_controller(conn: HTTPConnection) -> Controller:
+async def get_controller(conn: HTTPConnection) -> Controller:
     controller: Controller = conn.app.state.controller
     return controller
 
 
-def get_hub(conn: HTTPConnection) -> TelemetryHub:
+async def get_hub(conn: HTTPConnection) -> TelemetryHub:
     hub: TelemetryHub = conn.app.state.hub
     return hub
 
@@ -32,13 +35,13 @@ def get_hub(conn: HTTPConnection) -> TelemetryHub:
 _LEASE_DOC = "Lease id from POST /api/lease (the holder's secret)."
 
 
-def lease_header(
+async def lease_header(
     x_lease: Annotated[str | None, Header(alias="X-Lease", description=_LEASE_DOC)] = None,
 ) -> str | None:
     return x_lease
 
 
-def console_session(conn: HTTPConnection) -> str:
+async def console_session(conn: HTTPConnection) -> str:
     """The browser's console session id (set by ``SessionMiddleware``, else read from its cookie)."""
     session = conn.scope.get(SESSION_SCOPE_KEY) or conn.cookies.get(SESSION_COOKIE)
     if not session:
@@ -47,7 +50,7 @@ def console_session(conn: HTTPConnection) -> str:
     return str(session)
 
 
-def request_source(conn: HTTPConnection) -> str:
+async def request_source(conn: HTTPConnection) -> str:
     """Where a command came from, for the state's ``last_command.source``."""
     client = conn.client
     return f"api:{client.host}:{client.port}" if client else "api"
@@ -93,11 +96,11 @@ class Commands:
         return await run_in_threadpool(submit_and_wait)
 
 
-def leased_commands(controller: ControllerDep, source: Source, lease_id: LeaseId) -> Commands:
+async def leased_commands(controller: ControllerDep, source: Source, lease_id: LeaseId) -> Commands:
     return Commands(controller, source=source, lease_id=lease_id)
 
 
-def unleased_commands(controller: ControllerDep, source: Source) -> Commands:
+async def unleased_commands(controller: ControllerDep, source: Source) -> Commands:
     return Commands(controller, source=source, lease_id=None)
 
 

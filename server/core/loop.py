@@ -23,7 +23,7 @@ import numpy as np
 import kinematics as kin
 from hardware.arenas import Arena
 from hardware.errors import HardwareError
-from hardware.interface import MeasuredState, Robot
+from hardware.interface import Interruptible, MeasuredState, Robot
 from hardware.os_thread import name_os_thread, request_realtime
 from server.core import motion
 from server.core.commands import (
@@ -155,6 +155,8 @@ class GaitLoop:
 
     def connect(self) -> None:
         """Connect the robot and hold the pose it is in; a failure is a fault, shown, not raised."""
+        if isinstance(self.robot, Interruptible):
+            self.robot.interrupt_with(self._estop_if_woken)
         try:
             self.robot.connect()
             self._hold_measured()
@@ -193,6 +195,8 @@ class GaitLoop:
                 self.stats.record(start=t0 + (start - t0) * self.time_scale, lateness=late, skipped=skipped)
                 k = nxt
         finally:
+            if isinstance(self.robot, Interruptible):
+                self.robot.interrupt_with(None)
             try:
                 self.close_confirmed = bool(self.robot.close())
             except HardwareError as exc:
@@ -222,16 +226,20 @@ class GaitLoop:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                if self.wake.is_set():
-                    self.wake.clear()
-                    self._estop_now()
+                self._estop_if_woken()
                 return
             if self.wake.wait(remaining):
-                self.wake.clear()
-                self._estop_now()
+                self._estop_if_woken()
 
-    def _estop_now(self) -> None:
-        """The urgent half of an e-stop, between ticks: torque off now; the queued EStop records it."""
+    def _estop_if_woken(self) -> None:
+        """The urgent half of an e-stop: torque off now; the queued EStop records it at the next drain.
+
+        Called between ticks, after a tick's goal write, and between the bus transactions of its read
+        (:class:`hardware.interface.Interruptible`), so an e-stop waits for at most one transaction.
+        """
+        if not self.wake.is_set():
+            return
+        self.wake.clear()
         if not (self.estop_latched and self.estop_confirmed):
             self._estop()
 
@@ -275,6 +283,7 @@ class GaitLoop:
                     self._cmd_pending_write = False
             except HardwareError as exc:
                 self._fault(exc, attempted="write goal positions")
+            self._estop_if_woken()
         self._read(now)
 
     def _read(self, now: float) -> None:
@@ -287,6 +296,7 @@ class GaitLoop:
             self._fault(exc, attempted="read present state")
             self._next_fault_read = now + self.config.fault_retry_s
             return
+        self._estop_if_woken()  # before the estimate and the state: the torque off cannot wait for them
         self._accept_read(meas)
         if self.safety == "ok":
             # How long a motor has been off its goal is the robot's time, not the operator's: loop time,

@@ -270,10 +270,11 @@ async def oversize_window(http: httpx.AsyncClient, port: int, hdr: dict[str, str
             "wire_ms": wire_ms, "outcomes": outcomes, "mode": state["mode"]}
 
 
-async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> list[float]:
+async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> list[tuple[float, float]]:
     """E-stop -> torque-off write latencies, ms: POST /api/estop while running, read the EStop's
-    ``last_command.written_t`` (stamped right after the torque-off write), reset, run, repeat."""
-    out: list[float] = []
+    ``last_command`` stamps, reset, run, repeat. Each sample is (sent -> submitted by the handler,
+    submitted -> torque-off written): the server's HTTP share and the gait thread's share."""
+    out: list[tuple[float, float]] = []
     for _ in range(n):
         await asyncio.sleep(0.3)  # a fresh tick phase each time
         t0 = time.monotonic()
@@ -284,7 +285,8 @@ async def estop_series(http: httpx.AsyncClient, hdr: dict[str, str], n: int) -> 
         for _ in range(100):
             lc = (await http.get("/api/state")).json()["last_command"] or {}
             if lc.get("id") == seq and lc.get("written_t"):
-                out.append((lc["written_t"] - t0) * 1e3)
+                sub = lc["submitted_t"]
+                out.append(((sub - t0) * 1e3, (lc["written_t"] - sub) * 1e3))
                 break
             await asyncio.sleep(0.01)
         await http.post("/api/reset", headers=hdr)
@@ -408,9 +410,14 @@ async def run(args: argparse.Namespace) -> None:
     else:
         print("  PATCH->bus latency: no command stamps seen")
     if estops:
-        e50, e99 = np.percentile(estops, [50, 99])
-        print(f"  E-STOP->torque-off write p50 {e50:6.2f} ms  p99 {e99:6.2f} ms  max {max(estops):6.2f} ms  "
-              f"(n={len(estops)}/{args.estops}, while running; target p99 <= 15 ms)")
+        parts = np.array(estops)
+        total = parts.sum(axis=1)
+        e50, e99 = np.percentile(total, [50, 99])
+        print(f"  E-STOP->torque-off write p50 {e50:6.2f} ms  p99 {e99:6.2f} ms  max {total.max():6.2f} ms  "
+              f"(n={len(total)}/{args.estops}, while running; target p99 <= 15 ms)")
+        for name, col in (("sent->handler", parts[:, 0]), ("handler->wire", parts[:, 1])):
+            q50, q99 = np.percentile(col, [50, 99])
+            print(f"    {name:14s} p50 {q50:6.2f} ms  p99 {q99:6.2f} ms  max {col.max():6.2f} ms")
     fast = received[1:]
     print(f"  WS msgs/s: fast clients {min(fast) / wall:.1f}..{max(fast) / wall:.1f}, slow client "
           f"{received[0] / wall:.1f} (stream rate 20 Hz)")

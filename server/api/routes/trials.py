@@ -36,14 +36,14 @@ REPORT_CSP = "default-src 'none'; style-src 'unsafe-inline'; img-src data:; fram
 """The report page is data: no script, no request, no framing (it is served from the console's origin)."""
 
 
-def get_recorder(conn: HTTPConnection) -> TrialRecorder:
+async def get_recorder(conn: HTTPConnection) -> TrialRecorder:
     recorder: TrialRecorder | None = getattr(conn.app.state, "trial_recorder", None)
     if recorder is None:
         raise CoreRejected("not_found", "this console records no trials (built without a trial store)")
     return recorder
 
 
-def get_store(conn: HTTPConnection) -> TrialStore:
+async def get_store(conn: HTTPConnection) -> TrialStore:
     store: TrialStore | None = getattr(conn.app.state, "trial_store", None)
     if store is None:
         raise CoreRejected("not_found", "this console records no trials (built without a trial store)")

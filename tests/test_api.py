@@ -594,3 +594,27 @@ def test_flip_compensation_is_a_gait_switch_at_the_api(client: TestClient) -> No
     assert r.status_code == 202, r.text
     wait_until(lambda: client.get("/api/state").json()["gait"]["flip_compensation"] is True,
                what="the switch in the state")
+
+
+def test_no_route_dependency_runs_in_the_thread_pool() -> None:
+    """FastAPI runs a plain ``def`` dependency in its thread pool: a hop there and back per dependency
+    per request, which an e-stop paid three times. Every dependency of every route is ``async def``."""
+    import inspect
+
+    from fastapi.dependencies.models import Dependant
+    from fastapi.routing import APIRoute, APIWebSocketRoute
+
+    from server.api import routes as api_routes
+    from server.api.viser_proxy import viser_proxy_router
+
+    def calls(d: Dependant) -> list[Any]:
+        return [c for sub in d.dependencies for c in (sub.call, *calls(sub))]
+
+    routers = [getattr(api_routes, m).router for m in ("state", "gait", "motion", "motors", "lease", "trials",
+                                                       "arena", "ws")]
+    routers.append(viser_proxy_router(viser_port=1, token=None, upstream_secret="s"))
+    routes = [r for router in routers for r in router.routes if isinstance(r, APIRoute | APIWebSocketRoute)]
+    deps = {c for r in routes for c in calls(r.dependant)}
+    assert len(routes) > 20 and len(deps) >= 5
+    sync = sorted(getattr(c, "__qualname__", repr(c)) for c in deps if not inspect.iscoroutinefunction(c))
+    assert sync == [], f"dependencies that hop to the thread pool: {sync}"

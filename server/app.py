@@ -18,7 +18,8 @@ import logging
 import os
 import signal
 import sys
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -187,31 +188,50 @@ def shutdown_line(console: Console) -> str:
     return f"shut down: {stop}, port closed; cable torque off NOT confirmed: {faults}"
 
 
+FORCED_EXIT_ESTOP_WAIT_S = 0.2
+"""How long a forced exit waits for the gait thread to cut cable torque (it checks once a period)."""
+
+
+def _say(text: str) -> None:
+    """One line to stderr from a signal handler: a raw write, with no lock and no buffer that the
+    interrupted code may be in the middle of (a print there can raise "reentrant call")."""
+    os.write(2, (text + "\n").encode())
+
+
 class _Signals:
     """SIGINT/SIGTERM for the whole of ``serve``: the first stops uvicorn (and the shutdown then runs),
-    a second forces the exit at once."""
+    a second cuts cable torque and forces the exit at once.
 
-    def __init__(self, console: Console) -> None:
+    The handler runs between two bytecodes of the main thread, which may hold any lock at that moment
+    (the controller's inbox, a log handler's stream): so it takes none. It sets flags that uvicorn and
+    the gait thread poll, and writes with :func:`_say`.
+    """
+
+    def __init__(self, console: Console, *, exit_now: Callable[[int], object] = os._exit) -> None:
         self.console = console
         self.server: uvicorn.Server | None = None
         self.count = 0
+        self.exit_now = exit_now
 
     def __call__(self, signum: int, frame: Any) -> None:
         self.count += 1
         name = signal.Signals(signum).name
         if self.count == 1:
-            log.info("%s: shutting down (a second signal forces the exit)", name)
+            _say(f"milr: {name}: shutting down (a second signal forces the exit)")
             if self.server is not None:
                 self.server.should_exit = True
             return
-        # Best effort in the instant left: an e-stop is a queue put, and wakes the gait thread.
-        with contextlib.suppress(Exception):
-            from server.core.commands import EStop
-
-            self.console.controller.submit(EStop(), source="shutdown")
-        print(f"milr: {name} again: forced exit, shutdown skipped; cable torque off NOT confirmed",
-              file=sys.stderr, flush=True)
-        os._exit(128 + signum)
+        loop = self.console.controller.loop
+        loop.estop_from_signal = True
+        deadline = time.monotonic() + FORCED_EXIT_ESTOP_WAIT_S
+        while not (loop.estop_latched and loop.estop_confirmed) and time.monotonic() < deadline:
+            time.sleep(0.002)  # the gait thread runs meanwhile: it holds no lock this thread needs
+        if loop.estop_latched and loop.estop_confirmed:
+            cut = "e-stop written to the bus (cable torque off), not read back"
+        else:
+            cut = "cable torque off NOT confirmed"
+        _say(f"milr: {name} again: forced exit, shutdown skipped; {cut}")
+        self.exit_now(128 + signum)
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[None]:

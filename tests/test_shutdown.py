@@ -5,6 +5,7 @@ And the whole output of a run never shows the token (outside the one URL line) n
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -96,8 +97,70 @@ def test_a_second_signal_during_the_shutdown_forces_the_exit(tmp_path: Path) -> 
         assert served.proc.wait(timeout=30) == 128 + signal.SIGINT
         served.reader.join(timeout=5)  # type: ignore[union-attr]
         text = "\n".join(served.output)
-        assert "forced exit, shutdown skipped; cable torque off NOT confirmed" in text, text
+        # The gait thread was still ramping down: it cut cable torque before the exit, and says only that.
+        assert "forced exit, shutdown skipped; e-stop written to the bus (cable torque off), not read back" \
+            in text, text
         assert not CONFIRMED.search(text)
+
+
+def test_the_signal_handler_takes_no_lock_and_cuts_torque_before_a_forced_exit(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A handler runs between two bytecodes of the main thread, which may hold any lock just then.
+    First the thread that takes both signals holds the controller's observer lock, which an e-stop
+    submit takes (a handler that submitted one hung there) and which the gait thread needs to publish:
+    the handler still returns, and says what it could not confirm. Then, with no lock held, the second
+    signal has the gait thread cut cable torque before the exit."""
+    import threading
+
+    from server.app import _Signals
+    from server.core import Reset, Run
+
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(TEST_BUS_TOML)
+    settings = load_settings(config_path=cfg, overrides={"pacing": False, "deadman_s": 0.0, **FAST})
+    console = build(settings, scene=False)
+    console.start()
+    c = console.controller
+
+    def two_signals(*, holding: bool) -> list[int]:
+        exits: list[int] = []
+        signals = _Signals(console, exit_now=exits.append)
+
+        def interrupted_main_thread() -> None:
+            with c._subs_lock if holding else contextlib.nullcontext():
+                signals(signal.SIGINT, None)
+                signals(signal.SIGINT, None)
+
+        t = threading.Thread(target=interrupted_main_thread, daemon=True)
+        t.start()
+        t.join(timeout=10)
+        assert not t.is_alive(), "the signal handler hung on a lock the interrupted thread holds"
+        return exits
+
+    try:
+        grant = c.acquire_lease("ci")
+        c.submit(Run(), source="test", lease_id=grant.lease_id)
+        wait_until(lambda: c.snapshot().motion == "running", what="running")
+        assert two_signals(holding=True) == [128 + signal.SIGINT]
+        held = capfd.readouterr().err
+        assert "milr: SIGINT: shutting down (a second signal forces the exit)" in held
+        cut = c.loop.estop_latched and c.loop.estop_confirmed
+        said = "e-stop written to the bus" if cut else "cable torque off NOT confirmed"
+        assert f"milr: SIGINT again: forced exit, shutdown skipped; {said}" in held, held
+
+        if c.loop.estop_latched:
+            c.submit(Reset(), source="test", lease_id=grant.lease_id)
+            wait_until(lambda: not c.loop.estop_latched, what="the e-stop reset")
+        assert two_signals(holding=False) == [128 + signal.SIGINT]
+        # The torque-off Sync Write went out (the emulator is a child process here; the loop tests read
+        # an e-stop's torque off back from the motors).
+        assert c.loop.estop_latched and c.loop.estop_confirmed
+    finally:
+        console.stop()
+    err = capfd.readouterr().err
+    assert "milr: SIGINT again: forced exit, shutdown skipped; e-stop written to the bus (cable torque off)" \
+        in err, err
 
 
 def test_the_shutdown_line_does_not_claim_torque_off_over_a_lost_port(tmp_path: Path) -> None:

@@ -115,6 +115,9 @@ class GaitLoop:
         self._estop_written_t: float | None = None
         self.wake = threading.Event()
         """Set by an e-stop submit: the gait thread stops waiting for its deadline and cuts torque now."""
+        self.estop_from_signal = False
+        """Set by a signal handler, which must take no lock (not even an Event's): the gait thread cuts
+        cable torque at its next check, within one period."""
         self._moving_under: str | None = None  # the lease id that started the current motion
         self.tracking = TrackingMonitor(config=self.config, motor_ids=motor_ids)
         self.issues = IssueBoard(ttl_s=self.config.warning_ttl_s)
@@ -237,9 +240,10 @@ class GaitLoop:
         Called between ticks, after a tick's goal write, and between the bus transactions of its read
         (:class:`hardware.interface.Interruptible`), so an e-stop waits for at most one transaction.
         """
-        if not self.wake.is_set():
+        if not (self.wake.is_set() or self.estop_from_signal):
             return
         self.wake.clear()
+        self.estop_from_signal = False
         if not (self.estop_latched and self.estop_confirmed):
             self._estop()
 

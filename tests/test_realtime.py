@@ -129,7 +129,7 @@ def _gait_thread_policy() -> str:
 def test_the_gait_thread_runs_at_what_its_log_line_says(
     make_controller: Callable[..., tuple[Any, Any]], caplog: pytest.LogCaptureFixture, priority: int
 ) -> None:
-    caplog.set_level(logging.INFO, logger="server.core.loop")
+    caplog.set_level(logging.INFO, logger="server.core.timing")
     controller, _ = make_controller(realtime_priority=priority)
     policy = _gait_thread_policy()
     said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("gait thread: ")]
@@ -165,13 +165,12 @@ def test_a_loop_faster_than_the_wall_clock_never_asks_for_real_time(
 ) -> None:
     # A twin at --sim-speed 10 computes physics without pausing: at SCHED_FIFO it would starve the
     # machine. The request is made on the calling thread, so this thread's policy shows the outcome.
+    from server.core.timing import gait_thread_scheduling
+
     controller, _ = make_controller()
     loop = controller.loop
-    loop.time_scale = 10.0
-    try:
-        got = loop._request_realtime()
-    finally:
-        loop.time_scale = 1.0
+    got = gait_thread_scheduling(int(loop.config.realtime_priority), time_scale=10.0, backend=loop.backend)
+    assert loop.config.realtime_priority > 0
     assert got == "normal priority (the loop runs 10 times faster than the wall clock)"
     assert thread_scheduling(threading.get_native_id()) == "SCHED_OTHER"
 

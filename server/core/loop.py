@@ -24,7 +24,7 @@ import kinematics as kin
 from hardware.arenas import Arena
 from hardware.errors import HardwareError
 from hardware.interface import Interruptible, MeasuredState, Robot
-from hardware.os_thread import name_os_thread, request_realtime
+from hardware.os_thread import name_os_thread
 from server.core import motion
 from server.core.commands import (
     Command,
@@ -47,7 +47,7 @@ from server.core.modes import Motion, Safety, check_allowed, display_mode
 from server.core.safety import LeaseBook
 from server.core.snapshot import build_state
 from server.core.state import CommandRecord, Issue, MotorIds, State
-from server.core.timing import LoopStats, next_tick, tick_lateness
+from server.core.timing import LoopStats, gait_thread_scheduling, next_tick, tick_lateness
 from server.core.tracking import TrackingMonitor
 
 log = logging.getLogger(__name__)
@@ -170,7 +170,8 @@ class GaitLoop:
     def run(self, stop: threading.Event, started: threading.Event) -> None:
         """The gait thread's body: connect, then tick on absolute deadlines until ``stop``; then close."""
         name_os_thread("milr-gait")
-        self.scheduling = self._request_realtime()
+        self.scheduling = gait_thread_scheduling(int(self.config.realtime_priority),
+                                                 time_scale=self.time_scale, backend=self.backend)
         self.connect()
         try:
             period = self.period
@@ -206,23 +207,6 @@ class GaitLoop:
                 self.close_confirmed = False
                 self.close_problem = str(exc)
                 log.error("robot.close() failed during shutdown: %s", exc)
-
-    def _request_realtime(self) -> str:
-        """Ask for SCHED_FIFO (``realtime_priority``) and log what the gait thread got.
-
-        Only for a loop that keeps the wall clock's pace: a twin run faster (or in lockstep) computes
-        physics without a pause, and at real-time priority it would starve the rest of the machine.
-        """
-        priority = int(self.config.realtime_priority)
-        if self.time_scale > 1.0:
-            got = f"normal priority (the loop runs {self.time_scale:g} times faster than the wall clock)"
-        else:
-            got = request_realtime(priority)
-        refused = priority > 0 and not got.startswith("SCHED_FIFO")
-        # On the robot a refused priority costs ticks under load: say so loudly there, quietly elsewhere.
-        level = logging.WARNING if refused and self.backend == "dynamixel" else logging.INFO
-        log.log(level, "gait thread: %s", got)
-        return got
 
     def _wait_until(self, deadline: float) -> None:
         """Sleep until ``deadline``, but cut cable torque at once if an e-stop arrives meanwhile."""

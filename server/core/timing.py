@@ -1,11 +1,33 @@
-"""Gait-loop timing: absolute deadlines, skipped periods, and lateness statistics."""
+"""Gait-loop timing: the thread's scheduling, absolute deadlines, skipped periods, lateness statistics."""
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 
 import numpy as np
+
+from hardware.os_thread import request_realtime
+
+log = logging.getLogger(__name__)
+
+
+def gait_thread_scheduling(priority: int, *, time_scale: float, backend: str) -> str:
+    """Ask for SCHED_FIFO at ``priority`` for the calling (gait) thread and log what it got.
+
+    Only for a loop that keeps the wall clock's pace: a twin run faster (or in lockstep) computes
+    physics without a pause, and at real-time priority it would starve the rest of the machine.
+    """
+    if time_scale > 1.0:
+        got = f"normal priority (the loop runs {time_scale:g} times faster than the wall clock)"
+    else:
+        got = request_realtime(priority)
+    refused = priority > 0 and not got.startswith("SCHED_FIFO")
+    # On the robot a refused priority costs ticks under load: say so loudly there, quietly elsewhere.
+    level = logging.WARNING if refused and backend == "dynamixel" else logging.INFO
+    log.log(level, "gait thread: %s", got)
+    return got
 
 
 def sleep_until(deadline: float) -> None:

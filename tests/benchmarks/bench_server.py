@@ -17,7 +17,9 @@ This script connects 10 WebSocket clients (one reads only every 0.5 s), runs lat
   the connection) and 16 MB ``/ws`` frames (refused from the frame header, close 1009), all at once; the
   loop's skipped periods during that burst against a control window as long just after it, summed over
   ``--bursts`` (5) bursts (target: oversize input costs the loop no tick), then one more burst with an
-  e-stop sent meanwhile, and its answer and wire times.
+  e-stop sent meanwhile, and its answer and wire times. Each burst is also sent to a decoy process
+  (``decoy_server.py``: uvicorn with the same limits, no robot) while the loop's skipped periods are
+  counted: that is what the same bytes cost the loop when none of their handling is the server's.
 
 - recording (``--recording``, instead of the windows above): the same server, gait and clients, in
   alternating windows of ``--recording-seconds`` (default 12 s, so the loop's last-1000-tick statistics
@@ -42,6 +44,7 @@ import asyncio
 import json
 import os
 import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -230,15 +233,16 @@ async def _oversize_burst(port: int) -> list[str]:
 
 
 async def oversize_window(http: httpx.AsyncClient, port: int, hdr: dict[str, str], *,
-                          bursts: int) -> dict[str, object]:
+                          bursts: int, decoy_port: int | None = None) -> dict[str, object]:
     """Oversize bodies and frames against the running gait: the periods the loop skips during each of
     ``bursts`` bursts against a control window of the same length 1 s after each (no e-stop in either:
-    an e-stop's own torque-off and read-back are not the input's cost), then one more burst with an
-    e-stop sent meanwhile for its latency."""
+    an e-stop's own torque-off and read-back are not the input's cost), and during the same burst sent
+    to the decoy (``decoy_server.py``: the machine's share), then one more burst with an e-stop sent
+    meanwhile for its latency."""
     await http.post("/api/reset", headers=hdr)
     await http.post("/api/run", headers=hdr)
     await asyncio.sleep(3.0)  # the gait back at full amplitude after the e-stop series
-    per_burst: list[tuple[float, int, int]] = []
+    per_burst: list[tuple[float, int, int, int]] = []
     outcomes: list[str] = []
     first = (await http.get("/api/state")).json()["loop"]
     for _ in range(bursts):
@@ -251,8 +255,14 @@ async def oversize_window(http: httpx.AsyncClient, port: int, hdr: dict[str, str
         control0 = (await http.get("/api/state")).json()["loop"]
         await asyncio.sleep(burst_s)
         control1 = (await http.get("/api/state")).json()["loop"]
+        decoy = -1
+        if decoy_port is not None:
+            await asyncio.sleep(1.0)
+            decoy0 = (await http.get("/api/state")).json()["loop"]
+            await _oversize_burst(decoy_port)
+            decoy = (await http.get("/api/state")).json()["loop"]["overruns"] - decoy0["overruns"]
         per_burst.append((burst_s, after["overruns"] - start["overruns"],
-                          control1["overruns"] - control0["overruns"]))
+                          control1["overruns"] - control0["overruns"], decoy))
     last = (await http.get("/api/state")).json()["loop"]
     # The e-stop during one more burst.
     second = asyncio.create_task(_oversize_burst(port))
@@ -298,6 +308,9 @@ async def run(args: argparse.Namespace) -> None:
     io = bus_io_baseline() if args.baseline and not args.recording and args.backend == "emulator" else None
     port = free_port()
     served = start_server(port, args.rate, args.backend)
+    decoy_port = free_port() if args.oversize and args.decoy else None
+    decoy_script = str(Path(__file__).with_name("decoy_server.py"))
+    decoy = None if decoy_port is None else subprocess.Popen([sys.executable, decoy_script, str(decoy_port)])
     if args.nice:
         os.nice(args.nice)  # only this process (the clients): the server and its emulator started before
     proc, lines = served.proc, served.output
@@ -369,11 +382,15 @@ async def run(args: argparse.Namespace) -> None:
             loop = state["loop"]
             received = [c - c0 for c, c0 in zip(counts, counts0, strict=True)]
             estops = await estop_series(http, hdr, args.estops)
-            oversize = await oversize_window(http, port, hdr, bursts=args.bursts) if args.oversize else None
+            oversize = (await oversize_window(http, port, hdr, bursts=args.bursts, decoy_port=decoy_port)
+                        if args.oversize else None)
             stop.set()
             await asyncio.gather(*tasks, return_exceptions=True)
     finally:
         served.stop(sig=signal.SIGINT, timeout_s=20.0)
+        if decoy is not None:
+            decoy.terminate()
+            decoy.wait(timeout=10)
 
     load = os.getloadavg()
     cpu = (cpu1.user - cpu0.user + cpu1.system - cpu0.system) / wall * 100.0
@@ -426,13 +443,18 @@ async def run(args: argparse.Namespace) -> None:
               "frames at once")
         for line in oversize["outcomes"]:  # type: ignore[attr-defined]
             print(f"    {line}")
-        per_burst: list[tuple[float, int, int]] = oversize["per_burst"]  # type: ignore[assignment]
+        per_burst: list[tuple[float, int, int, int]] = oversize["per_burst"]  # type: ignore[assignment]
         during = sum(b[1] for b in per_burst)
         control = sum(b[2] for b in per_burst)
         print(f"    skipped periods during {len(per_burst)} bursts of {min(b[0] for b in per_burst):.2f}-"
               f"{max(b[0] for b in per_burst):.2f} s: {during} ({', '.join(str(b[1]) for b in per_burst)}) "
               f"against {control} in control windows as long (target: no more); lateness max since start "
               f"{oversize['max_before']:.3f} -> {oversize['max_after']:.3f} ms")
+        if all(b[3] >= 0 for b in per_burst):
+            skips = sum(b[3] for b in per_burst)
+            print(f"    the same bursts sent to a decoy process (same uvicorn limits, no robot): {skips} "
+                  f"skipped ({', '.join(str(b[3]) for b in per_burst)}): the machine's share, which no "
+                  f"handling in the server can save")
         wire = oversize["wire_ms"]
         shown = f"{wire:.1f} ms" if isinstance(wire, float) else "not stamped"
         print(f"    one more burst with an e-stop: answered {oversize['estop_status']} in "
@@ -453,6 +475,8 @@ def main() -> None:
     p.add_argument("--no-oversize", dest="oversize", action="store_false",
                    help="skip the oversize-input window after the main one")
     p.add_argument("--bursts", type=int, default=5, help="oversize bursts, each against its control window")
+    p.add_argument("--no-decoy", dest="decoy", action="store_false",
+                   help="skip sending each burst to the decoy process too (decoy_server.py)")
     p.add_argument("--no-baseline", dest="baseline", action="store_false",
                    help="skip timing the bus I/O alone before the server run")
     p.add_argument("--nice", type=int, default=0,

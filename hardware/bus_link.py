@@ -78,10 +78,6 @@ class BusLink:
         self._health_reads: list[tuple[ReadGroup, CheckedSyncRead]] = []
         self._health_next = 0
         self._item_reads: dict[tuple[int, int, tuple[int, ...]], CheckedSyncRead] = {}
-        self.between_exchanges: Callable[[], None] | None = None
-        """Called between the transactions of one :meth:`read_state` (and before a health read), on the
-        bus's own thread: the gait loop's chance to put an urgent write (an e-stop's torque off) on the
-        wire without waiting for the rest of the tick's reads. It may use the bus; it must not read state."""
         self._failed_timeout_ms = 0.0
 
     # --- naming ------------------------------------------------------------------------------------

@@ -79,8 +79,6 @@ class BusMaintenance(BusSync):
         Bus Watchdog})."""
         if not self._health_reads:
             return
-        if self.between_exchanges is not None:
-            self.between_exchanges()
         group, reader = self._health_reads[self._health_next % len(self._health_reads)]
         self._health_next += 1
         if reader.start_address == HARDWARE_ERROR_STATUS:

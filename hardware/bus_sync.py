@@ -126,15 +126,19 @@ class BusSync(BusLink):
                 return mid
         return None
 
-    def read_state(self) -> dict[int, MotorSample]:
-        """Load/current, velocity and position of every motor: one transaction per model group, with
-        :attr:`between_exchanges` called between them."""
+    def read_state(self, *, between: Callable[[], None] | None = None) -> dict[int, MotorSample]:
+        """Load/current, velocity and position of every motor: one transaction per model group.
+
+        ``between`` is called between those transactions, on the bus's own thread: a caller's chance to
+        put an urgent write (an e-stop's torque off) on the wire without waiting for the other groups'
+        reads. It may use the bus; it must not read state.
+        """
         if not self._groups:
             raise PortLostError(f"{self.device}: bus not set up (call check_models first)", attempted="read")
         out: dict[int, MotorSample] = {}
         for k, group in enumerate(self._groups):
-            if k and self.between_exchanges is not None:
-                self.between_exchanges()
+            if k and between is not None:
+                between()
             reader = group.state
             self._read_group(group, reader, f"{'fast ' if group.fast else ''}sync read of 126..135")
             for mid in group.ids:

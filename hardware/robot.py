@@ -83,6 +83,7 @@ class MilrRobot:
         """Callables run after the port is closed by close() (e.g. stop an in-process emulator)."""
         self.emulator: object | None = None
         """The in-process emulator behind this robot, if the factory started one (for fault injection)."""
+        self._between: Callable[[], None] | None = None  # see interrupt_with
 
     @property
     def estopped(self) -> bool:
@@ -192,8 +193,12 @@ class MilrRobot:
 
     def interrupt_with(self, hook: Callable[[], None] | None) -> None:
         """Call ``hook`` between the bus transactions of :meth:`read` (between the model groups' reads,
-        and before a health read): an e-stop then waits for one transaction, not for a whole read."""
-        self.bus.between_exchanges = hook
+        and before a health read): an e-stop then waits for one transaction, not for a whole read.
+
+        Only :meth:`read`: not inside :meth:`connect`, :meth:`enable` or :meth:`reboot`, whose own reads
+        must not be cut in two (an e-stop in the middle of enable() would be undone by its torque on).
+        """
+        self._between = hook
 
     # --- sensing -----------------------------------------------------------------------------------
     def read(self) -> MeasuredState:
@@ -203,13 +208,16 @@ class MilrRobot:
         since the last read and a motor's Bus Watchdog has fired, BusWatchdogError. (A controller in
         fault or e-stop only reads; its reset calls :meth:`enable`, which re-arms the watchdog.)
         """
-        samples = self.bus.read_state()
+        between = self._between
+        samples = self.bus.read_state(between=between)
         # Stamped when the samples arrived, before any health transaction delays the return.
         stamp = time.monotonic()
         self._reads += 1
         driving, self._commanded = self._commanded, False
         every = self.config.bus.health_every
         if every and self._reads % every == 0:
+            if between is not None:
+                between()
             self.bus.health_step()
             if driving:
                 self.bus.check_watchdog()

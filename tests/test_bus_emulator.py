@@ -334,7 +334,7 @@ def test_deadlines_scale_with_the_baud_rate(emulator: Emulator) -> None:
     assert deadlines[57_600] == pytest.approx(deadlines[1_000_000] * 1_000_000 / 57_600)
 
 
-def test_between_exchanges_runs_between_the_group_reads_and_may_write(
+def test_read_state_calls_between_between_the_group_reads_and_it_may_write(
     bus: DynamixelBus, emulator: Emulator
 ) -> None:
     """The hook an e-stop uses: called after one group's reply and before the next group's request,
@@ -352,8 +352,7 @@ def test_between_exchanges_runs_between_the_group_reads_and_may_write(
         seen.append(sum(r.instruction in reads for r in received))
         bus.torque_off(xl)
 
-    bus.between_exchanges = hook
-    bus.read_state()
+    bus.read_state(between=hook)
     assert seen == [1] * (len(bus.groups) - 1)  # after the first group's read, before any other
     order = [(r.instruction, int.from_bytes(r.address, "little")) for r in received]
     torque_off = (protocol.Instruction.SYNC_WRITE, 64)
@@ -362,6 +361,5 @@ def test_between_exchanges_runs_between_the_group_reads_and_may_write(
     _wait_until(lambda: not any(emulator.motors[m].torque_on for m in xl), what="XL430 torque off")
 
     seen.clear()
-    bus.between_exchanges = None
     bus.read_state()
     assert seen == []

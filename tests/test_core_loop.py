@@ -393,3 +393,15 @@ def test_an_estop_during_a_tick_cuts_torque_between_the_reads(rig: Rig) -> None:
     assert order[1][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
     assert order[3][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)  # the tick's read went on
     assert c.snapshot().mode == "estop"
+
+
+def test_the_estop_hook_runs_inside_a_read_only(rig: Rig) -> None:
+    """Not inside enable() (a reset): an e-stop cut in there would be undone by its torque on."""
+    c, _ = rig
+    calls: list[str] = []
+    c.robot.interrupt_with(lambda: calls.append("hook"))  # type: ignore[attr-defined]
+    c.robot.enable()
+    c.robot.reboot(c.motor_ids.cable_left[0])  # type: ignore[union-attr]
+    assert calls == []
+    c.robot.read()
+    assert calls and set(calls) == {"hook"}  # between the two groups' reads (and before a health read)

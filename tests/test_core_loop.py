@@ -392,7 +392,8 @@ def test_an_estop_during_a_tick_cuts_torque_between_the_reads(rig: Rig) -> None:
     assert order[0] == goal and order[2] == torque_off, order
     assert order[1][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
     assert order[3][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)  # the tick's read went on
-    assert c.snapshot().mode == "estop"
+    s = c.snapshot()  # the tick's own state already shows the EStop beside the mode it made
+    assert s.mode == "estop" and s.last_command is not None and s.last_command.kind == "EStop"
 
 
 def test_the_estop_hook_runs_inside_a_read_only(rig: Rig) -> None:

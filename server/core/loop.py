@@ -115,6 +115,7 @@ class GaitLoop:
         self._estop_written_t: float | None = None
         self.wake = threading.Event()
         """Set by an e-stop submit: the gait thread stops waiting for its deadline and cuts torque now."""
+        self._cut_mid_tick = False  # an e-stop cut torque inside this tick, after its drain
         self.estop_from_signal = False
         """Set by a signal handler, which must take no lock (not even an Event's): the gait thread cuts
         cable torque at its next check, within one period."""
@@ -230,6 +231,7 @@ class GaitLoop:
         self.estop_from_signal = False
         if not (self.estop_latched and self.estop_confirmed):
             self._estop()
+            self._cut_mid_tick = True
 
     # ------------------------------------------------------------------ one tick
 
@@ -252,6 +254,7 @@ class GaitLoop:
         now = self.clock()
         self._check_operator(now)
         self._drain()
+        self._cut_mid_tick = False
         if self.estop_latched and not self.estop_confirmed and now >= self._next_estop_try:
             self._estop()
         if self.safety == "ok":
@@ -273,6 +276,8 @@ class GaitLoop:
                 self._fault(exc, attempted="write goal positions")
             self._estop_if_woken()
         self._read(now)
+        if self._cut_mid_tick:
+            self._drain()  # the queued EStop, so that this tick's state shows it beside the mode it made
 
     def _read(self, now: float) -> None:
         self.meas_fresh = False

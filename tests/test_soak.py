@@ -1,7 +1,9 @@
 """The soak (``tests/benchmarks/soak.py``) for 2 minutes, asserting only what a loaded machine cannot make
 flaky: no fault and no 5xx, threads and file descriptors back to where they were, RSS growth under a
 generous bound, and no phase drift against the server's own tick times (exact by construction). The
-timing figures it gathers (lateness per minute, drift against the wall clock) are printed, not asserted.
+timing figures it gathers (lateness per minute, drift against the wall clock) are printed, not asserted;
+so are drops of its state stream (the server closes a client that misses its 1 s keepalive, which this
+test process can do on a loaded machine), after which the stream reconnects.
 """
 
 from __future__ import annotations

@@ -128,6 +128,9 @@ class SoakResult:
     cycles: int = 0
     churned: int = 0
     stream_errors: list[str] = field(default_factory=list)
+    stream_drops: list[str] = field(default_factory=list)
+    """The state stream closed by the server (it drops a client that misses its 1 s keepalive, which on
+    a loaded machine can be this process's own stall); the stream reconnects each time."""
 
     @property
     def lateness_by_minute(self) -> list[float]:
@@ -226,6 +229,13 @@ class Soak:
 
     # --- the stream and the heartbeats ----------------------------------------------------------
     async def stream(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            try:
+                await self._stream_once(stop)
+            except websockets.ConnectionClosedError as exc:
+                self.result.stream_drops.append(str(exc))
+
+    async def _stream_once(self, stop: asyncio.Event) -> None:
         async with websockets.connect(self.ws_url, max_size=None, compression=None, open_timeout=30) as ws:
 
             async def beat() -> None:
@@ -458,6 +468,8 @@ def report(r: SoakResult) -> str:
         lines.append(f"  5xx answers        {r.server_errors[:5]}")
     if r.stream_errors:
         lines.append(f"  /ws errors         {len(r.stream_errors)}: {sorted(set(r.stream_errors))[:3]}")
+    if r.stream_drops:
+        lines.append(f"  /ws dropped        {len(r.stream_drops)} time(s), reconnected: {r.stream_drops[:2]}")
     return "\n".join(lines)
 
 

@@ -7,6 +7,7 @@ Protocol 2.0 to the emulator on a pty (replying at once). Only the clock is ours
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -351,10 +352,13 @@ def test_an_estop_wakes_the_gait_thread_instead_of_waiting_for_a_deadline(rig: R
     c, clock = rig
     _leased_run(c, clock)
     emu = c.robot.emulator  # type: ignore[attr-defined]
+    # The gait thread's wait for a deadline 30 s away, in a thread of its own: the cut must come from
+    # the wake-up, while that wait is still going on (it ends harmlessly after the test).
+    waiting = threading.Thread(target=c.loop._wait_until, args=(time.monotonic() + 30.0,), daemon=True)
+    waiting.start()
     c.submit(EStop(), source="test")
-    assert c.loop.wake.is_set()
-    c.loop._wait_until(time.monotonic() + 0.05)  # the torque off happens on waking, not at the deadline
-    assert c.loop.estop_latched and c.loop.estop_confirmed and not c.loop.wake.is_set()
+    wait_until(lambda: c.loop.estop_latched and c.loop.estop_confirmed, what="the woken wait to cut torque")
+    assert waiting.is_alive() and not c.loop.wake.is_set()
     assert c.snapshot().last_command.kind != "EStop"  # type: ignore[union-attr]  # torque off before the drain
     # A Sync Write has no reply: the emulator applies it in its own thread a moment later.
     cables = (*c.motor_ids.cable_left, *c.motor_ids.cable_right)  # type: ignore[union-attr]

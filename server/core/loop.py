@@ -115,7 +115,6 @@ class GaitLoop:
         self._estop_written_t: float | None = None
         self.wake = threading.Event()
         """Set by an e-stop submit: the gait thread stops waiting for its deadline and cuts torque now."""
-        self._cut_mid_tick = False  # an e-stop cut torque inside this tick, after its drain
         self.estop_from_signal = False
         """Set by a signal handler, which must take no lock (not even an Event's): the gait thread cuts
         cable torque at its next check, within one period."""
@@ -200,8 +199,6 @@ class GaitLoop:
                 self.stats.record(start=t0 + (start - t0) * self.time_scale, lateness=late, skipped=skipped)
                 k = nxt
         finally:
-            if isinstance(self.robot, Interruptible):
-                self.robot.interrupt_with(None)
             try:
                 self.close_confirmed = bool(self.robot.close())
             except HardwareError as exc:
@@ -231,7 +228,6 @@ class GaitLoop:
         self.estop_from_signal = False
         if not (self.estop_latched and self.estop_confirmed):
             self._estop()
-            self._cut_mid_tick = True
 
     # ------------------------------------------------------------------ one tick
 
@@ -254,7 +250,7 @@ class GaitLoop:
         now = self.clock()
         self._check_operator(now)
         self._drain()
-        self._cut_mid_tick = False
+        latched = self.estop_latched
         if self.estop_latched and not self.estop_confirmed and now >= self._next_estop_try:
             self._estop()
         if self.safety == "ok":
@@ -276,8 +272,8 @@ class GaitLoop:
                 self._fault(exc, attempted="write goal positions")
             self._estop_if_woken()
         self._read(now)
-        if self._cut_mid_tick:
-            self._drain()  # the queued EStop, so that this tick's state shows it beside the mode it made
+        if self.estop_latched and not latched:
+            self._drain()  # an e-stop cut in mid-tick: its queued EStop, so this tick's state shows both
 
     def _read(self, now: float) -> None:
         self.meas_fresh = False

@@ -17,9 +17,8 @@ from typing import Any
 import uvicorn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from server.api.guard import MAX_BODY_BYTES
 from server.api.http_limits import uvicorn_limits
-
-MAX_BODY_BYTES = 64 * 1024
 
 
 async def app(scope: dict[str, Any], receive: Any, send: Any) -> None:

@@ -22,9 +22,11 @@ retries = 5
 watchdog_ms = 2000
 """
 
-FAST = {"speed_margin": 1.0, "ramp_s": 0.3}
-"""Server-config overrides that keep tests short: motors may use their whole no-load speed
-(transitions take half as long) and the start/stop ramp is 0.3 s."""
+FAST = {"speed_margin": 0.8, "ramp_s": 0.3}
+"""Server-config overrides that keep tests short: motors may use 80 % of their no-load speed (the
+default is 50 %; transitions take a little over half as long) and the start/stop ramp is 0.3 s. Not the
+whole speed: a motor that fell behind because a loaded machine delivered its goals late needs room to
+catch up, or the tracking monitor rightly faults it."""
 
 
 def wait_until(predicate: Callable[[], Any], *, timeout_s: float = 10.0, interval_s: float = 0.02,

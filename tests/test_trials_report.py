@@ -146,7 +146,7 @@ def test_joints_unobservable_at_G_1_are_not_checkable_never_passed() -> None:
     assert [c["result"] for c in amps] == ["pass", "not_checkable", "not_checkable", "pass", "pass"]
     assert amps[1]["reason"] == ("joint 1 observable in 12 % of the segment (needs 80 %): both cables slack "
                                  "at G = 1")
-    assert amps[2]["reason"].startswith("joint 2 observable in 70 % of the segment (needs 80 %)")
+    assert amps[2]["reason"].startswith("joint 2 observable in 69.6 % of the segment (needs 80 %)")
     assert amps[1]["measured"] is None and amps[1]["observable_share"] == pytest.approx(0.12, abs=0.01)
     # the other joints still carry the wave checks, and pass
     assert report["segments"][0]["verdict"] == "pass" and report["verdict"] == "pass"
@@ -158,6 +158,24 @@ def test_joints_unobservable_at_G_1_are_not_checkable_never_passed() -> None:
     obs = report["observability"]
     assert obs["share"][1] == pytest.approx(0.12, abs=0.01) and obs["share"][0] == 1.0
     assert len(obs["gaps_s"][1]) > 10 and obs["gaps_s"][0] == []
+
+
+def test_a_share_just_short_of_the_bound_never_reads_as_the_bound() -> None:
+    def almost(t: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        out = cmd.copy()
+        out[::499, 3] = np.nan  # joint 3 hidden in 1 tick of 499
+        return out
+
+    report = build_report(_run({**LU, "G": 1.0}, 30.0, measure=almost), min_observable_share=0.998)
+    seg = report["segments"][0]
+    true_share = 1 - math.ceil(seg["ticks"] / 499) / seg["ticks"]  # 3 of 1475 hidden: 0.99797
+    assert 0.9975 < true_share < 0.998  # rounded to 3 digits this would read as the bound
+    amp = _checks(report, "amplitude")[3]
+    assert amp["result"] == "not_checkable", amp
+    assert amp["observable_share"] == seg["observable_share"][3] == 0.997
+    assert amp["reason"] == ("joint 3 observable in 99.7 % of the segment (needs 99.8 %): both cables "
+                             "slack at G = 1")
+    assert _checks(report, "amplitude")[0]["observable_share"] == 1.0
 
 
 def test_nothing_observable_and_nothing_read_is_not_checkable() -> None:

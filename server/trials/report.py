@@ -96,8 +96,8 @@ def _encoder_source(series: TrialSeries) -> _Source:
 
 def _truth_source(world: WorldSeries) -> _Source:
     def unseen(w: slice, joint: int, share: float, need: float, G: float) -> str:
-        return (f"joint {joint} has ground truth in {100 * share:.0f} % of the segment (needs "
-                f"{100 * need:.0f} %)")
+        return (f"joint {joint} has ground truth in {_pct(share)} % of the segment (needs "
+                f"{100 * need:g} %)")
 
     return _Source(world.alpha_true, world.beta_true, unseen, "known")
 
@@ -110,8 +110,19 @@ def _unseen_reason(series: TrialSeries, w: slice, joint: int, share: float, need
         why = f"both cables slack at G = {G:g}" if G > 0 else "both cables slack or the cable torque off"
     else:
         why = "the reads failed (stale measurements)"
-    return (f"joint {joint} observable in {100 * share:.0f} % of the segment (needs {100 * need:.0f} %): "
+    return (f"joint {joint} observable in {_pct(share)} % of the segment (needs {100 * need:g} %): "
             f"{why}")
+
+
+def _share(x: float) -> float:
+    """A share for the report, rounded down to 3 digits: one just short of the bound (0.7996) must not read
+    as the bound itself (0.8) beside a "not checkable"."""
+    return math.floor(float(x) * 1000 + 1e-9) / 1000 + 0.0
+
+
+def _pct(x: float) -> str:
+    """A share in percent to 0.1, rounded down for the same reason as :func:`_share`."""
+    return f"{math.floor(float(x) * 1000 + 1e-9) / 10:g}"
 
 
 def _max_G(params: kin.GaitParams) -> float:
@@ -126,7 +137,7 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
     n = series.n_joints
     share = np.mean(np.isfinite(meas), axis=0) if len(t) else np.zeros(n)
     seen = [j for j in range(n) if share[j] >= tol.min_observable_share and share[j] > 0]
-    out["observable_share"] = [_num(s, 3) for s in share]
+    out["observable_share"] = [_share(s) for s in share]
     f_cmd = abs(p.omega)
     cycles = (t[-1] - t[0]) * f_cmd if len(t) > 1 else 0.0
     short = None
@@ -157,7 +168,7 @@ def _wave_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
         if reason is None:
             a_meas = fit_sinusoid(t, meas[:, j], frequency_hz=f_fit).amplitude
         checks.append(_check("amplitude", j, amp_deg(a_cmd), amp_deg(a_meas), "deg", tol.tolerance_deg,
-                             label="amplitude", reason=reason, observable_share=_num(share[j], 3)))
+                             label="amplitude", reason=reason, observable_share=_share(share[j])))
     xi_reason = wave_reason or (None if len(seen) >= 2 else f"spatial frequency needs 2 observable joints, "
                                 f"got {len(seen)}")
     xi = math.nan
@@ -208,13 +219,13 @@ def _beta_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
         cmd = float(seg.morphology["beta_deg"][j])
         reason, measured = None, math.nan
         if share < tol.min_observable_share or share == 0:
-            reason = (f"joint {j} rolling base {src.read} in {100 * share:.0f} % of the segment "
-                      f"(needs {100 * tol.min_observable_share:.0f} %)")
+            reason = (f"joint {j} rolling base {src.read} in {_pct(share)} % of the segment "
+                      f"(needs {100 * tol.min_observable_share:g} %)")
         else:
             err = (np.degrees(col[np.isfinite(col)]) - cmd + 180.0) % 360.0 - 180.0
             measured = cmd + float(err[np.argmax(np.abs(err))])
         checks.append(_check("beta", j, cmd, measured, "deg", tol.tolerance_deg, label="beta", reason=reason,
-                             observable_share=_num(share, 3)))
+                             observable_share=_share(share)))
     return checks
 
 
@@ -235,7 +246,7 @@ def _bend_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sourc
             ref = math.degrees(float(cmd[ok, j][k]))
             worst = ref + float(err[k])
         checks.append(_check("bend", j, ref, worst, "deg", tol.tolerance_deg, label="bend", reason=reason,
-                             observable_share=_num(share, 3)))
+                             observable_share=_share(share)))
     return checks
 
 
@@ -249,8 +260,8 @@ def _speed_checks(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Sour
     share = float(np.mean(fresh)) if fresh.size else 0.0
     reason = None
     if share < tol.min_observable_share or np.count_nonzero(fresh) < 4:
-        reason = (f"rolling bases {src.read} in {100 * share:.0f} % of the segment "
-                  f"(needs {100 * tol.min_observable_share:.0f} %)")
+        reason = (f"rolling bases {src.read} in {_pct(share)} % of the segment "
+                  f"(needs {100 * tol.min_observable_share:g} %)")
     speeds = np.full(series.n_joints, np.nan)
     if reason is None:
         speeds = np.degrees(kin.fit_roll_speeds(t[fresh], kin.relative_roll(beta[fresh])))

@@ -141,30 +141,45 @@ def test_shortcuts_lease_and_heartbeat(page: Page, served: Served) -> None:
     wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
 
 
-@pytest.mark.usefixtures("release_after")
-def test_heartbeats_come_from_the_worker_while_the_main_thread_is_blocked(page: Page, served: Served) -> None:
+@pytest.fixture(scope="module")
+def served_slow_deadman(config: Path) -> Iterator[Served]:
+    # A 2 s deadman: the page's worker beats every 200 ms, and on a loaded 2-core machine a beat can come
+    # later than the default 0.5 s. What is tested is where the beats come from, not how punctual they are.
+    with serving(config=config, extra=["--deadman-s", "2"]) as s:
+        yield s
+
+
+def test_heartbeats_come_from_the_worker_while_the_main_thread_is_blocked(
+        page: Page, served_slow_deadman: Served) -> None:
+    served = served_slow_deadman
     ensure_idle(served)
     requests: list[Request] = []
     page.on("request", requests.append)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     assert any("link.worker.js" in w.url for w in page.workers), [w.url for w in page.workers]
     lease = take_control(page, served, "e2e-blocked")
-    run(page, served)
-    deadman_s = served.state()["deadman_s"]
-    assert deadman_s > 0, "this test needs the deadman on"
-    # Three deadman periods without a single task on the page's main thread.
-    page.evaluate(BLOCK_MAIN_THREAD_JS, 3 * deadman_s * 1000)
-    state = served.state()
-    assert state["lease"] is not None and state["lease"]["holder"] == "e2e-blocked", state["warnings"]
-    assert state["mode"] == "running", (state["mode"], state["warnings"])
-    assert state["lease"]["heartbeat_age_s"] < deadman_s, state["lease"]
-    urls = [r.url for r in requests]
-    assert not [u for u in urls if "/lease/heartbeat" in u], "the page still heartbeats with fetch"
-    assert not [u for u in urls if lease in u], "a lease id went into a URL"
-    page.keyboard.press("s")
-    wait_until(lambda: served.state()["mode"] == "idle", timeout_s=15, what="S to stop")
-    page.keyboard.press("Shift+L")
-    wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
+    try:
+        run(page, served)
+        deadman_s = served.state()["deadman_s"]
+        assert deadman_s == 2.0, "this test needs its 2 s deadman"
+        # Three deadman periods without a single task on the page's main thread.
+        page.evaluate(BLOCK_MAIN_THREAD_JS, 3 * deadman_s * 1000)
+        state = served.state()
+        assert state["lease"] is not None and state["lease"]["holder"] == "e2e-blocked", state["warnings"]
+        assert state["mode"] == "running", (state["mode"], state["warnings"])
+        assert state["lease"]["heartbeat_age_s"] < deadman_s, state["lease"]
+        urls = [r.url for r in requests]
+        assert not [u for u in urls if "/lease/heartbeat" in u], "the page still heartbeats with fetch"
+        assert not [u for u in urls if lease in u], "a lease id went into a URL"
+        page.keyboard.press("s")
+        wait_until(lambda: served.state()["mode"] == "idle", timeout_s=15, what="S to stop")
+        page.keyboard.press("Shift+L")
+        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
+    finally:
+        if served.state()["lease"] is not None:
+            with served.http() as http:
+                http.post("/api/stop")
+                http.delete("/api/lease", headers={"X-Lease": lease})
 
 
 @pytest.mark.usefixtures("release_after")

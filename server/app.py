@@ -128,7 +128,8 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
         from server.scene import start_scene
 
         scene_server = start_scene(controller, console_host=settings.server.host,
-                                   console_port=settings.server.port, data_dir=settings.server.data_dir)
+                                   console_port=settings.server.port, data_dir=settings.server.data_dir,
+                                   max_rate_hz=settings.server.scene_fps)
         routers.append(viser_proxy_router(viser_port=scene_server.port, token=token,
                                           upstream_secret=scene_server.proxy_secret))
     app = create_app(controller, token=token, web_root=web_root, routers=routers,

@@ -44,6 +44,13 @@ def _rate(text: str) -> float:
     return rate
 
 
+def _scene_fps(text: str) -> float:
+    fps = float(_number(text, float))
+    if not 1 <= fps <= 60:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be in 1..60 frames/s, got {text}")
+    return fps
+
+
 def _deadman_s(text: str) -> float:
     timeout = float(_number(text, float))
     if not (math.isfinite(timeout) and timeout >= 0):
@@ -81,6 +88,7 @@ def _serve(args: argparse.Namespace) -> int:
         "server.headless": args.headless,
         "server.data_dir": args.data_dir,
         "server.foxglove_port": args.foxglove_port,
+        "server.scene_fps": args.scene_fps,
         "controller.rate_hz": args.rate,
         "controller.deadman_s": args.deadman_s,
         **sim_flags(args),
@@ -151,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--foxglove-port", type=_port, default=None,
                        help="also stream live to the Foxglove app on this WebSocket port (read-only; "
                             "loopback unless the token is on); off by default")
+    serve.add_argument("--scene-fps", type=_scene_fps, default=None,
+                       help="most frames a second the 3D scene draws, 1..60 (default 30); lower it for "
+                            "many viewers on a small machine")
     add_sim_flags(serve)
     serve.add_argument("--print-config", action="store_true",
                        help="print every effective setting and where it came from, then exit")

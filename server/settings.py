@@ -58,6 +58,10 @@ class ServerOptions:
     """Where trials are recorded, one folder each (``--data-dir``; relative to the working directory)."""
     foxglove_port: int | None = None
     """Port of the live, read-only Foxglove WebSocket stream (``--foxglove-port``); None: off."""
+    scene_fps: float = 30.0
+    """Most frames a second the 3D scene draws (``--scene-fps``, 1..60). Each frame costs the server once
+    and then once per viewer; with many viewers on a small machine a lower rate leaves the gait loop
+    more of the cores."""
 
     def __post_init__(self) -> None:
         origins = self.allowed_origins
@@ -82,6 +86,9 @@ class ServerOptions:
         fp = self.foxglove_port
         if fp is not None and (isinstance(fp, bool) or not isinstance(fp, int) or not 1 <= fp <= 65535):
             raise ValueError(f"foxglove_port must be an integer in 1..65535 (or unset: off), got {fp!r}")
+        fps = self.scene_fps
+        if isinstance(fps, bool) or not isinstance(fps, int | float) or not 1 <= fps <= 60:  # refuses nan
+            raise ValueError(f"scene_fps must be a number in 1..60, got {fps!r}")
 
 
 MAX_SIM_SPEED = 1000.0
@@ -185,6 +192,7 @@ FLAG_NAMES: Mapping[str, str] = MappingProxyType(
         "server.headless": "--headless",
         "server.data_dir": "--data-dir",
         "server.foxglove_port": "--foxglove-port",
+        "server.scene_fps": "--scene-fps",
         "controller.rate_hz": "--rate",
         "controller.deadman_s": "--deadman-s",
         "sim.speed": "--sim-speed",

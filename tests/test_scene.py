@@ -10,6 +10,7 @@ import contextlib
 import dataclasses
 import io
 import math
+import time
 from collections.abc import Iterator
 
 import httpx
@@ -105,6 +106,18 @@ def test_the_scene_moves_its_nodes_without_creating_new_ones(stack: Stack) -> No
     assert set(api._handle_from_node_name) == nodes_before
     # Pose updates replace each other in viser's buffer, so late joiners get the latest pose only.
     assert len(buffer.message_from_id) <= messages_before + 5
+
+
+def test_the_scene_draws_at_most_scene_fps_frames_a_second() -> None:
+    with running_stack(overrides={"server.scene_fps": 4.0}) as stack:
+        run_gait(stack, "lateral_undulation", ticks=10)  # a moving body: every state is a new frame
+        f0 = stack.scene.frames_drawn
+        t0 = time.monotonic()
+        wait_until(lambda: stack.scene.frames_drawn >= f0 + 6, what="6 frames")
+        elapsed = time.monotonic() - t0
+    # 6 frames at most 4 a second take at least 1.25 s (a slow machine only takes longer); at the default
+    # 30 frames a second they would take 0.2 s.
+    assert elapsed >= 5 / 4.0 - 0.02, elapsed
 
 
 def test_a_slider_moved_in_viser_changes_the_gait_and_the_rest_state_shows_it(stack: Stack) -> None:

@@ -81,6 +81,15 @@ def test_server_and_bus_tables_are_honoured_and_baud_flag_overrides(tmp_path: Pa
     assert s.robot.source == path and s.robot.all_ids == load_settings().robot.all_ids
 
 
+def test_the_scene_frame_rate_comes_from_the_file_or_the_flag(tmp_path: Path) -> None:
+    assert load_settings().server.scene_fps == 30.0
+    path = _toml(tmp_path, "[server]\nscene_fps = 12\n")
+    s = load_settings(config_path=path)
+    assert s.server.scene_fps == 12 and s.sources["server.scene_fps"] == f"file {path}"
+    s = load_settings(config_path=path, flags={"server.scene_fps": 20.0})
+    assert s.server.scene_fps == 20.0 and s.sources["server.scene_fps"] == "flag --scene-fps"
+
+
 def test_server_table_may_hold_controller_fields_but_not_the_same_one_twice(tmp_path: Path) -> None:
     path = _toml(tmp_path, "[server]\nramp_s = 0.25\nport = 8123\n")
     s = load_settings(config_path=path)
@@ -120,6 +129,8 @@ def test_host_in_controller_table_is_unknown(tmp_path: Path) -> None:
         ("[server]\nheadless = 1\n", "headless", "1"),
         ("[server]\nhost = 5\n", "host", "5"),
         ('[server]\nramp_s = "slow"\n', "ramp_s", "'slow'"),
+        ("[server]\nscene_fps = 90\n", "scene_fps", "90"),
+        ('[server]\nscene_fps = "30"\n', "scene_fps", "'30'"),
     ],
 )
 def test_a_wrong_typed_value_is_refused_naming_key_and_value(
@@ -225,6 +236,8 @@ def test_milr_serve_print_config_shows_effective_values_and_sources(tmp_path: Pa
         (("--deadman-s", "-1"), "--deadman-s", ">= 0", "-1"),
         (("--deadman-s", "inf"), "--deadman-s", "finite", "inf"),
         (("--baud", "12345"), "--baud", "1000000", "12345"),
+        (("--scene-fps", "0.5"), "--scene-fps", "1..60", "0.5"),
+        (("--scene-fps", "nan"), "--scene-fps", "1..60", "nan"),
     ],
 )
 def test_out_of_range_flags_exit_2_naming_flag_bound_and_value(

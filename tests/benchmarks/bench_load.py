@@ -27,7 +27,8 @@ Over the window (``--seconds``, default 30) it prints:
   in a close frame (its code shown) and EOF, one still open keeps streaming.
 
 Figures are printed, not asserted. Run: ``.venv/bin/python tests/benchmarks/bench_load.py [--seconds 30]
-[--nice 19]`` (``--nice``: the clients yield the cores to the server, as clients on other machines would).
+[--nice 19] [--scene-fps 15]`` (``--nice``: the clients yield the cores to the server, as clients on other
+machines would; ``--scene-fps``: the server's frame cap, default 30).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from hardware.os_thread import thread_named, thread_scheduling  # noqa: E402 (needs the path above)
+from server.settings import ServerOptions  # noqa: E402
 from tests.serve_process import ServeProcess, free_port, start_milr_serve, wait_served  # noqa: E402 (needs the path above)
 
 CLI = [sys.executable, "-m", "server.cli"]
@@ -343,7 +345,8 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
     ws_dropped = [c for c in dropped[: args.stalled_clients] if c is not None]
     viser_dropped = [c for c in dropped[args.stalled_clients :] if c is not None]
     print(f"bench_load: {args.clients} /ws clients ({args.stalled_clients} never reading), "
-          f"{args.viewers} viser viewers through the proxy ({args.stalled_viewers} never reading), scene on, "
+          f"{args.viewers} viser viewers through the proxy ({args.stalled_viewers} never reading), scene on "
+          f"at {args.scene_fps or ServerOptions().scene_fps:g} fps at most, "
           f"milr serve against milr emulate ({emulate.device}) in its own process; {wall:.1f} s window")
     print(f"  machine: {os.cpu_count()} cores, shared; load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
@@ -399,6 +402,8 @@ def main() -> None:
                    help="SCHED_FIFO priority of the server's gait thread ([controller] realtime_priority) "
                         "and of the emulator's wire thread; 0 keeps both time-shared (default: the "
                         "defaults, 20 and 30, where the kernel allows them)")
+    p.add_argument("--scene-fps", type=float, default=None,
+                   help="milr serve --scene-fps: most frames a second the scene draws (default: its 30)")
     p.add_argument("--nice", type=int, default=0,
                    help="lower this script's priority by N once the server and the emulator run (as if the "
                         "clients were on other machines, not on the server's two cores); 0 keeps it equal")
@@ -410,8 +415,9 @@ def main() -> None:
         config = calibrated_config(emulate.device, Path(tmp), margin_ms=args.bus_margin_ms,
                                    retries=args.bus_retries, realtime_priority=priority)
         port = free_port()
+        fps = [] if args.scene_fps is None else ["--scene-fps", f"{args.scene_fps:g}"]
         served = start_milr_serve(["--backend", "dynamixel", "--device", emulate.device, "--port", str(port),
-                                   "--deadman-s", "0"], config=config)
+                                   "--deadman-s", "0", *fps], config=config)
         try:
             base = wait_served(served, port)
             if args.nice:

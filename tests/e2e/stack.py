@@ -51,13 +51,15 @@ class Stack(ConsoleAccess):
 
 
 @contextlib.contextmanager
-def running_stack(*, token: str | None = None, deadman_s: float = 0.0) -> Iterator[Stack]:
-    """Start everything; tear it all down (server, scene, controller, emulator) on exit."""
+def running_stack(*, token: str | None = None, deadman_s: float = 0.0,
+                  overrides: dict[str, Any] | None = None) -> Iterator[Stack]:
+    """Start everything; tear it all down (server, scene, controller, emulator) on exit. ``overrides``:
+    more settings by dotted name (``load_settings``)."""
     with tempfile.TemporaryDirectory() as tmp:
         # The emulator shares this process (and two cores) with viser and uvicorn: widen its reply margin.
         config_path = write_test_config(Path(tmp))
-        overrides = {"rate_hz": 100.0, "deadman_s": deadman_s}
-        settings = load_settings(config_path=config_path, overrides=overrides)
+        settings = load_settings(config_path=config_path,
+                                 overrides={"rate_hz": 100.0, "deadman_s": deadman_s, **(overrides or {})})
         console = build(settings, token=token, scene=True)
     try:
         console.start()

@@ -32,13 +32,14 @@ class BusMaintenance(BusSync):
         for mid in self.motors:
             self._set_health(mid, watchdog=units)
 
-    def check_watchdog(self) -> None:
+    def check_watchdog(self, *, read_now: bool = False) -> None:
         """BusWatchdogError if the health reads found a fired Bus Watchdog (98 = -1) on any motor.
 
         Only one group's 98 is read per rotation step, so on a hit every motor's 98 is read now and
-        the error lists them all. Costs nothing (no transaction) while no watchdog has fired.
+        the error lists them all. Costs nothing (no transaction) while no watchdog has fired, unless
+        ``read_now``: then every motor's 98 is read at once, whatever the rotation has seen.
         """
-        if not any(h.watchdog == -1 for h in self.health.values()):
+        if not read_now and not any(h.watchdog == -1 for h in self.health.values()):
             return
         for mid, raw in self.sync_read_values(BUS_WATCHDOG, 1, self.motors).items():
             self._set_health(mid, watchdog=raw - 256 if raw >= 128 else raw)

@@ -120,6 +120,14 @@ class Robot(Protocol):
 
 
 @runtime_checkable
+class WatchdogChecked(Protocol):
+    """A robot whose motors have a Bus Watchdog that can be read on demand."""
+
+    def check_watchdog(self) -> None:
+        """Read every motor's Bus Watchdog now; BusWatchdogError naming them if one has fired."""
+
+
+@runtime_checkable
 class Interruptible(Protocol):
     """A robot whose read is several bus transactions, and that can act between them."""
 

@@ -191,6 +191,11 @@ class MilrRobot:
         # EEPROM (Return Delay Time, Operating Mode) survives a reboot; check it all the same.
         bus.configure_motor(motor_id)
 
+    def check_watchdog(self) -> None:
+        """Every motor's Bus Watchdog (98) now, one Sync Read: BusWatchdogError naming those that fired.
+        The health rotation reads 98 only every few hundred ms; this is for a fault that cannot wait."""
+        self.bus.check_watchdog(read_now=True)
+
     def interrupt_with(self, hook: Callable[[], None] | None) -> None:
         """Call ``hook`` between the bus transactions of :meth:`read` (between the model groups' reads,
         and before a health read): an e-stop then waits for one transaction, not for a whole read.

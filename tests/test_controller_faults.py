@@ -123,7 +123,10 @@ def test_estop_then_reset_holds_the_measured_pose(client: TestClient) -> None:
     assert all(emu.motors[i].torque_on for i in roll_ids)
     r = client.post("/api/reset", headers=lease)
     assert r.status_code == 200
-    s = wait_until(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"] and x)
+    # Fresh and observable: a read taken while the cables were still slack from the torque off shows a
+    # joint as unknown (None), which a loaded machine can make the first read after the reset.
+    s = wait_until(lambda: (x := client.get("/api/state").json())["joints"]["measured_fresh"]
+                   and None not in x["joints"]["alpha_meas_deg"] and x, what="a fresh, observable read")
     # The new hold command is the measured pose (no snap back to the last wave command).
     for a_cmd, a_meas in zip(s["joints"]["alpha_cmd_deg"], s["joints"]["alpha_meas_deg"], strict=True):
         assert abs(a_cmd - a_meas) < 5.0

@@ -6,11 +6,14 @@ Real MilrRobot + dynamixel-sdk + emulator; the stall is a state subscriber that 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from fastapi.testclient import TestClient
 
-from tests.conftest import take_lease, wait_mode, wait_until
+from server.core.commands import Run
+from tests.conftest import TEST_BUS_TOML, take_lease, wait_mode, wait_until
 
 
 def _stall_gait_thread_until_watchdog_fires(controller: Any, emu: Any) -> None:
@@ -69,3 +72,25 @@ def test_starved_gait_thread_faults_with_bus_watchdog_then_reset_rearms(client: 
     wait_until(lambda: abs(emu.motors[cable].read_item("Present_Position") - start) > 20,
              timeout_s=15, what=f"motor {cable} to follow the running gait")
     assert client.get("/api/state").json()["mode"] == "running"
+
+
+def test_a_motor_its_watchdog_stopped_is_a_bus_watchdog_fault_not_a_tracking_one(
+        make_controller: Callable[..., tuple[Any, Any]], tmp_path: Path) -> None:
+    # No health rotation at all: the fired watchdog can only be found when a motor stops following. The
+    # rotation reads 98 only every 60 reads (0.6 s at 100 Hz, longer on a loaded machine), so without
+    # this the tracking monitor's 0.5 s could name the symptom first, on any machine.
+    config = tmp_path / "robot.toml"
+    config.write_text(TEST_BUS_TOML + "health_every = 0\n")
+    controller, _ = make_controller(config_path=config)
+    emu = controller.robot.emulator
+    lease = controller.acquire_lease("test")
+    controller.submit(Run(), source="test", lease_id=lease.lease_id)
+    wait_until(lambda: controller.snapshot().motion == "running", what="running")
+
+    _stall_gait_thread_until_watchdog_fires(controller, emu)
+    state = wait_until(lambda: (s := controller.snapshot()).safety == "fault" and s, timeout_s=15,
+                       what="a fault")
+    assert [f.code for f in state.faults] == ["bus_watchdog"], state.faults
+    fault = state.faults[0]
+    assert f"motor {fault.motor_id}" in fault.message and "Bus Watchdog fired" in fault.message, fault
+    assert "Bus Watchdog check (98)" in fault.message, fault  # what was attempted

@@ -50,8 +50,18 @@ def console(tmp_path: Path) -> Iterator[tuple[Any, TrialRecorder, TrialStore, st
 
 
 def ticks_pass(controller: Any, n: int) -> None:
-    start = controller.snapshot().tick
-    wait_until(lambda: controller.snapshot().tick >= start + n, what=f"{n} ticks")
+    """Wait for ``n`` more published states: counted, not read off the tick number, which a loaded
+    machine's skipped periods advance with nothing published (and nothing recorded)."""
+    seen = [0]
+
+    def count(_: Any) -> None:
+        seen[0] += 1
+
+    unsubscribe = controller.subscribe(count)
+    try:
+        wait_until(lambda: seen[0] >= n, what=f"{n} published states")
+    finally:
+        unsubscribe()
 
 
 # ------------------------------------------------------------------ a tiny protobuf reader for /tf

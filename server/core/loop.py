@@ -23,7 +23,7 @@ import numpy as np
 import kinematics as kin
 from hardware.arenas import Arena
 from hardware.errors import HardwareError
-from hardware.interface import Interruptible, MeasuredState, Robot
+from hardware.interface import Interruptible, MeasuredState, Robot, WatchdogChecked
 from hardware.os_thread import name_os_thread
 from server.core import motion
 from server.core.commands import (
@@ -288,8 +288,7 @@ class GaitLoop:
         self._estop_if_woken()  # before the estimate and the state: the torque off cannot wait for them
         self._accept_read(meas)
         if self.safety == "ok":
-            # How long a motor has been off its goal is the robot's time, not the operator's: loop time,
-            # which a twin at --sim-speed K (or lockstep) runs faster than the wall clock.
+            # Off-goal time is the robot's: loop time (a twin at --sim-speed K runs faster than the wall).
             self._check_tracking(meas, self.loop_t)
 
     def _accept_read(self, meas: MeasuredState) -> None:
@@ -351,8 +350,14 @@ class GaitLoop:
     def _check_tracking(self, meas: MeasuredState, now: float) -> None:
         issue = self.tracking.check(meas, self.plan, now=now)
         if issue is not None:
-            self.issues.fault(issue)
-            self.plan = motion.halt(self.plan)
+            try:  # a fired Bus Watchdog explains a motor not following: fault with the cause, not the symptom
+                if isinstance(self.robot, WatchdogChecked):
+                    self.robot.check_watchdog()
+            except HardwareError as exc:
+                self._fault(exc, attempted="Bus Watchdog check (98)")
+            else:
+                self.issues.fault(issue)
+                self.plan = motion.halt(self.plan)
 
     def _fault(self, exc: HardwareError, *, attempted: str) -> None:
         self.issues.fault(hardware_issue(exc, attempted=attempted))

@@ -89,7 +89,7 @@ def start_serve(
     """Start ``milr serve`` (``python -m server.cli``) and wait until /api/health answers."""
     process = start_milr_serve(["--host", host, "--port", str(port), *(extra or [])], config=config)
     served = Served(proc=process.proc, port=port, token=None, process=process, output=process.output)
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + 90.0  # a start on a loaded machine can take 30 s
     while True:
         if process.proc.poll() is not None:
             process.stop()
@@ -103,7 +103,7 @@ def start_serve(
                     return served
         if time.monotonic() > deadline:
             stop_serve(served)
-            raise RuntimeError(f"milr serve did not become healthy in 30 s:\n{served.log_tail()}")
+            raise RuntimeError(f"milr serve did not become healthy in 90 s:\n{served.log_tail()}")
         time.sleep(0.1)
 
 

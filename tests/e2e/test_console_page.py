@@ -31,8 +31,10 @@ SET_VISIBILITY_JS = """state => {
 
 @pytest.fixture(scope="module")
 def served(config: Path) -> Iterator[Served]:
-    # Default deadman (0.5 s): the page's own heartbeat has to keep the lease.
-    with serving(config=config) as s:
+    # A 2 s deadman: the page's own heartbeat has to keep the lease. Not the default 0.5 s: the page's
+    # worker beats every 200 ms, and on a loaded 2-core machine a beat can come later than 0.5 s, which
+    # is the deadman working, not the page failing.
+    with serving(config=config, extra=["--deadman-s", "2"]) as s:
         yield s
 
 
@@ -141,45 +143,30 @@ def test_shortcuts_lease_and_heartbeat(page: Page, served: Served) -> None:
     wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
 
 
-@pytest.fixture(scope="module")
-def served_slow_deadman(config: Path) -> Iterator[Served]:
-    # A 2 s deadman: the page's worker beats every 200 ms, and on a loaded 2-core machine a beat can come
-    # later than the default 0.5 s. What is tested is where the beats come from, not how punctual they are.
-    with serving(config=config, extra=["--deadman-s", "2"]) as s:
-        yield s
-
-
-def test_heartbeats_come_from_the_worker_while_the_main_thread_is_blocked(
-        page: Page, served_slow_deadman: Served) -> None:
-    served = served_slow_deadman
+@pytest.mark.usefixtures("release_after")
+def test_heartbeats_come_from_the_worker_while_the_main_thread_is_blocked(page: Page, served: Served) -> None:
     ensure_idle(served)
     requests: list[Request] = []
     page.on("request", requests.append)
     open_console(page, served.page_url + "?scene=off", wait_for_panel=False)
     assert any("link.worker.js" in w.url for w in page.workers), [w.url for w in page.workers]
     lease = take_control(page, served, "e2e-blocked")
-    try:
-        run(page, served)
-        deadman_s = served.state()["deadman_s"]
-        assert deadman_s == 2.0, "this test needs its 2 s deadman"
-        # Three deadman periods without a single task on the page's main thread.
-        page.evaluate(BLOCK_MAIN_THREAD_JS, 3 * deadman_s * 1000)
-        state = served.state()
-        assert state["lease"] is not None and state["lease"]["holder"] == "e2e-blocked", state["warnings"]
-        assert state["mode"] == "running", (state["mode"], state["warnings"])
-        assert state["lease"]["heartbeat_age_s"] < deadman_s, state["lease"]
-        urls = [r.url for r in requests]
-        assert not [u for u in urls if "/lease/heartbeat" in u], "the page still heartbeats with fetch"
-        assert not [u for u in urls if lease in u], "a lease id went into a URL"
-        page.keyboard.press("s")
-        wait_until(lambda: served.state()["mode"] == "idle", timeout_s=15, what="S to stop")
-        page.keyboard.press("Shift+L")
-        wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
-    finally:
-        if served.state()["lease"] is not None:
-            with served.http() as http:
-                http.post("/api/stop")
-                http.delete("/api/lease", headers={"X-Lease": lease})
+    run(page, served)
+    deadman_s = served.state()["deadman_s"]
+    assert deadman_s > 0, "this test needs the deadman on"
+    # Three deadman periods without a single task on the page's main thread.
+    page.evaluate(BLOCK_MAIN_THREAD_JS, 3 * deadman_s * 1000)
+    state = served.state()
+    assert state["lease"] is not None and state["lease"]["holder"] == "e2e-blocked", state["warnings"]
+    assert state["mode"] == "running", (state["mode"], state["warnings"])
+    assert state["lease"]["heartbeat_age_s"] < deadman_s, state["lease"]
+    urls = [r.url for r in requests]
+    assert not [u for u in urls if "/lease/heartbeat" in u], "the page still heartbeats with fetch"
+    assert not [u for u in urls if lease in u], "a lease id went into a URL"
+    page.keyboard.press("s")
+    wait_until(lambda: served.state()["mode"] == "idle", timeout_s=15, what="S to stop")
+    page.keyboard.press("Shift+L")
+    wait_until(lambda: served.state()["lease"] is None, what="Shift+L to release the lease")
 
 
 @pytest.mark.usefixtures("release_after")
@@ -403,17 +390,25 @@ def restore_defaults(served: Served, page: Page | None = None) -> None:
             wait_until(lambda: served.state()["lease"] is None, what="the page to release its lease")
         http.post("/api/stop")
         wait_until(lambda: served.state()["motion"] == "idle", timeout_s=20, what="the robot to stop")
-        # No heartbeats here: send both at once, well inside the deadman, and let the transition finish.
+        # The lease is held (and beaten) until the planes arrive: giving it back mid-transition halts the
+        # transition where it is, and the next test would start from a body between two morphologies.
         lease = http.post("/api/lease", json={"name": "e2e-restore"}).json()["lease"]
+        held = {"X-Lease": lease}
         try:
-            r = http.put("/api/gait", json={"name": "lateral_undulation"}, headers={"X-Lease": lease})
+            r = http.put("/api/gait", json={"name": "lateral_undulation"}, headers=held)
             assert r.status_code == 202, r.text
-            r = http.put("/api/morphology", json={"name": "planar"}, headers={"X-Lease": lease})
+            r = http.put("/api/morphology", json={"name": "planar"}, headers=held)
             assert r.status_code == 202, r.text
+
+            def arrived() -> bool:
+                assert http.post("/api/lease/heartbeat", headers=held).status_code == 200
+                s = served.state()
+                planar = s["morphology"]["name"] == "planar"
+                return s["motion"] == "idle" and s["transition"] is None and planar
+
+            wait_until(arrived, timeout_s=60, what="the planes back to planar")
         finally:
-            http.delete("/api/lease", headers={"X-Lease": lease})
-        wait_until(lambda: (s := served.state())["motion"] == "idle" and s["transition"] is None,
-                   timeout_s=30, what="the planes back to planar")
+            http.delete("/api/lease", headers=held)
 
 
 INTERVAL = re.compile(r"^– not observable \((-?\d+)…(-?\d+)°\)$")

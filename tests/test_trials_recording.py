@@ -271,9 +271,7 @@ def test_a_full_queue_is_counted_and_never_holds_up_the_gait_loop(console: Any) 
         # Stall the recorder thread (as a slow disk would): it cannot take its lock to write.
         with recorder._lock:
             dropped0, published0 = recorder.dropped, published[0]
-            # Counted in published states, not in tick numbers: a loaded machine skips periods, and a
-            # skipped period advances the tick number with nothing published.
-            wait_until(lambda: published[0] - published0 >= 80, what="80 states published during the stall")
+            ticks_pass(controller, 80)
             during, dropped = published[0] - published0, recorder.dropped - dropped0
         # The gait loop went on publishing; the queue kept at most its 20, twice (the thread may have
         # emptied it once, just before it blocked).

@@ -121,8 +121,8 @@ def _share(x: float) -> float:
 
 
 def _pct(x: float) -> str:
-    """A share in percent to 0.1, rounded down for the same reason as :func:`_share`."""
-    return f"{math.floor(float(x) * 1000 + 1e-9) / 10:g}"
+    """A share in percent to 0.1, rounded down like :func:`_share`."""
+    return f"{100 * _share(x):g}"
 
 
 def _max_G(params: kin.GaitParams) -> float:

@@ -373,10 +373,12 @@ def test_with_auth_on_the_page_needs_the_token(page: Page, config: Path) -> None
         # ?token= -> cookie -> the viser client's socket (its URL drops the query) is let through.
         with page.expect_console_message(lambda m: "Connected!" in m.text and "/viser" in m.text,
                                          timeout=60_000):
-            open_console(page, s.page_url, wait_for_panel=False)
+            # Waiting for the panel also lets the scene finish its first, heavy draw (software WebGL): a
+            # click sent while it draws can wait on a blocked renderer longer than the click's timeout.
+            open_console(page, s.page_url)
         # The state link is the worker's: its socket got through with the token too.
         expect(page.locator("#mode")).not_to_have_text("mode: –")
-        page.locator("#estop").click()
+        page.locator("#estop").click(timeout=60_000)
         wait_until(lambda: s.state()["mode"] == "estop", what="the e-stop to work with auth on")
 
 

@@ -18,6 +18,7 @@ import numpy as np
 import psutil
 import pytest
 import viser
+import viser.transforms as vtf
 import websockets
 from websockets.sync.client import connect
 
@@ -26,9 +27,10 @@ from server.api.viser_proxy import VISER_CLIENT_DIR
 from server.core.bounds import BETA_BOUND, PARAM_BOUNDS
 from server.core.commands import Run, SetGait
 from server.core.state import JointsState, LoopState, MorphologyState, State
-from server.scene import DrawnFrame, RobotView
+from server.scene import DrawnFrame, RobotPose, RobotView, props
 from server.scene.meshes import HOUSING_RGB, UNCERTAIN_RGB
 from server.scene.plots import Plots, alpha_series_index
+from server.scene.poses import wxyz_from_matrix
 from server.scene.status import slider_label
 from tests.conftest import wait_until
 from tests.e2e.stack import (
@@ -106,6 +108,80 @@ def test_the_scene_moves_its_nodes_without_creating_new_ones(stack: Stack) -> No
     assert set(api._handle_from_node_name) == nodes_before
     # Pose updates replace each other in viser's buffer, so late joiners get the latest pose only.
     assert len(buffer.message_from_id) <= messages_before + 5
+
+
+def bent_pose(geom: kin.RobotGeometry, phase: float) -> RobotPose:
+    alpha = np.radians(35.0) * np.sin(np.arange(geom.n_joints) * 1.1 + phase)
+    beta = np.radians(kin.MORPHOLOGIES["sidewinding"])
+    return RobotPose(alpha_cmd=alpha, beta_cmd=beta, alpha_meas=0.9 * alpha, beta_meas=beta)
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["queued-by-us", "viser-setters"])
+def test_a_viewer_is_sent_every_pose_the_scene_draws(monkeypatch: pytest.MonkeyPatch, fast: bool) -> None:
+    # Both ways of moving a node (our own queue of viser's pose messages, and viser's public setters,
+    # which the scene falls back to) must reach a client with the drawn values.
+    assert props.FAST_POSES, "this viser lacks what the fast pose path needs: the scene pays viser's checks"
+    monkeypatch.setattr(props, "FAST_POSES", fast)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    client: ViserWireClient | None = None
+    try:
+        geom = kin.RobotGeometry()
+        view = RobotView(server, geom)
+        client = ViserWireClient(f"ws://127.0.0.1:{server.get_port()}")
+        for phase in (0.0, 2.0):
+            pose = bent_pose(geom, phase)
+            view.draw(pose)
+            sent: dict[str, tuple[float, ...]] = {}
+            for body, alpha in (("commanded", pose.alpha_cmd), ("measured", pose.alpha_meas)):
+                assert alpha is not None
+                for node, a in zip(view.bodies[body].modules[1:], alpha, strict=True):
+                    sent[node.name] = (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))  # Rz(alpha_i)
+                rel = kin.relative_roll(pose.beta_cmd)
+                for node, b in zip(view.bodies[body].bases, rel, strict=True):
+                    sent[node.name] = (math.cos(b / 2), math.sin(b / 2), 0.0, 0.0)  # Rx(beta_rel_i)
+            sent[view.root.name] = tuple(view.root.wxyz)
+
+            def received(sent: dict[str, tuple[float, ...]] = sent) -> bool:
+                assert client is not None
+                # A node left at its created orientation (a zero bend) is never sent a new one.
+                return all(np.allclose(client.pose(n).get("wxyz", (1.0, 0.0, 0.0, 0.0)), q, atol=1e-9)
+                           for n, q in sent.items())
+
+            wait_until(received, what=f"the viewer to be sent the poses drawn at phase {phase}")
+            assert not np.allclose(sent[view.root.name], (1.0, 0.0, 0.0, 0.0))  # the root really turned
+            assert client.pose(view.root.name)["position"] == pytest.approx(tuple(view.root.position))
+        np.testing.assert_allclose(view.module_poses("measured"),
+                                   kin.forward_kinematics(0.9 * bent_pose(geom, 2.0).alpha_cmd,
+                                                          bent_pose(geom, 2.0).beta_cmd, geom), atol=1e-9)
+    finally:
+        if client is not None:
+            client.close()
+        server.stop()
+
+
+def test_a_pose_of_the_wrong_length_is_refused_and_the_node_stays() -> None:
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        node = server.scene.add_frame("/probe", wxyz=(0.0, 1.0, 0.0, 0.0))
+        with pytest.raises(ValueError, match="wxyz of /probe: expected 4 numbers, got 3"):
+            props.set_pose(node, wxyz=(1.0, 0.0, 0.0))
+        assert tuple(node.wxyz) == (0.0, 1.0, 0.0, 0.0)
+        props.set_pose(node, position=(0.1, 0.2, 0.3))
+        assert tuple(node.position) == pytest.approx((0.1, 0.2, 0.3))
+    finally:
+        server.stop()
+
+
+def test_quaternions_of_rotation_matrices_match_viser_transforms() -> None:
+    rng = np.random.default_rng(7)
+    # Random rotations, and the near-half-turns where w is small and another branch must be taken.
+    rotations = [vtf.SO3(q / np.linalg.norm(q)) for q in rng.normal(size=(200, 4))]
+    rotations += [vtf.SO3.exp(np.pi * np.eye(3)[k] * (1 - 1e-9)) for k in range(3)]
+    rotations += [vtf.SO3.exp(np.array([np.pi, 0.0, 0.0])), vtf.SO3.identity()]
+    for rot in rotations:
+        q = np.array(wxyz_from_matrix(rot.as_matrix()))
+        assert q[0] >= 0.0 and np.linalg.norm(q) == pytest.approx(1.0)
+        np.testing.assert_allclose(vtf.SO3(q).as_matrix(), rot.as_matrix(), atol=1e-9)
 
 
 def test_the_scene_draws_at_most_scene_fps_frames_a_second() -> None:

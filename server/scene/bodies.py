@@ -22,6 +22,7 @@ from server.scene.meshes import (
     rolling_base_parts,
 )
 from server.scene.poses import MeasuredBends, pose_matrix
+from server.scene.props import set_pose
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -58,19 +59,20 @@ class BodyNodes:
             meshes = _add_parts(scene, parent, module_parts(geometry, k), ghost=ghost)
             self.housings.append(meshes["ghost" if ghost else "housing"])
             self.meshes.extend(meshes.values())
-        self._beta_rel: FloatArray | None = None
+        self._planes: tuple[float, ...] | None = None
 
     def set_joints(self, alpha: FloatArray, beta: FloatArray) -> None:
         """Turn the chain to bends ``alpha`` and absolute planes ``beta`` (rad)."""
         half = 0.5 * np.asarray(alpha, dtype=np.float64)
         for node, c, s in zip(self.modules[1:], np.cos(half), np.sin(half), strict=True):
-            node.wxyz = (c, 0.0, 0.0, s)  # Rz(alpha_i)
-        beta_rel = kin.relative_roll(beta)
-        if self._beta_rel is None or not np.array_equal(beta_rel, self._beta_rel):
-            self._beta_rel = beta_rel
-            half = 0.5 * beta_rel
+            set_pose(node, wxyz=(c, 0.0, 0.0, s))  # Rz(alpha_i)
+        # The planes change only with the morphology: most frames compare floats and stop here.
+        planes = tuple(np.asarray(beta, dtype=np.float64).tolist())
+        if planes != self._planes:
+            self._planes = planes
+            half = 0.5 * kin.relative_roll(beta)
             for node, c, s in zip(self.bases, np.cos(half), np.sin(half), strict=True):
-                node.wxyz = (c, s, 0.0, 0.0)  # Rx(beta_rel_i)
+                set_pose(node, wxyz=(c, s, 0.0, 0.0))  # Rx(beta_rel_i)
 
     def module_frames(self) -> FloatArray:
         """(N+1, 4, 4) module frames in the head frame, composed from the nodes' local poses."""

@@ -4,6 +4,7 @@ the transforms between viser's (wxyz, position) and 4x4 matrices."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,9 +20,32 @@ from server.scene.world import (
 FloatArray = npt.NDArray[np.float64]
 
 
-def wxyz_from_matrix(rot: FloatArray) -> FloatArray:
-    """Unit quaternions (w, x, y, z) of rotation matrices, shape (..., 3, 3) -> (..., 4)."""
-    return np.asarray(vtf.SO3.from_matrix(np.asarray(rot, dtype=np.float64)).wxyz, dtype=np.float64)
+def wxyz_from_matrix(rot: FloatArray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z), w >= 0, of one 3x3 rotation matrix.
+
+    Shepperd's method, on floats: the scene calls it every frame, and ``viser.transforms`` (batched
+    arrays) took about 100 us for one matrix. The largest of the four candidates is taken, so the
+    square root never sees a small or negative number.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(rot, dtype=np.float64).tolist()
+    trace = m00 + m11 + m22
+    best = max(trace, m00, m11, m22)
+    if best == trace:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif best == m00:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif best == m11:
+        s = 2.0 * math.sqrt(1.0 - m00 + m11 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 - m00 - m11 + m22)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    norm = math.sqrt(sum(v * v for v in q))
+    sign = -1.0 if q[0] < 0 else 1.0
+    w, x, y, z = (sign * v / norm for v in q)
+    return (w, x, y, z)
 
 
 def pose_matrix(wxyz: npt.ArrayLike, position: npt.ArrayLike) -> FloatArray:

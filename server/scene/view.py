@@ -43,6 +43,7 @@ from server.scene.poses import (
     pose_matrix,
     wxyz_from_matrix,
 )
+from server.scene.props import set_pose
 from server.scene.world import (
     DEFAULT_TRAIL,
     ArenaNodes,
@@ -265,10 +266,9 @@ class RobotView:
         """Put the head frame and the body-frame axes at their world poses, shifted when following."""
         self._placed = (head, body_axes, com)
         self._offset = np.array([-com[0], -com[1], 0.0]) if self._follow else np.zeros(3)
-        self.root.wxyz = wxyz_from_matrix(head[:3, :3])
-        self.root.position = head[:3, 3] + self._offset
-        self.body_frame_axes.wxyz = wxyz_from_matrix(body_axes[:3, :3])
-        self.body_frame_axes.position = body_axes[:3, 3] + self._offset
+        set_pose(self.root, wxyz=wxyz_from_matrix(head[:3, :3]), position=head[:3, 3] + self._offset)
+        set_pose(self.body_frame_axes, wxyz=wxyz_from_matrix(body_axes[:3, :3]),
+                 position=body_axes[:3, 3] + self._offset)
         if self.world_frame is not None:
             self.world_frame.position = self._offset
 
@@ -327,9 +327,8 @@ class RobotView:
             if world is None:
                 if self._sim:
                     self._leave_sim()
-                self.root.wxyz = wxyz_from_matrix(root[:3, :3])
-                self.root.position = root[:3, 3]
-                self.body_frame_axes.position = (0.0, 0.0, lift)
+                set_pose(self.root, wxyz=wxyz_from_matrix(root[:3, :3]), position=root[:3, 3])
+                set_pose(self.body_frame_axes, position=(0.0, 0.0, lift))
             else:
                 self._enter_sim()
                 self._place_world(head, body_axes, world.com)

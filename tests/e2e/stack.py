@@ -86,6 +86,9 @@ def decode(frame: bytes) -> list[dict[str, Any]]:
     return list(msgspec.msgpack.decode(inner)["messages"])
 
 
+_POSE_FIELDS = {"SetOrientationMessage": "wxyz", "SetPositionMessage": "position"}
+
+
 class ViserWireClient:
     """A viser client speaking the real protocol: announces a camera, then sends GUI updates.
 
@@ -105,6 +108,8 @@ class ViserWireClient:
         self._gui_lock = threading.Lock()
         self.gui_messages: list[dict[str, Any]] = []
         self.notifications: list[dict[str, Any]] = []
+        self.poses: dict[str, dict[str, tuple[float, ...]]] = {}
+        """The last ``wxyz`` and ``position`` this client was sent, per scene node name."""
         self._closed = threading.Event()
         # viser streams the whole scene at us; drain it so the server never blocks on this client.
         self._reader = threading.Thread(target=self._drain, name="viser-wire-reader", daemon=True)
@@ -124,11 +129,20 @@ class ViserWireClient:
                     messages = decode(frame)
                     gui = [m for m in messages if str(m.get("type", "")).startswith("Gui")]
                     shown = [m for m in messages if m.get("type") == "NotificationShowMessage"]
-                    if gui or shown:
+                    moved = [m for m in messages if m.get("type") in _POSE_FIELDS]
+                    if gui or shown or moved:
                         with self._gui_lock:
                             self.gui_messages.extend(gui)
                             self.notifications.extend(shown)
+                            for m in moved:
+                                field = _POSE_FIELDS[m["type"]]
+                                self.poses.setdefault(m["name"], {})[field] = tuple(m[field])
         self._closed.set()
+
+    def pose(self, name: str) -> dict[str, tuple[float, ...]]:
+        """The last orientation and position this client was sent for the node ``name`` (may be empty)."""
+        with self._gui_lock:
+            return dict(self.poses.get(name, {}))
 
     def texts(self, handle: Any) -> list[str]:
         """Every ``content`` this client was sent for the widget ``handle``, oldest first."""

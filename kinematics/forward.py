@@ -126,8 +126,15 @@ _UP = np.array([0.0, 0.0, 1.0])
 _SIDE = np.array([0.0, 1.0, 0.0])
 
 
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product along the last axis (``np.cross`` costs about 50 us for one pair)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
 def _unit(v: FloatArray) -> tuple[FloatArray, FloatArray]:
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    norm = np.sqrt((v * v).sum(axis=-1, keepdims=True))
     return v / np.where(norm > 0, norm, 1.0), norm[..., 0]
 
 
@@ -179,10 +186,10 @@ def body_frame(
     degenerate = (lam_mid - lam_small) <= 1e-10 * np.maximum(lam_big, 1e-300)
     proj, norm = _unit(up - np.einsum("...i,...i", up, e1)[..., None] * e1)
     side = np.broadcast_to(_SIDE, e1.shape)
-    alt, _ = _unit(np.cross(e1, side))  # only when up is parallel to the body axis
+    alt, _ = _unit(_cross(e1, side))  # only when up is parallel to the body axis
     proj = np.where((norm < 1e-9)[..., None], alt, proj)
     e3 = np.where(degenerate[..., None], proj, normal)
-    e2 = np.cross(e3, e1)
+    e2 = _cross(e3, e1)
 
     out = np.zeros((*f.shape[:-3], 4, 4))
     out[..., :3, 0] = e1

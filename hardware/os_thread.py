@@ -23,11 +23,16 @@ MAX_REALTIME_PRIORITY = 99
 """The highest ``SCHED_FIFO`` priority Linux takes (1 is the lowest; 0 means time-sharing here)."""
 
 
-def name_os_thread(name: str) -> None:
-    """Name the calling OS thread (Linux ``prctl(PR_SET_NAME)``, 15 bytes) for top, psutil and /proc."""
+def name_os_thread(name: str, *, native_id: int | None = None) -> None:
+    """Name an OS thread of this process for top, psutil and /proc (Linux, 15 bytes): the calling one
+    (``prctl(PR_SET_NAME)``), or the one with ``native_id`` (``threading.Thread.native_id``), such as a
+    thread a library started."""
     if not sys.platform.startswith("linux"):
         return
     try:
+        if native_id is not None:
+            Path(f"/proc/self/task/{native_id}/comm").write_text(name[:15])
+            return
         import ctypes
 
         ctypes.CDLL(None, use_errno=True).prctl(15, name.encode()[:15], 0, 0, 0)

@@ -25,11 +25,13 @@ from hardware.emulator import EmulatorProcess
 from hardware.os_thread import (
     check_realtime_priority,
     freeze_startup_heap,
+    name_os_thread,
     request_realtime,
     thread_named,
     thread_scheduling,
 )
 from server.settings import ConfigError, load_settings
+from tests.conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -190,3 +192,36 @@ def test_the_startup_heap_is_frozen_so_a_full_collection_walks_only_what_came_la
         assert len(gc.get_objects()) < frozen
     finally:
         gc.unfreeze()
+
+
+def test_the_consoles_threads_carry_os_names_a_profile_can_attribute() -> None:
+    from tests.e2e.stack import running_stack
+
+    with running_stack() as stack:
+        pid = os.getpid()
+        threads = {t.native_id: t for t in threading.enumerate()}
+        for comm, python_name in (("milr-gait", None), ("milr-scene", "scene-updater"),
+                                  ("milr-viser", "viser-server"), ("milr-trials", "trials")):
+            tid = wait_until(lambda comm=comm: thread_named(pid, comm), what=f"a thread named {comm}")
+            assert tid in threads, f"{comm} is not a thread of this process"
+            if python_name is not None:
+                assert threads[tid].name == python_name
+        # viser's thread is the one serving its port, and no thread of ours was renamed in its place.
+        assert threads[thread_named(pid, "milr-gait")] is stack.controller._thread
+        assert len({thread_named(pid, c) for c in ("milr-gait", "milr-scene", "milr-viser")}) == 3
+
+
+def test_a_thread_another_one_names_keeps_the_name_and_a_gone_one_is_no_error() -> None:
+    started, done = threading.Event(), threading.Event()
+    worker = threading.Thread(target=lambda: (started.set(), done.wait(10)), daemon=True)
+    worker.start()
+    started.wait(10)
+    try:
+        assert worker.native_id is not None
+        name_os_thread("probe-thread", native_id=worker.native_id)
+        assert thread_named(os.getpid(), "probe-thread") == worker.native_id
+    finally:
+        done.set()
+        worker.join(10)
+    name_os_thread("probe-gone", native_id=worker.native_id)  # ended: only a debug line
+    assert thread_named(os.getpid(), "probe-gone") is None

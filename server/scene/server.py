@@ -22,6 +22,7 @@ from typing import Any
 
 import viser
 
+from hardware.os_thread import name_os_thread
 from server.core.state import State
 from server.scene.access import PROXY_SECRET_HEADER, ProxyGate, new_secret
 from server.scene.operators import SESSION_HEADER
@@ -31,6 +32,11 @@ from server.scene.view import DrawnFrame, RobotView, lay_out
 
 log = logging.getLogger(__name__)
 
+
+SCENE_THREAD = "milr-scene"
+"""OS name of the updater thread (top -H, /proc/<pid>/task/*/comm)."""
+VISER_THREAD = "milr-viser"
+"""OS name of viser's own event-loop thread."""
 
 MAX_RATE_HZ = 30.0
 """Frames drawn per second at most (60 cost the server about 10 % of a core more with five viewers)."""
@@ -59,8 +65,17 @@ class SceneServer:
         self.controller = controller
         # viser prints a banner advertising its own port even with verbose=False; users must open the
         # console's port (the proxy), so keep that banner off the terminal and log the truth instead.
+        before = set(threading.enumerate())
         with contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
+        for thread in set(threading.enumerate()) - before:
+            if not thread.name.startswith("Thread-"):
+                continue  # one of ours (a gait thread starting meanwhile), not viser's
+            # viser's own event loop (its sockets, its message windows): named so a profile or
+            # tests/benchmarks/bench_load.py can tell its CPU from the console's.
+            thread.name = "viser-server"
+            if thread.native_id is not None:
+                name_os_thread(VISER_THREAD, native_id=thread.native_id)
         self.port: int = int(self.server.get_port())
         """The loopback port viser listens on (the FastAPI proxy connects here)."""
         self.proxy_secret: str = new_secret()
@@ -109,6 +124,7 @@ class SceneServer:
         return state
 
     def _run(self) -> None:
+        name_os_thread(SCENE_THREAD)
         next_frame = 0.0
         next_gui = 0.0
         next_beat = 0.0

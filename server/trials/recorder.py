@@ -22,6 +22,7 @@ from typing import Any
 
 import foxglove
 
+from hardware.os_thread import name_os_thread
 from server.core.bounds import gait_to_user
 from server.core.controller import CommandEvent, Controller
 from server.core.errors import Rejected
@@ -248,6 +249,7 @@ class TrialRecorder:
         self._active = self._session is not None or self._live > 0
 
     def _run(self) -> None:
+        name_os_thread("milr-trials")
         while not self._closed.is_set():
             # Wake a few times a second and take what has queued, rather than once per tick: the gait
             # thread's puts then wake nobody.

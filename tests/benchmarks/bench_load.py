@@ -20,8 +20,10 @@ Over the window (``--seconds``, default 30) it prints:
   >= 99.5 %), and the periods the loop skipped (``loop.overruns``);
 - lateness: the loop's own p99 over its last 1000 ticks, sampled every 2 s (the worst sample; target
   <= 2 ms), and the max since start;
-- CPU: psutil user+system time of the server over wall time, % of one core (target <= 35 %); the
-  emulator's and this script's CPU beside it, since all share the machine's cores;
+- CPU: psutil user+system time of the server over wall time, % of one core (target <= 35 %), and
+  its share per thread (the gait loop, the scene updater, viser's own loop, the trials writer, the
+  event loop that serves HTTP, /ws and the viser proxy); the emulator's and this script's CPU beside
+  it, since all share the machine's cores;
 - memory: server RSS before the clients, once they are connected, and at the end (bounded);
 - stalled clients dropped: after the window each stalled socket is drained; one the server closed ends
   in a close frame (its code shown) and EOF, one still open keeps streaming.
@@ -278,6 +280,29 @@ def cpu_s(proc: psutil.Process) -> float:
     return t.user + t.system
 
 
+MAIN_THREAD = "event loop"
+"""How :func:`thread_cpu_s` labels the main thread: uvicorn's loop (HTTP, /ws, the viser proxy)."""
+NAMED_THREADS = ("milr-gait", "milr-scene", "milr-viser", "milr-trials", MAIN_THREAD)
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) per thread of ``pid``, by OS thread name; the main thread as
+    ``MAIN_THREAD``, every thread not in ``NAMED_THREADS`` summed as ``other``."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:  # the thread ended while we looked
+            continue
+        comm = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2 :].split()  # from field 3 (state) on: utime, stime are 14, 15
+        name = MAIN_THREAD if int(task.name) == pid else comm
+        name = name if name in NAMED_THREADS else "other"
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
 def mib(n: float) -> str:
     return f"{n / 2**20:.1f} MiB"
 
@@ -313,6 +338,7 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
 
         state0 = (await http.get("/api/state")).json()
         w0, c0, e0, m0 = time.monotonic(), cpu_s(server_ps), cpu_s(emulator_ps), cpu_s(me)
+        threads0 = thread_cpu_s(served.proc.pid)
         n0 = len(counts.ticks)
         per_client0 = list(counts.ws_messages)
         msgs0, frames0 = sum(per_client0), sum(counts.viser_frames)
@@ -321,6 +347,7 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
             await asyncio.sleep(2.0)
             p99_samples.append(float((await http.get("/api/state")).json()["loop"]["lateness_p99_ms"]))
         w1, c1, e1, m1 = time.monotonic(), cpu_s(server_ps), cpu_s(emulator_ps), cpu_s(me)
+        threads1 = thread_cpu_s(served.proc.pid)
         state1 = (await http.get("/api/state")).json()
         rss_end = server_ps.memory_info().rss
         window_ticks = counts.ticks[n0:]
@@ -360,6 +387,10 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
           f"median sample {sorted(p99_samples)[len(p99_samples) // 2]:.2f} ms (target <= 2 ms); "
           f"p50 {loop1['lateness_p50_ms']:.2f} ms; max since start {loop1['lateness_max_ms']:.1f} ms")
     print(f"  server CPU         {cpu:8.1f} %  of one core (target <= 35 %)")
+    by_thread = {name: (threads1.get(name, 0.0) - threads0.get(name, 0.0)) / wall * 100.0
+                 for name in (*NAMED_THREADS, "other")}
+    print("  server threads     " + ", ".join(f"{name} {pct:.1f} %" for name, pct in by_thread.items())
+          + f" (% of one core; {MAIN_THREAD}: HTTP, /ws and the viser proxy)")
     print(f"  emulator CPU       {(e1 - e0) / wall * 100:8.1f} %  (its own process: the servos)")
     print(f"  this script's CPU  {(m1 - m0) / wall * 100:8.1f} %  (the clients, on the same cores)")
     print(f"  server RSS         {mib(rss_start)} before the clients, {mib(rss_connected)} connected, "

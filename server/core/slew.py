@@ -54,7 +54,9 @@ def slew_gait(cur: kin.GaitParams, target: kin.GaitParams, *, dt: float, config:
         b.attr: _slew(getattr(cur, b.attr), getattr(goal, b.attr), getattr(config, b.slew) * b.scale * dt)
         for b in PARAM_BOUNDS.values() if b.slew is not None
     }
-    nxt = replace(goal, **ramped)
+    # At the target (most ticks) nothing moves: keep the validated goal rather than rebuild it.
+    moved = {a: v for a, v in ramped.items() if v != getattr(goal, a)}
+    nxt = replace(goal, **moved) if moved else goal
     if nxt != goal and abs(target.omega) > abs(cur.omega):
         nxt = replace(nxt, omega=cur.omega)
     return nxt

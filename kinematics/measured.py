@@ -100,6 +100,10 @@ class AlphaEstimate:
         return np.where(self.observable, self.alpha, np.clip(ref, self.lo, self.hi))
 
 
+def _shaped(a: FloatArray, shape: tuple[int, ...]) -> FloatArray:
+    return a if a.shape == shape else np.broadcast_to(a, shape)
+
+
 def estimate_alpha(
     left_m: npt.ArrayLike,
     right_m: npt.ArrayLike,
@@ -137,9 +141,12 @@ def estimate_alpha(
     th = thresholds
     a_l = np.atleast_1d(alpha_from_cable(np.asarray(left_m, dtype=np.float64), "left", geometry))
     a_r = np.atleast_1d(alpha_from_cable(np.asarray(right_m, dtype=np.float64), "right", geometry))
-    a_l, a_r = np.broadcast_arrays(a_l, a_r)
-    p_l = np.broadcast_to(np.maximum(np.asarray(load_left, dtype=np.float64), 0.0), a_l.shape)
-    p_r = np.broadcast_to(np.maximum(np.asarray(load_right, dtype=np.float64), 0.0), a_l.shape)
+    # Broadcasting is only needed for mixed shapes (a scalar load, say); it costs more than the
+    # arithmetic for one robot's joints, which the gait loop estimates every tick.
+    if a_l.shape != a_r.shape:
+        a_l, a_r = np.broadcast_arrays(a_l, a_r)
+    p_l = _shaped(np.maximum(np.asarray(load_left, dtype=np.float64), 0.0), a_l.shape)
+    p_r = _shaped(np.maximum(np.asarray(load_right, dtype=np.float64), 0.0), a_l.shape)
     width = a_l - a_r
     both = width <= th.band_tol_rad
     left = ~both & (p_l >= th.taut_load_pct) & (p_l - p_r >= th.load_margin_pct) & np.isfinite(width)
@@ -152,11 +159,13 @@ def estimate_alpha(
     lo = np.where(left | right, alpha, np.clip(np.minimum(a_l, a_r), -limit, limit))
     hi = np.where(left | right, alpha, np.clip(np.maximum(a_l, a_r), -limit, limit))
     observable = both | left | right
-    sides = np.where(both, "both", np.where(left, "left", np.where(right, "right", "none")))
+    sides = ["both" if b else "left" if lt else "right" if rt else "none"
+             for b, lt, rt in zip(both.ravel().tolist(), left.ravel().tolist(), right.ravel().tolist(),
+                                  strict=True)]
     return AlphaEstimate(
         alpha=alpha.astype(np.float64),
         lo=lo.astype(np.float64),
         hi=hi.astype(np.float64),
         observable=np.asarray(observable, dtype=np.bool_),
-        taut_side=tuple(str(s) for s in sides.ravel()),
+        taut_side=tuple(sides),
     )

@@ -8,7 +8,11 @@ from typing import Any
 
 import numpy as np
 import viser
-from viser import _messages
+
+try:
+    from viser import _messages
+except ImportError:  # a viser without its message module: the public setters still work
+    _messages = None  # type: ignore[assignment]
 
 # viser's pose setters cast the value, then compare it with ``np.allclose`` (about 40-90 us a call on
 # a two-core machine), then queue one message. A frame moves up to 13 nodes, so the checks were most

@@ -150,9 +150,9 @@ def test_a_viewer_is_sent_every_pose_the_scene_draws(monkeypatch: pytest.MonkeyP
             wait_until(received, what=f"the viewer to be sent the poses drawn at phase {phase}")
             assert not np.allclose(sent[view.root.name], (1.0, 0.0, 0.0, 0.0))  # the root really turned
             assert client.pose(view.root.name)["position"] == pytest.approx(tuple(view.root.position))
+        # The last pose drawn, as the nodes now hold it.
         np.testing.assert_allclose(view.module_poses("measured"),
-                                   kin.forward_kinematics(0.9 * bent_pose(geom, 2.0).alpha_cmd,
-                                                          bent_pose(geom, 2.0).beta_cmd, geom), atol=1e-9)
+                                   kin.forward_kinematics(pose.alpha_meas, pose.beta_meas, geom), atol=1e-9)
     finally:
         if client is not None:
             client.close()

@@ -20,19 +20,13 @@ except ImportError:  # a viser without its message module: the public setters st
 # float64 from our own kinematics, so the fast path writes the node's state and queues the same
 # message the setter would, through the same owner-stamping queue. It is taken only where this viser
 # has what it needs; otherwise the public setter is used (tests/test_scene.py checks both reach a client).
-_POSE_MESSAGES: dict[str, tuple[type[Any], int]] = {
-    "wxyz": (getattr(_messages, "SetOrientationMessage", type(None)), 4),
-    "position": (getattr(_messages, "SetPositionMessage", type(None)), 3),
+_POSE_MESSAGES: dict[str, tuple[type[Any] | None, int]] = {
+    "wxyz": (getattr(_messages, "SetOrientationMessage", None), 4),
+    "position": (getattr(_messages, "SetPositionMessage", None), 3),
 }
 
-
-def _has_fast_path() -> bool:
-    return all(cls is not type(None) for cls, _ in _POSE_MESSAGES.values()) and hasattr(
-        viser.SceneApi, "_queue_scene_message"
-    )
-
-
-FAST_POSES = _has_fast_path()
+FAST_POSES = all(cls is not None for cls, _ in _POSE_MESSAGES.values()) and hasattr(
+    viser.SceneApi, "_queue_scene_message")
 """Whether :func:`set_pose` queues pose messages itself (False: through viser's public setters)."""
 
 
@@ -61,7 +55,7 @@ def _set(node: viser.SceneNodeHandle, field: str, value: Sequence[float] | np.nd
     message, length = _POSE_MESSAGES[field]
     impl = getattr(node, "_impl", None)
     current = getattr(impl, field, None)
-    if not FAST_POSES or not isinstance(current, np.ndarray) or current.shape != (length,):
+    if message is None or not FAST_POSES or not isinstance(current, np.ndarray) or current.shape != (length,):
         setattr(node, field, value)
         return
     if len(value) != length:

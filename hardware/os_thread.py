@@ -95,6 +95,15 @@ def thread_named(pid: int, comm: str) -> int | None:
     return None
 
 
+def thread_cpu_s(pid: int, tid: int) -> tuple[str, float]:
+    """The OS name and CPU seconds so far (user + system) of thread ``tid`` of process ``pid`` (Linux
+    ``/proc``). OSError if the thread has ended."""
+    stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+    comm = stat[stat.index("(") + 1 : stat.rindex(")")]
+    fields = stat[stat.rindex(")") + 2 :].split()  # from field 3 (state) on: utime, stime are 14, 15
+    return comm, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def freeze_startup_heap() -> None:
     """Collect once, then move every object alive after start-up out of the collector's sight.
 

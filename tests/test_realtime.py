@@ -15,6 +15,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from hardware.os_thread import (
     freeze_startup_heap,
     name_os_thread,
     request_realtime,
+    thread_cpu_s,
     thread_named,
     thread_scheduling,
 )
@@ -211,6 +213,14 @@ def test_the_consoles_threads_carry_os_names_a_profile_can_attribute() -> None:
         assert len({thread_named(pid, c) for c in ("milr-gait", "milr-scene", "milr-viser")}) == 3
 
 
+def gone_when_os_thread_exits(native_id: int | None) -> None:
+    """Wait for the OS thread itself to end: ``join`` returns when its Python side is done, and the
+    kernel's task can outlive that for a moment."""
+    assert native_id is not None
+    task = Path(f"/proc/self/task/{native_id}")
+    wait_until(lambda: not task.exists(), what=f"OS thread {native_id} to end")
+
+
 def test_a_thread_another_one_names_keeps_the_name_and_a_gone_one_is_no_error() -> None:
     started, done = threading.Event(), threading.Event()
     worker = threading.Thread(target=lambda: (started.set(), done.wait(10)), daemon=True)
@@ -223,5 +233,34 @@ def test_a_thread_another_one_names_keeps_the_name_and_a_gone_one_is_no_error() 
     finally:
         done.set()
         worker.join(10)
+    gone_when_os_thread_exits(worker.native_id)
     name_os_thread("probe-gone", native_id=worker.native_id)  # ended: only a debug line
     assert thread_named(os.getpid(), "probe-gone") is None
+
+
+def test_a_threads_cpu_time_is_read_from_the_kernel_by_its_id() -> None:
+    spent: list[float] = []
+
+    def spin() -> None:
+        name_os_thread("probe-spin")
+        while time.thread_time() < 0.3:  # the thread's own CPU clock: load only makes this take longer
+            pass
+        spent.append(time.thread_time())
+        done.wait(10)
+
+    done = threading.Event()
+    worker = threading.Thread(target=spin, daemon=True)
+    worker.start()
+    try:
+        wait_until(lambda: bool(spent), timeout_s=60, what="the thread to spend 0.3 s of CPU")
+        assert worker.native_id is not None
+        comm, cpu = thread_cpu_s(os.getpid(), worker.native_id)
+        assert comm == "probe-spin"
+        # The kernel counts in clock ticks (10 ms here): within two of the thread's own clock.
+        assert abs(cpu - spent[0]) <= 2.0 / os.sysconf("SC_CLK_TCK") + 0.005, (cpu, spent[0])
+    finally:
+        done.set()
+        worker.join(10)
+    gone_when_os_thread_exits(worker.native_id)
+    with pytest.raises(OSError):
+        thread_cpu_s(os.getpid(), worker.native_id)

@@ -61,7 +61,7 @@ import websockets
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from hardware.os_thread import thread_named, thread_scheduling  # noqa: E402 (needs the path above)
+from hardware.os_thread import thread_cpu_s, thread_named, thread_scheduling  # noqa: E402 (needs the path above)
 from server.settings import ServerOptions  # noqa: E402
 from tests.serve_process import ServeProcess, free_port, start_milr_serve, wait_served  # noqa: E402 (needs the path above)
 
@@ -281,25 +281,22 @@ def cpu_s(proc: psutil.Process) -> float:
 
 
 MAIN_THREAD = "event loop"
-"""How :func:`thread_cpu_s` labels the main thread: uvicorn's loop (HTTP, /ws, the viser proxy)."""
+"""How :func:`cpu_by_thread` labels the main thread: uvicorn's loop (HTTP, /ws, the viser proxy)."""
 NAMED_THREADS = ("milr-gait", "milr-scene", "milr-viser", "milr-trials", MAIN_THREAD)
 
 
-def thread_cpu_s(pid: int) -> dict[str, float]:
+def cpu_by_thread(pid: int) -> dict[str, float]:
     """CPU seconds (user + system) per thread of ``pid``, by OS thread name; the main thread as
     ``MAIN_THREAD``, every thread not in ``NAMED_THREADS`` summed as ``other``."""
-    tick = os.sysconf("SC_CLK_TCK")
     out: dict[str, float] = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            stat = (task / "stat").read_text()
+            comm, cpu = thread_cpu_s(pid, int(task.name))
         except OSError:  # the thread ended while we looked
             continue
-        comm = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat[stat.rindex(")") + 2 :].split()  # from field 3 (state) on: utime, stime are 14, 15
         name = MAIN_THREAD if int(task.name) == pid else comm
         name = name if name in NAMED_THREADS else "other"
-        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+        out[name] = out.get(name, 0.0) + cpu
     return out
 
 
@@ -338,7 +335,7 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
 
         state0 = (await http.get("/api/state")).json()
         w0, c0, e0, m0 = time.monotonic(), cpu_s(server_ps), cpu_s(emulator_ps), cpu_s(me)
-        threads0 = thread_cpu_s(served.proc.pid)
+        threads0 = cpu_by_thread(served.proc.pid)
         n0 = len(counts.ticks)
         per_client0 = list(counts.ws_messages)
         msgs0, frames0 = sum(per_client0), sum(counts.viser_frames)
@@ -347,7 +344,7 @@ async def measure(args: argparse.Namespace, base: str, served: ServeProcess, emu
             await asyncio.sleep(2.0)
             p99_samples.append(float((await http.get("/api/state")).json()["loop"]["lateness_p99_ms"]))
         w1, c1, e1, m1 = time.monotonic(), cpu_s(server_ps), cpu_s(emulator_ps), cpu_s(me)
-        threads1 = thread_cpu_s(served.proc.pid)
+        threads1 = cpu_by_thread(served.proc.pid)
         state1 = (await http.get("/api/state")).json()
         rss_end = server_ps.memory_info().rss
         window_ticks = counts.ticks[n0:]

@@ -27,7 +27,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from hardware.os_thread import thread_named
+from hardware.os_thread import thread_cpu_s, thread_named
 from server.app import build
 from server.core import loop as loop_module
 from server.settings import load_settings
@@ -57,12 +57,6 @@ def timed(f: Callable[..., Any], label: str, acc: Counter[str]) -> Callable[...,
             acc[label] += time.thread_time_ns() - t0
 
     return wrapper
-
-
-def thread_cpu_s(pid: int, tid: int) -> float:
-    stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
-    fields = stat[stat.rindex(")") + 2 :].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def main() -> None:
@@ -100,10 +94,10 @@ def main() -> None:
         time.sleep(0.5)
         acc.clear()
         s0 = console.controller.snapshot()
-        cpu0, w0 = (thread_cpu_s(pid, tid) if tid else 0.0), time.monotonic()
+        cpu0, w0 = (thread_cpu_s(pid, tid)[1] if tid else 0.0), time.monotonic()
         time.sleep(args.seconds)
         s1 = console.controller.snapshot()
-        cpu1, w1 = (thread_cpu_s(pid, tid) if tid else 0.0), time.monotonic()
+        cpu1, w1 = (thread_cpu_s(pid, tid)[1] if tid else 0.0), time.monotonic()
         sums = dict(acc)
     finally:
         loop_module.motion.step, loop_module.kin.estimate_alpha = step, estimate  # type: ignore[assignment]

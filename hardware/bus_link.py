@@ -73,6 +73,8 @@ class BusLink:
         """Latest slow-rate status per motor."""
         self.alerts: dict[int, bool] = dict.fromkeys(self.motors, False)
         """Alert bit of each motor's last status packet."""
+        self.status_version = 0
+        """Bumped whenever :attr:`health` or an alert bit changes, so readers can cache what they derive."""
         self._groups: list[ReadGroup] = []
         self._goal: sdk.GroupSyncWrite | None = None
         self._health_reads: list[tuple[ReadGroup, CheckedSyncRead]] = []
@@ -161,7 +163,10 @@ class BusLink:
 
     def _check_error(self, motor_id: int, error: int, what: str, *, alert_ok: bool = False,
                      known_bits: int | None = None) -> None:
-        self.alerts[motor_id] = bool(error & ALERT_BIT)
+        alert = bool(error & ALERT_BIT)
+        if self.alerts.get(motor_id) is not alert:
+            self.alerts[motor_id] = alert
+            self.status_version += 1
         if error & 0x7F:
             raise CommError(f"{self.describe(motor_id)} refused {what}: {describe_status_error(error)}",
                             motor_id=motor_id, attempted=what)
@@ -253,3 +258,4 @@ class BusLink:
 
     def _set_health(self, motor_id: int, **changes: float | int | None) -> None:
         self.health[motor_id] = replace(self.health.get(motor_id, MotorHealth()), **changes)
+        self.status_version += 1

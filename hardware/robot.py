@@ -84,6 +84,7 @@ class MilrRobot:
         self.emulator: object | None = None
         """The in-process emulator behind this robot, if the factory started one (for fault injection)."""
         self._between: Callable[[], None] | None = None  # see interrupt_with
+        self._status_cache: tuple[DynamixelBus, int, tuple[MotorStatus, ...]] | None = None
 
     @property
     def estopped(self) -> bool:
@@ -247,7 +248,12 @@ class MilrRobot:
         return tuple(samples[i].load * scale * signs[i] for i in ids)
 
     def motor_status(self) -> tuple[MotorStatus, ...]:
-        """Latest slow-rate status of every motor."""
+        """Latest slow-rate status of every motor (the same tuple until the bus's status changes)."""
+        bus = self.bus
+        cached = self._status_cache
+        if cached is not None and cached[0] is bus and cached[1] == bus.status_version:
+            return cached[2]
+        version = bus.status_version
         out = []
         for mid in self.config.all_ids:
             h = self.bus.health[mid]
@@ -255,7 +261,9 @@ class MilrRobot:
                 motor_id=mid, model=self.bus.motors[mid].name, temperature_c=h.temperature_c,
                 voltage_v=h.voltage_v, error_bits=h.error_bits or 0, alert=self.bus.alerts.get(mid, False),
             ))
-        return tuple(out)
+        status = tuple(out)
+        self._status_cache = (bus, version, status)
+        return status
 
     def present_ticks(self) -> dict[int, int]:
         """Present Position of every motor, ticks (what calibration stores)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from collections.abc import Iterator
 
@@ -143,6 +144,29 @@ def test_overload_alert_then_reboot(robot: MilrRobot) -> None:
     assert emu.motors[3].read_item("Torque_Enable") == 0  # nothing moves before the reset
     robot.enable()
     assert emu.motors[3].read_item("Torque_Enable") == 1
+
+
+def test_motor_status_is_one_tuple_until_a_status_changes(robot: MilrRobot) -> None:
+    def uncached() -> tuple[object, ...]:
+        robot._status_cache = None
+        return robot.motor_status()
+
+    reads = [robot.read() for _ in range(12)]
+    # Reused between the health rotation's reads (every 10th), and always what a fresh build gives.
+    same = sum(b.motors is a.motors for a, b in itertools.pairwise(reads))
+    assert same >= 9
+    assert reads[-1].motors == uncached()
+    emu = robot.emulator
+    assert emu is not None
+    emu.faults.set_hardware_error(3, 0x20)
+    # A ping's status packet carries the alert bit, and only that changes: no health read.
+    robot.bus.ping(3)
+    m3 = next(m for m in robot.motor_status() if m.motor_id == 3)
+    assert (m3.alert, m3.error_bits) == (True, 0)
+    with pytest.raises(HardwareAlertError):
+        robot.read()  # the alert makes the bus read Hardware Error Status
+    assert next(m for m in robot.motor_status() if m.motor_id == 3).error_bits == 0x20
+    assert robot.motor_status() == uncached()
 
 
 def test_host_gone_quiet_trips_the_watchdog_raises_and_enable_rearms(robot: MilrRobot) -> None:

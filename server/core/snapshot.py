@@ -20,7 +20,7 @@ from server.core.state import (
 )
 
 if TYPE_CHECKING:
-    from hardware.interface import MeasuredState
+    from hardware.interface import MeasuredState, MotorStatus
     from server.core.loop import GaitLoop
 
 
@@ -63,6 +63,21 @@ def _world(meas: MeasuredState | None) -> WorldState | None:
                       alpha_true=w.alpha_true_rad, beta_true=w.beta_true_rad, motor_power_w=w.motor_power_w)
 
 
+_last_motors: tuple[tuple[MotorStatus, ...], tuple[MotorState, ...]] = ((), ())
+"""The last motor statuses converted, and the result (a robot returns one tuple until a status changes)."""
+
+
+def _motor_states(status: tuple[MotorStatus, ...]) -> tuple[MotorState, ...]:
+    global _last_motors
+    src, done = _last_motors
+    if status is src:
+        return done
+    done = tuple(MotorState(m.motor_id, m.model, m.temperature_c, m.voltage_v, m.error_bits, m.alert)
+                 for m in status)
+    _last_motors = (status, done)
+    return done
+
+
 def build_state(loop: GaitLoop, *, t: float) -> State:
     """The snapshot of ``loop`` at loop time ``t`` (called once per tick, on the gait thread)."""
     now = loop.clock()
@@ -71,8 +86,7 @@ def build_state(loop: GaitLoop, *, t: float) -> State:
     meas = loop.last_meas
     motors: tuple[MotorState, ...] = ()
     if meas is not None:
-        motors = tuple(MotorState(m.motor_id, m.model, m.temperature_c, m.voltage_v, m.error_bits, m.alert)
-                       for m in meas.motors)
+        motors = _motor_states(meas.motors)
     joints = JointsState(
         alpha_cmd=tuple(plan.alpha_cmd.tolist()),
         beta_cmd=tuple(plan.beta_cmd.tolist()),

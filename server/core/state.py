@@ -272,23 +272,45 @@ class State:
     """The physics backend's arena (ground, posts); None on hardware and the emulator."""
 
 
+_FieldPlan = tuple[tuple[str, str, float | None], ...]
+_PLANS: dict[type, _FieldPlan] = {}
+"""Per dataclass: (attribute, user name, scale) of each field, read once from its metadata."""
+
+
+def _field_plan(cls: type) -> _FieldPlan:
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = _PLANS[cls] = tuple(
+            (f.name, f.metadata.get("user", f.name), f.metadata.get("scale")) for f in fields(cls)
+        )
+    return plan
+
+
 def user_dict(value: Any) -> Any:
     """A snapshot (or any part of one) as plain JSON values in user units and names.
 
     Driven by the dataclass fields and their unit metadata, so the JSON cannot drift from the State.
     A gait becomes ``{"name", "A_deg", ...}`` through the bounds table.
     """
+    cls = type(value)
+    if cls in _SCALARS or value is None:
+        return value
     if isinstance(value, kin.GaitParams):
         return gait_to_user(value)
+    if cls is tuple or cls is list:
+        return [user_dict(v) for v in value]
     if is_dataclass(value) and not isinstance(value, type):
+        # The plan is cached per class: fields() and its metadata lookups cost more than the values.
         out: dict[str, Any] = {}
-        for f in fields(value):
-            v = getattr(value, f.name)
-            scale = f.metadata.get("scale")
+        for name, user, scale in _field_plan(cls):
+            v = getattr(value, name)
             if scale is not None and v is not None:
                 v = tuple(None if x is None else x / scale for x in v) if isinstance(v, tuple) else v / scale
-            out[f.metadata.get("user", f.name)] = user_dict(v)
+            out[user] = user_dict(v)
         return out
     if isinstance(value, tuple | list):
         return [user_dict(v) for v in value]
     return value
+
+
+_SCALARS = frozenset((float, int, str, bool))

@@ -49,7 +49,13 @@ def relative_roll(beta: npt.ArrayLike) -> FloatArray:
     along the last axis of any array.
     """
     b = np.asarray(beta, dtype=np.float64)
-    return np.diff(b, axis=-1, prepend=0.0)
+    if b.ndim == 0 or b.shape[-1] == 0:
+        return np.diff(b, axis=-1, prepend=0.0)  # its errors and empty results, unchanged
+    # Written out: np.diff with prepend concatenates first, several times the cost on a tick's 5 bases.
+    out = np.empty_like(b)
+    out[..., 0] = b[..., 0]
+    np.subtract(b[..., 1:], b[..., :-1], out=out[..., 1:])
+    return out
 
 
 def absolute_roll(beta_rel: npt.ArrayLike) -> FloatArray:

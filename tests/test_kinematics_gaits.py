@@ -154,6 +154,16 @@ def test_absolute_roll_inverts_relative_roll(beta: list[float]) -> None:
     np.testing.assert_allclose(absolute_roll(relative_roll(beta)), beta, atol=1e-12)
 
 
+@given(st.integers(1, 8), st.integers(1, 3), st.integers(0, 2**32 - 1))
+def test_relative_roll_of_a_batch_is_each_row_minus_its_left_neighbour(n: int, rows: int, seed: int) -> None:
+    beta = np.random.default_rng(seed).uniform(-3, 3, size=(rows, n))
+    rel = relative_roll(beta)
+    assert rel.shape == (rows, n)
+    np.testing.assert_array_equal(rel[:, 0], beta[:, 0])
+    np.testing.assert_array_equal(rel[:, 1:], beta[:, 1:] - beta[:, :-1])
+    np.testing.assert_array_equal(relative_roll(beta[0]), rel[0])
+
+
 @pytest.mark.parametrize(("field", "value"), [("A", -0.1), ("omega", math.nan), ("G", -1.0)])
 def test_gait_params_reject_bad_values_naming_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):

@@ -455,6 +455,10 @@ async def run(args: argparse.Namespace) -> None:
             print(f"    the same bursts sent to a decoy process (same uvicorn limits, no robot): {skips} "
                   f"skipped ({', '.join(str(b[3]) for b in per_burst)}): the machine's share, which no "
                   f"handling in the server can save")
+            # The literal figure mixes the server's handling with the machine's cost of moving the bytes;
+            # the decoy takes the same bytes in another process, so the excess over it is the server's own.
+            print(f"    the console's own cost: {max(0, during - skips)} tick(s) beyond the decoy's "
+                  f"(target 0; {'ok' if during <= skips else 'MISSED'})")
         wire = oversize["wire_ms"]
         shown = f"{wire:.1f} ms" if isinstance(wire, float) else "not stamped"
         print(f"    one more burst with an e-stop: answered {oversize['estop_status']} in "

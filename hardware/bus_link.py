@@ -257,5 +257,8 @@ class BusLink:
         return [ScanEntry(mid, model, fw) for mid, (model, fw) in sorted(found.items())]
 
     def _set_health(self, motor_id: int, **changes: float | int | None) -> None:
-        self.health[motor_id] = replace(self.health.get(motor_id, MotorHealth()), **changes)
-        self.status_version += 1
+        old = self.health.get(motor_id, MotorHealth())
+        new = replace(old, **changes)
+        if new != old:
+            self.health[motor_id] = new
+            self.status_version += 1

@@ -256,10 +256,10 @@ class MilrRobot:
         version = bus.status_version
         out = []
         for mid in self.config.all_ids:
-            h = self.bus.health[mid]
+            h = bus.health[mid]
             out.append(MotorStatus(
-                motor_id=mid, model=self.bus.motors[mid].name, temperature_c=h.temperature_c,
-                voltage_v=h.voltage_v, error_bits=h.error_bits or 0, alert=self.bus.alerts.get(mid, False),
+                motor_id=mid, model=bus.motors[mid].name, temperature_c=h.temperature_c,
+                voltage_v=h.voltage_v, error_bits=h.error_bits or 0, alert=bus.alerts.get(mid, False),
             ))
         status = tuple(out)
         self._status_cache = (bus, version, status)

@@ -272,6 +272,7 @@ class State:
     """The physics backend's arena (ground, posts); None on hardware and the emulator."""
 
 
+_SCALARS = frozenset((float, int, str, bool))
 _FieldPlan = tuple[tuple[str, str, float | None], ...]
 _PLANS: dict[type, _FieldPlan] = {}
 """Per dataclass: (attribute, user name, scale) of each field, read once from its metadata."""
@@ -297,7 +298,7 @@ def user_dict(value: Any) -> Any:
         return value
     if isinstance(value, kin.GaitParams):
         return gait_to_user(value)
-    if cls is tuple or cls is list:
+    if isinstance(value, tuple | list):
         return [user_dict(v) for v in value]
     if is_dataclass(value) and not isinstance(value, type):
         # The plan is cached per class: fields() and its metadata lookups cost more than the values.
@@ -308,9 +309,4 @@ def user_dict(value: Any) -> Any:
                 v = tuple(None if x is None else x / scale for x in v) if isinstance(v, tuple) else v / scale
             out[user] = user_dict(v)
         return out
-    if isinstance(value, tuple | list):
-        return [user_dict(v) for v in value]
     return value
-
-
-_SCALARS = frozenset((float, int, str, bool))

@@ -410,3 +410,54 @@ def test_the_estop_hook_runs_inside_a_read_only(rig: Rig) -> None:
     assert calls == []
     c.robot.read()
     assert calls and set(calls) == {"hook"}  # between the two groups' reads (and before a health read)
+
+
+@pytest.mark.parametrize("how", ["release", "deadman", "takeover"])
+def test_a_run_applied_after_its_lease_ended_is_dropped_and_nothing_moves(rig: Rig, how: str) -> None:
+    """The probe's race: a Run accepted, then its lease released, lapsed or taken over before the tick
+    that applies it. It must be dropped, not run with nobody (or somebody else) in control."""
+    c, clock = rig
+    grant = c.acquire_lease("ada")
+    c.submit(Run(), source="test", lease_id=grant.lease_id)  # accepted: the lease is live at submit
+    if how == "release":
+        c.release_lease(grant.lease_id)
+    elif how == "deadman":
+        clock.now += 0.6  # past the 0.5 s deadman: the same tick expires the lease, then drains the Run
+    else:
+        clock.now += 2.5  # silent for longer than lease_stale_s
+        c.acquire_lease("eve", takeover=True)
+    _tick(c, clock)
+    s = c.snapshot()
+    assert s.motion == "idle", f"a Run from a lease that ended ({how}) must not start motion"
+    assert any(w.code == "command_dropped" and "no longer current" in w.message for w in s.warnings)
+    _tick(c, clock, 1.0)  # and it stays idle: no later tick picks it up
+    assert c.snapshot().motion == "idle"
+
+
+def test_motion_never_runs_without_a_live_holder(rig: Rig) -> None:
+    """Whatever started it, a moving robot with no live lease behind it stops (None never matches None)."""
+    c, clock = rig
+    grant = c.acquire_lease("ada")
+    c.submit(Run(), source="test", lease_id=grant.lease_id)
+    _tick(c, clock, 0.3)
+    c.heartbeat(grant.lease_id)
+    assert c.snapshot().motion == "running"
+    c.loop._moving_under = None  # as the old code recorded a Run applied after its lease was released
+    c.release_lease(grant.lease_id)
+    _tick(c, clock)
+    s = c.snapshot()
+    assert s.motion == "stopping" and any(w.code == "lease_lost" for w in s.warnings)
+
+
+def test_a_patch_from_a_replaced_lease_does_not_change_the_new_holders_gait(rig: Rig) -> None:
+    c, clock = rig
+    old = c.acquire_lease("ada")
+    c.submit(PatchGait((("A", 20 * DEG),)), source="test", lease_id=old.lease_id)
+    clock.now += 2.5
+    new = c.acquire_lease("eve", takeover=True)
+    _tick(c, clock)
+    s = c.snapshot()
+    assert not math.isclose(s.gait.A, 20 * DEG), "a queued patch of the old holder must not apply"
+    c.submit(PatchGait((("A", 25 * DEG),)), source="test", lease_id=new.lease_id)  # the target is consistent
+    _tick(c, clock)
+    assert math.isclose(c.snapshot().gait.A, 25 * DEG)

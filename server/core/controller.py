@@ -191,7 +191,8 @@ class Controller:
                 self._accepted_target = patched(self._accepted_target, command.changes)
             seq = self._next_seq()
             now = self.clock()
-            self._inbox.put(Queued(seq, command, source, now))
+            leased = lease_id if isinstance(command, LEASED) else None
+            self._inbox.put(Queued(seq, command, source, now, lease_id=leased))
         self._observe(seq, command, source, now)
         return seq
 

@@ -27,6 +27,7 @@ from hardware.interface import Interruptible, MeasuredState, Robot, WatchdogChec
 from hardware.os_thread import name_os_thread
 from server.core import motion
 from server.core.commands import (
+    LEASED,
     Command,
     EStop,
     Home,
@@ -67,6 +68,9 @@ class Queued:
     """Who sent it (``api:host:port``, ``viser:<client>``, ``script``, ``deadman``, ``shutdown``)."""
     submitted_t: float
     """Controller clock when it was accepted, s."""
+    lease_id: str | None = None
+    """The lease a leased command was sent under: it is applied only while that lease is still the live
+    one, and motion it starts belongs to that lease (None for Stop, EStop and the loop's own commands)."""
 
 
 class GaitLoop:
@@ -334,7 +338,7 @@ class GaitLoop:
         lapsed = self.leases.expire(dm) if dm > 0 else None
         moving = self.motion in ("running", "transitioning")
         what = ""
-        if moving and self.leases.current_id() != self._moving_under:
+        if moving and not self._lease_live(self._moving_under):
             self.plan, what = motion.halt_unattended(self.plan)
         if lapsed is not None:
             msg = f"deadman: no heartbeat from lease holder {lapsed!r} for {dm:g} s; "
@@ -346,6 +350,10 @@ class GaitLoop:
             why = "released" if holder is None else f"taken over by {holder[0]!r}"
             self.issues.warn("lease_lost", f"the lease that started this motion was {why}; {what}", now=now)
             self._record(CommandRecord(self._next_seq(), "Stop", "lease_lost", now))
+
+    def _lease_live(self, lease_id: str | None) -> bool:
+        """Whether ``lease_id`` is the live lease; never true for None (no motion without a holder)."""
+        return lease_id is not None and lease_id == self.leases.current_id()
 
     def _check_tracking(self, meas: MeasuredState, now: float) -> None:
         issue = self.tracking.check(meas, self.plan, now=now)
@@ -423,6 +431,16 @@ class GaitLoop:
             if isinstance(cmd, SetGait | PatchGait):
                 self._on_gait_dropped(self.plan.target)
             return
+        if isinstance(cmd, LEASED) and not self._lease_live(item.lease_id):
+            # Checked at submit, but the lease may have been released, lapsed or taken over since: a
+            # command acts only for the operator who is still in control at the tick it would act.
+            msg = f"{kind} from {item.source} dropped: the lease it was sent under is no longer current"
+            self.issues.warn("command_dropped", msg, now=now)
+            if done is not None:
+                done.set_exception(Rejected("conflict", msg))
+            if isinstance(cmd, SetGait | PatchGait):
+                self._on_gait_dropped(self.plan.target)
+            return
         self._record(CommandRecord(item.seq, kind, item.source, item.submitted_t))
         if isinstance(cmd, EStop):
             if not (self.estop_latched and self.estop_confirmed):
@@ -436,8 +454,9 @@ class GaitLoop:
             was_idle = self.plan.motion == "idle"
             self.plan = motion.apply(self.plan, cmd, ctx=self.ctx)
             if not isinstance(cmd, Stop) and (was_idle or self._moving_under is None):
-                # Motion belongs to the operator who started it (Stop needs no lease and changes no owner).
-                self._moving_under = self.leases.current_id()
+                # Motion belongs to the lease that sent the command that started it, not to whoever holds
+                # the lease now (Stop needs no lease and changes no owner).
+                self._moving_under = item.lease_id
         elif isinstance(cmd, Reset):
             self._reply(cmd.done, self._reset)
         elif isinstance(cmd, RebootMotor):

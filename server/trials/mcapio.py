@@ -1,33 +1,34 @@
 """Reading trial MCAP files (finished or cut short), recovering a cut one, and the CSV export.
 
-Files are written by the Foxglove SDK (``recorder.py``); everything here uses the ``mcap`` package.
-Reading streams the records in file order, which is log-time order for these files (one thread logs
-them), and stops cleanly where a file that was never finished (the server was killed) ends: a record
-cut in half, a chunk never completed. What was flushed before that is all there.
+Files are written by the Foxglove SDK (``recorder.py``); they are read here through the bounded reader
+(``server.trials.mcapread``), in file order, which is log-time order for these files (one thread logs
+them). A file that was never finished (the server was killed) ends cleanly where it stops: what was
+flushed before that is all there. A file that is not a readable recording (no MCAP magic, a zero-filled
+tail, a hostile record) raises :class:`UnreadableError` naming the file and the reason, after what
+came before it.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
-import struct
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import mcap.records as rec
-from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from server.core.bounds import PARAM_BOUNDS
+from server.trials import safefs
 from server.trials.channels import STATE_TOPIC
+from server.trials.mcapread import READ_LIMITS, RECOVERY_LIMITS, BoundedReader, Limits, UnreadableError
+from server.trials.mcapread import is_complete as is_complete
 
-_TRUNCATED = (EndOfFile, struct.error, McapError)
-"""What the stream reader raises where an unfinished file stops (a partial record or chunk)."""
+__all__ = ["READ_LIMITS", "RECOVERY_LIMITS", "Limits", "UnreadableError", "is_complete"]
 
 
 @dataclass(frozen=True)
@@ -53,38 +54,20 @@ class Recovered:
     """Log time of the last message kept, ns."""
     truncated: bool
     """True when the original stopped mid-record (the normal case for a killed server)."""
+    damage: str | None = None
+    """Why the rest of the original could not be read (a zero-filled tail, a malformed record), or None
+    when it was only cut short."""
 
 
-class _Stream:
-    """The records of a file in order, up to where it stops; ``truncated`` says whether it stopped early."""
-
-    def __init__(self, f: IO[bytes]) -> None:
-        self._f = f
-        self.truncated = False
-
-    def __iter__(self) -> Iterator[rec.McapRecord]:
-        try:
-            yield from StreamReader(self._f, skip_magic=False).records
-        except _TRUNCATED:
-            self.truncated = True  # the rest of the file was never written
+def _open(path: Path, follow: bool) -> IO[bytes]:
+    return open(path, "rb") if follow else os.fdopen(safefs.open_regular(path), "rb")
 
 
-def is_complete(path: Path) -> bool:
-    """Whether ``path`` is a finished MCAP (its summary and footer readable)."""
-    try:
-        with open(path, "rb") as f:
-            make_reader(f).get_summary()
-            f.seek(-8, os.SEEK_END)
-            return f.read(8) == b"\x89MCAP0\r\n"
-    except (OSError, *_TRUNCATED):
-        return False
-
-
-def _messages(f: IO[bytes], topics: Iterable[str] | None) -> Iterator[Message]:
+def _messages(f: IO[bytes], path: Path, topics: Iterable[str] | None, limits: Limits) -> Iterator[Message]:
     wanted = None if topics is None else set(topics)
     schemas: dict[int, rec.Schema] = {}
     channels: dict[int, rec.Channel] = {}
-    for r in _Stream(f):
+    for r in BoundedReader(f, path=path, limits=limits):
         if isinstance(r, rec.Schema):
             schemas[r.id] = r
         elif isinstance(r, rec.Channel):
@@ -97,61 +80,79 @@ def _messages(f: IO[bytes], topics: Iterable[str] | None) -> Iterator[Message]:
             yield Message(ch.topic, r.log_time, r.data, schema.name if schema else "", ch.message_encoding)
 
 
-def read_messages(path: Path, topics: Iterable[str] | None = None) -> Iterator[Message]:
-    """The messages of ``topics`` (all when None), in file order, finished file or not."""
-    with open(path, "rb") as f:
-        yield from _messages(f, topics)
+def read_messages(path: Path, topics: Iterable[str] | None = None, *, limits: Limits = READ_LIMITS,
+                  follow: bool = True) -> Iterator[Message]:
+    """The messages of ``topics`` (all when None), in file order, finished file or not. ``follow=False``
+    refuses a symlink at ``path`` (files of the data directory)."""
+    with _open(Path(path), follow) as f:
+        yield from _messages(f, Path(path), topics, limits)
 
 
-def read_states(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
-    """``(log_time_ns, state dict)`` for every recorded tick, in order (``user_dict(state)`` shape)."""
-    for m in read_messages(path, (STATE_TOPIC,)):
-        yield m.log_time_ns, json.loads(m.data)
+def read_states(path: Path, *, limits: Limits = READ_LIMITS, follow: bool = True
+                ) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(log_time_ns, state dict)`` for every recorded tick, in order (``user_dict(state)`` shape).
+    A state that is not a JSON object is :class:`UnreadableError`."""
+    for m in read_messages(path, (STATE_TOPIC,), limits=limits, follow=follow):
+        try:
+            state = json.loads(m.data)
+        except (ValueError, RecursionError) as exc:
+            raise UnreadableError(path, f"a {STATE_TOPIC} message is not JSON ({exc})"[:200]) from None
+        if not isinstance(state, dict):
+            raise UnreadableError(path, f"a {STATE_TOPIC} message is not a JSON object")
+        yield m.log_time_ns, state
 
 
-def read_metadata(path: Path) -> dict[str, dict[str, str]]:
-    """The MCAP metadata records by name (the recorder writes them first, so a cut file has them)."""
+def read_metadata(path: Path, *, limits: Limits = READ_LIMITS,
+                  follow: bool = True) -> dict[str, dict[str, str]]:
+    """The MCAP metadata records by name (the recorder writes them first, so a cut file has them).
+    Chunks are skipped, not inflated."""
     out: dict[str, dict[str, str]] = {}
-    with open(path, "rb") as f:
-        for r in _Stream(f):
+    with _open(Path(path), follow) as f:
+        for r in BoundedReader(f, path=Path(path), limits=limits, chunks=False):
             if isinstance(r, rec.Metadata):
                 out[r.name] = dict(r.metadata)
     return out
 
 
-def recover_file(src: Path, dst: Path) -> Recovered:
+def recover_file(src: Path, dst: Path, *, limits: Limits = RECOVERY_LIMITS,
+                 should_stop: Callable[[], bool] | None = None) -> Recovered:
     """Rewrite what ``src`` holds (a file whose writer died) as a finished MCAP at ``dst``.
 
-    Schemas, channels, metadata and every message up to where ``src`` stops are copied; ``dst`` is
-    written beside and renamed into place, so a crash during recovery leaves ``src`` untouched.
-    """
-    tmp = dst.with_name(dst.name + ".tmp")
+    Schemas, channels, metadata and every message up to where ``src`` stops (its end, or the first
+    record that cannot be read: ``Recovered.damage``) are copied; ``dst`` is written beside and renamed
+    into place, so a crash during recovery leaves ``src`` untouched. :class:`UnreadableError` (and ``src``
+    untouched) when nothing in it can be read, or when a bound of ``limits`` or ``should_stop`` ends
+    the read before its end."""
     count, first, last = 0, None, None
-    with open(src, "rb") as f, open(tmp, "wb") as out:
-        stream = _Stream(f)
+    damage: str | None = None
+    with safefs.open_read(src) as f, safefs.atomic_writer(dst, sync=True) as out:
+        reader = BoundedReader(f, path=src, limits=limits, should_stop=should_stop)
         writer = Writer(out, compression=CompressionType.ZSTD)
         writer.start(profile="", library="milr recovery (mcap python)")
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}
-        for r in stream:
-            if isinstance(r, rec.Schema):
-                schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
-            elif isinstance(r, rec.Channel):
-                channel_ids[r.id] = writer.register_channel(r.topic, r.message_encoding,
-                                                            schema_ids.get(r.schema_id, 0), dict(r.metadata))
-            elif isinstance(r, rec.Metadata):
-                writer.add_metadata(r.name, dict(r.metadata))
-            elif isinstance(r, rec.Message) and r.channel_id in channel_ids:
-                writer.add_message(channel_ids[r.channel_id], r.log_time, r.data, r.publish_time,
-                                   sequence=r.sequence)
-                count += 1
-                first = r.log_time if first is None else first
-                last = r.log_time
+        try:
+            for r in reader:
+                if isinstance(r, rec.Schema):
+                    schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
+                elif isinstance(r, rec.Channel):
+                    schema_id = schema_ids.get(r.schema_id, 0)
+                    channel_ids[r.id] = writer.register_channel(r.topic, r.message_encoding, schema_id,
+                                                                dict(r.metadata))
+                elif isinstance(r, rec.Metadata):
+                    writer.add_metadata(r.name, dict(r.metadata))
+                elif isinstance(r, rec.Message) and r.channel_id in channel_ids:
+                    writer.add_message(channel_ids[r.channel_id], r.log_time, r.data, r.publish_time,
+                                       sequence=r.sequence)
+                    count += 1
+                    first = r.log_time if first is None else first
+                    last = r.log_time
+        except UnreadableError as exc:
+            if count == 0 or exc.budget:
+                raise  # nothing to keep, or the read did not reach the end: the original stays as it is
+            damage = exc.reason
         writer.finish()
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, dst)
-    return Recovered(count, first, last, stream.truncated)
+    return Recovered(count, first, last, reader.cut or damage is not None, damage)
 
 
 # ------------------------------------------------------------------ CSV
@@ -180,6 +181,16 @@ def csv_columns(n_joints: int) -> list[str]:
     return [*TICK_COLUMNS, *(f"{name}_{i}" for i in range(n_joints) for name, _ in _JOINT_COLUMNS)]
 
 
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+"""What a spreadsheet reads as the start of a formula (OWASP, CSV injection)."""
+
+
+def _text(value: str) -> str:
+    # OWASP's advice: a text cell that a spreadsheet would run as a formula gets a leading ' (it is
+    # then shown as the text it is). Numbers are written by repr below, so "-12.5" stays a number.
+    return "'" + value if value.startswith(FORMULA_START) else value
+
+
 def _cell(value: Any) -> str:
     if value is None:
         return ""
@@ -189,7 +200,9 @@ def _cell(value: Any) -> str:
         return ";".join(_cell(v) for v in value)
     if isinstance(value, float):
         return repr(value)
-    return str(value)
+    if isinstance(value, int):
+        return str(value)
+    return _text(str(value))
 
 
 def _joint_value(joints: Mapping[str, Any], key: str, i: int) -> Any:
@@ -216,19 +229,23 @@ def csv_row(log_time_ns: int, state: Mapping[str, Any], n_joints: int) -> list[s
 
 
 def write_csv(states: Iterable[tuple[int, Mapping[str, Any]]], path: Path) -> int:
-    """Write one row per recorded tick to ``path`` (atomically); returns the row count."""
-    tmp = path.with_name(path.name + ".tmp")
+    """Write one row per recorded tick to ``path`` (atomically, through an exclusively created temporary
+    file: never a planted one); returns the row count."""
     rows = 0
-    with open(tmp, "w", newline="") as f:
-        out = csv.writer(f)
-        n_joints: int | None = None
-        for log_time_ns, state in states:
+    with safefs.atomic_writer(path) as raw:
+        f = io.TextIOWrapper(raw, encoding="utf-8", newline="")
+        try:
+            out = csv.writer(f)
+            n_joints: int | None = None
+            for log_time_ns, state in states:
+                if n_joints is None:
+                    n_joints = len(state["joints"]["alpha_cmd_deg"])
+                    out.writerow(csv_columns(n_joints))
+                out.writerow(csv_row(log_time_ns, state, n_joints))
+                rows += 1
             if n_joints is None:
-                n_joints = len(state["joints"]["alpha_cmd_deg"])
-                out.writerow(csv_columns(n_joints))
-            out.writerow(csv_row(log_time_ns, state, n_joints))
-            rows += 1
-        if n_joints is None:
-            out.writerow(list(TICK_COLUMNS))
-    os.replace(tmp, path)
+                out.writerow(list(TICK_COLUMNS))
+        finally:
+            f.flush()
+            f.detach()  # the atomic writer closes (and renames) the file itself
     return rows

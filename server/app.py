@@ -11,6 +11,7 @@ host falls silent).
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import dataclasses
 import json
@@ -36,6 +37,7 @@ from server.api.auth import is_loopback, new_token
 from server.api.http_limits import uvicorn_limits
 from server.api.logs import install_redaction
 from server.core import Controller, MotorIds
+from server.scene_supervisor import SceneInThread, SceneSupervisor, internal_url
 from server.settings import Settings, setting_values
 from server.trials.live import LiveServer, live_host
 from server.trials.recorder import TrialRecorder
@@ -58,8 +60,8 @@ class Console:
     app: FastAPI
     token: str | None
     """The access token (None on a loopback bind: no token needed)."""
-    scene: Any = None
-    """The viser ``SceneServer`` (None when headless)."""
+    scene: SceneSupervisor | SceneInThread | None = None
+    """What runs the 3D scene (its own process; in this process only for tests); None when headless."""
     store: TrialStore | None = None
     """The trials directory (``--data-dir``)."""
     recorder: TrialRecorder | None = None
@@ -79,12 +81,21 @@ class Console:
         self.controller.start()
         self._started = True
 
-    def stop(self) -> None:
-        """Stop the scene, then the controller (controlled stop, torque off, port closed), then finish a
-        trial still recording (its controlled stop included) and the live stream."""
+    def start_scene(self, console_url: str) -> None:
+        """Start the 3D scene against the console's API at ``console_url`` (once it listens)."""
+        if self.scene is not None:
+            self.scene.start(console_url)
+
+    def stop_scene(self) -> None:
+        """Stop the 3D scene (before the API stops serving: it releases the leases it took there)."""
         if self.scene is not None:
             self.scene.stop()
             self.scene = None
+
+    def stop(self) -> None:
+        """Stop the scene, then the controller (controlled stop, torque off, port closed), then finish a
+        trial still recording (its controlled stop included) and the live stream."""
+        self.stop_scene()
         if self._started:
             self.controller.stop()
             self._started = False
@@ -100,9 +111,11 @@ class Console:
 
 
 def build(settings: Settings, *, token: str | None = None, scene: bool | None = None,
-          web_root: Path | None = None) -> Console:
-    """The console for ``settings``: the gait thread not yet started, the 3D scene (``scene``, by default
-    unless headless) already listening on loopback behind the app's ``/viser`` proxy."""
+          scene_in_thread: bool = False, web_root: Path | None = None) -> Console:
+    """The console for ``settings``: the gait thread not yet started, and the 3D scene (``scene``, by
+    default unless headless) ready to start in its own process once the API listens
+    (:meth:`Console.start_scene`), behind the app's ``/viser`` proxy. ``scene_in_thread`` runs the same
+    scene in this process instead, for tests that look inside it."""
     robot_cfg = settings.robot
     robot: Robot
     time_scale = 1.0
@@ -122,22 +135,22 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
         time_scale=time_scale,
     )
     routers = []
-    scene_server = None
+    scene_link: SceneSupervisor | SceneInThread | None = None
     if (not settings.server.headless) if scene is None else scene:
         from server.api.viser_proxy import viser_proxy_router
-        from server.scene import start_scene
 
-        scene_server = start_scene(controller, console_host=settings.server.host,
-                                   console_port=settings.server.port, data_dir=settings.server.data_dir,
-                                   max_rate_hz=settings.server.scene_fps)
-        routers.append(viser_proxy_router(viser_port=scene_server.port, token=token,
-                                          upstream_secret=scene_server.proxy_secret))
+        host = settings.server.host
+        kind = SceneInThread if scene_in_thread else SceneSupervisor
+        scene_link = kind(data_dir=settings.server.data_dir, max_rate_hz=settings.server.scene_fps,
+                          token=token, public_url=public_url(host, settings.server.port))
+        routers.append(viser_proxy_router(scene=scene_link, token=token))
     app = create_app(controller, token=token, web_root=web_root, routers=routers,
                      allowed_origins=settings.server.allowed_origins)
+    app.state.scene_link = scene_link
     store = TrialStore(settings.server.data_dir)
     recorder = TrialRecorder(controller, store, metadata=trial_metadata(settings))
     app.state.trial_store, app.state.trial_recorder = store, recorder
-    console = Console(settings=settings, controller=controller, app=app, token=token, scene=scene_server,
+    console = Console(settings=settings, controller=controller, app=app, token=token, scene=scene_link,
                       store=store, recorder=recorder)
     if settings.server.foxglove_port is not None:
         try:
@@ -147,6 +160,13 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
             console.stop()
             raise
     return console
+
+
+def public_url(host: str, port: int) -> str:
+    """Where users open the console for a bind (a wildcard bind is shown as this machine's loopback;
+    view-only 3D viewers are told to go there)."""
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+    return f"http://[{shown}]:{port}/" if ":" in shown else f"http://{shown}:{port}/"
 
 
 def trial_metadata(settings: Settings) -> dict[str, dict[str, str]]:
@@ -245,12 +265,27 @@ class _Signals:
 
 
 class _Server(uvicorn.Server):
-    """uvicorn without its own signal handling: ``_Signals`` owns SIGINT/SIGTERM for the whole run,
-    shutdown included (uvicorn would re-raise them once it returns)."""
+    """uvicorn without its own signal handling (``_Signals`` owns SIGINT/SIGTERM for the whole run,
+    shutdown included: uvicorn would re-raise them once it returns), which starts the 3D scene once it
+    listens and stops it before it stops serving."""
+
+    console: Console | None = None
 
     @contextlib.contextmanager
     def capture_signals(self) -> Iterator[None]:
         yield
+
+    async def startup(self, sockets: list[Any] | None = None) -> None:
+        await super().startup(sockets=sockets)
+        if self.started and self.console is not None:
+            cfg = self.config
+            self.console.start_scene(internal_url(cfg.host, cfg.port))
+
+    async def shutdown(self, sockets: list[Any] | None = None) -> None:
+        if self.console is not None:
+            # Off the event loop: it waits for the scene process to end, which releases its leases here.
+            await asyncio.to_thread(self.console.stop_scene)
+        await super().shutdown(sockets=sockets)
 
 
 def serve(settings: Settings) -> int:
@@ -270,8 +305,7 @@ def serve(settings: Settings) -> int:
             freeze_startup_heap()  # before the gait thread runs: the one full collection stalls nobody
             console.start()
             cfg = console.controller.config
-            shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
-            url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
+            url = public_url(host, port) + (f"?token={token}" if token else "")
             print(f"milr: {settings.backend} robot, gait loop {cfg.rate_hz:g} Hz, "
                   f"deadman {cfg.deadman_s:g} s", flush=True)
             print(f"milr: open {url}", flush=True)
@@ -290,6 +324,7 @@ def serve(settings: Settings) -> int:
                 ws_per_message_deflate=False, ws_ping_interval=WS_PING_INTERVAL_S,
                 ws_ping_timeout=WS_PING_TIMEOUT_S, **uvicorn_limits(),
             ))
+            server.console = console
             signals.server = server
             if signals.count == 0:  # a signal during start-up: go straight to the shutdown
                 server.run()

@@ -28,7 +28,7 @@ import pytest
 import kinematics as kin
 from server.core.commands import Run, SetGait
 from server.core.state import State, user_dict
-from server.scene import PROXY_SECRET_HEADER, start_scene
+from server.scene import PROXY_SECRET_HEADER, SceneServer
 from server.scene.replay import (
     MAX_SPEED,
     Recording,
@@ -310,7 +310,7 @@ def test_replay_in_the_console_never_commands_and_the_estop_still_latches(
 ) -> None:
     path, _ = recorded
     with emulator_controller() as (controller, _app):
-        scene = start_scene(controller, data_dir=path.parent.parent)
+        scene = SceneServer(controller, data_dir=path.parent.parent)
         # Straight on viser's port with the proxy's secret: what the console's proxy presents.
         client = ViserWireClient(f"ws://127.0.0.1:{scene.port}",
                                  headers={PROXY_SECRET_HEADER: scene.proxy_secret})

@@ -9,6 +9,7 @@ there and back per dependency cost an e-stop milliseconds on a busy 2-core machi
 
 from __future__ import annotations
 
+import re
 from typing import Annotated
 
 from fastapi import Depends, Header
@@ -16,6 +17,7 @@ from fastapi.concurrency import run_in_threadpool
 from starlette.requests import HTTPConnection
 
 from server.api.auth import SESSION_COOKIE, SESSION_SCOPE_KEY
+from server.api.scene_link import is_scene
 from server.api.schemas import Accepted, Done
 from server.api.telemetry import TelemetryHub
 from server.core.commands import Command, Reply
@@ -31,6 +33,9 @@ async def get_hub(conn: HTTPConnection) -> TelemetryHub:
     hub: TelemetryHub = conn.app.state.hub
     return hub
 
+
+SOURCE_HEADER = "X-Milr-Source"
+"""The viser client a command of the scene process came from (honoured only with the scene's secret)."""
 
 _LEASE_DOC = "Lease id from POST /api/lease (the holder's secret)."
 
@@ -50,8 +55,15 @@ async def console_session(conn: HTTPConnection) -> str:
     return str(session)
 
 
+_SCENE_SOURCE_RE = re.compile(r"viser:\d{1,9}")
+
+
 async def request_source(conn: HTTPConnection) -> str:
-    """Where a command came from, for the state's ``last_command.source``."""
+    """Where a command came from, for the state's ``last_command.source``: ``api:<peer>``, or the viser
+    client a command of the console's own scene process came from (``viser:<client>``)."""
+    named = conn.headers.get(SOURCE_HEADER)
+    if named is not None and _SCENE_SOURCE_RE.fullmatch(named) and is_scene(conn):
+        return named
     client = conn.client
     return f"api:{client.host}:{client.port}" if client else "api"
 

@@ -48,6 +48,7 @@ from viser import _messages
 from websockets.asyncio.client import connect as ws_connect
 
 from server.api.auth import SESSION_COOKIE, token_ok
+from server.api.scene_link import SceneLink
 
 logger = logging.getLogger(__name__)
 
@@ -73,6 +74,7 @@ _SESSION_RE = re.compile(r"[A-Za-z0-9_-]{16,128}")
 _UNSUPPORTED_DATA = 1003
 _POLICY_VIOLATION = 1008
 _MESSAGE_TOO_BIG = 1009
+_TRY_AGAIN_LATER = 1013
 
 _VISER_MESSAGE_TYPES = frozenset(_messages.Message._subclass_from_type_string())
 """The ``type`` names of viser's messages."""
@@ -180,9 +182,8 @@ async def _pump_viser_to_client(upstream: websockets.ClientConnection, client: W
 
 def viser_proxy_router(
     *,
-    viser_port: int,
+    scene: SceneLink,
     token: str | None,
-    upstream_secret: str,
     session_cookie: str = SESSION_COOKIE,
     session_header: str = SESSION_HEADER,
     secret_header: str = SECRET_HEADER,
@@ -190,13 +191,11 @@ def viser_proxy_router(
     """``/viser`` (redirect), ``/viser/{path}`` (the client files) and the ``/viser`` WebSocket bridge.
 
     Include it before mounting anything at ``/``. ``token`` None means no auth (loopback bind).
-    The bridge presents ``upstream_secret`` (the scene's ``proxy_secret``) as ``secret_header`` and
-    forwards the ``session_cookie`` value as ``session_header`` to viser on ``viser_port``.
+    For each socket the bridge asks ``scene`` where viser listens now (the scene process may have been
+    started again on another port) and presents that start's secret as ``secret_header``, with the
+    ``session_cookie`` value as ``session_header``.
     """
-    if not upstream_secret:
-        raise ValueError("the viser proxy needs the scene's secret")
     router = APIRouter()
-    upstream_url = f"ws://127.0.0.1:{viser_port}"
 
     @router.get("/viser", include_in_schema=False)
     async def viser_redirect(request: Request) -> Response:
@@ -221,6 +220,14 @@ def viser_proxy_router(
             logger.warning("viser proxy: refused a socket opened from %s", client.headers.get("origin"))
             await client.close(code=_POLICY_VIOLATION, reason="cross-origin socket refused")
             return
+        endpoint = scene.endpoint()
+        if endpoint is None:
+            why = scene.status().detail or "not running"
+            logger.info("viser proxy: no 3D scene to connect a viewer to: %s", why)
+            await client.close(code=_TRY_AGAIN_LATER, reason=f"3D scene unavailable: {why}"[:120])
+            return
+        viser_port, upstream_secret = endpoint
+        upstream_url = f"ws://127.0.0.1:{viser_port}"
         session = session_of(client, cookie=session_cookie)
         requested = list(client.scope.get("subprotocols", []))
         headers = {secret_header: upstream_secret}

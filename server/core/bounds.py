@@ -8,6 +8,7 @@ its field to ``kinematics.GaitParams`` and one :class:`Bound` here; every front 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -260,6 +261,25 @@ def gait_to_user(gait: kin.GaitParams) -> dict[str, Any]:
     """A gait in user units and names: ``{"name": ..., "A_deg": ..., ...}``."""
     return {"name": gait.name, **{b.field: b.from_si(getattr(gait, b.attr)) for b in PARAM_BOUNDS.values()},
             **{k: bool(getattr(gait, k)) for k in GAIT_OPTIONS}}
+
+
+def gait_from_user_dict(data: Mapping[str, Any]) -> kin.GaitParams:
+    """The inverse of :func:`gait_to_user`: a published gait (a state's ``gait``) back to SI.
+
+    For readers of recorded or streamed states; no bound is checked (it was, before it was published).
+    Raises ``ValueError`` naming a missing or non-numeric field.
+    """
+    try:
+        values: dict[str, Any] = {}
+        for b in PARAM_BOUNDS.values():
+            v = data[b.field]
+            if isinstance(v, bool) or not isinstance(v, int | float | list):
+                raise ValueError(f"gait.{b.field} must be a number, got {v!r}")
+            values[b.attr] = b.to_si(v)
+        options = {k: bool(data.get(k, False)) for k in GAIT_OPTIONS}
+        return kin.GaitParams(name=data["name"], **values, **options)
+    except KeyError as exc:
+        raise ValueError(f"gait is missing the field {exc.args[0]!r}: got keys {sorted(data)}") from None
 
 
 def limits_dict(n_joints: int) -> dict[str, Any]:

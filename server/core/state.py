@@ -10,12 +10,14 @@ fresh: ``joints.measured_fresh`` is false and ``joints.measured_age_s`` says how
 from __future__ import annotations
 
 import math
+import types
+import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
 import kinematics as kin
 from hardware.arenas import Arena
-from server.core.bounds import gait_to_user
+from server.core.bounds import gait_from_user_dict, gait_to_user
 
 _DEG = math.pi / 180.0
 _MM = 1e-3
@@ -310,3 +312,75 @@ def user_dict(value: Any) -> Any:
             out[user] = user_dict(v)
         return out
     return value
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def from_user_dict(cls: type, data: Any) -> Any:
+    """The inverse of :func:`user_dict`: JSON in user units and names back to ``cls`` in SI.
+
+    For a client of the API that wants the State the core published (the 3D scene's process reads the
+    state stream with it). Driven by the same field metadata and type hints, so the two cannot drift.
+    Raises ``ValueError`` naming the field on JSON that is not a State of this version.
+    """
+    return _decode(cls, data, path=cls.__name__)
+
+
+def _decode(tp: Any, value: Any, *, path: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin is typing.Union or origin is types.UnionType:
+        if value is None:
+            return None
+        options = [a for a in typing.get_args(tp) if a is not type(None)]
+        errors = []
+        for option in options:  # e.g. float | tuple[float, ...] (per-joint G): the one that fits
+            try:
+                return _decode(option, value, path=path)
+            except ValueError as exc:
+                errors.append(str(exc))
+        raise ValueError("; ".join(errors))
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ValueError(f"{path} must be a list, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_decode(args[0], v, path=f"{path}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ValueError(f"{path} must have {len(args)} entries, got {len(value)}")
+        pairs = enumerate(zip(args, value, strict=True))
+        return tuple(_decode(a, v, path=f"{path}[{i}]") for i, (a, v) in pairs)
+    if origin is typing.Literal:
+        if value not in typing.get_args(tp):
+            raise ValueError(f"{path} must be one of {typing.get_args(tp)}, got {value!r}")
+        return value
+    if tp is kin.GaitParams:
+        if not isinstance(value, dict):
+            raise ValueError(f"{path} must be an object, got {type(value).__name__}")
+        return gait_from_user_dict(value)
+    if isinstance(tp, type) and is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ValueError(f"{path} must be an object, got {type(value).__name__}")
+        hints = _HINTS.get(tp)
+        if hints is None:
+            hints = _HINTS[tp] = typing.get_type_hints(tp)
+        kwargs: dict[str, Any] = {}
+        for name, user, scale in _field_plan(tp):
+            if user not in value:
+                continue  # a field this client's State has and the server's does not: its default
+            v = value[user]
+            if scale is not None and v is not None:
+                v = [None if x is None else x * scale for x in v] if isinstance(v, list) else v * scale
+            kwargs[name] = _decode(hints[name], v, path=f"{path}.{user}")
+        return tp(**kwargs)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{path} must be a number, got {value!r}")
+        return float(value)
+    if tp in (int, str, bool):
+        if not isinstance(value, tp) or (tp is int and isinstance(value, bool)):
+            raise ValueError(f"{path} must be {tp.__name__}, got {value!r}")
+        return value
+    if tp is Any:
+        return value
+    raise ValueError(f"{path}: cannot decode a {tp!r}")

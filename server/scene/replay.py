@@ -32,6 +32,7 @@ from server.scene.replay_player import (
     load_recording,
 )
 from server.scene.view import RobotView, lay_out
+from server.scene.wire import bounded_viser, is_loopback_host
 
 __all__ = [
     "DEFAULT_PORT", "DRAW_RATE_HZ", "MAX_SPEED", "Recording", "ReplayControls", "ReplayDriver", "ReplayError",
@@ -46,7 +47,9 @@ class ReplayScene:
     """``milr replay``'s own viser server: the robot view and the replay controls, no robot."""
 
     def __init__(self, recording: Recording, *, host: str, port: int, clock: Clock = time.monotonic) -> None:
-        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL ourselves
+        # viser's banner goes: we print the URL ourselves. Its port is bounded like the console's (frames,
+        # Origin, Host): any page the user visits could otherwise read the recording through it.
+        with contextlib.redirect_stdout(io.StringIO()), bounded_viser(loopback=is_loopback_host(host)):
             self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR replay", verbose=False)
         self.host, self.port = host, int(self.server.get_port())
         lay_out(self.server, recording.geometry)

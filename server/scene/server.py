@@ -29,6 +29,7 @@ from server.scene.operators import SESSION_HEADER
 from server.scene.panel import ControlPanel
 from server.scene.replay_panel import ReplayDriver
 from server.scene.view import DrawnFrame, RobotView, lay_out
+from server.scene.wire import bounded_viser
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,7 @@ class SceneServer:
         secret_header: str = PROXY_SECRET_HEADER,
         console_url: str | None = None,
         data_dir: Path | None = None,
+        proxy_secret: str | None = None,
     ) -> None:
         if max_rate_hz <= 0 or gui_rate_hz <= 0:
             raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
@@ -66,7 +68,7 @@ class SceneServer:
         # viser prints a banner advertising its own port even with verbose=False; users must open the
         # console's port (the proxy), so keep that banner off the terminal and log the truth instead.
         before = set(threading.enumerate())
-        with contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stdout(io.StringIO()), bounded_viser():
             self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
         for thread in set(threading.enumerate()) - before:
             if not thread.name.startswith("Thread-"):
@@ -78,8 +80,9 @@ class SceneServer:
                 name_os_thread(VISER_THREAD, native_id=thread.native_id)
         self.port: int = int(self.server.get_port())
         """The loopback port viser listens on (the FastAPI proxy connects here)."""
-        self.proxy_secret: str = new_secret()
-        """What the proxy must present in ``secret_header`` for its clients to act; never logged."""
+        self.proxy_secret: str = proxy_secret or new_secret()
+        """What the proxy must present in ``secret_header`` for its clients to act (made here unless the
+        process that starts the scene chose it); never logged."""
         # Before any widget exists: every message viser dispatches passes the gate.
         self.gate = ProxyGate(self.server, self.proxy_secret, header=secret_header)
         log.info("3D scene: viser on %s:%d (loopback only), reached through /viser on the console's port",
@@ -188,32 +191,3 @@ class SceneServer:
         self.replay.close()
         self.panel.release_leases()
         self.server.stop()
-
-
-def start_scene(
-    controller: Any,
-    *,
-    host: str = "127.0.0.1",
-    port: int = 0,
-    max_rate_hz: float = MAX_RATE_HZ,
-    session_header: str = SESSION_HEADER,
-    console_host: str | None = None,
-    console_port: int | None = None,
-    data_dir: Path | None = None,
-) -> SceneServer:
-    """Start viser on ``host`` (loopback) at ``port`` (0: a free one) and draw ``controller`` live.
-
-    ``console_host`` and ``console_port`` (the console's bind) only tell view-only clients where to go;
-    ``data_dir`` is where the Replay tab finds the recorded trials (None: it lists none).
-    """
-    url = None if console_host is None or console_port is None else console_url(console_host, console_port)
-    return SceneServer(
-        controller, host=host, port=port, max_rate_hz=max_rate_hz, session_header=session_header,
-        console_url=url, data_dir=data_dir,
-    )
-
-
-def console_url(host: str, port: int) -> str:
-    """The console's address for a bind (a wildcard bind is shown as this machine's loopback)."""
-    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
-    return f"http://[{shown}]:{port}/" if ":" in shown else f"http://{shown}:{port}/"

@@ -1,5 +1,5 @@
 """In-process test stack: the console as ``server.app.build`` wires it (emulated robot, controller, scene,
-API and proxy), served by uvicorn in a thread.
+API and proxy), served by uvicorn in a thread, with the 3D scene a client of that API in this process.
 
 Also a minimal viser wire client (the same msgpack messages the browser client sends, and a decoder of
 what viser sends back), so GUI callbacks can be driven through the real WebSocket path, proxy included,
@@ -27,6 +27,7 @@ from websockets.typing import Subprotocol
 from server.app import Console, build
 from server.core import Controller
 from server.scene import SceneServer
+from server.scene_supervisor import SceneInThread
 from server.settings import load_settings
 from tests.conftest import live_server, wait_until
 from tests.e2e.serve import ConsoleAccess, write_test_config
@@ -60,14 +61,22 @@ def running_stack(*, token: str | None = None, deadman_s: float = 0.0,
         config_path = write_test_config(Path(tmp))
         settings = load_settings(config_path=config_path,
                                  overrides={"rate_hz": 100.0, "deadman_s": deadman_s, **(overrides or {})})
-        console = build(settings, token=token, scene=True)
+        # The scene in this process (not its own), so tests can look inside it; it is the same client of
+        # the API as the child process milr serve starts (tests/test_scene_process.py runs that one).
+        console = build(settings, token=token, scene=True, scene_in_thread=True)
     try:
         console.start()
-        assert console.scene is not None
+        link = console.scene
+        assert isinstance(link, SceneInThread)
         with live_server(console.app) as url:
+            console.start_scene(url)
+            assert link.server is not None
             port = int(url.rsplit(":", 1)[1])
-            yield Stack(console=console, controller=console.controller, scene=console.scene, app=console.app,
-                        port=port, token=token)
+            try:
+                yield Stack(console=console, controller=console.controller, scene=link.server,
+                            app=console.app, port=port, token=token)
+            finally:
+                console.stop_scene()  # while the API still answers: the panel gives back its leases
     finally:
         console.stop()
 

@@ -6,6 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
+from server.api import scene_link
 from server.api.routes import arena, gait, lease, motion, motors, state, trials, ws
 from server.api.schemas import Invalid, Rejected
 
@@ -19,7 +20,7 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 def api_router() -> APIRouter:
     """Every REST route, under ``/api``."""
     api = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
-    for module in (state, gait, motion, motors, lease, trials, arena):
+    for module in (state, gait, motion, motors, lease, trials, arena, scene_link):
         api.include_router(module.router)
     return api
 

@@ -29,6 +29,24 @@ async def state(controller: ControllerDep) -> Response:
     return Response(content=encode_state(controller.snapshot()), media_type="application/json")
 
 
+@router.get("/robot", summary="The robot's geometry (millimetres, degrees) and its motor ID plan")
+async def robot(controller: ControllerDep) -> dict[str, Any]:
+    g = controller.geometry
+    ids = controller.motor_ids
+    return {
+        "geometry": {
+            "n_joints": g.n_joints, "module_length_mm": g.module_length_m * 1e3,
+            "diameter_mm": g.diameter_m * 1e3,
+            "cable_offset_mm": g.cable_offset_m * 1e3, "joint_offset_mm": g.joint_offset_m * 1e3,
+            "pulley_radius_mm": g.pulley_radius_m * 1e3, "slack_mm_per_rad": g.slack_m_per_rad * 1e3,
+            "bend_limit_deg": math.degrees(g.bend_limit_rad), "roll_gear_ratio": g.roll_gear_ratio,
+        },
+        "backend": controller.backend,
+        "motor_ids": None if ids is None else {"cable_left": list(ids.cable_left),
+                                               "cable_right": list(ids.cable_right), "roll": list(ids.roll)},
+    }
+
+
 @router.get("/limits", summary="Parameter bounds in API units (for sliders)")
 async def limits(controller: ControllerDep) -> dict[str, Any]:
     return limits_dict(controller.n_joints)

@@ -1,4 +1,4 @@
-"""A trial's report is computed in a child process (``python -m server.trials.store``), so that a long
+"""A trial's report is computed in a child process (``python -m server.trials.summary``), so that a long
 trial's analysis never shares the GIL with the gait thread; what the child finds is what the trial says,
 and a child that fails is named in the trial, never hidden."""
 
@@ -12,8 +12,9 @@ from typing import Any
 import pytest
 
 from server.core.commands import Run
-from server.trials import store as store_module
-from server.trials.store import REPORT_NAME, summarize, summarize_in_child
+from server.trials import pool as pool_module
+from server.trials.store import REPORT_NAME
+from server.trials.summary import summarize, summarize_in_child
 from tests.conftest import emulator_controller, wait_until
 
 
@@ -47,27 +48,29 @@ def test_the_child_finds_what_the_same_code_finds_here(recorded: tuple[Any, Any,
 def test_the_report_is_computed_in_another_process(recorded: tuple[Any, Any, Path],
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     store, info, _ = recorded
-    seen: list[tuple[list[str], int]] = []
-    real = store_module.subprocess.run
+    seen: list[Any] = []
+    real = pool_module.subprocess.Popen
 
     def watching(cmd: list[str], **kw: Any) -> Any:
-        done = real(cmd, **kw)
-        seen.append((cmd, done.returncode))
-        return done
+        proc = real(cmd, **kw)
+        seen.append((cmd, proc))
+        return proc
 
-    # Wraps (does not replace) subprocess.run, to see that the child ran: the work happens for real.
-    monkeypatch.setattr(store_module.subprocess, "run", watching)
+    # Wraps (does not replace) Popen, to see that the child ran: the work happens for real.
+    monkeypatch.setattr(pool_module.subprocess, "Popen", watching)
     again = store.finish(info, status="done")
-    assert len(seen) == 1 and seen[0][1] == 0 and again.ticks == info.ticks
-    assert seen[0][0][1:3] == ["-m", "server.trials.store"]
+    assert len(seen) == 1 and seen[0][1].returncode == 0 and again.ticks == info.ticks
+    assert seen[0][0][1:3] == ["-m", "server.trials.summary"]
 
 
 def test_a_failing_child_is_named_in_the_trial(recorded: tuple[Any, Any, Path], tmp_path: Path) -> None:
     store, info, folder = recorded
     (folder / "trial.mcap").write_bytes(b"not an mcap file at all")
     unreadable = store.finish(info, status="done")
-    assert unreadable.verdict is None and unreadable.report_error == "no state was recorded"
+    assert unreadable.verdict is None
+    assert unreadable.report_error == ("the recording is not readable: not an MCAP file (no MCAP magic at "
+                                       "its start)")
     gone = summarize_in_child(tmp_path / "no-such-trial", title="t")
     assert gone["verdict"] is None and gone["ticks"] == 0
-    assert gone["report_error"].startswith("the report process failed (exit 1): ")
+    assert gone["report_error"].startswith("the recording is not readable: ")
     assert "no-such-trial" in gone["report_error"]

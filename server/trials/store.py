@@ -1,173 +1,95 @@
-"""The trials directory (``--data-dir``, default ``./trials``): one folder per trial, its metadata, listing,
-the report and CSV files, and recovery of trials the server never finished.
+"""The trials directory (``--data-dir``, default ``./trials``): one folder per trial, its metadata, the
+paged listing, the report and CSV files, and recovery of trials the server never finished.
 
 Layout: ``<root>/<id>/meta.json`` (written atomically), ``trial.mcap``, ``report.json``, ``report.html``,
 ``trial.csv`` (made on first request). A trial id is ``YYYYMMDDTHHMMSSZ-<slug of the name>`` (UTC start);
-anything else is refused before a path is built, and every path is checked to stay inside the root.
+anything else is refused before a path is built. Nothing under the root is followed through a symlink
+(``server.trials.safefs``), and a ``meta.json`` is trusted only for its own folder
+(``server.trials.info.parse_meta``). Reports and CSV exports run in a small pool of child processes
+(``server.trials.pool``), never in this process.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
-import re
-import subprocess
-import sys
+import signal
 import threading
-from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Callable, Iterator
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from server.core.errors import Rejected
-from server.trials import mcapio
+from server.trials import mcapio, safefs
+from server.trials.index import BadEntryError, TrialIndex
+from server.trials.info import (
+    CSV_NAME,
+    HTML_NAME,
+    MCAP_NAME,
+    META_NAME,
+    REPORT_NAME,
+    SLUG_CHARS,
+    TRIAL_ID,
+    Segment,
+    Segments,
+    Status,
+    TrialInfo,
+    check_trial_id,
+    slug,
+)
+from server.trials.pool import ChildPool
+from server.trials.summary import CSV_TIMEOUT_S, JobError, run_job, summarize_in_child
+
+__all__ = ["CSV_NAME", "HTML_NAME", "MCAP_NAME", "META_NAME", "REPORT_NAME", "TRIAL_ID", "Segment",
+           "Segments", "Status", "StoreBusyError", "TrialInfo", "TrialStore", "check_trial_id", "slug"]
 
 log = logging.getLogger(__name__)
 
-TRIAL_ID = re.compile(r"[0-9]{8}T[0-9]{6}Z-[a-z0-9-]{1,40}")
-"""A trial id (matched in full)."""
-SLUG_CHARS = 40
-MCAP_NAME, META_NAME, REPORT_NAME, HTML_NAME, CSV_NAME = (
-    "trial.mcap", "meta.json", "report.json", "report.html", "trial.csv")
-
-Status = Literal["recording", "done", "recovered", "failed"]
-
-
-@dataclass(frozen=True)
-class Segment:
-    """A stretch of the trial with one commanded gait (target name and parameters)."""
-
-    gait: dict[str, Any]
-    """The gait target, user units (as in the state's ``gait``)."""
-    t_start_s: float
-    """Trial time of its first tick, s (0 = the first recorded tick)."""
-    t_end_s: float
-    """Trial time of its last tick, s."""
+PAGE_DEFAULT, PAGE_MAX = 50, 200
+"""Trials in one page of the listing: by default, and at most."""
+PAGE_SKIP_MAX = 200
+"""Unreadable entries a page may pass over before it ends early (its ``next`` cursor goes on)."""
+MAX_REPORT_BYTES = 16 << 20
+"""Largest ``report.json`` read back, bytes."""
+CSV_WAIT_S = 30.0
+"""How long a CSV request waits for a place in the pool before it is refused (503), s."""
 
 
-@dataclass(frozen=True)
-class TrialInfo:
-    """One trial as listed (``GET /api/trials``) and stored in ``meta.json``."""
-
-    id: str
-    name: str
-    notes: str
-    status: Status
-    started_at: str
-    """UTC start, ISO 8601."""
-    duration_s: float = 0.0
-    """Trial time from the first to the last recorded tick, s."""
-    segments: tuple[Segment, ...] = ()
-    verdict: str | None = None
-    """The report's verdict (``pass``, ``fail``, ``not_checkable``); null while recording or without one."""
-    error: str | None = None
-    """Why the recording failed, or null."""
-    dropped: int = 0
-    """States the recorder's full queue dropped (never the gait loop's ticks)."""
-    ticks: int = 0
-    """States recorded."""
-    source: str = ""
-    """Who started it (``api:<client>``, ``script``, ...)."""
-    report_error: str | None = None
-    """Why no report could be computed (the recording itself is fine), or null."""
-
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["segments"] = [asdict(s) for s in self.segments]
-        return out
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> TrialInfo:
-        known = {f for f in cls.__dataclass_fields__}
-        values = {k: v for k, v in data.items() if k in known}
-        values["segments"] = tuple(Segment(**s) for s in data.get("segments", ()))
-        return cls(**values)
-
-
-class Segments:
-    """Builds the gait segments tick by tick (one per run of the same gait target)."""
-
-    def __init__(self) -> None:
-        self._t0: float | None = None
-        self._done: list[Segment] = []
-        self._open: tuple[dict[str, Any], float, float] | None = None
-
-    def add(self, state: Mapping[str, Any]) -> None:
-        t = float(state["t"])
-        if self._t0 is None:
-            self._t0 = t
-        rel = t - self._t0
-        gait = state["gait"]
-        if self._open is not None and self._open[0] == gait:
-            self._open = (gait, self._open[1], rel)
-            return
-        if self._open is not None:
-            self._done.append(Segment(*self._open))
-        self._open = (gait, rel, rel)
-
-    @property
-    def duration_s(self) -> float:
-        return 0.0 if self._open is None else self._open[2]
-
-    def segments(self) -> tuple[Segment, ...]:
-        return (*self._done, *(() if self._open is None else (Segment(*self._open),)))
-
-
-def slug(name: str) -> str:
-    """The id's tail: lower-case letters, digits and dashes, at most 40 characters (``trial`` if empty)."""
-    s = re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")[:SLUG_CHARS].strip("-")
-    return s or "trial"
-
-
-def check_trial_id(trial_id: object) -> str:
-    """``trial_id`` if it is a well-formed id, else ``Rejected("invalid")`` naming the field and the form."""
-    if not isinstance(trial_id, str) or TRIAL_ID.fullmatch(trial_id) is None:
-        shown = repr(trial_id)[:80]
-        raise Rejected("invalid", f"trial id must look like 20260101T120000Z-my-trial "
-                       f"(UTC start, then a slug of a-z, 0-9 and -), got {shown}", field="trial_id")
-    return trial_id
-
-
-def _write_json(path: Path, data: Any, *, sync: bool = False) -> None:
-    """Write beside and rename into place, so a reader (or a crash) never sees half a file."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=1, allow_nan=False)
-        if sync:
-            f.flush()
-            os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+class StoreBusyError(RuntimeError):
+    """Bulk work (a CSV export) that cannot run now; the message says why (the API answers 503)."""
 
 
 class TrialStore:
     """The data directory. Thread-safe; creates the root only when a trial is first recorded."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, *, pool: ChildPool | None = None) -> None:
         self.root = Path(root)
+        self.pool = pool or ChildPool()
+        """Children for reports and CSV exports (at most ``pool.size`` at once)."""
+        self.index = TrialIndex(self.root)
         self._lock = threading.Lock()
+        self._csv_locks: dict[str, threading.Lock] = {}
         self._unsaved: dict[str, TrialInfo] = {}  # infos whose meta.json could not be written (disk full)
+        self._stopping: str | None = None
 
     # ------------------------------------------------------------------ paths
 
     def _dir(self, trial_id: str) -> Path:
         check_trial_id(trial_id)
-        root = self.root.resolve()
-        path = (root / trial_id).resolve()
-        if path.parent != root:  # a symlinked trial folder pointing elsewhere
-            raise Rejected("not_found", f"trial {trial_id} is not inside the trials directory")
-        return path
+        return self.root / trial_id
 
     def _existing(self, trial_id: str) -> Path:
         path = self._dir(trial_id)
-        if not (path / META_NAME).is_file() and trial_id not in self._unsaved:
+        if trial_id in self._unsaved:
+            return path
+        if not safefs.real_dir(path):
+            why = " (a symlink: links are not followed)" if os.path.islink(path) else ""
+            raise Rejected("not_found", f"no trial {trial_id}{why}")
+        if not safefs.regular_file(path / META_NAME):
             raise Rejected("not_found", f"no trial {trial_id}")
         return path
 
@@ -179,23 +101,42 @@ class TrialStore:
 
     def report_html_path(self, trial_id: str) -> Path:
         path = self._existing(trial_id) / HTML_NAME
-        if not path.is_file():
-            why = self._no_report(trial_id)
-            raise Rejected("not_found", f"trial {trial_id} has no report page ({why})")
+        if not safefs.regular_file(path):
+            raise Rejected("not_found", f"trial {trial_id} has no report page ({self._no_report(trial_id)})")
         return path
 
+    def open_file(self, trial_id: str, name: str) -> tuple[int, int]:
+        """A read-only descriptor of one of the trial's files and its size; never through a symlink.
+        ``Rejected("not_found")`` naming why when it is absent or not a regular file."""
+        path = self._existing(trial_id) / name
+        try:
+            fd = safefs.open_regular(path)
+        except OSError as exc:
+            info = self.get(trial_id)
+            why = info.error if name == MCAP_NAME and info.error else (exc.strerror or str(exc))
+            raise Rejected("not_found", f"trial {trial_id} has no {name} ({why})") from None
+        return fd, os.fstat(fd).st_size
+
     def csv_path(self, trial_id: str) -> Path:
-        """The trial's CSV, written from its MCAP on first request (one row per recorded tick)."""
+        """The trial's CSV, written from its MCAP on first request by a child of the pool (one row per
+        recorded tick). :class:`StoreBusyError` when the pool has no place within ``CSV_WAIT_S``."""
         info = self.get(trial_id)
-        path = self._existing(trial_id) / CSV_NAME
+        folder = self._existing(trial_id)
         if info.status == "recording":
             raise Rejected("conflict", f"trial {trial_id} is still recording; stop it first for its CSV")
-        mcap = path.with_name(MCAP_NAME)
-        if not mcap.is_file():
+        mcap, path = folder / MCAP_NAME, folder / CSV_NAME
+        if not safefs.regular_file(mcap):
             raise Rejected("not_found", f"trial {trial_id} has no recording ({info.error or 'no file'})")
         with self._lock:
-            if not path.is_file() or path.stat().st_mtime < mcap.stat().st_mtime:
-                mcapio.write_csv(mcapio.read_states(mcap), path)
+            lock = self._csv_locks.setdefault(trial_id, threading.Lock())
+        with lock:  # one export per trial at a time; a second request then finds the file made
+            if not safefs.regular_file(path) or os.lstat(path).st_mtime < os.lstat(mcap).st_mtime:
+                try:
+                    run_job({"job": "csv", "folder": str(folder)}, pool=self.pool, timeout_s=CSV_TIMEOUT_S,
+                            wait_s=CSV_WAIT_S)
+                except JobError as exc:
+                    log.error("trials: no CSV for %s: %s", trial_id, exc)
+                    raise StoreBusyError(f"trial {trial_id}: {exc}") from None
         return path
 
     def _no_report(self, trial_id: str) -> str:
@@ -214,7 +155,7 @@ class TrialStore:
         with self._lock:
             self.root.mkdir(parents=True, exist_ok=True)
             trial_id, k = f"{stamp}-{tail}", 1
-            while (self.root / trial_id).exists():  # the same name twice within a second
+            while os.path.lexists(self.root / trial_id):  # the same name twice within a second
                 k += 1
                 trial_id = f"{stamp}-{tail[: SLUG_CHARS - len(str(k)) - 1]}-{k}"
             check_trial_id(trial_id)
@@ -222,52 +163,100 @@ class TrialStore:
             info = TrialInfo(id=trial_id, name=name, notes=notes, status="recording",
                              started_at=now.isoformat(timespec="milliseconds").replace("+00:00", "Z"),
                              source=source)
-            _write_json(self.root / trial_id / META_NAME, info.to_dict(), sync=True)
+            self._write_meta(info, sync=True)
+            self.index.added(trial_id)
         return info
+
+    def _write_meta(self, info: TrialInfo, *, sync: bool) -> None:
+        folder = self._dir(info.id)
+        safefs.check_real_dir(folder)
+        data = json.dumps(info.to_dict(), indent=1, allow_nan=False).encode()
+        safefs.write_atomic(folder / META_NAME, data, sync=sync)
+        self.index.stored(info)
 
     def save(self, info: TrialInfo, *, sync: bool = False) -> None:
         """Store ``info`` in its ``meta.json``. When that fails (a full disk) it is kept in memory, so the
         listing still tells the truth until the server stops, and the OSError is raised."""
-        path = self._dir(info.id) / META_NAME
         with self._lock:
             try:
-                _write_json(path, info.to_dict(), sync=sync)
+                self._write_meta(info, sync=sync)
             except OSError:
                 self._unsaved[info.id] = info
                 raise
             self._unsaved.pop(info.id, None)
 
     def get(self, trial_id: str) -> TrialInfo:
-        path = self._existing(trial_id) / META_NAME
+        """The trial's metadata; ``Rejected("not_found")`` naming why when it is absent or untrusted."""
+        check_trial_id(trial_id)
         with self._lock:
             if trial_id in self._unsaved:
                 return self._unsaved[trial_id]
-        return TrialInfo.from_dict(json.loads(path.read_text()))
+        self._existing(trial_id)
+        try:
+            return self.index.info(trial_id)
+        except BadEntryError as exc:
+            raise Rejected("not_found", f"trial {trial_id} has unreadable metadata: {exc}") from None
+        except OSError as exc:
+            raise Rejected("not_found", f"no trial {trial_id} ({exc.strerror or exc})") from None
+
+    def page(self, *, limit: int = PAGE_DEFAULT,
+             before: str | None = None) -> tuple[list[TrialInfo], str | None]:
+        """Up to ``limit`` trials, newest first, older than ``before`` (an id) when given, and the cursor of
+        the next page (None at the end). An entry that cannot be read is skipped with one warning
+        naming its folder; the page never fails as a whole. Work: ``limit`` + ``PAGE_SKIP_MAX`` entries
+        at most, each an ``lstat`` and a read only when its ``meta.json`` changed."""
+        if not 1 <= limit <= PAGE_MAX:
+            raise Rejected("invalid", f"limit must be 1 to {PAGE_MAX}, got {limit}", field="limit")
+        if before is not None:
+            check_trial_id(before)
+        with self._lock:
+            unsaved = dict(self._unsaved)
+        ids = self.index.newest_first(before=before)
+        if unsaved:
+            extra = sorted((k for k in unsaved if before is None or k < before), reverse=True)
+            ids = iter(sorted(set(ids).union(extra), reverse=True))
+        out: list[TrialInfo] = []
+        skipped = 0
+        last: str | None = None
+        for trial_id in ids:
+            if len(out) == limit or skipped > PAGE_SKIP_MAX:
+                return out, last
+            last = trial_id
+            if trial_id in unsaved:
+                out.append(unsaved[trial_id])
+                continue
+            try:
+                out.append(self.index.info(trial_id))
+            except (BadEntryError, OSError):
+                skipped += 1  # warned once by the index
+        return out, None
 
     def list(self) -> list[TrialInfo]:
-        """Every trial, newest first."""
-        return sorted(self._infos(), key=lambda i: i.id, reverse=True)
-
-    def _infos(self) -> Iterator[TrialInfo]:
-        seen: set[str] = set()
-        if self.root.is_dir():
-            for entry in self.root.iterdir():
-                if TRIAL_ID.fullmatch(entry.name) and (entry / META_NAME).is_file():
-                    try:
-                        info = self.get(entry.name)
-                    except (OSError, ValueError, TypeError, Rejected) as exc:
-                        log.warning("trials: skipping %s: %s", entry, exc)
-                        continue
-                    seen.add(info.id)
-                    yield info
-        with self._lock:
-            unsaved = [i for k, i in self._unsaved.items() if k not in seen]
-        yield from unsaved
+        """Every trial, newest first (reads every changed ``meta.json``: prefer :meth:`page`)."""
+        out: list[TrialInfo] = []
+        before: str | None = None
+        while True:
+            page, before = self.page(limit=PAGE_MAX, before=before)
+            out.extend(page)
+            if before is None:
+                return out
 
     def report(self, trial_id: str) -> dict[str, Any] | None:
-        """The stored report JSON, or None when there is none."""
+        """The stored report JSON, or None when there is none (or it cannot be read: logged)."""
         path = self._existing(trial_id) / REPORT_NAME
-        return json.loads(path.read_text()) if path.is_file() else None
+        if not safefs.regular_file(path):
+            return None
+        try:
+            raw = safefs.read_bounded(path, MAX_REPORT_BYTES)
+            if len(raw) > MAX_REPORT_BYTES:
+                raise ValueError(f"over the bound of {MAX_REPORT_BYTES} bytes")
+            report = json.loads(raw)
+            if not isinstance(report, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError, RecursionError) as exc:
+            log.warning("trials: ignoring the report of %s: %s", trial_id, exc)
+            return None
+        return report
 
     # ------------------------------------------------------------------ finishing
 
@@ -275,128 +264,120 @@ class TrialStore:
         """Segments, duration and the report (at ``tolerance_deg``, default the report's) from the trial's
         MCAP; ``meta.json`` saved with ``status``.
 
-        The reading and the analysis run in a child process (:func:`summarize`, ``python -m
-        server.trials.store``): a long trial's report is seconds to tens of seconds of Python and numpy
-        (about 1.5 s per 9000 ticks), which in this process would share the GIL with the gait thread."""
+        The reading and the analysis run in a child of the pool (``server.trials.summary``): a long
+        trial's report is seconds to tens of seconds of Python and numpy (about 1.5 s per 9000 ticks),
+        which in this process would share the interpreter lock with the gait thread. When the pool is
+        full or shutting down the trial is saved all the same, ``report_error`` saying why."""
         summary = summarize_in_child(self._dir(info.id), title=f"{info.name} ({info.id})",
-                                     tolerance_deg=tolerance_deg)
+                                     tolerance_deg=tolerance_deg, pool=self.pool)
         info = replace(info, status=status, segments=tuple(Segment(**seg) for seg in summary["segments"]),
                        duration_s=summary["duration_s"], ticks=summary["ticks"],
                        verdict=summary["verdict"], report_error=summary["report_error"])
         self.save(info, sync=True)
         return info
 
-    def recover_unfinished(self) -> list[TrialInfo]:
+    def shutdown(self, reason: str) -> None:
+        """The server is stopping: end the report and CSV children (their callers are answered at once,
+        the trial saved with ``reason`` as why its report is missing) and stop recovery after the file
+        it is in. Safe in a signal handler (no lock)."""
+        self._stopping = reason
+        self.pool.shutdown(reason)
+
+    def recover_unfinished(self, *, limits: mcapio.Limits = mcapio.RECOVERY_LIMITS,
+                           on_progress: Callable[[str], None] | None = None) -> list[TrialInfo]:
         """Trials whose ``meta.json`` still says ``recording`` (the server died): the MCAP is rewritten as a
-        valid file with everything flushed before the end, listed ``recovered``, and its report computed."""
+        valid file with everything readable before the end, listed ``recovered``, and its report computed.
+
+        Never raises for an entry: a file it cannot read (bounds in ``limits``: bytes and time per file)
+        is listed ``damaged`` with the reason, its original left as it was; an entry it cannot trust is
+        skipped with a warning. SIGINT or SIGTERM (or :meth:`shutdown`) stops it after the current step;
+        the trials not reached stay ``recording`` for the next start. ``on_progress(id)`` is called after
+        each trial (tests)."""
         out: list[TrialInfo] = []
-        for info in self.list():
-            if info.status != "recording":
-                continue
-            mcap = self._dir(info.id) / MCAP_NAME
-            try:
-                result = mcapio.recover_file(mcap, mcap) if mcap.is_file() else None
-            except OSError as exc:
-                log.error("trials: cannot recover %s: %s", info.id, exc)
-                out.append(self._failed(info, f"recovery failed: {exc}"))
-                continue
-            if result is None or result.messages == 0:
-                out.append(self._failed(info, "the server stopped before anything was written to disk"))
-                continue
-            done = self.finish(info, status="recovered")
-            log.warning("trials: recovered %s (%d messages, %d ticks, %.1f s)", info.id, result.messages,
-                        done.ticks, done.duration_s)
-            out.append(done)
+        with self._stop_on_signals():
+            for trial_id in list(self.index.newest_first()):
+                if self._stopping is not None:
+                    log.warning("trials: recovery stopped (%s); unfinished trials are left for the next "
+                                "start", self._stopping)
+                    break
+                try:
+                    info = self.index.info(trial_id)
+                except (BadEntryError, OSError):
+                    continue  # warned once by the index; an untrusted entry is never written
+                if info.status != "recording":
+                    continue
+                try:
+                    done = self._recover(info, limits)
+                except Exception as exc:  # one bad entry never stops the console from starting
+                    log.exception("trials: recovering %s failed", self.root / trial_id)
+                    done = self._mark(info, "damaged", f"recovery failed: {type(exc).__name__}: {exc}")
+                if done is not None:
+                    out.append(done)
+                if on_progress is not None:
+                    on_progress(trial_id)
         return out
 
-    def _failed(self, info: TrialInfo, why: str) -> TrialInfo:
-        failed = replace(info, status="failed", error=why)
-        self.save(failed, sync=True)
-        return failed
-
-
-FINISH_TIMEOUT_S = 600.0
-"""How long the child that computes a trial's report may take, s (a 30-minute trial takes about 30 s)."""
-
-
-def summarize(folder: Path, *, title: str, tolerance_deg: float | None = None) -> dict[str, Any]:
-    """Read ``folder``'s MCAP, write ``report.json`` and ``report.html``, and return the JSON summary
-    ``{segments, duration_s, ticks, verdict, report_error}`` (run in a child by :meth:`TrialStore.finish`)."""
-    segs = Segments()
-    states: list[dict[str, Any]] = []
-    for _, state in mcapio.read_states(folder / MCAP_NAME):
-        segs.add(state)
-        states.append(state)
-    verdict: str | None = None
-    problem: str | None = None
-    if not states:
-        problem = "no state was recorded"
-    else:
+    def _recover(self, info: TrialInfo, limits: mcapio.Limits) -> TrialInfo | None:
+        mcap = self._dir(info.id) / MCAP_NAME
+        if not safefs.regular_file(mcap):
+            if os.path.lexists(mcap):
+                return self._mark(info, "damaged", f"{MCAP_NAME} is not a regular file (a symlink?); "
+                                  f"links in the data directory are not followed")
+            return self._mark(info, "failed", "the server stopped before anything was written to disk")
         try:
-            metadata = mcapio.read_metadata(folder / MCAP_NAME)
-            report, html = compute_report(states, title=title, tolerance_deg=tolerance_deg, metadata=metadata)
-        except Exception as exc:  # the recording stays good; the report's failure is shown, not hidden
-            log.exception("trials: no report for %s", folder.name)
-            problem = f"the report could not be computed: {exc!r}"
-        else:
-            _write_json(folder / REPORT_NAME, report)
-            _write_text(folder / HTML_NAME, html)
-            verdict = report.get("verdict") if isinstance(report.get("verdict"), str) else None
-    return {"segments": [asdict(seg) for seg in segs.segments()], "duration_s": segs.duration_s,
-            "ticks": len(states), "verdict": verdict, "report_error": problem}
+            result = mcapio.recover_file(mcap, mcap, limits=limits,
+                                         should_stop=lambda: self._stopping is not None)
+        except mcapio.UnreadableError as exc:
+            if exc.budget and self._stopping is not None:
+                return None  # left as it is: the next start recovers it
+            log.error("trials: %s is damaged: %s", mcap, exc.reason)
+            return self._mark(info, "damaged", f"{MCAP_NAME} is not a readable recording: {exc.reason}")
+        except OSError as exc:
+            log.error("trials: cannot recover %s: %s", info.id, exc)
+            return self._mark(info, "failed", f"recovery failed: {exc.strerror or exc}")
+        if result.messages == 0:
+            return self._mark(info, "failed", "the server stopped before anything was written to disk")
+        done = self.finish(info, status="recovered")
+        if result.damage is not None:
+            done = replace(done, error=f"the file could not be read past {result.damage}")
+            self.save(done, sync=True)
+        log.warning("trials: recovered %s (%d messages, %d ticks, %.1f s)", info.id, result.messages,
+                    done.ticks, done.duration_s)
+        return done
 
+    def _mark(self, info: TrialInfo, status: Status, why: str) -> TrialInfo:
+        marked = replace(info, status=status, error=why,
+                         report_error=f"no report: the recording is damaged ({why})" if status == "damaged"
+                         else info.report_error)
+        try:
+            self.save(marked, sync=True)
+        except OSError as exc:  # kept in memory by save: listed all the same
+            log.error("trials: cannot save %s as %s: %s", info.id, status, exc)
+        return marked
 
-def summarize_in_child(folder: Path, *, title: str, tolerance_deg: float | None = None) -> dict[str, Any]:
-    """:func:`summarize` in a child process; a child that fails gives a summary naming why."""
-    cmd = [sys.executable, "-m", "server.trials.store", str(folder), "--title", title]
-    if tolerance_deg is not None:
-        cmd += ["--tolerance-deg", repr(float(tolerance_deg))]
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])  # the package's parent, importable by the child
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
-    try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=FINISH_TIMEOUT_S, env=env,
-                              check=False)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        why = f"the report process did not finish: {exc}"
-    else:
-        lines = done.stdout.strip().splitlines()
-        if done.returncode == 0 and lines:
-            return dict(json.loads(lines[-1]))
-        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
-        why = f"the report process failed (exit {done.returncode}): {tail}"
-    log.error("trials: %s: %s", folder.name, why)
-    return {"segments": [], "duration_s": 0.0, "ticks": 0, "verdict": None, "report_error": why}
+    @contextlib.contextmanager
+    def _stop_on_signals(self) -> Iterator[None]:
+        """While recovering on the main thread: SIGINT and SIGTERM also stop the recovery (then reach the
+        handler that was in place, as before). A signal left at its default ends the process anyway."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous: dict[int, Any] = {}
 
+        def handler(signum: int, frame: Any) -> None:
+            self.shutdown(f"the server is shutting down ({signal.Signals(signum).name})")
+            prev = previous.get(signum)
+            if callable(prev):
+                prev(signum, frame)
 
-def compute_report(states: Iterable[Mapping[str, Any]], *, title: str, tolerance_deg: float | None = None,
-                   metadata: Mapping[str, Mapping[str, Any]] | None = None) -> tuple[dict[str, Any], str]:
-    """The report JSON and its HTML page for recorded states (``server.trials.report`` and ``html``);
-    ``metadata`` (the recording's) gives the body length and mass of the locomotion metrics."""
-    from server.trials.html import render_html
-    from server.trials.report import build_report
-    from server.trials.series import TrialSeries
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            current = signal.getsignal(sig)
+            if callable(current):
+                previous[sig] = current
+                signal.signal(sig, handler)
+        try:
+            yield
+        finally:
+            for sig, prev in previous.items():
+                signal.signal(sig, prev)
 
-    states = list(states)
-    options: dict[str, Any] = {} if tolerance_deg is None else {"tolerance_deg": tolerance_deg}
-    report = build_report(states, metadata=metadata, **options)
-    return report, render_html(report, TrialSeries.from_states(states), title=title)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m server.trials.store FOLDER --title T [--tolerance-deg X]``: :func:`summarize` as one
-    JSON line on stdout (the child of :meth:`TrialStore.finish`)."""
-    import argparse
-
-    p = argparse.ArgumentParser(prog="python -m server.trials.store")
-    p.add_argument("folder", type=Path)
-    p.add_argument("--title", required=True)
-    p.add_argument("--tolerance-deg", type=float, default=None)
-    args = p.parse_args(argv)
-    summary = summarize(args.folder, title=args.title, tolerance_deg=args.tolerance_deg)
-    print(json.dumps(summary, allow_nan=False), flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -211,11 +211,15 @@ def test_reboot_reconnect_close() -> None:
     robot.on_close.append(lambda: hooks.append("closed"))
     with pytest.raises(ValueError, match=r"motor_id: 99 is not in the robot's ID plan \[1, 2"):
         robot.reboot(99)
-    before = robot.read()
+    bent = _settle(robot, *kin.cable_lengths(np.full(GEO.n_joints, 30 * DEG), GEO), seconds=0.5)
     robot.reboot(CFG.roll_ids[0])
+    assert robot.read().world.sim_time_s > bent.world.sim_time_s  # a reboot keeps the physics
     robot.reconnect()
     after = robot.read()
-    assert after.world.sim_time_s > before.world.sim_time_s  # the physics carried on
+    # Reconnect is close and connect: a clean world, straight at the start pose, time restarted.
+    assert after.world.sim_time_s == pytest.approx(DT)
+    np.testing.assert_allclose(after.world.alpha_true_rad, 0.0, atol=0.5 * DEG)
+    assert min(bent.world.alpha_true_rad) > 20 * DEG
     assert robot.emulator is None
     assert robot.close() is True and robot.close() is True and hooks == ["closed"]
 

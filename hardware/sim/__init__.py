@@ -36,7 +36,7 @@ def require_mujoco() -> Any:
 
 _EXPORTS = {
     "SimRobot": "hardware.sim.robot",
-    "SimDivergedError": "hardware.sim.robot",
+    "SimDivergedError": "hardware.sim.divergence",
     "SimParams": "hardware.sim.model",
     "DEFAULT_PARAMS": "hardware.sim.model",
     "build_model": "hardware.sim.model",

@@ -108,7 +108,12 @@ def model_xml(geometry: RobotGeometry, arena: Arena = FLAT, *, params: SimParams
         '<mujoco model="morphing_milr">',
         '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{_f(p.timestep_s)}" integrator="implicitfast" cone="elliptic" '
-        f'solver="Newton" iterations="{p.solver_iterations}" gravity="0 0 {_f(-G_ACCEL)}"/>',
+        f'solver="Newton" iterations="{p.solver_iterations}" gravity="0 0 {_f(-G_ACCEL)}">',
+        # No automatic reset on a blown-up state: MuJoCo's would put the body back at qpos0 and time at 0
+        # without a word (and a world that blows up again at once never reaches a read's target time).
+        # The robot sees the bad state and faults instead (SimRobot, "physics diverged").
+        '    <flag autoreset="disable"/>',
+        '  </option>',
         '  <visual><global offwidth="640" offheight="480"/></visual>',
         "  <worldbody>",
         # Ground and posts take priority, so their friction (not the body's) sets each contact's.

@@ -7,6 +7,14 @@ no-load speed, and each rolling base's reference moves toward its goal at the XC
 length less the pretension stretch; when the cable pulls harder than the spool's stall torque allows,
 the spool is back-driven (it pays out, and its encoder reads the longer cable). E-stopped, a spool is
 limp: it pulls nothing and turns only when a taut cable drags it round.
+
+Every call takes bounded time: a read steps at most :data:`MAX_STEPS_PER_READ` physics steps (the loop
+counts steps, never waits for a time to come round), settling is a fixed count, and a world that blew up
+(non-finite or absurd state, or a MuJoCo instability warning) is a :class:`SimDivergedError` at once and
+at every read after it, until ``reconnect()`` or ``set_arena()`` builds a clean one. MuJoCo's automatic
+reset is off (hardware/sim/model.py): it used to put a blown-up body back at its model pose with time 0,
+and a world that blew up again on the next step never reached the read's target time, so the gait thread
+stepped for ever.
 """
 
 from __future__ import annotations
@@ -22,16 +30,27 @@ import numpy as np
 from hardware.arenas import FLAT, Arena
 from hardware.config import RobotConfig
 from hardware.control_table import TICKS_PER_REV
-from hardware.errors import HardwareError, PortLostError
+from hardware.errors import PortLostError
 from hardware.interface import FloatArray, MeasuredState, MotorStatus, WorldTruth
 from hardware.sim import require_mujoco
+from hardware.sim.divergence import SimDivergedError, blown_up, dof_names, route_mujoco_warnings, why
 from hardware.sim.model import DEFAULT_PARAMS, SimParams, build_model, model_index, start_height_m
 from kinematics.cables import cable_lengths
 from kinematics.motors import MOTOR_MAX_SPEED_RAD_S
 
 MAX_CATCH_UP_S = 0.25
 """Most physics time one read() steps in real-time mode, s; the rest is dropped (``lag_dropped_s``)."""
-
+MAX_LOCKSTEP_S = 1.0
+"""Longest physics time one lockstep read() may advance, s: the loop's period at its lowest rate (1 Hz)."""
+MAX_STEPS_PER_READ = 500
+"""Most physics steps one read() takes, whatever the time base asks (1 s of physics at the 2 ms step; a
+real-time read takes at most 125, a 100 Hz lockstep read 5). At about 0.1 ms a step (0.6 ms a tick in a
+2500-post lattice, measured) a read is bounded by some 50 ms."""
+MAX_SETTLE_STEPS = 500
+"""Most physics steps the start pose settles for (``SimParams.settle_s`` is 0.1 s: 50 steps)."""
+INTERRUPT_EVERY_STEPS = 5
+"""A read calls its interrupt hook (the gait loop's e-stop check) every this many steps: an e-stop that
+arrives during a long catch-up waits for 10 ms of physics, not the whole read."""
 SEED_YAW_DEG = 0.5
 """A seed turns the start pose by up to this about z, degrees (seeds differ, each stays deterministic)."""
 SEED_FRICTION_JITTER = 0.02
@@ -44,12 +63,6 @@ SUPPLY_VOLTAGE_V = 12.0
 
 _LIMP_SLACK_M = 1.0
 """Rest length added to a limp cable: far longer than the body, so it never pulls."""
-
-
-class SimDivergedError(HardwareError):
-    """The physics produced a non-finite state (a blown-up step); rebuild with reconnect or set_arena."""
-
-    code = "sim_diverged"
 
 
 class SimRobot:
@@ -69,9 +82,15 @@ class SimRobot:
         if isinstance(speed, bool) or not (isinstance(speed, int | float) and math.isfinite(speed)
                                            and speed > 0):
             raise ValueError(f"speed must be a finite number > 0, got {speed!r}")
-        if lockstep_s is not None and not (math.isfinite(lockstep_s) and lockstep_s > 0):
-            raise ValueError(f"lockstep_s must be a finite number > 0 or None, got {lockstep_s!r}")
+        if lockstep_s is not None and not (isinstance(lockstep_s, int | float) and not isinstance(
+                lockstep_s, bool) and 0 < lockstep_s <= MAX_LOCKSTEP_S):
+            raise ValueError(f"lockstep_s must be a number in (0, {MAX_LOCKSTEP_S:g}] s (the loop's period "
+                             f"at 1 Hz or faster) or None, got {lockstep_s!r}")
+        if not 0 < params.timestep_s <= 0.01:
+            raise ValueError(f"params.timestep_s must be in (0, 0.01] s (one 100 Hz tick at most), got "
+                             f"{params.timestep_s!r}")
         self._mj = require_mujoco()
+        route_mujoco_warnings(self._mj)
         self.config = config
         self.geometry = config.geometry
         self.n_joints = config.n_joints
@@ -91,6 +110,8 @@ class SimRobot:
         self.emulator: object | None = None
         """Always None: there is no bus emulator behind the twin."""
         self._estopped = False
+        self._diverged: tuple[str, str] | None = None  # (message, attempted) of the blow-up
+        self._between: Callable[[], None] | None = None  # see interrupt_with
         rng = np.random.default_rng(self.seed)
         self._yaw0 = math.radians(SEED_YAW_DEG) * float(rng.uniform(-1.0, 1.0))
         self._friction_scale = 1.0 + SEED_FRICTION_JITTER * float(rng.uniform(-1.0, 1.0))
@@ -131,6 +152,11 @@ class SimRobot:
         return self._arena
 
     @property
+    def diverged(self) -> str | None:
+        """Why the physics blew up, or None: every read raises until reconnect() or set_arena()."""
+        return None if self._diverged is None else self._diverged[0]
+
+    @property
     def sim_time_s(self) -> float:
         """Physics time since the model was built (0 before connect()), s."""
         return 0.0 if self.data is None else float(self.data.time)
@@ -165,7 +191,9 @@ class SimRobot:
         self._roll_v = np.array(idx.roll_qvel)
         self._bend_q = np.array(idx.bend_qpos)
         self._sites = np.array(idx.centre_sites)
+        self._dof_names = dof_names(self._mj, self.model)
         self.data = None
+        self._diverged = None
 
     def _reset_pose(self) -> None:
         """Straight at the start pose, head end at the origin, tail toward -x, resting on the ground."""
@@ -184,11 +212,15 @@ class SimRobot:
         self._goal = np.full(2 * n, straight)
         self._roll_ref = np.zeros(n)
         self._roll_goal = np.zeros(n)
+        self._diverged = None
         mj.mj_forward(self.model, d)
         self._apply_controls()
-        # Let the body settle into its ground contacts, then start the clock at zero.
-        for _ in range(round(self.params.settle_s / self.model.opt.timestep)):
+        # Let the body settle into its ground contacts (a fixed count of steps), then start the clock at 0.
+        for _ in range(min(round(self.params.settle_s / self.model.opt.timestep), MAX_SETTLE_STEPS)):
             self._step()
+            if blown_up(self.data):
+                break
+        self._check_diverged("settle the start pose")
         d.time = 0.0
         self._work_j = self._work_s = 0.0
         self._target_s = 0.0
@@ -234,7 +266,7 @@ class SimRobot:
         self._work_s += dt
 
     def _advance(self) -> None:
-        """Step the physics up to the time base's present."""
+        """Step the physics up to the time base's present: a counted number of steps, never a wait."""
         d = self.data
         if self.lockstep_s is not None:
             self._target_s += self.lockstep_s
@@ -245,12 +277,27 @@ class SimRobot:
                 self.lag_dropped_s += behind - MAX_CATCH_UP_S
                 target = d.time + MAX_CATCH_UP_S
             self._target_s = max(self._target_s, target)
-        half = 0.5 * self.model.opt.timestep
-        while d.time < self._target_s - half:
+        dt = self.model.opt.timestep
+        # As many steps as reach the target within half a step (the count a loop on d.time would take).
+        due = math.ceil((self._target_s - 0.5 * dt - d.time) / dt)
+        between = self._between
+        steps = 0 if blown_up(self.data) else min(max(due, 0), MAX_STEPS_PER_READ)
+        for k in range(steps):
+            if between is not None and k and k % INTERRUPT_EVERY_STEPS == 0:
+                between()
             self._step()
-        if not np.all(np.isfinite(d.qpos)):
-            raise SimDivergedError("the physics twin diverged (non-finite state); reconnect to rebuild it",
-                                   attempted="step the physics")
+            if blown_up(self.data):
+                break  # no more steps of a blown-up world: it only gets worse
+        self._check_diverged("step the physics")
+
+    def _check_diverged(self, attempted: str) -> None:
+        """Raise (and remember) SimDivergedError if the world blew up; the message names where."""
+        wrong = why(self._mj, self.model, self.data, self._dof_names)
+        if wrong is None:
+            return
+        self._diverged = (f"physics diverged: {wrong}, at t = {self.data.time:.3f} s of the twin; reconnect "
+                          f"to rebuild the world, then reset", attempted)
+        raise SimDivergedError(self._diverged[0], attempted=attempted)
 
     # --- lifecycle ---------------------------------------------------------------------------------
     def connect(self) -> None:
@@ -267,17 +314,30 @@ class SimRobot:
         return True
 
     def reconnect(self) -> None:
-        """Re-connect without touching the physics (the twin has no port to lose)."""
-        if self.data is None:
-            self.connect()
-        self.connected = True
+        """Close and connect again: a clean world (the model recompiled on the same arena, the robot
+        straight at the start pose, time 0). The twin's "port" is its world, so this is what recovers a
+        diverged one; the e-stop latch is kept, as on MilrRobot."""
+        self.connected = False
+        self._build(self._arena)
+        self.connect()
 
     def set_arena(self, arena: Arena) -> None:
-        """Rebuild the model on ``arena``; the robot starts again at the start pose."""
+        """Rebuild the model on ``arena``; the robot starts again at the start pose.
+
+        Refused with ValueError (the old world kept) if a post stands on the start pose; if the new world
+        blows up while settling, the old arena is rebuilt (a clean start) and SimDivergedError raised."""
+        old = self._arena
         self._build(arena)  # raises (keeping the old model) if a post stands on the start pose
         self._arena = arena
-        if self.connected:
+        if not self.connected:
+            return
+        try:
             self._reset_pose()
+        except SimDivergedError:
+            self._build(old)
+            self._arena = old
+            self._reset_pose()
+            raise
 
     # --- motion ------------------------------------------------------------------------------------
     def command(self, cable_left_m: FloatArray, cable_right_m: FloatArray, roll_rel_rad: FloatArray) -> None:
@@ -311,6 +371,11 @@ class SimRobot:
         if self.data is not None:
             self._apply_controls()
 
+    def interrupt_with(self, hook: Callable[[], None] | None) -> None:
+        """Call ``hook`` every :data:`INTERRUPT_EVERY_STEPS` physics steps of :meth:`read` (on the gait
+        thread), so an e-stop acts within 10 ms of physics of a long catch-up read; None: stop."""
+        self._between = hook
+
     def reboot(self, motor_id: int) -> None:
         """A no-op that keeps every position (a simulated motor latches no error)."""
         if motor_id not in self.config.all_ids:
@@ -323,6 +388,8 @@ class SimRobot:
         """Advance the physics (lockstep or the clock), then every motor's state and the ground truth."""
         if self.data is None or not self.connected:
             raise PortLostError("the physics twin is not connected", attempted="read present state")
+        if self._diverged is not None:  # no stepping of a blown-up world: at once, the same fault every time
+            raise SimDivergedError(self._diverged[0], attempted=self._diverged[1])
         self._advance()
         mj, m, d = self._mj, self.model, self.data
         n2 = 2 * self.n_joints

@@ -587,6 +587,38 @@ function loadSceneOnce() {
   sceneLoadedOnce = true;
 }
 
+// The 3D scene runs in a process of its own: when it stops or freezes, the robot is unaffected and
+// this banner says so (GET /api/scene). The iframe's viser client reconnects by itself once it is back.
+const SCENE_POLL_MS = 2000;
+const SCENE_TEXT = {
+  starting: "3D view: starting…",
+  not_responding: "3D view not responding",
+  restarting: "3D view stopped",
+  failed: "3D view failed",
+};
+async function pollScene() {
+  let status = null;
+  try {
+    status = await api("GET", "/api/scene");
+  } catch (err) {
+    status = null; // the server itself is unreachable: the offline banner says so
+  }
+  const banner = $("scene-banner");
+  const show = SCENE_ON && status !== null && status.state in SCENE_TEXT && ui.connected;
+  if (show) {
+    const head = SCENE_TEXT[status.state];
+    const text = status.detail ? `${head}: ${status.detail}` : `${head} (the robot is not affected)`;
+    if (banner.textContent !== text) banner.textContent = text;
+    banner.dataset.state = status.state;
+  }
+  if (ui.sceneState !== undefined && status !== null && status.state !== ui.sceneState) {
+    log(status.state === "running" ? "info" : "warning", `3D scene: ${status.state}${status.detail ? ` (${status.detail})` : ""}`);
+  }
+  if (status !== null) ui.sceneState = status.state;
+  banner.hidden = !show;
+  setTimeout(pollScene, SCENE_POLL_MS);
+}
+
 // ---------- keyboard ----------
 // {key, shows, what, run, repeat, pageOnly}: `shows` is the key as printed in the help table;
 // `pageOnly` keys are left to the 3D view inside it (viser's sliders and camera use the arrows).
@@ -820,6 +852,7 @@ function main() {
   startLink();
   adoptSessionLease();
   loadLimits();
+  pollScene();
   window.milrConsole = { ui, actions, worker: ui.worker }; // for the browser tests and the devtools console
 }
 

@@ -59,18 +59,18 @@ class OneLineClientErrors(logging.Filter):
         return True
 
 
-class QuietHeartbeats(logging.Filter):
-    """Drops the access-log line of a heartbeat that was answered 200: a lease holder sends several a
-    second (the 3D scene's process for its viewers, scripts), and a line each would bury everything else.
-    A refused heartbeat is still logged."""
+class QuietPolls(logging.Filter):
+    """Drops the access-log line of a poll answered 200: a lease holder heartbeats several times a
+    second (the 3D scene's process for its viewers, scripts) and every page asks for the scene's status
+    every 2 s; a line each would bury everything else. Refusals and errors are still logged."""
 
-    PATH = "/api/lease/heartbeat"
+    POLLS = frozenset({("POST", "/api/lease/heartbeat"), ("GET", "/api/scene")})
 
     def filter(self, record: logging.LogRecord) -> bool:
         args = record.args
         # uvicorn's access record: (client, method, path, http version, status)
-        if isinstance(args, tuple) and len(args) == 5 and args[1] == "POST" and args[4] == 200:
-            return not (isinstance(args[2], str) and args[2].split("?", 1)[0] == self.PATH)
+        if isinstance(args, tuple) and len(args) == 5 and args[4] == 200 and isinstance(args[2], str):
+            return (args[1], args[2].split("?", 1)[0]) not in self.POLLS
         return True
 
 
@@ -78,6 +78,6 @@ def install_redaction() -> None:
     """Add the filters to uvicorn's loggers (idempotent; logger filters survive uvicorn's dictConfig)."""
     for name in LOGGERS:
         logger = logging.getLogger(name)
-        for kind in (RedactSecrets, OneLineClientErrors, QuietHeartbeats):
+        for kind in (RedactSecrets, OneLineClientErrors, QuietPolls):
             if not any(isinstance(f, kind) for f in logger.filters):
                 logger.addFilter(kind())

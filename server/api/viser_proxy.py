@@ -224,6 +224,8 @@ def viser_proxy_router(
         if endpoint is None:
             why = scene.status().detail or "not running"
             logger.info("viser proxy: no 3D scene to connect a viewer to: %s", why)
+            # Accepted first: a socket closed before it is accepted is a bare 403, with no reason to show.
+            await client.accept()
             await client.close(code=_TRY_AGAIN_LATER, reason=f"3D scene unavailable: {why}"[:120])
             return
         viser_port, upstream_secret = endpoint

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import types
 import typing
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any
 
 import kinematics as kin
@@ -364,9 +364,13 @@ def _decode(tp: Any, value: Any, *, path: str) -> Any:
         hints = _HINTS.get(tp)
         if hints is None:
             hints = _HINTS[tp] = typing.get_type_hints(tp)
+            hints["__required__"] = frozenset(
+                f.name for f in fields(tp) if f.default is MISSING and f.default_factory is MISSING)
         kwargs: dict[str, Any] = {}
         for name, user, scale in _field_plan(tp):
             if user not in value:
+                if name in hints["__required__"]:
+                    raise ValueError(f"{path}.{user} is missing")
                 continue  # a field this client's State has and the server's does not: its default
             v = value[user]
             if scale is not None and v is not None:

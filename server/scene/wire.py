@@ -73,17 +73,20 @@ def refusal(headers: Any, *, loopback: bool = True) -> str | None:
     name was re-pointed at 127.0.0.1 still sends its own name). A port bound elsewhere (``milr replay
     --host``) takes any ``Host`` and still refuses another site's ``Origin``.
     """
-    host = headers.get("Host")
+    hosts, origins = headers.get_all("Host"), headers.get_all("Origin")
+    if len(hosts) != 1 or len(origins) > 1:
+        return f"{len(hosts)} Host and {len(origins)} Origin headers (one Host, at most one Origin)"
+    host = hosts[0]
     if loopback and not is_loopback_host(host):
-        return f"Host {host!r} is not a loopback name"
-    origin = headers.get("Origin")
-    if origin is None:
+        return f"Host {host[:100]!r} is not a loopback name"
+    if not origins:
         return None  # not a browser: the proxy, a script
+    origin = origins[0]
     try:
         netloc = urlsplit(origin).netloc.lower()
     except ValueError:
         netloc = ""
-    if netloc != str(host).lower():
+    if netloc != host.lower():
         return f"cross-origin request from {origin[:100]!r}"
     return None
 

@@ -114,3 +114,20 @@ Reply = Reset | RebootMotor | Reconnect | SetArena
 def command_kind(command: Command) -> str:
     """Short name of a command for logs and the state's ``last_command``."""
     return type(command).__name__
+
+
+@dataclass(frozen=True)
+class Queued:
+    """A command accepted by ``submit``, waiting for the next tick."""
+
+    seq: int
+    """Sequence number returned to the caller."""
+    command: Command
+    """The validated command (SI units)."""
+    source: str
+    """Who sent it (``api:host:port``, ``viser:<client>``, ``script``, ``deadman``, ``shutdown``)."""
+    submitted_t: float
+    """Controller clock when it was accepted, s."""
+    lease_id: str | None = None
+    """The lease a leased command was sent under: it is applied only while that lease is still the live
+    one, and motion it starts belongs to that lease (None for Stop, EStop and the loop's own commands)."""

@@ -24,10 +24,10 @@ import kinematics as kin
 from hardware.interface import Robot
 from server.core import motion
 from server.core.bounds import default_gait
-from server.core.commands import LEASED, Command, EStop, PatchGait, Reply, SetGait, Stop, command_kind
+from server.core.commands import LEASED, Command, EStop, PatchGait, Queued, Reply, SetGait, Stop, command_kind
 from server.core.config import ControllerConfig
 from server.core.errors import Rejected
-from server.core.loop import GaitLoop, Queued
+from server.core.loop import GaitLoop
 from server.core.modes import MOVING
 from server.core.safety import LeaseBook, LeaseGrant
 from server.core.state import MotorIds, State

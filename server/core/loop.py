@@ -16,22 +16,21 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 import kinematics as kin
-from hardware.arenas import Arena
 from hardware.errors import HardwareError
 from hardware.interface import Interruptible, MeasuredState, Robot, WatchdogChecked
 from hardware.os_thread import name_os_thread
-from server.core import motion
+from server.core import motion, robot_ops
 from server.core.commands import (
     LEASED,
-    Command,
     EStop,
     Home,
     PatchGait,
+    Queued,
     RebootMotor,
     Reconnect,
     Reset,
@@ -54,23 +53,6 @@ from server.core.tracking import TrackingMonitor
 log = logging.getLogger(__name__)
 
 _MOTION_COMMANDS = (SetGait, PatchGait, SetMorphology, Run, Stop, Home)
-
-
-@dataclass(frozen=True)
-class Queued:
-    """A command accepted by ``submit``, waiting for the next tick."""
-
-    seq: int
-    """Sequence number returned to the caller."""
-    command: Command
-    """The validated command (SI units)."""
-    source: str
-    """Who sent it (``api:host:port``, ``viser:<client>``, ``script``, ``deadman``, ``shutdown``)."""
-    submitted_t: float
-    """Controller clock when it was accepted, s."""
-    lease_id: str | None = None
-    """The lease a leased command was sent under: it is applied only while that lease is still the live
-    one, and motion it starts belongs to that lease (None for Stop, EStop and the loop's own commands)."""
 
 
 class GaitLoop:
@@ -166,7 +148,7 @@ class GaitLoop:
             self.robot.interrupt_with(self._estop_if_woken)
         try:
             self.robot.connect()
-            self._hold_measured()
+            self.hold_measured()
         except HardwareError as exc:
             self._fault(exc, attempted="connect")
         self.state = self._build_state(t=0.0)
@@ -308,7 +290,7 @@ class GaitLoop:
         )
         self.meas_fresh = True
 
-    def _hold_measured(self) -> None:
+    def hold_measured(self) -> None:
         """Take the measured pose as the command, so torque-on does not snap the body.
 
         A joint the cables do not pin down is held at the allowed bend nearest the last command: a pose
@@ -457,61 +439,8 @@ class GaitLoop:
                 # Motion belongs to the lease that sent the command that started it, not to whoever holds
                 # the lease now (Stop needs no lease and changes no owner).
                 self._moving_under = item.lease_id
-        elif isinstance(cmd, Reset):
-            self._reply(cmd.done, self._reset)
-        elif isinstance(cmd, RebootMotor):
-            self._reply(cmd.done, lambda: self._reboot(cmd.motor_id))
-        elif isinstance(cmd, Reconnect):
-            self._reply(cmd.done, self._reconnect)
-        elif isinstance(cmd, SetArena):
-            self._reply(cmd.done, lambda: self._set_arena(cmd.arena))
-
-    def _reply(self, done: Future[str], fn: Callable[[], str]) -> None:
-        try:
-            done.set_result(fn())
-        except HardwareError as exc:
-            done.set_exception(Rejected("conflict", f"failed: {exc}"))
-        except Rejected as exc:
-            done.set_exception(exc)
-        except ValueError as exc:  # e.g. a motor ID outside the plan
-            done.set_exception(Rejected("invalid", str(exc)))
-        except Exception as exc:
-            # A bug: answer the waiting caller now (not after its timeout), then let tick() fault.
-            done.set_exception(exc)
-            raise
-
-    def _reset(self) -> str:
-        self._hold_measured()
-        self.robot.enable()
-        self.issues.clear_faults()
-        self.estop_latched = False
-        self.estop_confirmed = None
-        self.tracking.clear()
-        return self.mode
-
-    def _set_arena(self, arena: Arena) -> str:
-        set_arena = getattr(self.robot, "set_arena", None)
-        if set_arena is None:
-            raise Rejected("conflict", f"arena: the {self.backend} backend has no arena")
-        set_arena(arena)
-        # The body starts again straight at the start pose: hold that, not the pose it had.
-        self._hold_measured()
-        self.tracking.clear()
-        return self.mode
-
-    def _reboot(self, motor_id: int) -> str:
-        self.robot.reboot(motor_id)
-        # The motor came back with torque off: nothing may run until a reset torques it on again.
-        self.issues.fault(Issue("motor_rebooted", f"motor {motor_id} was rebooted: its torque is off until "
-                                "reset", motor_id))
-        return self.mode
-
-    def _reconnect(self) -> str:
-        self.robot.reconnect()
-        self.issues.warn("reconnect", "port reopened; reset to resume", now=self.clock())
-        if self.safety == "ok":
-            self._hold_measured()
-        return self.mode
+        elif isinstance(cmd, Reset | RebootMotor | Reconnect | SetArena):
+            robot_ops.answer(self, cmd)
 
     # ------------------------------------------------------------------ the snapshot
 

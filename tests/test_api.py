@@ -612,7 +612,20 @@ def test_no_route_dependency_runs_in_the_thread_pool() -> None:
 
     routers = [getattr(api_routes, m).router for m in ("state", "gait", "motion", "motors", "lease", "trials",
                                                        "arena", "ws")]
-    routers.append(viser_proxy_router(viser_port=1, token=None, upstream_secret="s"))
+    from server.api import scene_link
+
+    routers.append(scene_link.router)
+
+    class _Scene:
+        secret = "s"
+
+        def endpoint(self) -> tuple[int, str]:
+            return 1, "s"
+
+        def status(self) -> Any:
+            return None
+
+    routers.append(viser_proxy_router(scene=_Scene(), token=None))
     routes = [r for router in routers for r in router.routes if isinstance(r, APIRoute | APIWebSocketRoute)]
     deps = {c for r in routes for c in calls(r.dependant)}
     assert len(routes) > 20 and len(deps) >= 5

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -181,31 +182,56 @@ def _print_outcome(store: Any, info: Any, script: Any, *, problem: str | None, i
     return _verdict_exit(report)
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.resolve() == b.resolve():
+            return True
+        return b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
 def run_report(mcap: Path, *, html: Path | None = None, tolerance_deg: float | None = None) -> int:
-    """``milr report TRIAL.mcap``: the verdict table (exit 1 on fail), and the HTML page with ``--html``."""
-    from server.trials.mcapio import read_metadata, read_states
+    """``milr report TRIAL.mcap``: the verdict table (exit 1 on fail), and the HTML page with ``--html``.
+    Exit 2 when the file is not a readable recording (not MCAP, damaged, hostile, or without a state;
+    read through the bounded reader, ``server.trials.mcapread``) or ``--html`` names the input."""
+    from server.trials.channels import STATE_TOPIC
+    from server.trials.mcapio import UnreadableError, is_complete, read_metadata, read_states
     from server.trials.report import format_table
 
+    mcap = Path(mcap)
     if tolerance_deg is not None and not (math.isfinite(tolerance_deg) and tolerance_deg > 0):
         _err("report", f"--tolerance-deg must be a number > 0, got {tolerance_deg:g}")
         return EXIT_BAD
-    try:
-        states = [s for _, s in read_states(Path(mcap))]
-        metadata = read_metadata(Path(mcap))
-    except (OSError, ValueError) as exc:
-        _err("report", f"{mcap}: cannot read the recording: {exc}")
+    if html is not None and _same_file(mcap, Path(html)):
+        _err("report", f"--html {html} is the input recording {mcap}: refusing to write over it")
         return EXIT_BAD
     try:
+        states = [s for _, s in read_states(mcap)]
+        metadata = read_metadata(mcap)
+    except UnreadableError as exc:
+        _err("report", f"{mcap}: not a readable recording: {exc.reason}")
+        return EXIT_BAD
+    except OSError as exc:
+        _err("report", f"{mcap}: cannot read the recording: {exc.strerror or exc}")
+        return EXIT_BAD
+    if not states:
+        _err("report", f"{mcap}: not a readable recording: it holds no {STATE_TOPIC} message")
+        return EXIT_BAD
+    if not is_complete(mcap):
+        _err("report", f"{mcap}: cut short (an unfinished recording): reporting on the {len(states)} states "
+             f"before the cut")
+    try:
         report = _report_with(states, tolerance_deg, metadata)
-    except ValueError as exc:
-        _err("report", f"{mcap}: {exc}")
+    except (ValueError, KeyError, TypeError) as exc:  # states of the wrong shape
+        _err("report", f"{mcap}: not a readable recording: {exc!r}"[:300])
         return EXIT_BAD
     print(format_table(report), end="", flush=True)
     if html is not None:
         from server.trials.html import render_html
         from server.trials.series import TrialSeries
 
-        page = render_html(report, TrialSeries.from_states(states), title=Path(mcap).name)
+        page = render_html(report, TrialSeries.from_states(states), title=mcap.name)
         try:
             Path(html).write_text(page, encoding="utf-8")
         except OSError as exc:

@@ -1,5 +1,6 @@
 // The console's trial panel: start and stop a recording, the trials list, downloads and the report.
-// REST only (docs/trials.md): it polls GET /api/trials, so the /ws stream carries nothing more.
+// REST only (docs/trials.md): it polls the newest page of GET /api/trials, so the /ws stream carries
+// nothing more; older pages load on request ("Show older trials"), following X-Next-Before.
 // Every string that comes from a user or the server (names, notes, reasons) is set as textContent.
 import { api, ApiError } from "./api.js";
 
@@ -10,6 +11,30 @@ const VERDICT_TEXT = { pass: "✓ pass", fail: "✗ fail", not_checkable: "? not
 const RESULT_TEXT = { pass: "pass", fail: "FAIL", not_checkable: "not checkable" };
 const FIELDS = ["name", "notes"];
 const COLUMNS = ["trial", "status", "verdict", "files"];
+const PAGE = 50; // trials per page of GET /api/trials (the server's default; its maximum is 200)
+
+/** One page of the listing: its trials and the `before` of the next page (null on the last one). */
+async function fetchPage(before) {
+  const query = new URLSearchParams({ limit: String(PAGE) });
+  if (before) query.set("before", before);
+  let response;
+  try {
+    response = await fetch(`/api/trials?${query}`, { cache: "no-store" });
+  } catch (err) {
+    throw new ApiError(0, `server unreachable (${err.message})`);
+  }
+  let data = null;
+  try {
+    data = await response.json();
+  } catch {
+    data = null;
+  }
+  if (!response.ok) {
+    const detail = data && typeof data.detail === "string" ? data.detail : `${response.status} ${response.statusText}`;
+    throw new ApiError(response.status, detail);
+  }
+  return { trials: Array.isArray(data) ? data : [], next: response.headers.get("X-Next-Before") };
+}
 
 function el(tag, props = {}, ...children) {
   const node = document.createElement(tag);
@@ -156,6 +181,7 @@ export function mountTrials(root, { lease, log = () => {} }) {
     body,
   );
   const empty = el("p", { className: "hint", id: ids("empty"), textContent: "No trials yet." });
+  const olderBtn = el("button", { type: "button", id: ids("older"), hidden: true, textContent: "Show older trials" });
 
   root.replaceChildren(
     el("h2", { textContent: "Trials" }),
@@ -164,11 +190,14 @@ export function mountTrials(root, { lease, log = () => {} }) {
       el("label", { htmlFor: notesInput.id, textContent: "notes" }), notesInput, fieldErr.notes),
     el("div", { className: "row" }, startBtn, stopBtn),
     actionErr, hint, live, listErr,
-    el("div", { className: "trial-scroll" }, table), empty,
+    el("div", { className: "trial-scroll" }, table), empty, olderBtn,
   );
 
   const st = {
-    trials: [],
+    trials: [], // every trial loaded, newest first (the newest page, polled, and the older pages asked for)
+    known: new Map(), // id -> info, for every page loaded
+    next: null, // the `before` of the next older page, null when the oldest is loaded
+    olderLoaded: false,
     current: null,
     fetchedAt: 0,
     busy: false,
@@ -280,7 +309,7 @@ export function mountTrials(root, { lease, log = () => {} }) {
     setText(row.verdict, VERDICT_TEXT[verdict] ?? "–");
     c.status.title = info.error ? `error: ${info.error}` : info.report_error ? `no report: ${info.report_error}` : "";
     // Files once the recording is finished; a failed one has no file to offer, only its reason.
-    const kind = info.status === "done" || info.status === "recovered" ? "files" : info.status === "failed" ? "failed" : "none";
+    const kind = info.status === "done" || info.status === "recovered" ? "files" : info.status === "failed" || info.status === "damaged" ? "failed" : "none";
     if (row.kind !== kind) {
       row.kind = kind;
       c.files.replaceChildren(...(kind === "files" ? [row.links] : []));
@@ -317,6 +346,41 @@ export function mountTrials(root, { lease, log = () => {} }) {
       row.box.replaceChildren(el("p", { className: "field-error", textContent: `report: ${err instanceof ApiError ? err.detail : err}` }));
     }
   }
+
+  /** Fold one page into what is known: ids in the range it covers but not in it are gone. */
+  function mergePage(page, { before = null } = {}) {
+    const low = page.next ?? "";
+    const seen = new Set(page.trials.map((t) => t.id));
+    for (const id of [...st.known.keys()]) {
+      if (id >= low && (before === null || id < before) && !seen.has(id)) st.known.delete(id);
+    }
+    for (const t of page.trials) st.known.set(t.id, t);
+    st.trials = [...st.known.values()].sort(newestFirst);
+  }
+
+  function renderOlder() {
+    olderBtn.hidden = !st.next;
+    olderBtn.title = st.next ? `load the ${PAGE} trials before ${st.next}` : "";
+  }
+
+  olderBtn.addEventListener("click", async () => {
+    if (!st.next || olderBtn.disabled) return;
+    olderBtn.disabled = true;
+    const before = st.next;
+    try {
+      const page = await fetchPage(before);
+      st.olderLoaded = true;
+      st.next = page.next;
+      mergePage(page, { before });
+      showError(listErr, "");
+      renderList();
+    } catch (err) {
+      showError(listErr, `older trials: ${err instanceof ApiError ? err.detail : err}`);
+    } finally {
+      olderBtn.disabled = false;
+      renderOlder();
+    }
+  });
 
   function renderList() {
     const order = [...st.trials].sort(newestFirst);
@@ -355,8 +419,9 @@ export function mountTrials(root, { lease, log = () => {} }) {
     if (st.inFlight) return;
     st.inFlight = true;
     try {
-      const trials = await api("GET", "/api/trials");
-      st.trials = Array.isArray(trials) ? trials : [];
+      const page = await fetchPage(null);
+      mergePage(page);
+      if (!st.olderLoaded) st.next = page.next;
       const was = st.current;
       st.current = st.trials.find((t) => t.status === "recording") ?? null;
       // A recording that failed on its own (a full disk, a directory it cannot write): say so here.
@@ -372,6 +437,7 @@ export function mountTrials(root, { lease, log = () => {} }) {
       showError(listErr, `trials list: ${err instanceof ApiError ? err.detail : err}`);
     } finally {
       st.inFlight = false;
+      renderOlder();
       renderButtons();
       renderLive();
       schedule(st.current ? POLL_RECORDING_MS : POLL_IDLE_MS);

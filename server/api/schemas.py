@@ -25,10 +25,12 @@ from dataclasses import fields, is_dataclass
 from typing import Annotated, Any, Literal, Union, get_args, get_origin, get_type_hints
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
     Field,
+    ValidationInfo,
     WithJsonSchema,
     create_model,
     model_validator,
@@ -187,10 +189,32 @@ class MorphologyRequest(_Body):
         return SetMorphology(name="custom", beta=beta, transition=self.transition)
 
 
+def unicode_problem(value: str) -> str | None:
+    """Why ``value`` is not valid Unicode text (a lone surrogate, which no UTF-8 can carry), or None."""
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        return f"a lone surrogate U+{ord(value[exc.start]):04X} at character {exc.start}"
+    return None
+
+
+def _valid_unicode(value: str, info: ValidationInfo) -> str:
+    problem = unicode_problem(value)
+    if problem is not None:
+        # Stored, it would make every later listing or state answer fail to encode (a 500 for everyone).
+        raise ValueError(f"{info.field_name} must be valid Unicode text, got {problem}")
+    return value
+
+
+Text = Annotated[str, AfterValidator(_valid_unicode)]
+"""A string that is valid Unicode (JSON's ``"\\ud800"`` escapes decode to lone surrogates: refused, 422)."""
+
+
 class LeaseRequest(_Body):
     """``POST /api/lease``: ask for the control lease."""
 
-    name: str = Field(description="Operator name shown to other clients, 1 to 64 characters.")
+    name: Text = Field(description="Operator name shown to other clients, 1 to 64 characters of valid "
+                       "Unicode.")
     takeover: bool = Field(
         default=False,
         description="Take the lease from a holder silent (no heartbeat) for longer than the stale time; "
@@ -232,9 +256,9 @@ class ArenaRequest(_Body):
 class TrialRequest(_Body):
     """``POST /api/trials``: start recording a trial."""
 
-    name: str = Field(description="Trial name, 1 to 64 characters; its slug ends the trial id.",
-                      examples=["sidewinding A_V 30"])
-    notes: str = Field(default="", description="Free notes, at most 2000 characters.")
+    name: Text = Field(description="Trial name, 1 to 64 characters of valid Unicode; its slug ends the "
+                       "trial id.", examples=["sidewinding A_V 30"])
+    notes: Text = Field(default="", description="Free notes, at most 2000 characters of valid Unicode.")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -333,14 +357,16 @@ class TrialInfo(BaseModel):
     id: str = Field(description="UTC start and a slug of the name, e.g. 20260101T120000Z-sidewinding.")
     name: str = Field(description="The name it was started with.")
     notes: str = Field(description="The notes it was started with (a scripted trial adds how it ended).")
-    status: Literal["recording", "done", "recovered", "failed"] = Field(
-        description="recovered: the server died while recording and the file was rebuilt at the next start.")
+    status: Literal["recording", "done", "recovered", "failed", "damaged"] = Field(
+        description="recovered: the server died while recording and the file was rebuilt at the next start; "
+        "damaged: its file cannot be read (error says why; it has no report).")
     started_at: str = Field(description="UTC start, ISO 8601.")
     duration_s: float = Field(description="From the first to the last recorded tick, s.")
     segments: list[TrialSegment] = Field(description="One per run of the same gait target, in order.")
     verdict: str | None = Field(description="The report's verdict: pass, fail or not_checkable; null while "
                                             "recording or without a report.")
-    error: str | None = Field(description="Why the recording failed (failed only), else null.")
+    error: str | None = Field(description="Why the recording failed (failed) or cannot be read (damaged); "
+                              "for recovered, what of its file could not be read; else null.")
     dropped: int = Field(description="States the recorder's full queue dropped (the robot's loop is never "
                                      "held up).")
     ticks: int = Field(description="States recorded.")

@@ -96,6 +96,11 @@ def check_text(value: object, *, name: str, limit: int, required: bool) -> str:
         raise Rejected("invalid", f"{name} must not be empty", field=name)
     if len(value) > limit:
         raise Rejected("invalid", f"{name} must be at most {limit} characters, got {len(value)}", field=name)
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        raise Rejected("invalid", f"{name} must be valid Unicode text, got a lone surrogate "
+                       f"U+{ord(value[exc.start]):04X} at character {exc.start}", field=name) from None
     if any(ord(c) < 32 and c not in "\n\t" for c in value):
         raise Rejected("invalid", f"{name} must not hold control characters, got {value!r:.80}", field=name)
     return value

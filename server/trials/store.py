@@ -339,7 +339,7 @@ class TrialStore:
             return self._mark(info, "failed", "the server stopped before anything was written to disk")
         done = self.finish(info, status="recovered")
         if result.damage is not None:
-            done = replace(done, error=f"the file could not be read past {result.damage}")
+            done = replace(done, error=f"kept what came before the damage: {result.damage}")
             self.save(done, sync=True)
         log.warning("trials: recovered %s (%d messages, %d ticks, %.1f s)", info.id, result.messages,
                     done.ticks, done.duration_s)

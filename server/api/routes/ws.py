@@ -3,7 +3,8 @@
 The server sends the state JSON (the same as ``GET /api/state``), latest wins: a slow client loses
 old snapshots, never slows the others. The client may send text frames
 ``{"type": "heartbeat", "lease": "<id>"}``; anything else, or a refused heartbeat, is answered with
-``{"type": "error", "detail": "..."}`` and the socket stays open. A frame over ``MAX_MESSAGE_BYTES``
+``{"type": "error", "detail": "..."}`` and the socket stays open (a lease that is not valid Unicode, such
+as a lone surrogate, is ``lease must be valid Unicode text, got ...``). A frame over ``MAX_MESSAGE_BYTES``
 closes the socket with 1009 (message too big); uvicorn refuses anything over its own ceiling
 (``server.api.http_limits``) before reading it. Malformed frames (binary, not JSON, nested too deep,
 integers too long to convert) are answered, never raised: one log line at most, no traceback.
@@ -19,6 +20,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.api.deps import ControllerDep, HubDep
+from server.api.schemas import unicode_problem
 from server.api.telemetry import encode_state
 from server.core.controller import Controller
 from server.core.errors import Rejected
@@ -52,6 +54,9 @@ def handle_message(controller: Controller, message: dict[str, Any]) -> str | Non
     lease_id = msg.get("lease")
     if not isinstance(lease_id, str):
         return _error("a heartbeat needs the lease id as a string in \"lease\"")
+    problem = unicode_problem(lease_id)
+    if problem is not None:  # JSON's "\ud800" escapes: no lease id holds one, and none can be encoded
+        return _error(f"lease must be valid Unicode text, got {problem}")
     try:
         controller.heartbeat(lease_id)
     except Rejected as exc:

@@ -77,7 +77,13 @@ class ChildPool:
 
     @property
     def running(self) -> int:
+        """Children running now."""
         return len(self._running)
+
+    @property
+    def waiting(self) -> int:
+        """Callers waiting for a place now."""
+        return self._waiting
 
     def _place(self, wait_s: float) -> None:
         """Wait (under the condition) for a place; raise why there is none."""

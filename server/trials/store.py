@@ -44,8 +44,22 @@ from server.trials.info import (
 from server.trials.pool import ChildPool
 from server.trials.summary import CSV_TIMEOUT_S, JobError, run_job, summarize_in_child
 
-__all__ = ["CSV_NAME", "HTML_NAME", "MCAP_NAME", "META_NAME", "REPORT_NAME", "TRIAL_ID", "Segment",
-           "Segments", "Status", "StoreBusyError", "TrialInfo", "TrialStore", "check_trial_id", "slug"]
+__all__ = [
+    "CSV_NAME",
+    "HTML_NAME",
+    "MCAP_NAME",
+    "META_NAME",
+    "REPORT_NAME",
+    "TRIAL_ID",
+    "ExportError",
+    "Segment",
+    "Segments",
+    "Status",
+    "TrialInfo",
+    "TrialStore",
+    "check_trial_id",
+    "slug",
+]
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +73,13 @@ CSV_WAIT_S = 30.0
 """How long a CSV request waits for a place in the pool before it is refused (503), s."""
 
 
-class StoreBusyError(RuntimeError):
-    """Bulk work (a CSV export) that cannot run now; the message says why (the API answers 503)."""
+class ExportError(RuntimeError):
+    """A CSV export that could not be made; ``busy`` when it may succeed later (the API answers 503, else
+    500), the message says why."""
+
+    def __init__(self, message: str, *, busy: bool) -> None:
+        super().__init__(message)
+        self.busy = busy
 
 
 class TrialStore:
@@ -119,11 +138,15 @@ class TrialStore:
 
     def csv_path(self, trial_id: str) -> Path:
         """The trial's CSV, written from its MCAP on first request by a child of the pool (one row per
-        recorded tick). :class:`StoreBusyError` when the pool has no place within ``CSV_WAIT_S``."""
+        recorded tick). :class:`ExportError` when the pool has no place within ``CSV_WAIT_S`` or the export
+        fails."""
         info = self.get(trial_id)
         folder = self._existing(trial_id)
         if info.status == "recording":
             raise Rejected("conflict", f"trial {trial_id} is still recording; stop it first for its CSV")
+        if info.status == "damaged":
+            raise Rejected("not_found", f"trial {trial_id} has no CSV: its recording is damaged "
+                           f"({info.error})")
         mcap, path = folder / MCAP_NAME, folder / CSV_NAME
         if not safefs.regular_file(mcap):
             raise Rejected("not_found", f"trial {trial_id} has no recording ({info.error or 'no file'})")
@@ -136,7 +159,7 @@ class TrialStore:
                             wait_s=CSV_WAIT_S)
                 except JobError as exc:
                     log.error("trials: no CSV for %s: %s", trial_id, exc)
-                    raise StoreBusyError(f"trial {trial_id}: {exc}") from None
+                    raise ExportError(f"trial {trial_id}: {exc}", busy=exc.busy) from None
         return path
 
     def _no_report(self, trial_id: str) -> str:
@@ -207,8 +230,9 @@ class TrialStore:
         at most, each an ``lstat`` and a read only when its ``meta.json`` changed."""
         if not 1 <= limit <= PAGE_MAX:
             raise Rejected("invalid", f"limit must be 1 to {PAGE_MAX}, got {limit}", field="limit")
-        if before is not None:
-            check_trial_id(before)
+        if before is not None and (not isinstance(before, str) or TRIAL_ID.fullmatch(before) is None):
+            raise Rejected("invalid", f"before must be a trial id such as 20260101T120000Z-my-trial, got "
+                           f"{str(before)[:80]!r}", field="before")
         with self._lock:
             unsaved = dict(self._unsaved)
         ids = self.index.newest_first(before=before)

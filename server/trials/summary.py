@@ -99,7 +99,12 @@ CHILD_CMD = (sys.executable, "-m", "server.trials.summary")
 
 
 class JobError(RuntimeError):
-    """A child job that could not run or did not finish; the message says why."""
+    """A child job that could not run or did not finish; the message says why. ``busy``: the pool had no
+    place or was shutting down (the job itself may be fine)."""
+
+    def __init__(self, message: str, *, busy: bool = False) -> None:
+        super().__init__(message)
+        self.busy = busy
 
 
 def run_job(job: Mapping[str, Any], *, pool: ChildPool, timeout_s: float, wait_s: float = QUEUE_WAIT_S
@@ -109,13 +114,13 @@ def run_job(job: Mapping[str, Any], *, pool: ChildPool, timeout_s: float, wait_s
     try:
         done = pool.run(CHILD_CMD, stdin=json.dumps(job), timeout_s=timeout_s, wait_s=wait_s)
     except (PoolBusyError, PoolClosedError) as exc:
-        raise JobError(f"the {job['job']} was not computed: {exc}") from None
+        raise JobError(f"the {job['job']} was not computed: {exc}", busy=True) from None
     except subprocess.TimeoutExpired:
         raise JobError(f"the {job['job']} process did not finish within {timeout_s:g} s") from None
     except OSError as exc:
         raise JobError(f"the {job['job']} process could not start: {exc}") from None
     if done.stopped is not None:
-        raise JobError(f"the {job['job']} was not computed: {done.stopped}")
+        raise JobError(f"the {job['job']} was not computed: {done.stopped}", busy=True)
     lines = done.stdout.strip().splitlines()
     if done.returncode == 0 and lines:
         try:

@@ -35,7 +35,7 @@ from server.trials.store import (
     MCAP_NAME,
     PAGE_DEFAULT,
     PAGE_MAX,
-    StoreBusyError,
+    ExportError,
     TrialStore,
 )
 
@@ -51,6 +51,7 @@ READ_RESPONSES: dict[int | str, dict[str, Any]] = {
 CSV_RESPONSES: dict[int | str, dict[str, Any]] = {
     **READ_RESPONSES,
     403: {"model": Rejected, "description": "Asked for by another site's page (Origin, Sec-Fetch-Site)."},
+    500: {"model": Rejected, "description": "The export failed (the reason)."},
     503: {"model": Rejected, "description": "The export pool is busy, or the server is stopping (which)."},
 }
 NEXT_HEADER = "X-Next-Before"
@@ -192,8 +193,8 @@ def download_mcap(trial_id: str, store: StoreDep) -> StreamingResponse:
 def download_csv(trial_id: str, store: StoreDep) -> Any:
     try:
         store.csv_path(trial_id)
-    except StoreBusyError as exc:
-        return JSONResponse(status_code=503, content={"detail": str(exc)})
+    except ExportError as exc:
+        return JSONResponse(status_code=503 if exc.busy else 500, content={"detail": str(exc)})
     fd, size = store.open_file(trial_id, CSV_NAME)
     return _stream(fd, size, media_type="text/csv; charset=utf-8",
                    headers={"Content-Disposition": f'attachment; filename="{trial_id}.csv"'})

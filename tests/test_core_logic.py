@@ -41,11 +41,15 @@ def test_loop_stats_rate_and_percentiles() -> None:
     stats = LoopStats(nominal_rate_hz=100.0, window=100)
     for k in range(300):
         stats.record(start=k * 0.01, lateness=0.001 if k % 100 else 0.005, skipped=0)
-    rate, p50, p99 = stats.summary()
+    rate, p50, p99, recent_max = stats.summary()
     assert rate == pytest.approx(100.0)
+    assert recent_max == pytest.approx(0.005)  # tick 200's, inside the last 100
     assert p50 == pytest.approx(0.001)
     assert 0.001 < p99 <= 0.005
     assert stats.lateness_max_s == pytest.approx(0.005)
+    for k in range(300, 400):  # a window with no late tick: the recent max forgets the old one
+        stats.record(start=k * 0.01, lateness=0.001, skipped=0)
+    assert stats.summary()[3] == pytest.approx(0.001) and stats.lateness_max_s == pytest.approx(0.005)
 
 
 def test_measured_alpha_uses_the_taut_cable() -> None:

@@ -97,7 +97,7 @@ def build_state(loop: GaitLoop, *, t: float) -> State:
         roll_ids=ids.roll if ids else (),
         **_measured(loop, now),
     )
-    rate, p50, p99 = loop.stats.summary()
+    rate, p50, p99, recent_max = loop.stats.summary()
     h = loop.leases.holder()
     trans = None
     tr = plan.transition
@@ -116,7 +116,8 @@ def build_state(loop: GaitLoop, *, t: float) -> State:
         morphology=MorphologyState(plan.morph_name, tuple(plan.morph_beta.tolist())),
         t=t, tick=loop.tick_index, joints=joints, motors=motors,
         loop=LoopState(nominal_rate_hz=loop.config.rate_hz, rate_hz=rate, lateness_p50=p50, lateness_p99=p99,
-                       lateness_max=loop.stats.lateness_max_s, overruns=loop.stats.overruns),
+                       lateness_max=loop.stats.lateness_max_s, overruns=loop.stats.overruns,
+                       lateness_recent_max=recent_max),
         faults=loop.issues.faults, warnings=loop.issues.warnings(now),
         lease=None if h is None else LeaseState(holder=h[0], heartbeat_age_s=h[1]),
         transition=trans, last_command=loop.last_cmd,

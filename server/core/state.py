@@ -143,6 +143,8 @@ class LoopState:
     """Largest tick lateness since start, s."""
     overruns: int = 0
     """Periods skipped since start because a tick ran past the next deadline."""
+    lateness_recent_max: float = _unit("lateness_recent_max_ms", _MS, default=0.0)
+    """Largest tick lateness over the last 1000 ticks (the window of the percentiles), s."""
 
 
 @dataclass(frozen=True)

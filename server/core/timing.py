@@ -77,7 +77,7 @@ class LoopStats:
         self.overruns = 0
         self.lateness_max_s = 0.0
         # Percentiles cost ~20 us on 1000 samples: recompute a few times a second, not every tick.
-        self._cached: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._cached: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._last_compute_n = 0
 
     def record(self, *, start: float, lateness: float, skipped: int) -> None:
@@ -92,8 +92,8 @@ class LoopStats:
     def count(self) -> int:
         return self._n
 
-    def summary(self) -> tuple[float, float, float]:
-        """(achieved rate Hz, lateness p50 s, lateness p99 s) over the window."""
+    def summary(self) -> tuple[float, float, float, float]:
+        """(achieved rate Hz, lateness p50 s, p99 s, max s) over the window (its last ``window`` ticks)."""
         if self._n - self._last_compute_n >= 20 or self._last_compute_n == 0:
             n = min(self._n, self._window)
             if n >= 2:
@@ -103,6 +103,6 @@ class LoopStats:
                 oldest = self._starts[self._n % self._window] if self._n > self._window else self._starts[0]
                 span = newest - oldest
                 rate = (n - 1) / span if span > 0 else 0.0
-                self._cached = (float(rate), float(p50), float(p99))
+                self._cached = (float(rate), float(p50), float(p99), float(lat.max()))
                 self._last_compute_n = self._n
         return self._cached

@@ -81,9 +81,11 @@ class Emulate:
 
 
 @contextlib.contextmanager
-def milr_emulate(timeout_s: float = 30.0, *, realtime_priority: int | None = None) -> Iterator[Emulate]:
+def milr_emulate(timeout_s: float = 30.0, *, realtime_priority: int | None = None,
+                 baud: int | None = None) -> Iterator[Emulate]:
     """``milr emulate`` in its own process until the block ends (SIGINT, then kill)."""
     extra = [] if realtime_priority is None else ["--realtime-priority", str(realtime_priority)]
+    extra += [] if baud is None else ["--baud", str(baud)]
     proc = subprocess.Popen([*CLI, "emulate", *extra], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     output: list[str] = []
@@ -114,11 +116,12 @@ def milr_emulate(timeout_s: float = 30.0, *, realtime_priority: int | None = Non
 
 
 def calibrated_config(device: str, folder: Path, *, margin_ms: float | None, retries: int | None,
-                      realtime_priority: int | None = None) -> Path:
+                      realtime_priority: int | None = None, baud: int | None = None) -> Path:
     """A robot TOML with the emulator's zeros, written by ``milr calibrate`` as on the robot; then the
     bus's reply margin and retries, and the gait thread's priority, set unless None (the defaults)."""
     config = folder / "robot.toml"
-    done = subprocess.run([*CLI, "calibrate", "--device", device, "--config", str(config)], cwd=ROOT,
+    rate = [] if baud is None else ["--baud", str(baud)]
+    done = subprocess.run([*CLI, "calibrate", "--device", device, "--config", str(config), *rate], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     if done.returncode != 0:
         raise RuntimeError(f"milr calibrate failed ({done.returncode}): {done.stdout}{done.stderr}")

@@ -9,7 +9,10 @@ the file.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import operator
+import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -39,6 +42,46 @@ SERVER_TABLES = ("controller", "server", "sim")
 
 class ConfigError(ValueError):
     """The config file is malformed; the message names the file, the key and the value."""
+
+
+MAX_TOML_BYTES = 1 << 20
+"""Largest TOML file the console reads (robot config, trial script, sweep grid), bytes: 1 MiB. The real
+ones are a few KiB (the default robot config is 2 KiB, the longest shipped script under 3 KiB); tomllib
+holds the whole text and its tree in memory, so a file of any size would be memory and seconds of parsing
+before the first check."""
+
+
+class TomlTooLargeError(ValueError):
+    """A TOML file over :data:`MAX_TOML_BYTES`; the message names the bound and the size (the caller's
+    error adds the file)."""
+
+
+def read_toml_text(path: Path, *, max_bytes: int = MAX_TOML_BYTES) -> str:
+    """The UTF-8 text of the TOML file at ``path``, read with a size bound before anything is parsed.
+
+    TomlTooLargeError over ``max_bytes`` (by its size, or by what a read returns: a file that grows);
+    OSError when it cannot be opened or is not a regular file (a FIFO or a device, which could block or
+    never end: opened non-blocking, so neither waits); UnicodeDecodeError for text that is not UTF-8.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise OSError(errno.EINVAL, f"{path} is not a regular file")
+        if st.st_size > max_bytes:
+            raise TomlTooLargeError(f"the file is {st.st_size} bytes, over the {max_bytes}-byte bound of a "
+                                    f"TOML file")
+        chunks: list[bytes] = []
+        size = 0
+        while size <= max_bytes and (chunk := os.read(fd, max_bytes + 1 - size)):
+            chunks.append(chunk)
+            size += len(chunk)
+    finally:
+        os.close(fd)
+    if size > max_bytes:
+        raise TomlTooLargeError(f"the file grew past the {max_bytes}-byte bound of a TOML file while it was "
+                                f"read")
+    return b"".join(chunks).decode("utf-8")
 
 
 @dataclass(frozen=True)
@@ -287,6 +330,28 @@ def _validate_bus(bus: BusOptions, src: str) -> None:
         raise ConfigError(f"{src}: bus.fast_sync_read: must be auto, on or off, got {bus.fast_sync_read!r}")
 
 
+def read_config_toml(path: Path) -> dict[str, Any]:
+    """The parsed TOML of the robot config at ``path``, read with :func:`read_toml_text`'s size bound.
+
+    ConfigError naming the file for one that is too large, unreadable, not UTF-8 or not TOML;
+    FileNotFoundError is left to the caller (a config that does not exist yet means the defaults).
+    """
+    try:
+        text = read_toml_text(path)
+    except FileNotFoundError:
+        raise
+    except TomlTooLargeError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text: {exc}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+
+
 def load_config(path: Path | None, *, calibration: bool = True) -> RobotConfig:
     """Defaults when ``path`` is None or does not exist; else the file's values over the defaults.
 
@@ -297,10 +362,7 @@ def load_config(path: Path | None, *, calibration: bool = True) -> RobotConfig:
     path = Path(path)
     if not path.exists():
         return dataclasses.replace(default_config(), source=path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    data = read_config_toml(path)
     if not calibration:
         data.pop("calibration", None)
     return config_from_dict(data, source=path)
@@ -315,7 +377,7 @@ def save_calibration(path: Path, zeros: Mapping[int, int]) -> RobotConfig:
     path = Path(path)
     table = {str(k): int(v) for k, v in sorted(zeros.items())}
     if path.exists():
-        data: dict[str, Any] = tomllib.loads(path.read_text())
+        data: dict[str, Any] = read_config_toml(path)
         data.setdefault("calibration", {})["zeros"] = table
         text = tomli_w.dumps(data)
     else:

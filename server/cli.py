@@ -8,16 +8,28 @@ over the robot TOML through `server.settings` and passes the resulting `Settings
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from hardware.control_table import BAUD_RATES
 from hardware.emulator.core import REALTIME_PRIORITY as EMULATOR_REALTIME_PRIORITY
-from server.cli_flags import add_sim_flags, sim_flags
+from server.cli_flags import add_sim_flags, bounded_float, bounded_int, setting_arg, sim_flags
 
 DEFAULT_BAUD = 1_000_000
+
+# The numeric flags of `milr serve` that are settings are checked by the settings layer itself
+# (server.settings.check_setting): a flag and the same key in the robot TOML get one check and one message.
+_rate = setting_arg("controller.rate_hz")
+_deadman_s = setting_arg("controller.deadman_s")
+_scene_fps = setting_arg("server.scene_fps")
+
+# `milr emulate` (a test tool, but its flags are input like any other).
+_motor_id = bounded_int(0, 252, why="a Protocol 2.0 motor ID; 253 is reserved and 254 is the broadcast ID")
+_corrupt_every = bounded_int(0, 1_000_000, why="0 off, else one reply in K")
+_latency_ms = bounded_float(0.0, 1000.0, unit="ms", why="a reply later than the host's deadline, a few ms, "
+                            "is a timeout already; a second is past every deadline")
+_emulator_priority = bounded_int(0, 99, why="SCHED_FIFO priorities are 1..99; 0 leaves it time-shared")
 
 
 def _number(text: str, kind: type[int] | type[float]) -> int | float:
@@ -35,27 +47,6 @@ def _port(text: str) -> int:
     if not 1 <= port <= 65535:
         raise argparse.ArgumentTypeError(f"must be in 1..65535, got {port}")
     return port
-
-
-def _rate(text: str) -> float:
-    rate = float(_number(text, float))
-    if not 0 < rate <= 1000:  # also refuses nan
-        raise argparse.ArgumentTypeError(f"must be in (0, 1000] Hz, got {text}")
-    return rate
-
-
-def _scene_fps(text: str) -> float:
-    fps = float(_number(text, float))
-    if not 1 <= fps <= 60:  # also refuses nan
-        raise argparse.ArgumentTypeError(f"must be in 1..60 frames/s, got {text}")
-    return fps
-
-
-def _deadman_s(text: str) -> float:
-    timeout = float(_number(text, float))
-    if not (math.isfinite(timeout) and timeout >= 0):
-        raise argparse.ArgumentTypeError(f"must be >= 0 and finite (0 turns the deadman off), got {text}")
-    return timeout
 
 
 def _data_dir(text: str) -> Path:
@@ -148,12 +139,12 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--baud", type=_baud, default=None, help="bus baud rate, bits/s")
     serve.add_argument("--host", default=None, help="bind address; non-loopback requires the token")
     serve.add_argument("--port", type=_port, default=None, help="HTTP port")
-    serve.add_argument("--rate", type=_rate, default=None, help="gait loop rate, Hz")
+    serve.add_argument("--rate", type=_rate, default=None, help="gait loop rate, Hz (1..500)")
     serve.add_argument("--headless", action=argparse.BooleanOptionalAction, default=None,
                        help="API only, no 3D scene")
     serve.add_argument("--config", type=Path, default=None, help="robot config TOML")
     serve.add_argument("--deadman-s", type=_deadman_s, default=None,
-                       help="heartbeat timeout, s; 0 turns the deadman off")
+                       help="heartbeat timeout, s (0.05..60); 0 turns the deadman off")
     serve.add_argument("--data-dir", type=_data_dir, default=None,
                        help="where trials are recorded, one folder each (default ./trials)")
     serve.add_argument("--foxglove-port", type=_port, default=None,
@@ -168,31 +159,33 @@ def build_parser() -> argparse.ArgumentParser:
     serve.set_defaults(func=_serve)
 
     emulate = sub.add_parser("emulate", help="run the Protocol 2.0 servo emulator on a pty")
-    emulate.add_argument("--baud", type=int, default=DEFAULT_BAUD)
+    emulate.add_argument("--baud", type=_baud, default=DEFAULT_BAUD)
     emulate.add_argument("--config", type=Path, help="robot config TOML (motor ID plan)")
-    emulate.add_argument("--drop-motor", type=int, action="append", default=[], metavar="ID",
+    emulate.add_argument("--drop-motor", type=_motor_id, action="append", default=[], metavar="ID",
                          help="never answer for this motor ID (repeatable)")
-    emulate.add_argument("--corrupt-crc-every", type=int, default=0, metavar="K",
+    emulate.add_argument("--corrupt-crc-every", type=_corrupt_every, default=0, metavar="K",
                          help="corrupt the CRC of every K-th reply")
-    emulate.add_argument("--overload-motor", type=int, action="append", default=[], metavar="ID",
+    emulate.add_argument("--overload-motor", type=_motor_id, action="append", default=[], metavar="ID",
                          help="raise the overload error bit on this motor (repeatable)")
-    emulate.add_argument("--latency-ms", type=float, default=0.0, help="extra delay before each reply")
+    emulate.add_argument("--latency-ms", type=_latency_ms, default=0.0,
+                         help="extra delay before each reply, ms (0..1000)")
     emulate.add_argument("--no-pacing", action="store_true", help="reply at once instead of at wire speed")
-    emulate.add_argument("--realtime-priority", type=int, default=EMULATOR_REALTIME_PRIORITY, metavar="P",
+    emulate.add_argument("--realtime-priority", type=_emulator_priority, default=EMULATOR_REALTIME_PRIORITY,
+                         metavar="P",
                          help=f"SCHED_FIFO priority of the paced wire thread, 1..99; 0: time-shared (default "
                               f"{EMULATOR_REALTIME_PRIORITY}; needs CAP_SYS_NICE or an rtprio limit)")
     emulate.set_defaults(func=_emulate)
 
     scan = sub.add_parser("scan", help="list the servos that answer on a bus")
     scan.add_argument("--device", required=True)
-    scan.add_argument("--baud", type=int, default=DEFAULT_BAUD)
+    scan.add_argument("--baud", type=_baud, default=DEFAULT_BAUD)
     scan.set_defaults(func=_scan)
 
     calibrate = sub.add_parser(
         "calibrate", help="store present positions as zeros (robot straight, planes aligned)"
     )
     calibrate.add_argument("--device", required=True)
-    calibrate.add_argument("--baud", type=int, default=DEFAULT_BAUD)
+    calibrate.add_argument("--baud", type=_baud, default=DEFAULT_BAUD)
     calibrate.add_argument("--config", type=Path, required=True)
     calibrate.set_defaults(func=_calibrate)
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -27,6 +26,7 @@ from hardware.config import (
     config_from_dict,
     default_config,
     load_config,
+    read_config_toml,
 )
 from server.core.config import ControllerConfig
 
@@ -74,7 +74,7 @@ class ServerOptions:
         if not isinstance(self.host, str) or not self.host:
             raise ValueError(f"host must be a non-empty string, got {self.host!r}")
         if isinstance(self.port, bool) or not isinstance(self.port, int) or not 1 <= self.port <= 65535:
-            raise ValueError(f"port must be an integer in 1..65535, got {self.port!r}")
+            raise ValueError(f"port must be an integer in 1..65535 (a TCP port), got {self.port!r}")
         if not isinstance(self.headless, bool):
             raise ValueError(f"headless must be true or false, got {self.headless!r}")
         if isinstance(self.data_dir, str) and self.data_dir.strip():  # a TOML string
@@ -85,10 +85,12 @@ class ServerOptions:
             raise ValueError(f"data_dir must be a directory, got {str(self.data_dir)!r}, which is a file")
         fp = self.foxglove_port
         if fp is not None and (isinstance(fp, bool) or not isinstance(fp, int) or not 1 <= fp <= 65535):
-            raise ValueError(f"foxglove_port must be an integer in 1..65535 (or unset: off), got {fp!r}")
+            raise ValueError(f"foxglove_port must be an integer in 1..65535 (a TCP port; unset: off), "
+                             f"got {fp!r}")
         fps = self.scene_fps
         if isinstance(fps, bool) or not isinstance(fps, int | float) or not 1 <= fps <= 60:  # refuses nan
-            raise ValueError(f"scene_fps must be a number in 1..60, got {fps!r}")
+            raise ValueError(f"scene_fps must be a number in 1..60 (60: a display's refresh; each frame "
+                             f"costs the scene once per viewer), got {fps!r}")
 
 
 MAX_SIM_SPEED = 1000.0
@@ -290,21 +292,24 @@ def _validator(name: str) -> Callable[[Any], Any]:
     return lambda v: _check_top(name, v)
 
 
+def check_setting(name: str, value: Any) -> Any:
+    """``value`` checked as the setting ``name`` (a dotted name of :data:`SETTING_NAMES` that flags or
+    overrides may set) and normalised, by the same check a TOML value gets; ValueError names the setting,
+    the bound and the value. The command line's flag types call it, so a flag is refused while parsing."""
+    if name not in _SETTABLE or name == "bus.baud":
+        raise ValueError(f"check_setting: {name!r} is not a setting checked alone")
+    return _validator(name)(value)
+
+
 def _read_robot(path: Path | None) -> tuple[RobotConfig, Mapping[str, Any]]:
     """The robot config and the raw TOML it came from (empty when there is no file)."""
     if path is None:
         return default_config(), {}
     try:
-        text = path.read_text()
+        raw = read_config_toml(path)  # size-bounded before it is parsed (hardware.config.MAX_TOML_BYTES)
     except FileNotFoundError:
         # The hardware layer's rule: a config that does not exist yet means the defaults.
         return load_config(path), {}
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the config: {exc.strerror or exc}") from exc
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
     return config_from_dict(raw, source=path), raw
 
 

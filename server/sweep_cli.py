@@ -74,10 +74,19 @@ def run_sweep(grid_path: Path, *, out: Path | None = None, workers: int | None =
     if runs.is_dir() and any(runs.iterdir()):
         _err(f"{out_dir} already holds a sweep ({runs}); give another --out")
         return EXIT_BAD
+    from hardware.config import read_toml_text
+
+    path = Path(grid_path)
+    try:  # read again to copy them (size-bounded like the first read: a file may have changed since)
+        grid_toml = read_toml_text(path)
+        path = grid.config_path or path
+        config_toml = read_toml_text(grid.config_path) if grid.config_path else None
+    except (OSError, ValueError) as exc:  # TomlTooLargeError and UnicodeDecodeError are ValueErrors
+        _err(f"{path}: cannot read it again to copy it: {getattr(exc, 'strerror', None) or exc}")
+        return EXIT_BAD
     try:
         runs.mkdir(parents=True, exist_ok=True)
-        (out_dir / "grid.toml").write_text(Path(grid_path).read_text(encoding="utf-8"), encoding="utf-8")
-        config_toml = grid.config_path.read_text(encoding="utf-8") if grid.config_path else None
+        (out_dir / "grid.toml").write_text(grid_toml, encoding="utf-8")
     except OSError as exc:
         _err(f"cannot write {out_dir}: {exc.strerror or exc}")
         return EXIT_BAD

@@ -3,15 +3,17 @@ and `milr serve --print-config` / out-of-range flags as a real subprocess."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
-from hardware.config import DEFAULT_BAUD, ConfigError
-from server.core.config import ControllerConfig
+from hardware.config import DEFAULT_BAUD, MAX_TOML_BYTES, ConfigError, load_config
+from server.core.config import CONFIG_BOUNDS, ControllerConfig
 from server.settings import SETTING_NAMES, ServerOptions, Settings, format_settings, load_settings
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -145,13 +147,14 @@ def test_a_wrong_typed_value_is_refused_naming_key_and_value(
 
 def test_an_out_of_range_file_value_is_refused_even_when_a_flag_overrides_it(tmp_path: Path) -> None:
     path = _toml(tmp_path, "[controller]\nrate_hz = 5000\n")
-    with pytest.raises(ConfigError, match=r"\[controller\] rate_hz must be in \(0, 1000\], got 5000") as info:
+    refused = r"\[controller\] rate_hz must be in \[1, 500\] Hz \(.*\), got 5000"
+    with pytest.raises(ConfigError, match=refused) as info:
         load_settings(config_path=path, flags={"controller.rate_hz": 50.0})
     assert str(path) in str(info.value)
 
 
 def test_bad_flag_and_override_values_name_their_layer() -> None:
-    with pytest.raises(ValueError, match=r"flag --rate: rate_hz must be in \(0, 1000\], got 0"):
+    with pytest.raises(ValueError, match=r"flag --rate: rate_hz must be in \[1, 500\] Hz \(.*\), got 0"):
         load_settings(flags={"controller.rate_hz": 0.0})
     with pytest.raises(ValueError, match=r"flag --baud: bus\.baud: 12345 is not a Dynamixel rate"):
         load_settings(flags={"bus.baud": 12345})
@@ -232,8 +235,12 @@ def test_milr_serve_print_config_shows_effective_values_and_sources(tmp_path: Pa
     ("args", "flag", "bound", "value"),
     [
         (("--port", "70000"), "--port", "1..65535", "70000"),
-        (("--rate", "0"), "--rate", "(0, 1000]", "0"),
-        (("--deadman-s", "-1"), "--deadman-s", ">= 0", "-1"),
+        (("--rate", "0"), "--rate", "rate_hz must be in [1, 500] Hz", "got 0"),
+        (("--rate", "501"), "--rate", "rate_hz must be in [1, 500] Hz", "got 501"),
+        (("--rate", "nan"), "--rate", "rate_hz must be a finite number", "nan"),
+        (("--deadman-s", "-1"), "--deadman-s", "deadman_s must be 0 (off) or in [0.05, 60] s", "got -1"),
+        (("--deadman-s", "0.01"), "--deadman-s", "deadman_s must be 0 (off) or in [0.05, 60] s", "got 0.01"),
+        (("--deadman-s", "61"), "--deadman-s", "deadman_s must be 0 (off) or in [0.05, 60] s", "got 61"),
         (("--deadman-s", "inf"), "--deadman-s", "finite", "inf"),
         (("--baud", "12345"), "--baud", "1000000", "12345"),
         (("--scene-fps", "0.5"), "--scene-fps", "1..60", "0.5"),
@@ -269,3 +276,116 @@ def test_allowed_origins_come_from_the_server_table_and_must_be_origins(tmp_path
         cfg.write_text(f"[server]\nallowed_origins = {bad}\n")
         with pytest.raises(ConfigError, match="allowed_origins"):
             load_settings(config_path=cfg)
+
+
+# ---------------------------------------------------------------- every numeric setting has a bound
+
+def _just_outside(name: str) -> list[float]:
+    b = CONFIG_BOUNDS[name]
+    step = 1e-6 * max(1.0, abs(b.hi))
+    low = [b.lo] if b.lo_open else [b.lo - step]
+    if b.off is not None and b.off in low:
+        low = []
+    return [*low, b.hi + step, 1e12, -1e12]
+
+
+@pytest.mark.parametrize("name", sorted(CONFIG_BOUNDS))
+def test_every_bound_holds_alike_in_the_file_and_as_an_override_naming_the_bound_and_the_value(
+        tmp_path: Path, name: str) -> None:
+    b = CONFIG_BOUNDS[name]
+    for value in (b.lo if not b.lo_open else b.lo + 1e-6, b.hi):
+        path = _toml(tmp_path, f"[controller]\n{name} = {value!r}\n")
+        assert getattr(load_settings(config_path=path).controller, name) == pytest.approx(value)
+    rng = f"{'(' if b.lo_open else '['}{b.lo:g}, {b.hi:g}]"
+    for value in _just_outside(name):
+        expected = f"{name} must be {'0 (off) or ' if b.off is not None else ''}in {rng}"
+        path = _toml(tmp_path, f"[controller]\n{name} = {value!r}\n")
+        with pytest.raises(ConfigError) as from_file:
+            load_settings(config_path=path)
+        with pytest.raises(ValueError) as from_override:
+            load_settings(overrides={name: value})
+        # One check, one message, whichever layer brought the value in; it ends with the bound's reason.
+        tail = f"{expected}{' ' + b.unit if b.unit else ''} ({b.why}), got {value:g}"
+        assert str(from_file.value) == f"{path}: [controller] {tail}"
+        assert str(from_override.value) == f"override controller.{name}: {tail}"
+
+
+def test_the_deadman_takes_0_for_off_and_nothing_between_0_and_its_floor() -> None:
+    assert load_settings(flags={"controller.deadman_s": 0.0}).controller.deadman_s == 0.0
+    assert load_settings(flags={"controller.deadman_s": 0.05}).controller.deadman_s == 0.05
+    refused = r"^flag --deadman-s: deadman_s must be 0 \(off\) or in \[0\.05, 60\] s"
+    with pytest.raises(ValueError, match=refused):
+        load_settings(flags={"controller.deadman_s": 0.001})
+
+
+def test_a_flag_is_refused_by_the_same_check_as_the_file(tmp_path: Path) -> None:
+    path = _toml(tmp_path, "[controller]\nrate_hz = 600\n")
+    with pytest.raises(ConfigError) as from_file:
+        load_settings(config_path=path)
+    proc = _milr_serve("--print-config", "--rate", "600")
+    assert proc.returncode == 2
+    message = str(from_file.value).split("] ", 1)[1]  # after "<path>: [controller] "
+    assert f"argument --rate: {message}" in proc.stderr, (message, proc.stderr)
+
+
+# ---------------------------------------------------------------- every TOML is read with a size bound
+
+def _big(path: Path, size: int) -> Path:
+    # Valid TOML of the given size (a comment), so only the bound can refuse it.
+    path.write_bytes(b"#" + b"x" * (size - 2) + b"\n")
+    return path
+
+
+def test_a_robot_config_over_the_size_bound_is_refused_before_it_is_parsed(tmp_path: Path) -> None:
+    size = MAX_TOML_BYTES + 1
+    path = _big(tmp_path / "robot.toml", size)
+    expected = f"{path}: the file is {size} bytes, over the {MAX_TOML_BYTES}-byte bound of a TOML file"
+    with pytest.raises(ConfigError) as info:
+        load_settings(config_path=path)
+    assert str(info.value) == expected
+    with pytest.raises(ConfigError) as info:
+        load_config(path)  # the hardware layer's own reader (milr emulate, milr calibrate)
+    assert str(info.value) == expected
+    proc = _milr_serve("--print-config", "--config", str(path))
+    assert proc.returncode == 2 and proc.stderr.strip() == f"milr serve: {expected}", proc.stderr
+    _big(path, MAX_TOML_BYTES)  # at the bound: read and parsed
+    assert load_settings(config_path=path).config_path == path
+
+
+def test_a_trial_script_and_a_sweep_grid_over_the_size_bound_are_refused(tmp_path: Path) -> None:
+    from server.trials.script import ScriptError, load_script
+    from server.trials.sweep import GridError, load_grid
+
+    size = MAX_TOML_BYTES + 10
+    script = _big(tmp_path / "trial.toml", size)
+    with pytest.raises(ScriptError) as info:
+        load_script(script)
+    assert str(script) in str(info.value) and f"{size} bytes" in str(info.value)
+    assert f"{MAX_TOML_BYTES}-byte bound" in str(info.value)
+    grid = _big(tmp_path / "grid.toml", size)
+    with pytest.raises(GridError) as grid_info:
+        load_grid(grid)
+    assert str(grid) in str(grid_info.value) and f"{size} bytes" in str(grid_info.value)
+    assert f"{MAX_TOML_BYTES}-byte bound" in str(grid_info.value)
+
+
+def test_a_config_that_is_not_a_regular_file_is_refused_without_waiting(tmp_path: Path) -> None:
+    fifo = tmp_path / "robot.toml"
+    os.mkfifo(fifo)  # nobody writes: a plain open() would wait for a writer for ever
+    out: list[BaseException | None] = []
+
+    def load() -> None:
+        try:
+            load_settings(config_path=fifo)
+            out.append(None)
+        except BaseException as exc:
+            out.append(exc)
+
+    thread = threading.Thread(target=load, daemon=True)
+    thread.start()
+    thread.join(timeout=10.0)
+    assert not thread.is_alive(), "reading the config blocked on a FIFO"
+    assert isinstance(out[0], ConfigError) and str(out[0]) == (
+        f"{fifo}: cannot read the config: {fifo} is not a regular file")
+    with pytest.raises(ConfigError, match="is not a regular file"):
+        load_settings(config_path=Path("/dev/zero"))  # endless: the bound alone would also stop it

@@ -13,6 +13,88 @@ TRANSITION_MODES: tuple[str, ...] = ("home", "compliant")
 
 
 @dataclass(frozen=True)
+class ConfigBound:
+    """The range of one numeric ControllerConfig field, in its own unit, and why."""
+
+    lo: float
+    hi: float
+    unit: str
+    why: str
+    """The reason for the range, quoted when a value is refused."""
+    lo_open: bool = False
+    """The lower end itself is refused (a fraction that must be above 0)."""
+    off: float | None = None
+    """One value outside the range that is allowed and means "off" (the deadman's 0)."""
+
+    def check(self, name: str, value: float) -> None:
+        """ValueError naming ``name``, the range with its reason and ``value``, unless it is in range."""
+        if value == self.off:
+            return
+        above = value > self.lo if self.lo_open else value >= self.lo
+        if above and value <= self.hi:
+            return
+        rng = f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]{' ' + self.unit if self.unit else ''}"
+        off = f"{self.off:g} (off) or " if self.off is not None else ""
+        raise ValueError(f"{name} must be {off}in {rng} ({self.why}), got {value:g}")
+
+
+CONFIG_BOUNDS: dict[str, ConfigBound] = {
+    # One tick's bus transactions (a goal write and the state reads of 15 motors) take 4.2 ms of wire at
+    # 1 Mbps (238 ticks/s, docs/hardware.md) and about a quarter of that at the U2D2's 4 Mbps: 500 Hz is
+    # what the fastest bus carries. Below 1 Hz a tick outlasts the default start ramp (1 s) and deadman
+    # (0.5 s), and the twin's lockstep period would pass its 1 s bound.
+    "rate_hz": ConfigBound(1.0, 500.0, "Hz", "slower, a tick outlasts the start ramp and the deadman; "
+                                             "faster than the 4 Mbps bus carries a tick's transactions"),
+    # The deadman is checked once a tick and a heartbeat crosses HTTP and a thread pool: under 50 ms
+    # (5 ticks at 100 Hz) a live holder cannot keep it. Past a minute it is no deadman: 0 says so.
+    "deadman_s": ConfigBound(0.05, 60.0, "s", "a live holder can keep it; past a minute it is no deadman",
+                             off=0.0),
+    "transition_G": ConfigBound(0.0, 3.0, "", "the G bound of the gait table"),
+    # Each state is encoded once on the event loop and offered to every client; above a display's 60 Hz
+    # that is cost with nothing to show.
+    "ws_rate_hz": ConfigBound(1.0, 60.0, "Hz", "up to a display's refresh"),
+    # Slews: from a minute for a whole range to a few ticks; the feasible ramp (kinematics.ramp_limits)
+    # caps what the spools are asked for whatever the setting.
+    "amplitude_slew_deg_s": ConfigBound(1.0, 1000.0, "deg/s", "a 60 deg amplitude within a minute, up to "
+                                                              "the whole bend range in 0.14 s"),
+    "xi_slew_per_s": ConfigBound(0.01, 25.0, "1/s", "xi's whole range (0 to 2.5) within 250 s down to "
+                                                    "a tenth of a second"),
+    "G_slew_per_s": ConfigBound(0.01, 30.0, "1/s", "G's whole range (0 to 3) within 300 s down to a tenth "
+                                                   "of a second"),
+    "roll_speed_slew_deg_s2": ConfigBound(1.0, 1000.0, "deg/s^2", "the roll speed's 60 deg/s within a "
+                                                                  "minute, up to within 0.06 s"),
+    # Under 50 ms (5 ticks at 100 Hz) the envelope is a step, not a ramp; nobody waits a minute for a stop.
+    "ramp_s": ConfigBound(0.05, 60.0, "s", "5 ticks at 100 Hz up to a minute"),
+    "speed_margin": ConfigBound(0.0, 1.0, "", "a fraction of each motor's no-load speed", lo_open=True),
+    # A retry of a dead motor costs it a timeout: under 10 ms the loop does nothing else; past a minute a
+    # motor that is back is not seen.
+    "fault_retry_s": ConfigBound(0.01, 60.0, "s", "one tick up to a minute"),
+    "warning_ttl_s": ConfigBound(0.5, 3600.0, "s", "long enough to be seen at 20 states a second, at most "
+                                                    "an hour"),
+    # The gait thread starts a command at its next tick; a reconnect on the real bus takes up to about
+    # 1.5 s (docs/twin.md lists the backend calls). Past a minute the HTTP client has long given up.
+    "command_timeout_s": ConfigBound(0.1, 60.0, "s", "ten ticks at 100 Hz up to a minute"),
+    # A page heartbeats every 0.2 s, so below that a live page can lose its lease to a takeover; scripts
+    # heartbeat faster (tests go down to 50 ms).
+    "lease_stale_s": ConfigBound(0.05, 3600.0, "s", "5 ticks at 100 Hz up to an hour"),
+    # One encoder tick is 15 um of cable: a tolerance under it faults on the first move (tests use that);
+    # more than 100 mm is more than a cable's whole travel across a joint.
+    "tracking_tol_mm": ConfigBound(0.001, 100.0, "mm", "a micrometre up to more than a cable's whole "
+                                                       "travel"),
+    "tracking_tol_deg": ConfigBound(0.01, 180.0, "deg", "under one encoder tick up to half a turn"),
+    "tracking_hold_s": ConfigBound(0.01, 60.0, "s", "one tick at 100 Hz up to a minute"),
+    "straighten_confirm_s": ConfigBound(0.1, 600.0, "s", "ten ticks up to ten minutes"),
+    "band_tol_deg": ConfigBound(0.01, 30.0, "deg", "under one encoder tick up to a third of the bend range"),
+    # Present Load is a percentage of the motor's maximum torque.
+    "taut_load_pct": ConfigBound(0.0, 100.0, "%", "Present Load is a percentage of the maximum torque"),
+    "load_margin_pct": ConfigBound(0.0, 100.0, "%", "Present Load is a percentage of the maximum torque",
+                                   lo_open=True),
+}
+"""Every numeric ControllerConfig field but ``realtime_priority`` (0..99, ``hardware.os_thread``) -> its
+range. The settings layer checks a TOML value, a flag and an override through the same table."""
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """Every tunable of the gait loop, its safety layer and the telemetry stream."""
 
@@ -83,38 +165,12 @@ class ControllerConfig:
                     raise ValueError(f"{f.name} must be a string, got {v!r}")
             elif isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v)):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
-        if self.taut_load_pct < 0:
-            raise ValueError(f"taut_load_pct must be >= 0, got {self.taut_load_pct:g}")
         if self.transition_mode not in TRANSITION_MODES:
             raise ValueError(f"transition_mode must be one of {', '.join(TRANSITION_MODES)}, "
                              f"got {self.transition_mode!r}")
         check_realtime_priority(self.realtime_priority)
-        if self.rate_hz <= 0 or self.rate_hz > 1000:
-            raise ValueError(f"rate_hz must be in (0, 1000], got {self.rate_hz:g}")
-        if self.deadman_s < 0:
-            raise ValueError(f"deadman_s must be >= 0 (0 turns it off), got {self.deadman_s:g}")
-        if not 0 < self.speed_margin <= 1:
-            raise ValueError(f"speed_margin must be in (0, 1], got {self.speed_margin:g}")
-        for name in (
-            "ws_rate_hz",
-            "amplitude_slew_deg_s",
-            "xi_slew_per_s",
-            "G_slew_per_s",
-            "roll_speed_slew_deg_s2",
-            "ramp_s",
-            "fault_retry_s",
-            "warning_ttl_s",
-            "command_timeout_s",
-            "lease_stale_s",
-            "tracking_tol_mm",
-            "tracking_tol_deg",
-            "tracking_hold_s",
-            "straighten_confirm_s",
-            "band_tol_deg",
-            "load_margin_pct",
-        ):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name):g}")
+        for name, bound in CONFIG_BOUNDS.items():
+            bound.check(name, getattr(self, name))
 
     @property
     def thresholds(self) -> kin.MeasurementThresholds:

@@ -18,6 +18,7 @@ from types import MappingProxyType
 from typing import Any
 
 import kinematics as kin
+from hardware.config import TomlTooLargeError, read_toml_text
 from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, default_gait, gait_to_user
 from server.core.commands import SetMorphology
 from server.core.config import TRANSITION_MODES, ControllerConfig
@@ -131,7 +132,9 @@ def read_script(path: Path | str) -> dict[str, Any]:
     """The raw TOML of a script (ScriptError when it cannot be read or parsed)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = read_toml_text(p)  # size-bounded before it is parsed (hardware.config.MAX_TOML_BYTES)
+    except TomlTooLargeError as exc:
+        raise ScriptError(p, str(exc)) from None
     except OSError as exc:
         raise ScriptError(p, f"cannot read the script: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:

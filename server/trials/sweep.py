@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from hardware.arenas import Arena
+from hardware.config import TomlTooLargeError, read_toml_text
 from server.core.bounds import GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS
 from server.core.config import ControllerConfig
 
@@ -145,7 +146,9 @@ def load_grid(path: Path | str, *, config_path: Path | None = None) -> Grid:
     ``[sweep] config``. Raises GridError."""
     p = Path(path)
     try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        raw = tomllib.loads(read_toml_text(p))  # size-bounded first (hardware.config.MAX_TOML_BYTES)
+    except TomlTooLargeError as exc:
+        raise GridError(p, None, str(exc)) from None
     except OSError as exc:
         raise GridError(p, None, f"cannot read the grid: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:

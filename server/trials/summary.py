@@ -129,8 +129,19 @@ def run_job(job: Mapping[str, Any], *, pool: ChildPool, timeout_s: float, wait_s
             answer = None
         if isinstance(answer, dict):
             return answer
+    if done.returncode < 0:  # a signal to the whole process group (Ctrl-C, a service manager's stop)
+        raise JobError(f"the {job['job']} process was stopped by {_signal_name(-done.returncode)}", busy=True)
     tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
     raise JobError(f"the {job['job']} process failed (exit {done.returncode}): {tail}"[:400])
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
 
 
 def summarize_in_child(folder: Path, *, title: str, tolerance_deg: float | None = None,

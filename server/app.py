@@ -241,6 +241,10 @@ class _Signals:
             _say(f"milr: {name}: shutting down (a second signal forces the exit)")
             if self.server is not None:
                 self.server.should_exit = True
+            if self.console.store is not None:
+                # Report and CSV children end now and their callers are answered (a stop request gets its
+                # trial, with why the report is missing), not a 500 after uvicorn's grace period. No lock.
+                self.console.store.shutdown(f"the server is shutting down ({name})")
             return
         loop = self.console.controller.loop
         loop.estop_from_signal = True

@@ -164,7 +164,7 @@ ROUTES = (
     ("POST", "/api/trials"), ("POST", "/api/trials/current/stop"), ("GET", "/api/trials"),
     ("GET", "/api/trials/{trial_id}"), ("GET", "/api/trials/{trial_id}/mcap"),
     ("GET", "/api/trials/{trial_id}/csv"), ("GET", "/api/trials/{trial_id}/report.html"),
-    ("GET", "/api/arena"), ("PUT", "/api/arena"),
+    ("GET", "/api/arena"), ("PUT", "/api/arena"), ("GET", "/api/robot"), ("GET", "/api/scene"),
 )
 """Every operation of the schema; ``test_every_endpoint_is_fuzzed`` keeps the list complete."""
 

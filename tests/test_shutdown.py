@@ -142,7 +142,10 @@ def test_the_signal_handler_takes_no_lock_and_cuts_torque_before_a_forced_exit(
         grant = c.acquire_lease("ci")
         c.submit(Run(), source="test", lease_id=grant.lease_id)
         wait_until(lambda: c.snapshot().motion == "running", what="running")
+        assert console.store is not None and console.store.stopping is None
         assert two_signals(holding=True) == [128 + signal.SIGINT]
+        # The first signal ended the report and CSV children too: a stop waiting for its report is answered.
+        assert console.store.stopping == "the server is shutting down (SIGINT)"
         held = capfd.readouterr().err
         assert "milr: SIGINT: shutting down (a second signal forces the exit)" in held
         cut = c.loop.estop_latched and c.loop.estop_confirmed

@@ -314,6 +314,37 @@ class Released(BaseModel):
     released: str = Field(description="Name of the former holder.")
 
 
+class Geometry(BaseModel):
+    """The robot's geometry in API units (``kinematics.RobotGeometry``; Table I of the paper, and the
+    cable geometry to calibrate)."""
+
+    n_joints: int = Field(description="Bending joints N (modules - 1).")
+    module_length_mm: float = Field(description="Length of one module, mm.")
+    diameter_mm: float = Field(description="Body diameter, mm.")
+    cable_offset_mm: float = Field(description="Cable offset from the body axis Lc, mm.")
+    joint_offset_mm: float = Field(description="Joint offset Lj, mm.")
+    pulley_radius_mm: float = Field(description="Spool pulley radius, mm.")
+    slack_mm_per_rad: float = Field(description="Slack l0 per radian of compliance band (Eq. 2), mm/rad.")
+    bend_limit_deg: float = Field(description="Bend limit of each joint, degrees.")
+    roll_gear_ratio: float = Field(description="Rolling base gear ratio (worm, 1:13).")
+
+
+class MotorPlan(BaseModel):
+    """Which Dynamixel ID drives what, per joint i = 0..N-1 from the head."""
+
+    cable_left: list[int]
+    cable_right: list[int]
+    roll: list[int]
+
+
+class RobotInfo(BaseModel):
+    """``GET /api/robot``: what a client needs to draw the body."""
+
+    geometry: Geometry
+    backend: str = Field(description="emulator, dynamixel or sim.")
+    motor_ids: MotorPlan | None = Field(description="The ID plan, or null for a backend without one.")
+
+
 class Health(BaseModel):
     """The server answers."""
 

@@ -53,12 +53,18 @@ class TrialChoice:
     path: Path
 
 
-def list_trials(root: Path) -> list[TrialChoice]:
-    """The recordings of the data directory ``root`` (``TrialStore``'s listing, newest first), each
-    labelled with its status and length; a trial whose MCAP is missing is left out."""
+REPLAY_CHOICES = 100
+"""How many of the newest trials the Replay tab offers (a data directory may hold thousands)."""
+
+
+def list_trials(root: Path, *, limit: int = REPLAY_CHOICES) -> list[TrialChoice]:
+    """The newest ``limit`` recordings of the data directory ``root`` (one page of ``TrialStore``'s
+    index, newest first), each labelled with its status and length; a trial whose MCAP is missing is
+    left out."""
     store = TrialStore(root)
     out: list[TrialChoice] = []
-    for info in store.list():
+    infos, _ = store.page(limit=limit)
+    for info in infos:
         path = store.mcap_path(info.id)
         if path.is_file():
             out.append(TrialChoice(label=f"{info.id} ({info.status}, {info.duration_s:.0f} s)", path=path))

@@ -300,6 +300,11 @@ class TrialStore:
         self.save(info, sync=True)
         return info
 
+    @property
+    def stopping(self) -> str | None:
+        """Why :meth:`shutdown` was called (None while the server runs)."""
+        return self._stopping
+
     def shutdown(self, reason: str) -> None:
         """The server is stopping: end the report and CSV children (their callers are answered at once,
         the trial saved with ``reason`` as why its report is missing) and stop recovery after the file

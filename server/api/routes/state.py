@@ -10,7 +10,7 @@ from fastapi.responses import Response
 
 import kinematics as kin
 from server.api.deps import ControllerDep
-from server.api.schemas import Health, Morphologies, StateModel
+from server.api.schemas import Health, Morphologies, RobotInfo, StateModel
 from server.api.telemetry import encode_state
 from server.core.bounds import limits_dict
 
@@ -29,7 +29,8 @@ async def state(controller: ControllerDep) -> Response:
     return Response(content=encode_state(controller.snapshot()), media_type="application/json")
 
 
-@router.get("/robot", summary="The robot's geometry (millimetres, degrees) and its motor ID plan")
+@router.get("/robot", response_model=RobotInfo,
+            summary="The robot's geometry (millimetres, degrees) and its motor ID plan")
 async def robot(controller: ControllerDep) -> dict[str, Any]:
     g = controller.geometry
     ids = controller.motor_ids

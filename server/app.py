@@ -145,7 +145,8 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
                           token=token, public_url=public_url(host, settings.server.port))
         routers.append(viser_proxy_router(scene=scene_link, token=token))
     app = create_app(controller, token=token, web_root=web_root, routers=routers,
-                     allowed_origins=settings.server.allowed_origins)
+                     allowed_origins=settings.server.allowed_origins,
+                     scene_rate_hz=None if scene_link is None else settings.server.scene_fps)
     app.state.scene_link = scene_link
     store = TrialStore(settings.server.data_dir)
     recorder = TrialRecorder(controller, store, metadata=trial_metadata(settings))

@@ -241,3 +241,31 @@ def test_kinematics_geometry_survives_the_api_units() -> None:
     back = geometry_from_user(user)
     assert back.n_joints == 4 and math.isclose(back.module_length_m, 0.1)
     assert math.isclose(back.bend_limit_rad, 60 * DEG)
+
+
+def test_the_scene_process_streams_at_its_frame_rate_and_the_page_at_the_shared_rate() -> None:
+    """The scene's /ws (told apart by its secret) comes from a hub at --scene-fps; every other client
+    shares the ws_rate_hz hub. Counted in ticks of the 100 Hz loop, not in wall time."""
+    from websockets.sync.client import connect as ws_connect
+
+    from tests.e2e.stack import running_stack
+
+    with running_stack(overrides={"server.scene_fps": 25.0, "ws_rate_hz": 10.0}) as stack:
+        client = stack.scene.controller
+        assert isinstance(client, BackendClient)
+        ticks: list[int] = []
+        unsubscribe = client.subscribe(lambda s: ticks.append(s.tick))
+        page: list[int] = []
+        with ws_connect(f"{stack.ws_url}/ws", open_timeout=10) as ws:
+            while len(page) < 12:
+                page.append(int(json.loads(ws.recv(timeout=10))["tick"]))
+        wait_until(lambda: len(ticks) >= 12, what="the scene's states")
+        unsubscribe()
+
+    def steps(seen: list[int]) -> list[int]:
+        return sorted({b - a for a, b in zip(seen[1:-1], seen[2:], strict=False)})
+
+    # Every 4th tick for the scene (100/25), every 10th for the page (100/10); a skipped period or a
+    # dropped snapshot only makes a step a multiple.
+    assert steps(ticks)[0] == 4 and all(d % 4 == 0 for d in steps(ticks)), steps(ticks)
+    assert steps(page)[0] == 10 and all(d % 10 == 0 for d in steps(page)), steps(page)

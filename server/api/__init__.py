@@ -50,11 +50,13 @@ def create_app(
     web_root: Path | None = None,
     routers: Sequence[APIRouter] = (),
     allowed_origins: Sequence[str] = (),
+    scene_rate_hz: float | None = None,
 ) -> FastAPI:
     """The app over ``controller``. ``token`` None means no auth (loopback bind).
 
     ``allowed_origins`` are origins (``scheme://host[:port]``) besides the server's own that may send
-    state-changing requests and open WebSockets (``server.api.guard``).
+    state-changing requests and open WebSockets (``server.api.guard``). ``scene_rate_hz``: the 3D
+    scene's process gets its state stream at this rate (None: at ``ws_rate_hz`` like every client).
 
     ``routers`` (e.g. the viser proxy) are included after the API and before the console page,
     which is mounted at ``/`` last so that it only answers what no route matched.
@@ -64,15 +66,24 @@ def create_app(
         loop_rate_hz=controller.config.rate_hz,
         ws_rate_hz=controller.config.ws_rate_hz,
     )
+    # The 3D scene's process draws up to scene_rate_hz frames a second: its /ws stream (told apart by
+    # the scene's secret, server.api.scene_link) comes from a hub of its own at that rate.
+    scene_hub = None if scene_rate_hz is None else TelemetryHub(
+        subscribe=controller.subscribe, loop_rate_hz=controller.config.rate_hz,
+        ws_rate_hz=min(scene_rate_hz, controller.config.rate_hz),
+    )
+    hubs = [h for h in (hub, scene_hub) if h is not None]
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         install_redaction()  # at startup: after uvicorn has configured its loggers
-        hub.attach(asyncio.get_running_loop())
+        for h in hubs:
+            h.attach(asyncio.get_running_loop())
         try:
             yield
         finally:
-            hub.detach()
+            for h in hubs:
+                h.detach()
 
     # /docs and /redoc with Swagger UI and ReDoc served from the installed package: lab networks are
     # often offline, and a CDN would see every visit.
@@ -80,6 +91,7 @@ def create_app(
                          lifespan=lifespan, static_url="/docs-assets")
     app.state.controller = controller
     app.state.hub = hub
+    app.state.scene_hub = scene_hub
     app.state.token = token
     install_error_handlers(app)
     app.include_router(api_router())

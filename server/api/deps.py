@@ -30,6 +30,11 @@ async def get_controller(conn: HTTPConnection) -> Controller:
 
 
 async def get_hub(conn: HTTPConnection) -> TelemetryHub:
+    """The telemetry hub a ``/ws`` client reads: the scene's own (at its frame rate) for the console's
+    3D scene process, else the one every client shares (``ws_rate_hz``)."""
+    scene_hub: TelemetryHub | None = getattr(conn.app.state, "scene_hub", None)
+    if scene_hub is not None and is_scene(conn):
+        return scene_hub
     hub: TelemetryHub = conn.app.state.hub
     return hub
 

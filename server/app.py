@@ -37,9 +37,11 @@ from server.api.auth import is_loopback, new_token
 from server.api.http_limits import uvicorn_limits
 from server.api.logs import install_redaction
 from server.core import Controller, MotorIds
+from server.preflight import check_ports
 from server.scene_supervisor import SceneInThread, SceneSupervisor, internal_url
 from server.settings import Settings, setting_values
 from server.trials.live import LiveServer, live_host
+from server.trials.live_origins import console_origins
 from server.trials.recorder import TrialRecorder
 from server.trials.store import TrialStore
 
@@ -155,8 +157,11 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
                       store=store, recorder=recorder)
     if settings.server.foxglove_port is not None:
         try:
+            origins = (*console_origins(settings.server.host, settings.server.port),
+                       *settings.server.allowed_origins)
             console.live = LiveServer(recorder, port=settings.server.foxglove_port,
-                                      host=live_host(settings.server.host, token=token is not None))
+                                      host=live_host(settings.server.host, token=token is not None),
+                                      allowed_origins=origins, token=token)
         except OSError:
             console.stop()
             raise
@@ -300,6 +305,7 @@ def serve(settings: Settings) -> int:
     host, port = settings.server.host, settings.server.port
     token = None if is_loopback(host) else new_token()
     try:
+        check_ports(settings)  # a busy port is found before the robot is connected and torqued
         console = build(settings, token=token)
     except (ValueError, HardwareError, OSError) as exc:  # ConfigError is a ValueError; OSError: a port
         print(f"milr serve: {exc}", file=sys.stderr)

@@ -153,5 +153,5 @@ def test_the_measurement_thresholds_come_from_the_settings() -> None:
     controller = Controller(None, geometry=kin.RobotGeometry(), config=cfg)  # type: ignore[arg-type]
     assert controller.loop.thresholds == kin.MeasurementThresholds(band_tol_deg=1.5, taut_load_pct=3.0,
                                                                    load_margin_pct=0.5)
-    with pytest.raises(ValueError, match="taut_load_pct must be >= 0"):
+    with pytest.raises(ValueError, match=r"taut_load_pct must be in \[0, 100\] %"):
         ControllerConfig(taut_load_pct=-1.0)

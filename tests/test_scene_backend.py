@@ -8,6 +8,7 @@ process runs.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import logging
 import math
@@ -263,7 +264,7 @@ def test_the_scene_process_streams_at_its_frame_rate_and_the_page_at_the_shared_
         unsubscribe()
 
     def steps(seen: list[int]) -> list[int]:
-        return sorted({b - a for a, b in zip(seen[1:-1], seen[2:], strict=False)})
+        return sorted({b - a for a, b in itertools.pairwise(seen[1:])})  # the first: the initial snapshot
 
     # Every 4th tick for the scene (100/25), every 10th for the page (100/10); a skipped period or a
     # dropped snapshot only makes a step a multiple.

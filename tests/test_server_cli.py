@@ -94,3 +94,24 @@ def _get(url: str, token: str | None) -> int:
         return httpx.get(url, params={"token": token} if token else None, timeout=2).status_code
     except httpx.TransportError:
         return 0
+
+
+def test_serve_on_a_busy_port_exits_2_before_the_robot_is_connected(tmp_path: Path) -> None:
+    import socket
+
+    holder = socket.socket()
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    holder.bind(("127.0.0.1", 0))
+    holder.listen()
+    port = holder.getsockname()[1]
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(TEST_BUS_TOML)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--headless", "--port", str(port),
+                               "--config", str(cfg)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    finally:
+        holder.close()
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"milr serve: [Errno 98] the console cannot listen on 127.0.0.1:{port}" in proc.stderr
+    assert "the port is in use; nothing was started" in proc.stderr
+    assert "MILR emulator" not in proc.stdout + proc.stderr and "gait thread" not in proc.stdout + proc.stderr

@@ -137,7 +137,7 @@ cycles = 1
     (BASE + "[grid]\nA_deg = [60, 80]\n", ["grid.A_deg", "80"]),
     (BASE + "[grid]\nA_h_deg = [30]\n", ["grid.A_h_deg", "no gait step"]),
     (BASE + "[grid]\nseed = [-1]\n", ["grid.seed", "-1"]),
-    (BASE + "[grid]\narena.spacing_m = [0.04]\n", ["arena.spacing_m=0.04", "radius_m"]),
+    (BASE + "[grid]\narena.spacing_m = [0.05]\n", ["arena.spacing_m=0.05", "radius_m"]),
     (BASE + "[grid]\narena.walls = [1]\n", ["grid.arena.walls", "unknown arena field"]),
     (BASE + "[grid]\nsettings.speed_margin = [0.5, 7]\n", ["grid.settings.speed_margin", "7"]),
     ('[sweep]\nbackend = "dynamixel"\n' + BASE, ["sweep.backend", "dynamixel"]),

@@ -37,7 +37,7 @@ from pydantic import (
 )
 
 import kinematics as kin
-from hardware.arenas import Arena
+from hardware.arenas import ARENA_BOUNDS, Arena
 from server.core import state as core_state
 from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound
 from server.core.commands import PatchGait, SetArena, SetGait, SetMorphology
@@ -223,23 +223,29 @@ class LeaseRequest(_Body):
     )
 
 
+def _arena_field(name: str, what: str) -> Any:
+    """An optional arena field, its range and reason documented from ``hardware.arenas.ARENA_BOUNDS`` (the
+    range is left to the Arena's own check, which names the field, the bound and the value)."""
+    b = ARENA_BOUNDS[name]
+    return Field(default=None, description=f"{what}; in [{b.lo:g}, {b.hi:g}] ({b.why}).")
+
+
 class ArenaRequest(_Body):
     """``PUT /api/arena``: the twin's arena (``hardware.arenas.Arena``); fields left out take its defaults."""
 
     kind: Literal["flat", "lattice", "transition"] = Field(
         description="flat ground, a post lattice, or the environment-transition course (lattice, then open "
         "ground).", examples=["lattice"])
-    friction: float | None = Field(default=None, description="Body-ground sliding friction, > 0.")
-    post_friction: float | None = Field(default=None, description="Body-post sliding friction, > 0.")
-    spacing_m: float | None = Field(default=None, description="Post centre-to-centre spacing, m, > 0.")
-    radius_m: float | None = Field(default=None, description="Post radius, m, < spacing_m / 2.")
-    rows: int | None = Field(default=None, description="Rows of posts along +x, 1 to 50.")
-    columns: int | None = Field(default=None, description="Posts per row, 1 to 50.")
-    start_m: float | None = Field(default=None, description="Head start to the first row along +x, m; "
-                                  "negative: the body starts inside the lattice.")
-    height_m: float | None = Field(default=None, description="Post height, m, > 0.")
-    open_m: float | None = Field(default=None,
-                                 description="transition only: open ground after the posts, m, >= 0.")
+    friction: float | None = _arena_field("friction", "Body-ground sliding friction")
+    post_friction: float | None = _arena_field("post_friction", "Body-post sliding friction")
+    spacing_m: float | None = _arena_field("spacing_m", "Post centre-to-centre spacing, m")
+    radius_m: float | None = _arena_field("radius_m", "Post radius, m (and < spacing_m / 2)")
+    rows: int | None = _arena_field("rows", "Rows of posts along +x")
+    columns: int | None = _arena_field("columns", "Posts per row")
+    start_m: float | None = _arena_field("start_m", "Head start to the first row along +x, m; negative: the "
+                                         "body starts inside the lattice")
+    height_m: float | None = _arena_field("height_m", "Post height, m")
+    open_m: float | None = _arena_field("open_m", "transition only: open ground after the posts, m")
 
     def to_command(self) -> SetArena:
         given = {k: v for k, v in self.model_dump().items() if v is not None}
@@ -332,15 +338,15 @@ class Geometry(BaseModel):
 class MotorPlan(BaseModel):
     """Which Dynamixel ID drives what, per joint i = 0..N-1 from the head."""
 
-    cable_left: list[int]
-    cable_right: list[int]
-    roll: list[int]
+    cable_left: list[int] = Field(description="Motor ID spooling joint i's left cable.")
+    cable_right: list[int] = Field(description="Motor ID spooling joint i's right cable.")
+    roll: list[int] = Field(description="Motor ID of joint i's rolling base.")
 
 
 class RobotInfo(BaseModel):
     """``GET /api/robot``: what a client needs to draw the body."""
 
-    geometry: Geometry
+    geometry: Geometry = Field(description="Dimensions and limits, in millimetres and degrees.")
     backend: str = Field(description="emulator, dynamixel or sim.")
     motor_ids: MotorPlan | None = Field(description="The ID plan, or null for a backend without one.")
 

@@ -202,6 +202,13 @@ async def open_page(url: str, stop: asyncio.Event, errors: list[str]) -> None:
         errors.append(f"page: {exc!r}")
 
 
+def renice_threads(pid: int, nice: int) -> None:
+    """Every time-shared thread of ``pid`` at ``nice`` (Linux keeps a niceness per thread)."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, int(task.name), nice)
+
+
 def busy_loops(n: int) -> list[subprocess.Popen[bytes]]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
@@ -219,7 +226,8 @@ class Figures:
     p99_median_ms: float = float("nan")
     worst_ms: float = float("nan")
     faults: list[str] = field(default_factory=list)
-    estop_ms: list[float] = field(default_factory=list)
+    estop_ms: list[tuple[float, float]] = field(default_factory=list)
+    """(sent -> submitted, submitted -> torque-off written) per E-STOP, ms."""
     server_cpu: float = float("nan")
     scene_cpu: float = float("nan")
     server_rss: float = float("nan")
@@ -240,9 +248,11 @@ def viser_port_of(pid: int) -> int:
     return ports[0]
 
 
-async def estop_series(http: httpx.AsyncClient, lease: str, n: int) -> tuple[list[float], list[str]]:
-    """E-STOP -> torque-off write, ms, ``n`` times (reset and run again between)."""
-    out: list[float] = []
+async def estop_series(http: httpx.AsyncClient, lease: str,
+                       n: int) -> tuple[list[tuple[float, float]], list[str]]:
+    """E-STOP -> torque-off write, ``n`` times (reset and run again between): each sample (sent ->
+    submitted by the server's handler, submitted -> torque-off written by the gait thread), ms."""
+    out: list[tuple[float, float]] = []
     notes: list[str] = []
     for _ in range(n):
         await asyncio.sleep(0.3)
@@ -255,7 +265,8 @@ async def estop_series(http: httpx.AsyncClient, lease: str, n: int) -> tuple[lis
         for _ in range(200):
             lc = (await http.get("/api/state")).json()["last_command"] or {}
             if lc.get("id") == seq and lc.get("written_t"):
-                out.append((lc["written_t"] - t0) * 1e3)
+                sub = lc["submitted_t"]
+                out.append(((sub - t0) * 1e3, (lc["written_t"] - sub) * 1e3))
                 break
             await asyncio.sleep(0.01)
         await http.post("/api/reset", headers={"X-Lease": lease})
@@ -277,6 +288,10 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
             raise RuntimeError(f"the 3D scene did not start: {scene}")
         scene_ps = psutil.Process(scene["pid"])
         server_ps = psutil.Process(served_pid)
+        if args.server_nice is not None:
+            renice_threads(served_pid, args.server_nice)
+        if args.scene_nice is not None:
+            renice_threads(scene["pid"], args.scene_nice)
         lease = (await http.post("/api/lease", json={"name": "bench_isolation"})).json()["lease"]
         met = await start_gait(http, lease)
         if met:
@@ -398,10 +413,17 @@ def report(rows: list[Figures], args: argparse.Namespace) -> None:
     row("p99 lateness, median sample", [f"{r.p99_median_ms:.3f} ms" for r in rows])
     row("worst tick (target 10 ms)", [f"{r.worst_ms:.2f} ms" for r in rows])
     row("faults (target none)", [str(len(r.faults)) for r in rows])
-    for name, pick in (("E-STOP->torque-off p50", 50), ("E-STOP->torque-off p99 (10)", 99)):
-        row(name, [f"{np.percentile(r.estop_ms, pick):.2f} ms" if r.estop_ms else "-" for r in rows])
-    row("E-STOP->torque-off max, n", [f"{max(r.estop_ms):.1f} ms n={len(r.estop_ms)}" if r.estop_ms else "-"
-                                      for r in rows])
+    def part(r: Figures, i: int | None) -> np.ndarray:
+        a = np.array(r.estop_ms).reshape(-1, 2)
+        return a.sum(axis=1) if i is None else a[:, i]
+
+    for name, i in (("E-STOP sent->torque-off", None), ("  of which sent->handler", 0),
+                    ("  of which handler->torque-off", 1)):
+        for pick in (50, 99):
+            row(f"{name} p{pick}", [f"{np.percentile(part(r, i), pick):.2f} ms" if r.estop_ms else "-"
+                                    for r in rows])
+    row("E-STOP samples, max total", [f"n={len(r.estop_ms)}, {part(r, None).max():.1f} ms" if r.estop_ms
+                                      else "-" for r in rows])
     row("server CPU (% of a core)", [f"{r.server_cpu:.1f} %" for r in rows])
     row("scene process CPU", [f"{r.scene_cpu:.1f} %" for r in rows])
     row("server RSS", [f"{r.server_rss / 2**20:.0f} MiB" for r in rows])
@@ -428,6 +450,10 @@ def main() -> None:
     p.add_argument("--minutes", type=float, default=10.0, help="length of the long trial")
     p.add_argument("--bus-margin-ms", type=float, default=30.0,
                    help="[bus] timeout_margin_ms (the emulator shares the loaded cores; a U2D2 would not)")
+    p.add_argument("--server-nice", type=int, default=None,
+                   help="set the server's time-shared threads to this niceness (experiments)")
+    p.add_argument("--scene-nice", type=int, default=None,
+                   help="set the scene process's threads to this niceness (experiments)")
     args = p.parse_args()
     phases = [x.strip() for x in args.phases.split(",") if x.strip()] + (["stretch"] if args.stretch else [])
     with tempfile.TemporaryDirectory(prefix="milr-bench-trials-") as tmp:

@@ -8,6 +8,7 @@ SDK's port is not thread-safe).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import TypeVar, get_args
@@ -30,6 +31,9 @@ from hardware.protocol import ALERT_BIT, describe_status_error
 
 DRAIN_QUIET_MAX_MS = 10.0
 """After a failed exchange, bytes are dropped until the line has been quiet this long (or the margin)."""
+DRAIN_MAX_S = 0.2
+"""The most time spent dropping late bytes after a failed exchange, s (a reply is under a millisecond of
+wire time; 200 ms of steady bytes is a line that will not go quiet)."""
 
 _T = TypeVar("_T")
 
@@ -120,10 +124,20 @@ class BusLink:
         return exc
 
     def _drain(self) -> None:
-        """After a failed exchange, let late replies arrive and drop them, so they cannot pass for fresh."""
+        """After a failed exchange, let late replies arrive and drop them, so they cannot pass for fresh.
+
+        Bounded: a line that never goes quiet (a babbling adapter or a servo stuck sending) is a
+        communication fault after DRAIN_MAX_S, not a gait thread that never comes back."""
         quiet_ms = min(self.port.extra_latency_ms(), DRAIN_QUIET_MAX_MS)
+        deadline = time.monotonic() + DRAIN_MAX_S
+        dropped = 0
         self.port.setPacketTimeoutMillis(quiet_ms)
-        while self.port.readPort(4096):
+        while chunk := self.port.readPort(4096):
+            dropped += len(chunk)
+            if time.monotonic() > deadline:
+                self.port.clearPort()
+                raise CommError(f"the bus never went quiet: {dropped} bytes arrived in {DRAIN_MAX_S:g} s "
+                                "after a failed exchange", attempted="drain the bus")
             self.port.setPacketTimeoutMillis(quiet_ms)
         self.port.clearPort()
 

@@ -47,6 +47,11 @@ It covers the servo's own turnaround (Return Delay Time is set to 0), USB and ke
 (``echo 1 > /sys/bus/usb-serial/devices/ttyUSB0/latency_timer``); the port reads it and adds twice
 its value."""
 
+WRITE_TIMEOUT_S = 0.5
+"""How long a packet may wait for room in the adapter's output queue beyond its wire time, s: a packet
+is at most a few hundred bytes (a fraction of a millisecond at 1 Mbps), so half a second of a queue that
+never drains is a dead adapter, reported as a lost port."""
+
 SDK_LATENCY_TIMER_MS = sdk.port_handler.LATENCY_TIMER
 """The stock SDK's fixed latency constant (16 ms in 4.1.0)."""
 
@@ -157,12 +162,19 @@ class BlockingPortHandler(sdk.PortHandler):
     def writePort(self, packet: list[int] | bytes) -> int:
         data = bytes(packet)
         view = memoryview(data)
+        # A full output queue (only far above any real packet size) is waited for, but not for ever: an
+        # adapter that takes no data is a lost port, and the gait thread must come back to cut torque.
+        deadline = time.monotonic() + WRITE_TIMEOUT_S + len(data) * BITS_PER_BYTE / self.baudrate
         while view:
             try:
                 n = os.write(self._fd, view)
             except BlockingIOError:
-                # Output queue full (only far above any real packet size): wait until it drains.
-                select.select([], [self._fd], [], 0.1)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise PortLostError(
+                        f"{self.port_name} takes no data: {len(view)} of {len(data)} bytes not written "
+                        f"within {WRITE_TIMEOUT_S:g} s", attempted="write packet") from None
+                select.select([], [self._fd], [], min(0.1, left))
                 continue
             except OSError as exc:
                 raise PortLostError(f"{self.port_name} is gone: {exc}", attempted="write packet") from exc

@@ -300,9 +300,12 @@ def test_milr_scan_command_line(emulator: Emulator, capsys: pytest.CaptureFixtur
     assert main(["scan", "--device", emulator.device_path, "--baud", str(BAUD)]) == 0
     out = capsys.readouterr().out
     assert "XC330-T288" in out and "15 motor(s)" in out
-    assert main(["scan", "--device", emulator.device_path, "--baud", "1234"]) == 2
+    with pytest.raises(SystemExit) as refused:  # refused by the flag's own check, before any port opens
+        main(["scan", "--device", emulator.device_path, "--baud", "1234"])
+    assert refused.value.code == 2
     err = capsys.readouterr().err
-    assert err.startswith("milr scan: error: --baud 1234") and err.count("\n") == 1
+    assert "milr scan: error: argument --baud: must be one of the Dynamixel rates" in err
+    assert "got 1234" in err
 
 
 def test_clear_multi_turn_brings_the_position_within_one_turn(bus: DynamixelBus, emulator: Emulator) -> None:

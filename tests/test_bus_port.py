@@ -5,7 +5,8 @@ from __future__ import annotations
 import contextlib
 import os
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 
 import dynamixel_sdk as sdk
 import pytest
@@ -185,3 +186,59 @@ def test_unknown_fast_sync_read_option_is_refused() -> None:
     expected = r"fast_sync_read: must be one of \('auto', 'on', 'off'\), got 'yes'"
     with pytest.raises(ValueError, match=expected):
         DynamixelBus(device="/dev/null", baud=1_000_000, fast_sync_read="yes")  # type: ignore[arg-type]
+
+
+def _returns_within(fn: Callable[[], object], *, deadline_s: float) -> BaseException | None:
+    """Run ``fn`` in a thread; the exception it raised, or fail if it is still running at the deadline
+    (the deadline only turns a hang into a failure: it is not a timing claim)."""
+    caught: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            fn()
+        except BaseException as exc:
+            caught.append(exc)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(deadline_s)
+    assert not t.is_alive(), "the call never returned: the gait thread would never cut torque"
+    return caught[0] if caught else None
+
+
+def test_a_port_that_takes_no_data_is_a_lost_port_not_a_hung_write(pty_pair: Pty,
+                                                                    port: BlockingPortHandler) -> None:
+    # Nobody reads the master: the pty's buffer fills and every further write would block.
+    exc = _returns_within(lambda: port.writePort(bytes(1 << 20)), deadline_s=30.0)
+    assert isinstance(exc, PortLostError), exc
+    assert "takes no data" in str(exc) and "not written within" in str(exc)
+
+
+def test_a_line_that_never_goes_quiet_is_a_comm_fault_not_a_hung_drain(pty_pair: Pty) -> None:
+    from hardware.bus_link import BusLink
+    from hardware.errors import CommError, MotorTimeoutError
+
+    master, path = pty_pair
+    stop = threading.Event()
+
+    def babble() -> None:  # a servo stuck sending: bytes that are never a reply to anything
+        os.set_blocking(master, False)
+        while not stop.is_set():
+            with contextlib.suppress(OSError):  # BlockingIOError included: the host reads when it reads
+                os.write(master, b"\x00" * 64)
+            with contextlib.suppress(OSError):
+                os.read(master, 4096)  # and what the host sends is swallowed
+            time.sleep(0.0005)
+
+    link = BusLink(device=path, baud=1_000_000, retries=0)
+    link.open()
+    talker = threading.Thread(target=babble, daemon=True)
+    talker.start()
+    try:
+        exc = _returns_within(lambda: link.ping(7), deadline_s=30.0)
+    finally:
+        stop.set()
+        talker.join(5)
+        link.close()
+    assert isinstance(exc, CommError | MotorTimeoutError), exc
+    assert isinstance(exc, CommError) and "never went quiet" in str(exc), exc

@@ -84,6 +84,10 @@ def read_toml_text(path: Path, *, max_bytes: int = MAX_TOML_BYTES) -> str:
     return b"".join(chunks).decode("utf-8")
 
 
+MAX_HEALTH_EVERY = 6000
+"""The most read() calls between two health reads: once a minute at 100 Hz."""
+
+
 @dataclass(frozen=True)
 class BusOptions:
     """How the bus is driven (``[bus]`` table)."""
@@ -97,7 +101,8 @@ class BusOptions:
     watchdog_ms: int = 200
     """Bus Watchdog (98) while the console drives, ms (multiple of 20; 0 = off)."""
     health_every: int = 10
-    """Read Hardware Error Status, voltage and temperature every this many read() calls (0 = never)."""
+    """Read Hardware Error Status, voltage and temperature every this many read() calls (0 = never; at
+    most ``MAX_HEALTH_EVERY``)."""
     fast_sync_read: FastSyncRead = "auto"
     """Fast Sync Read for the rolling-base group: auto = when every motor's firmware allows it."""
 
@@ -324,8 +329,10 @@ def _validate_bus(bus: BusOptions, src: str) -> None:
         watchdog_units(bus.watchdog_ms, field="bus.watchdog_ms")
     except ValueError as exc:
         raise ConfigError(f"{src}: {exc}") from None
-    if bus.health_every < 0:
-        raise ConfigError(f"{src}: bus.health_every: must be >= 0, got {bus.health_every}")
+    if not 0 <= bus.health_every <= MAX_HEALTH_EVERY:
+        raise ConfigError(f"{src}: bus.health_every: must be in [0, {MAX_HEALTH_EVERY}] (0: never; at most "
+                          f"once a minute at 100 Hz, so an overheating motor is seen in time), got "
+                          f"{bus.health_every}")
     if bus.fast_sync_read not in ("auto", "on", "off"):
         raise ConfigError(f"{src}: bus.fast_sync_read: must be auto, on or off, got {bus.fast_sync_read!r}")
 

@@ -151,9 +151,10 @@ def _mark(store: Any, info: Any, note: str) -> Any:
 
 
 def _metadata(script: Any) -> dict[str, dict[str, str]]:
+    from hardware.config import read_toml_text
     from server.trials.script import summary
 
-    text = script.path.read_text(encoding="utf-8")
+    text = read_toml_text(script.path)  # bounded like every TOML the console reads
     return {"script": {"path": str(script.path), "toml": text, "steps": "\n".join(summary(script)),
                        "settings": repr(dict(script.settings))}}
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import math
 import os
 import select
 import signal
@@ -103,7 +104,8 @@ def test_run_emulator_in_process_until_stopped(capsys: pytest.CaptureFixture[str
         ({"drop_motor": [42]}, "--drop-motor 42: no such motor ID"),
         ({"overload_motor": [0]}, "--overload-motor 0: no such motor ID"),
         ({"corrupt_crc_every": -2}, "--corrupt-crc-every must be >= 0"),
-        ({"latency_ms": -1.0}, "--latency-ms must be >= 0"),
+        ({"latency_ms": -1.0}, "--latency-ms must be in [0, 1000] ms"),
+        ({"latency_ms": math.inf}, "--latency-ms must be in [0, 1000] ms"),
         ({"realtime_priority": 100}, "--realtime-priority must be in [0, 99] (0: normal priority), got 100"),
     ],
 )

@@ -174,3 +174,14 @@ def test_bad_commands_name_the_field() -> None:
         m.goal_ticks(ok, ok, np.array([0, 0, np.nan, 0, 0]))
     with pytest.raises(ValueError, match=r"roll_rel_rad\[0\].*motor 11"):
         m.goal_ticks(ok, ok, np.array([1e4, 0, 0, 0, 0]))
+
+
+def test_health_reads_are_bounded_to_once_a_minute(tmp_path: Path) -> None:
+    from hardware.config import MAX_HEALTH_EVERY, ConfigError, load_config
+
+    path = tmp_path / "robot.toml"
+    path.write_text(f"[bus]\nhealth_every = {MAX_HEALTH_EVERY + 1}\n")
+    with pytest.raises(ConfigError, match=rf"bus.health_every: must be in \[0, {MAX_HEALTH_EVERY}\].*got 6001"):
+        load_config(path)
+    path.write_text("[bus]\nhealth_every = 0\n")
+    assert load_config(path).bus.health_every == 0

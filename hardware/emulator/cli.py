@@ -13,6 +13,8 @@ from hardware.control_table import BAUD_REGISTER_BY_RATE, HardwareErrorBit
 from hardware.emulator.core import REALTIME_PRIORITY
 from hardware.os_thread import check_realtime_priority, freeze_startup_heap
 
+MAX_LATENCY_MS = 1000.0
+"""The longest reply delay the emulator injects, ms (a second is past every deadline of the bus)."""
 SIGNAL_POLL_S = 0.05
 """How often the main thread looks at the signals its handlers noted, s (the latency of Ctrl-C)."""
 
@@ -41,8 +43,9 @@ def run_emulator(*, baud: int, config_path: Path | None, drop_motor: Sequence[in
     if corrupt_crc_every < 0:
         print(f"milr emulate: --corrupt-crc-every must be >= 0, got {corrupt_crc_every}", file=sys.stderr)
         return 2
-    if not latency_ms >= 0:
-        print(f"milr emulate: --latency-ms must be >= 0, got {latency_ms}", file=sys.stderr)
+    if not 0 <= latency_ms <= MAX_LATENCY_MS:  # also refuses nan and inf
+        print(f"milr emulate: --latency-ms must be in [0, {MAX_LATENCY_MS:g}] ms (a second is past every "
+              f"deadline), got {latency_ms}", file=sys.stderr)
         return 2
     try:
         check_realtime_priority(realtime_priority, field="--realtime-priority")

@@ -181,7 +181,8 @@ def test_health_reads_are_bounded_to_once_a_minute(tmp_path: Path) -> None:
 
     path = tmp_path / "robot.toml"
     path.write_text(f"[bus]\nhealth_every = {MAX_HEALTH_EVERY + 1}\n")
-    with pytest.raises(ConfigError, match=rf"bus.health_every: must be in \[0, {MAX_HEALTH_EVERY}\].*got 6001"):
+    bound = rf"bus.health_every: must be in \[0, {MAX_HEALTH_EVERY}\].*got 6001"
+    with pytest.raises(ConfigError, match=bound):
         load_config(path)
     path.write_text("[bus]\nhealth_every = 0\n")
     assert load_config(path).bus.health_every == 0

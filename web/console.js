@@ -586,12 +586,15 @@ function loadSceneOnce() {
   $("viser").src = withToken("/viser/");
   sceneLoadedOnce = true;
 }
+function reloadScene() {
+  $("viser").src = withToken(`/viser/?restart=${Date.now()}`);
+}
 
 // The 3D scene runs in a process of its own: when it stops or freezes, the robot is unaffected and
 // this banner says so (GET /api/scene). The iframe's viser client reconnects by itself once it is back.
 const SCENE_POLL_MS = 2000;
 const SCENE_TEXT = {
-  starting: "3D view: starting…",
+  starting: "3D view starting",
   not_responding: "3D view not responding",
   restarting: "3D view stopped",
   failed: "3D view failed",
@@ -607,12 +610,17 @@ async function pollScene() {
   const show = SCENE_ON && status !== null && status.state in SCENE_TEXT && ui.connected;
   if (show) {
     const head = SCENE_TEXT[status.state];
-    const text = status.detail ? `${head}: ${status.detail}` : `${head} (the robot is not affected)`;
+    const detail = status.detail ? `: ${status.detail}` : "";
+    const note = status.detail.includes("not affected") ? "" : ". The robot is not affected.";
+    const text = `${head}${detail}${note}`;
     if (banner.textContent !== text) banner.textContent = text;
     banner.dataset.state = status.state;
   }
   if (ui.sceneState !== undefined && status !== null && status.state !== ui.sceneState) {
     log(status.state === "running" ? "info" : "warning", `3D scene: ${status.state}${status.detail ? ` (${status.detail})` : ""}`);
+    // A scene started again is a new viser server: load its client afresh rather than leave the old
+    // one retrying a server that no longer exists.
+    if (status.state === "running" && ui.sceneState !== "not_responding" && sceneLoadedOnce) reloadScene();
   }
   if (status !== null) ui.sceneState = status.state;
   banner.hidden = !show;

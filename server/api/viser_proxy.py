@@ -75,6 +75,12 @@ _UNSUPPORTED_DATA = 1003
 _POLICY_VIOLATION = 1008
 _MESSAGE_TOO_BIG = 1009
 _TRY_AGAIN_LATER = 1013
+_UNSENDABLE: dict[int, tuple[int, str]] = {
+    1005: (1000, ""),
+    1006: (1012, "the 3D scene process stopped; it is started again"),
+    1015: (1011, "TLS failure upstream"),
+}
+"""Close codes a peer may report but never send, and what the bridge sends the browser instead."""
 
 _VISER_MESSAGE_TYPES = frozenset(_messages.Message._subclass_from_type_string())
 """The ``type`` names of viser's messages."""
@@ -270,10 +276,15 @@ def viser_proxy_router(
                     logger.error("viser proxy: bridge failed: %r", exc)
                 elif task is tasks[0]:
                     broke = task.result()
-            # Pass viser's close code through (it uses 1002 for a client/server version mismatch).
+            # Pass viser's close code through (it uses 1002 for a client/server version mismatch). The codes
+            # that only describe a closing and may not be sent (1005 none given, 1006 the connection died:
+            # a scene process that was killed, 1015 TLS) become 1000, or 1012 "service restart", which
+            # is what the supervisor does next; viser's client reconnects either way.
             code = upstream.close_code if upstream.close_code is not None else 1000
             code, reason = broke if broke is not None else (code, upstream.close_reason or "")
-        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
-            await client.close(code=code if code != 1005 else 1000, reason=reason)
+            if code in _UNSENDABLE:
+                code, reason = _UNSENDABLE[code]
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect, websockets.WebSocketException):
+            await client.close(code=code, reason=reason)
 
     return router

@@ -290,6 +290,11 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
         server_ps = psutil.Process(served_pid)
         if args.server_nice is not None:
             renice_threads(served_pid, args.server_nice)
+        if args.server_fifo:
+            for task in Path(f"/proc/{served_pid}/task").iterdir():
+                with contextlib.suppress(OSError):
+                    if (task / "comm").read_text().strip() != "milr-gait":
+                        os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(args.server_fifo))
         if args.scene_nice is not None:
             renice_threads(scene["pid"], args.scene_nice)
         lease = (await http.post("/api/lease", json={"name": "bench_isolation"})).json()["lease"]
@@ -452,6 +457,8 @@ def main() -> None:
                    help="[bus] timeout_margin_ms (the emulator shares the loaded cores; a U2D2 would not)")
     p.add_argument("--server-nice", type=int, default=None,
                    help="set the server's time-shared threads to this niceness (experiments)")
+    p.add_argument("--server-fifo", type=int, default=0,
+                   help="put the server's other threads at SCHED_FIFO P (experiments; 0: leave them)")
     p.add_argument("--scene-nice", type=int, default=None,
                    help="set the scene process's threads to this niceness (experiments)")
     args = p.parse_args()

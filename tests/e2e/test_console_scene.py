@@ -150,3 +150,33 @@ def test_the_page_and_its_3d_panel_are_one_operator(
     wait_until(lambda: served.state()["mode"] == "idle", what="the controlled stop")
     page.locator("#lease-release").click()
     wait_until(lambda: served.state()["lease"] is None, what="the page to release its lease")
+
+
+def test_a_killed_scene_process_is_shown_on_the_page_and_its_view_comes_back(
+    console: tuple[Page, FrameLocator], served: Served
+) -> None:
+    """Last in the module: it restarts the scene. The robot is unaffected, the page says what happened,
+    and viser's client in the page reconnects to the new scene by itself."""
+    import os
+    import signal
+
+    ensure_idle(served)
+    page, scene = console
+    with served.http() as c:
+        before = c.get("/api/scene").json()
+    assert before["state"] == "running" and before["pid"]
+    os.kill(before["pid"], signal.SIGKILL)
+    banner = page.locator("#scene-banner")
+    expect(banner).to_be_visible(timeout=20_000)
+    expect(banner).to_contain_text("3D view")
+    expect(banner).to_contain_text("not affected")
+    assert served.state()["safety"] == "ok"
+    expect(page.locator("#log")).to_contain_text("3D scene:")
+    # Started again: the banner goes, and the view is the new scene's (its panel answers again).
+    expect(banner).to_be_hidden(timeout=120_000)
+    with served.http() as c:
+        after = c.get("/api/scene").json()
+    assert after["state"] == "running" and after["restarts"] >= 1 and after["pid"] != before["pid"]
+    expect(scene.get_by_role("button", name="E-STOP", exact=True)).to_be_visible(timeout=60_000)
+    scene.get_by_role("button", name="E-STOP", exact=True).click()
+    wait_until(lambda: served.state()["mode"] == "estop", what="the new scene's E-STOP")

@@ -11,6 +11,7 @@ usually does not; without it the thread stays at normal priority and the caller 
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import os
@@ -72,6 +73,32 @@ def request_realtime(priority: int, *, tid: int = 0) -> str:
     except OSError as exc:
         return f"normal priority (SCHED_FIFO {priority} failed: {exc.strerror or exc})"
     return f"SCHED_FIFO {priority}"
+
+
+def request_nice(nice: int) -> str:
+    """Set the calling thread's niceness to ``nice`` (Linux keeps one per thread; the threads and the
+    processes it starts afterwards inherit it; 0 leaves it as it is). Returns what it runs at, for the
+    log: ``"niceness -10"``, or ``"niceness 0 (-10 refused: ...)"`` with the reason."""
+    if not hasattr(os, "setpriority"):
+        return "niceness unchanged (this platform has none)"
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice == 0 or nice == current:
+        return f"niceness {current}"
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except PermissionError:
+        return f"niceness {current} ({nice} refused: it needs CAP_SYS_NICE or a nice limit of {nice})"
+    except OSError as exc:
+        return f"niceness {current} ({nice} failed: {exc.strerror or exc})"
+    return f"niceness {nice}"
+
+
+def lower_priority(nice: int) -> None:
+    """Run the calling process at niceness ``nice`` or lower priority (a child of a console whose threads
+    run at a negative niceness must not inherit it: its work is the kind that yields). Never raises."""
+    with contextlib.suppress(OSError, AttributeError):
+        if os.getpriority(os.PRIO_PROCESS, 0) < nice:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
 
 
 def thread_scheduling(tid: int) -> str:

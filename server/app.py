@@ -31,7 +31,7 @@ from fastapi import FastAPI
 from hardware.errors import HardwareError
 from hardware.factory import make_robot, make_sim_robot
 from hardware.interface import Robot
-from hardware.os_thread import freeze_startup_heap
+from hardware.os_thread import freeze_startup_heap, request_nice
 from server.api import create_app
 from server.api.auth import is_loopback, new_token
 from server.api.http_limits import uvicorn_limits
@@ -304,6 +304,9 @@ def serve(settings: Settings) -> int:
     install_redaction()
     host, port = settings.server.host, settings.server.port
     token = None if is_loopback(host) else new_token()
+    # Before any thread or child exists, so that all inherit it; the gait thread then takes SCHED_FIFO.
+    niceness = request_nice(settings.server.nice)
+    log.info("console threads: %s (the real-time loop asks for SCHED_FIFO)", niceness)
     try:
         check_ports(settings)  # a busy port is found before the robot is connected and torqued
         console = build(settings, token=token)

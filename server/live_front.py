@@ -232,8 +232,10 @@ async def _main() -> int:
 
 def main() -> int:
     from hardware.emulator.process import die_with_parent
+    from hardware.os_thread import lower_priority
 
     die_with_parent()
+    lower_priority(5)  # it relays telemetry to viewers: it yields to the console's threads and the bus
     logging.basicConfig(level=logging.INFO, stream=sys.stdout, format="%(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection opened
     with contextlib.suppress(KeyboardInterrupt):

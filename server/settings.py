@@ -59,9 +59,15 @@ class ServerOptions:
     foxglove_port: int | None = None
     """Port of the live, read-only Foxglove WebSocket stream (``--foxglove-port``); None: off."""
     scene_fps: float = 30.0
-    """Most frames a second the 3D scene draws (``--scene-fps``, 1..60). Each frame costs the server once
-    and then once per viewer; with many viewers on a small machine a lower rate leaves the gait loop
-    more of the cores."""
+    """Most frames a second the 3D scene draws (``--scene-fps``, 1..60). Each frame costs the scene's
+    process once and then once per viewer; on a small machine a lower rate leaves the others more of
+    the cores."""
+    nice: int = -10
+    """Niceness of the console process's threads other than the gait thread (which runs SCHED_FIFO):
+    the HTTP edge, the recorder. They hold the interpreter lock the gait thread needs, so on a busy
+    machine they must not wait behind every other program's time slice. -20..19; 0 leaves it; a negative
+    value needs CAP_SYS_NICE or a ``nice`` limit, and without it the console runs at its niceness and
+    says so. The 3D scene and the report children lower their own priority (5 and 10)."""
 
     def __post_init__(self) -> None:
         origins = self.allowed_origins
@@ -91,6 +97,9 @@ class ServerOptions:
         if isinstance(fps, bool) or not isinstance(fps, int | float) or not 1 <= fps <= 60:  # refuses nan
             raise ValueError(f"scene_fps must be a number in 1..60 (60: a display's refresh; each frame "
                              f"costs the scene once per viewer), got {fps!r}")
+        if isinstance(self.nice, bool) or not isinstance(self.nice, int) or not -20 <= self.nice <= 19:
+            raise ValueError(f"nice must be an integer in -20..19 (Linux niceness; 0 leaves it), "
+                             f"got {self.nice!r}")
 
 
 MAX_SIM_SPEED = 1000.0

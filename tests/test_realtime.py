@@ -264,3 +264,32 @@ def test_a_threads_cpu_time_is_read_from_the_kernel_by_its_id() -> None:
     gone_when_os_thread_exits(worker.native_id)
     with pytest.raises(OSError):
         thread_cpu_s(os.getpid(), worker.native_id)
+
+
+def test_request_nice_sets_the_thread_and_its_children_inherit_it_until_they_lower_their_own() -> None:
+    """In a thread of its own (niceness is per thread on Linux), as milr serve does before it starts
+    anything; a child process inherits it, and lower_priority moves a child back down, never up."""
+    from hardware.os_thread import request_nice
+
+    seen: dict[str, Any] = {}
+
+    def body() -> None:
+        seen["said"] = request_nice(-5)
+        seen["thread"] = os.getpriority(os.PRIO_PROCESS, 0)
+        code = ("import os; from hardware.os_thread import lower_priority; "
+                "a = os.getpriority(os.PRIO_PROCESS, 0); lower_priority(7); "
+                "b = os.getpriority(os.PRIO_PROCESS, 0); lower_priority(3); "
+                "print(a, b, os.getpriority(os.PRIO_PROCESS, 0))")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30,
+                             cwd=Path(__file__).resolve().parents[1])
+        seen["child"] = out.stdout.split()
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(30)
+    if os.geteuid() == 0:  # the suite runs as root here; a user without CAP_SYS_NICE is told why instead
+        assert seen["said"] == "niceness -5" and seen["thread"] == -5
+        assert seen["child"] == ["-5", "7", "7"], seen
+    else:
+        assert "refused" in seen["said"]
+    assert os.getpriority(os.PRIO_PROCESS, 0) != -5  # only that thread: this one was left as it was

@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import IO, Any
 
-from hardware.os_thread import freeze_startup_heap
+from hardware.os_thread import freeze_startup_heap, lower_priority
 from server.scene.backend import BackendClient, BackendUnavailableError
 
 log = logging.getLogger("milr.scene")
@@ -116,7 +116,13 @@ def run(stdin: IO[str], stdout: IO[str]) -> int:
     return 0
 
 
+SCENE_NICE = 5
+"""The niceness the scene's process runs at (or lower priority): it serves viewers, and yields to the
+console's threads (which may run at a negative niceness it would otherwise inherit) and to the bus."""
+
+
 def main() -> int:
+    lower_priority(SCENE_NICE)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     # httpx logs every request at INFO: the backend's access log already has them.

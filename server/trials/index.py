@@ -3,8 +3,9 @@
 A listing must not open every ``meta.json`` (5000 trials took 5 s of the interpreter lock the gait
 thread needs). The ids are the folder names, read with one ``scandir`` and kept sorted until the
 directory changes (its mtime) or ``RESCAN_S`` passes; a ``meta.json`` is parsed once and kept while its
-``lstat`` stamp (inode, size, mtime) is unchanged, so a page of N trials costs N ``lstat`` calls and
-opens only the files that changed. A bad entry is remembered by its stamp too, and warned about once.
+``lstat`` stamp (inode, size, mtime) is unchanged (looked at again at most every ``RESCAN_S``), so a
+repeated page costs dictionary lookups, and opens only the files that changed. A bad entry is
+remembered by its stamp too, and warned about once.
 """
 
 from __future__ import annotations
@@ -44,7 +45,9 @@ class TrialIndex:
         self._asc: list[str] = []  # ids, oldest first
         self._dir_stamp: int | None = None
         self._scanned_at = -float("inf")
-        self._infos: dict[str, tuple[Stamp, TrialInfo | BadEntryError]] = {}
+        self._root_str = os.fspath(root)
+        # id -> (meta.json's stamp, what it parsed to, when the stamp was last checked)
+        self._infos: dict[str, tuple[Stamp, TrialInfo | BadEntryError, float]] = {}
         self._warned_links: set[str] = set()
         self.meta_reads = 0
         """``meta.json`` files opened so far (for tests and benchmarks: a page opens only what changed)."""
@@ -108,17 +111,22 @@ class TrialIndex:
     # ------------------------------------------------------------------ metadata
 
     def info(self, trial_id: str) -> TrialInfo:
-        """The parsed ``meta.json`` of ``trial_id`` (re-read only when its stamp changed);
-        :class:`BadEntryError` naming the folder when it cannot be trusted, OSError when it is absent."""
-        path = self.root / trial_id / META_NAME
-        st = os.lstat(path)
-        stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
+        """The parsed ``meta.json`` of ``trial_id`` (re-read only when its stamp changed; the stamp itself
+        looked at again at most every ``rescan_s``, as the ids are: the store's own writes update the
+        cache at once through :meth:`stored`); :class:`BadEntryError` naming the folder when it cannot be
+        trusted, OSError when it is absent."""
+        now = time.monotonic()
         with self._lock:
             cached = self._infos.get(trial_id)
+        if cached is not None and now - cached[2] < self.rescan_s:
+            return self._answer(cached[1])
+        path = os.path.join(self._root_str, trial_id, META_NAME)  # str paths: a page makes 50 of them
+        st = os.lstat(path)
+        stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
         if cached is not None and cached[0] == stamp:
-            if isinstance(cached[1], BadEntryError):
-                raise cached[1]
-            return cached[1]
+            with self._lock:
+                self._infos[trial_id] = (stamp, cached[1], now)
+            return self._answer(cached[1])
         result: TrialInfo | BadEntryError
         try:
             if not stat.S_ISREG(st.st_mode):
@@ -131,7 +139,11 @@ class TrialIndex:
             result = BadEntryError(f"{self.root / trial_id}: {exc}")
             log.warning("trials: skipping %s", result)
         with self._lock:
-            self._infos[trial_id] = (stamp, result)
+            self._infos[trial_id] = (stamp, result, now)
+        return self._answer(result)
+
+    @staticmethod
+    def _answer(result: TrialInfo | BadEntryError) -> TrialInfo:
         if isinstance(result, BadEntryError):
             raise result
         return result
@@ -143,4 +155,4 @@ class TrialIndex:
         except OSError:
             return
         with self._lock:
-            self._infos[info.id] = ((st.st_ino, st.st_size, st.st_mtime_ns), info)
+            self._infos[info.id] = ((st.st_ino, st.st_size, st.st_mtime_ns), info, time.monotonic())

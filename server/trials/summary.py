@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import subprocess
 import sys
 from collections.abc import Iterable, Mapping
@@ -31,7 +30,7 @@ CSV_TIMEOUT_S = 600.0
 QUEUE_WAIT_S = 600.0
 """How long a report or an export may wait for a place in the pool, s."""
 CHILD_NICE = 10
-"""How much a child lowers its priority."""
+"""The niceness a report or export child runs at (or lower priority)."""
 
 DEFAULT_POOL = ChildPool()
 """The pool of :func:`summarize_in_child` when none is given."""
@@ -159,10 +158,9 @@ def summarize_in_child(folder: Path, *, title: str, tolerance_deg: float | None 
 
 def main() -> int:
     """The child: one JSON job on stdin, one JSON line on stdout."""
-    import contextlib
+    from hardware.os_thread import lower_priority
 
-    with contextlib.suppress(OSError):
-        os.nice(CHILD_NICE)
+    lower_priority(CHILD_NICE)  # absolute: the console's own threads may run at a negative niceness
     job = json.loads(sys.stdin.read())
     folder = Path(job["folder"])
     if job["job"] == "report":

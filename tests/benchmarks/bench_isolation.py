@@ -57,6 +57,7 @@ sys.path.insert(0, str(ROOT))
 from tests.benchmarks.bench_load import (  # noqa: E402 (needs the path above)
     Counts,
     calibrated_config,
+    cpu_by_thread,
     cpu_s,
     milr_emulate,
     stalled_socket,
@@ -233,6 +234,8 @@ class Figures:
     server_rss: float = float("nan")
     scene_rss: float = float("nan")
     scheduling: str = ""
+    threads: dict[str, float] = field(default_factory=dict)
+    """The server's CPU per thread over the window, % of a core."""
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -281,12 +284,12 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
         scene: dict[str, Any] = {}
         for _ in range(600):
             scene = (await http.get("/api/scene")).json()
-            if scene["state"] == "running":
+            if scene["state"] in ("running", "off"):
                 break
             await asyncio.sleep(0.2)
-        if scene.get("state") != "running":
+        if scene.get("state") not in ("running", "off"):
             raise RuntimeError(f"the 3D scene did not start: {scene}")
-        scene_ps = psutil.Process(scene["pid"])
+        scene_ps = psutil.Process(scene["pid"] or os.getpid())  # headless: this script stands in
         server_ps = psutil.Process(served_pid)
         if args.server_nice is not None:
             renice_threads(served_pid, args.server_nice)
@@ -294,7 +297,8 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
             for task in Path(f"/proc/{served_pid}/task").iterdir():
                 with contextlib.suppress(OSError):
                     if (task / "comm").read_text().strip() != "milr-gait":
-                        os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(args.server_fifo))
+                        os.sched_setscheduler(int(task.name), os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                                              os.sched_param(args.server_fifo))
         if args.scene_nice is not None:
             renice_threads(scene["pid"], args.scene_nice)
         lease = (await http.post("/api/lease", json={"name": "bench_isolation"})).json()["lease"]
@@ -314,23 +318,31 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
         if phase == "attacked":
             port = int(base.rsplit(":", 1)[1])
             ws = base.replace("http://", "ws://")
-            readers = args.clients - 10
-            stalled = [stalled_socket(port, "/ws") for _ in range(10)]
-            tasks += [asyncio.create_task(ws_reader(f"{ws}/ws", i, counts, stop)) for i in range(readers)]
-            tasks += [asyncio.create_task(viser_viewer(f"{ws}/viser", i, counts, stop))
-                      for i in range(args.viewers)]
-            tasks.append(asyncio.create_task(open_page(f"{base}/", stop, page_errors)))
-            vport = viser_port_of(scene["pid"])
-            for _ in range(args.flooders):
-                attack.start(flood_viser_port, vport)
-            attack.start(export_csv, base, data_dir, long_trial)
-            attack.start(list_trials, base)
+            parts = set(args.attack.split(","))
+            if "ws" in parts:
+                readers = args.clients - 10
+                stalled = [stalled_socket(port, "/ws") for _ in range(10)]
+                tasks += [asyncio.create_task(ws_reader(f"{ws}/ws", i, counts, stop)) for i in range(readers)]
+            if "viewers" in parts:
+                tasks += [asyncio.create_task(viser_viewer(f"{ws}/viser", i, counts, stop))
+                          for i in range(args.viewers)]
+            if "page" in parts:
+                tasks.append(asyncio.create_task(open_page(f"{base}/", stop, page_errors)))
+            if "flood" in parts:
+                vport = viser_port_of(scene["pid"])
+                for _ in range(args.flooders):
+                    attack.start(flood_viser_port, vport)
+            if "csv" in parts:
+                attack.start(export_csv, base, data_dir, long_trial)
+            if "list" in parts:
+                attack.start(list_trials, base)
         elif phase == "busy":
             busy = busy_loops(2)
         await asyncio.sleep(args.warmup)
 
         state0 = (await http.get("/api/state")).json()
         w0, c0, s0 = time.monotonic(), cpu_s(server_ps), cpu_s(scene_ps)
+        threads0 = cpu_by_thread(served_pid)
         p99: list[float] = []
         worst: list[float] = []
         faults0 = {f["code"] + f["message"] for f in state0["faults"]}
@@ -341,6 +353,9 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
             worst.append(float(loop["lateness_recent_max_ms"]))
         state1 = (await http.get("/api/state")).json()
         w1, c1, s1 = time.monotonic(), cpu_s(server_ps), cpu_s(scene_ps)
+        threads1 = cpu_by_thread(served_pid)
+        figures.threads = {k: (threads1.get(k, 0.0) - threads0.get(k, 0.0)) / (w1 - w0) * 100
+                           for k in threads1}
         figures.server_rss, figures.scene_rss = server_ps.memory_info().rss, scene_ps.memory_info().rss
         figures.faults = [f"{f['code']}: {f['message']}" for f in state1["faults"]
                           if f["code"] + f["message"] not in faults0]
@@ -381,12 +396,20 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
 def console(args: argparse.Namespace, folder: Path, data_dir: Path, *, rate: float,
             baud: int | None) -> Iterator[tuple[str, int]]:
     with milr_emulate(baud=baud) as emulate:
+        if args.emulator_nice is not None:
+            renice_threads(emulate.proc.pid, args.emulator_nice)
+        if args.emulator_fifo:
+            for task in Path(f"/proc/{emulate.proc.pid}/task").iterdir():
+                with contextlib.suppress(OSError):
+                    if os.sched_getscheduler(int(task.name)) == os.SCHED_OTHER:
+                        os.sched_setscheduler(int(task.name), os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                                              os.sched_param(args.emulator_fifo))
         config = calibrated_config(emulate.device, folder, margin_ms=args.bus_margin_ms, retries=2, baud=baud)
         port = free_port()
         extra = [] if baud is None else ["--baud", str(baud)]
         served = start_milr_serve(["--backend", "dynamixel", "--device", emulate.device, "--port", str(port),
                                    "--deadman-s", "0", "--rate", f"{rate:g}", "--data-dir", str(data_dir),
-                                   *extra], config=config)
+                                   *extra, *(["--headless"] if args.headless else [])], config=config)
         try:
             yield wait_served(served, port, timeout_s=120), served.proc.pid
         finally:
@@ -434,7 +457,8 @@ def report(rows: list[Figures], args: argparse.Namespace) -> None:
     row("server RSS", [f"{r.server_rss / 2**20:.0f} MiB" for r in rows])
     row("scene process RSS", [f"{r.scene_rss / 2**20:.0f} MiB" for r in rows])
     for r in rows:
-        print(f"  {r.phase}: gait thread {r.scheduling}")
+        print(f"  {r.phase}: gait thread {r.scheduling}; server CPU by thread: "
+              + ", ".join(f"{k} {v:.1f} %" for k, v in sorted(r.threads.items(), key=lambda kv: -kv[1])))
         for f in r.faults[:3]:
             print(f"    fault: {f}")
         for n in r.notes:
@@ -447,6 +471,9 @@ def main() -> None:
     p.add_argument("--warmup", type=float, default=5.0, help="s between the attack's start and the window")
     p.add_argument("--phases", default="quiet,attacked,busy", help="comma-separated: quiet, attacked, busy")
     p.add_argument("--stretch", action="store_true", help="also 200 Hz on a 4 Mbps bus, quiet")
+    p.add_argument("--headless", action="store_true", help="no 3D scene (a baseline; no viewer attack)")
+    p.add_argument("--attack", default="ws,viewers,page,flood,csv,list",
+                   help="the attack's parts, comma-separated: ws, viewers, page, flood, csv, list")
     p.add_argument("--clients", type=int, default=50, help="/ws clients in the attack (10 never read)")
     p.add_argument("--viewers", type=int, default=5)
     p.add_argument("--flooders", type=int, default=2, help="threads flooding viser's own port")
@@ -459,6 +486,10 @@ def main() -> None:
                    help="set the server's time-shared threads to this niceness (experiments)")
     p.add_argument("--server-fifo", type=int, default=0,
                    help="put the server's other threads at SCHED_FIFO P (experiments; 0: leave them)")
+    p.add_argument("--emulator-nice", type=int, default=None,
+                   help="set the emulator's time-shared threads to this niceness (experiments)")
+    p.add_argument("--emulator-fifo", type=int, default=0,
+                   help="put the emulator's time-shared threads at SCHED_FIFO P (experiments; 0: leave them)")
     p.add_argument("--scene-nice", type=int, default=None,
                    help="set the scene process's threads to this niceness (experiments)")
     args = p.parse_args()

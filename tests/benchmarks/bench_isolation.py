@@ -22,9 +22,10 @@ For each window it prints: the periods run (% of the deadlines, target >= 99.9 %
 busy), the loop's p99 lateness (the worst 2 s sample of its last-1000-tick p99, target <= 1 ms), the
 worst tick (the largest last-1000-tick maximum sampled, target <= 10 ms), faults (a Bus Watchdog fault
 means the loop stalled past 200 ms: target none), and, at the end of the window with the attack still on,
-``--estops`` (20) E-STOP -> torque-off times (the client's send to the gait thread's completed torque-off
-write, ``last_command.written_t``, CLOCK_MONOTONIC on both sides; target p99 <= 10 ms), with the
-server's and the scene process's CPU and memory.
+``--estops`` (20) E-STOP -> torque-off times, sent by a prober process of its own (as the operator's
+browser is): from its send to the gait thread's completed torque-off write (``last_command.written_t``,
+CLOCK_MONOTONIC on both sides; target p99 <= 10 ms), split at the server's handler (``submitted_t``), with
+the server's and the scene process's CPU and memory.
 
 Figures are printed, not asserted. Run: ``.venv/bin/python tests/benchmarks/bench_isolation.py
 [--seconds 30] [--phases quiet,attacked,busy] [--stretch]``.
@@ -251,30 +252,41 @@ def viser_port_of(pid: int) -> int:
     return ports[0]
 
 
-async def estop_series(http: httpx.AsyncClient, lease: str,
-                       n: int) -> tuple[list[tuple[float, float]], list[str]]:
-    """E-STOP -> torque-off write, ``n`` times (reset and run again between): each sample (sent ->
-    submitted by the server's handler, submitted -> torque-off written by the gait thread), ms."""
-    out: list[tuple[float, float]] = []
-    notes: list[str] = []
+PROBE = """
+import json, sys, time
+import httpx
+base, lease, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+out = []
+with httpx.Client(base_url=base, timeout=30) as http:
+    http.get("/api/health")  # the connection is open before the first sample
     for _ in range(n):
-        await asyncio.sleep(0.3)
+        time.sleep(0.3)
         t0 = time.monotonic()
-        r = await http.post("/api/estop")
+        r = http.post("/api/estop")
         if r.status_code != 202:
-            notes.append(f"estop HTTP {r.status_code}")
             continue
         seq = r.json()["command_id"]
-        for _ in range(200):
-            lc = (await http.get("/api/state")).json()["last_command"] or {}
+        for _ in range(500):
+            lc = http.get("/api/state").json()["last_command"] or {}
             if lc.get("id") == seq and lc.get("written_t"):
-                sub = lc["submitted_t"]
-                out.append(((sub - t0) * 1e3, (lc["written_t"] - sub) * 1e3))
+                out.append(((lc["submitted_t"] - t0) * 1e3, (lc["written_t"] - lc["submitted_t"]) * 1e3))
                 break
-            await asyncio.sleep(0.01)
-        await http.post("/api/reset", headers={"X-Lease": lease})
-        await http.post("/api/run", headers={"X-Lease": lease})
-    return out, notes
+            time.sleep(0.01)
+        http.post("/api/reset", headers={"X-Lease": lease})
+        http.post("/api/run", headers={"X-Lease": lease})
+print(json.dumps(out))
+"""
+"""The e-stop prober: a process of its own (as the operator's browser is), one connection, no clients."""
+
+
+async def estop_probe(base: str, lease: str, n: int) -> list[tuple[float, float]]:
+    """E-STOP -> torque-off write, ``n`` times, from a separate process at normal priority."""
+    proc = await asyncio.create_subprocess_exec(sys.executable, "-c", PROBE, base, lease, str(n),
+                                                stdout=asyncio.subprocess.PIPE, cwd=str(ROOT))
+    out, _ = await proc.communicate()
+    import json
+
+    return [tuple(x) for x in json.loads(out or b"[]")]  # type: ignore[misc]
 
 
 async def window(args: argparse.Namespace, phase: str, base: str, served_pid: int, data_dir: Path,
@@ -339,6 +351,10 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
         elif phase == "busy":
             busy = busy_loops(2)
         await asyncio.sleep(args.warmup)
+        if args.clients_nice and phase == "attacked":
+            # The page's Chromium is up by now and keeps its own priority (the operator's browser on the
+            # robot's laptop); this script's clients stand for machines elsewhere on the lab's network.
+            renice_threads(os.getpid(), args.clients_nice)
 
         state0 = (await http.get("/api/state")).json()
         w0, c0, s0 = time.monotonic(), cpu_s(server_ps), cpu_s(scene_ps)
@@ -369,8 +385,7 @@ async def window(args: argparse.Namespace, phase: str, base: str, served_pid: in
         figures.server_cpu = (c1 - c0) / (w1 - w0) * 100
         figures.scene_cpu = (s1 - s0) / (w1 - w0) * 100
         if args.estops and state1["safety"] == "ok":
-            figures.estop_ms, notes = await estop_series(http, lease, args.estops)
-            figures.notes += notes
+            figures.estop_ms = await estop_probe(base, lease, args.estops)
         stop.set()
         await asyncio.gather(*tasks)
         await asyncio.to_thread(attack.join)
@@ -471,6 +486,9 @@ def main() -> None:
     p.add_argument("--warmup", type=float, default=5.0, help="s between the attack's start and the window")
     p.add_argument("--phases", default="quiet,attacked,busy", help="comma-separated: quiet, attacked, busy")
     p.add_argument("--stretch", action="store_true", help="also 200 Hz on a 4 Mbps bus, quiet")
+    p.add_argument("--clients-nice", type=int, default=0,
+                   help="run this script's attackers (not the page's Chromium) at this niceness, as if they "
+                        "were on other machines (0: the same priority as everything else)")
     p.add_argument("--headless", action="store_true", help="no 3D scene (a baseline; no viewer attack)")
     p.add_argument("--attack", default="ws,viewers,page,flood,csv,list",
                    help="the attack's parts, comma-separated: ws, viewers, page, flood, csv, list")

@@ -145,3 +145,28 @@ def test_the_token_the_origin_check_and_the_body_bound_cover_the_trial_routes(tm
         r = http.post("/api/trials", json={"name": "x"}, headers={**lease, "Origin": url})
         assert r.status_code == 201
         assert http.post("/api/trials/current/stop", headers=lease).json()["status"] == "done"
+
+
+def test_a_repeated_listing_is_served_from_its_encoding_until_an_entry_changes(tmp_path: Path) -> None:
+    """The page's JSON is reused only while it holds the same entries: a trial renamed on disk (another
+    process) or saved by the store shows in the next listing once the index looks again."""
+    import dataclasses
+    import json
+
+    from server.trials.store import TrialStore
+    from tests.trial_fixtures import make_data_dir
+
+    ids = make_data_dir(tmp_path, 3)
+    with emulator_controller(**{"server.data_dir": tmp_path}) as (_c, app), live_server(app) as url, \
+            httpx.Client(base_url=url) as http:
+        store: TrialStore = app.state.trial_store
+        first = http.get("/api/trials").json()
+        assert [t["id"] for t in first] == ids[::-1] and http.get("/api/trials").json() == first
+        info = store.get(ids[0])
+        store.save(dataclasses.replace(info, name="renamed by the store"))
+        assert http.get("/api/trials").json()[-1]["name"] == "renamed by the store"
+        meta = tmp_path / ids[1] / "meta.json"
+        data = json.loads(meta.read_text())
+        meta.write_text(json.dumps({**data, "name": "renamed on disk"}))
+        store.index.rescan_s = 0.0  # the index looks again at once (it would within 2 s)
+        assert http.get("/api/trials").json()[1]["name"] == "renamed on disk"

@@ -15,6 +15,7 @@ is refused (403) to a foreign page: an ``Origin`` that is neither this server's 
 from __future__ import annotations
 
 import errno
+import json
 import os
 from collections.abc import Iterator
 from typing import Annotated, Any
@@ -112,16 +113,37 @@ async def stop_trial(controller: ControllerDep, recorder: RecorderDep, lease_id:
 
 @router.get("/trials", response_model=list[TrialInfo],
             summary="One page of trials, newest first (the next page's cursor in X-Next-Before)")
-def list_trials(store: StoreDep, recorder: RecorderDep, response: Response,
+def list_trials(store: StoreDep, recorder: RecorderDep,
                 limit: Annotated[int, Query(ge=1, le=PAGE_MAX,
                                             description="Trials in the page.")] = PAGE_DEFAULT,
                 before: Annotated[str | None, Query(description="Only trials older than this id (the "
                                                     "X-Next-Before of the page before).")] = None) -> Any:
     page, cursor = store.page(limit=limit, before=before)
-    if cursor is not None:
-        response.headers[NEXT_HEADER] = cursor
     current = recorder.current()
-    return [(current if current is not None and i.id == current.id else i).to_dict() for i in page]
+    infos = tuple(current if current is not None and i.id == current.id else i for i in page)
+    headers = {} if cursor is None else {NEXT_HEADER: cursor}
+    return Response(_page_json(limit, before, infos), media_type="application/json", headers=headers)
+
+
+_PAGES: dict[tuple[int, str | None], tuple[tuple[Any, ...], bytes]] = {}
+"""The last encoded answer of each (limit, before): a repeated listing (the page polls it; an attacker
+floods it) costs the index lookups, not 50 entries through the encoder each time."""
+_PAGES_MAX = 512
+
+
+def _page_json(limit: int, before: str | None, infos: tuple[Any, ...]) -> bytes:
+    """The JSON of a page of ``TrialInfo``, reused while it holds the very same (immutable) infos: the
+    cache keeps them alive, so an identity that matches is the same entry, never a reused address."""
+    key = (limit, before)
+    cached = _PAGES.get(key)
+    if cached is not None and len(cached[0]) == len(infos) and all(
+            a is b for a, b in zip(cached[0], infos, strict=True)):
+        return cached[1]
+    body = json.dumps([i.to_dict() for i in infos], separators=(",", ":")).encode()
+    if len(_PAGES) >= _PAGES_MAX:
+        _PAGES.pop(next(iter(_PAGES)))
+    _PAGES[key] = (infos, body)
+    return body
 
 
 @router.get("/trials/{trial_id}", response_model=TrialDetail, responses=READ_RESPONSES,

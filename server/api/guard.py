@@ -34,6 +34,9 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from server.api.auth import is_loopback
+from server.core.origins import normalise_origin
+
+__all__ = ["EdgeGuard", "host_name", "normalise_origin"]
 
 log = logging.getLogger(__name__)
 
@@ -45,25 +48,8 @@ SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 """Methods that change nothing, so need no Origin check."""
 
 _HOST_RE = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+)(:\d{1,5})?")
-_DEFAULT_PORT = {"http": 80, "https": 443}
 _FRAME_NONE = ((b"content-security-policy", b"frame-ancestors 'none'"), (b"x-frame-options", b"DENY"))
 _FRAME_SELF = ((b"content-security-policy", b"frame-ancestors 'self'"), (b"x-frame-options", b"SAMEORIGIN"))
-
-
-def normalise_origin(origin: str) -> str | None:
-    """``scheme://host[:port]`` lower-cased, default port dropped; None when it is not an http(s) origin."""
-    try:
-        parts = urlsplit(origin.strip())
-        port = parts.port
-    except ValueError:
-        return None
-    scheme, host = parts.scheme.lower(), parts.hostname
-    if scheme not in _DEFAULT_PORT or not host or parts.path not in ("", "/"):
-        return None
-    if parts.query or parts.fragment or parts.username is not None:
-        return None
-    shown = f"[{host}]" if ":" in host else host
-    return f"{scheme}://{shown}" + (f":{port}" if port is not None and port != _DEFAULT_PORT[scheme] else "")
 
 
 def host_name(host: str) -> str | None:

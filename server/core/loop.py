@@ -406,22 +406,12 @@ class GaitLoop:
             # The mode may have changed between submit and this tick (an e-stop landed first).
             check_allowed(cmd, motion=self.motion, safety=self.safety)
         except Rejected as exc:
-            msg = f"{kind} from {item.source} dropped: {exc.message}"
-            self.issues.warn("command_dropped", msg, now=now)
-            if done is not None:
-                done.set_exception(Rejected("conflict", msg))
-            if isinstance(cmd, SetGait | PatchGait):
-                self._on_gait_dropped(self.plan.target)
+            self._drop(item, kind, exc.message, now=now)
             return
         if isinstance(cmd, LEASED) and not self._lease_live(item.lease_id):
             # Checked at submit, but the lease may have been released, lapsed or taken over since: a
             # command acts only for the operator who is still in control at the tick it would act.
-            msg = f"{kind} from {item.source} dropped: the lease it was sent under is no longer current"
-            self.issues.warn("command_dropped", msg, now=now)
-            if done is not None:
-                done.set_exception(Rejected("conflict", msg))
-            if isinstance(cmd, SetGait | PatchGait):
-                self._on_gait_dropped(self.plan.target)
+            self._drop(item, kind, "the lease it was sent under is no longer current", now=now)
             return
         self._record(CommandRecord(item.seq, kind, item.source, item.submitted_t))
         if isinstance(cmd, EStop):
@@ -441,6 +431,17 @@ class GaitLoop:
                 self._moving_under = item.lease_id
         elif isinstance(cmd, Reset | RebootMotor | Reconnect | SetArena):
             robot_ops.answer(self, cmd)
+
+    def _drop(self, item: Queued, kind: str, why: str, *, now: float) -> None:
+        """A queued command that may no longer act: shown as a warning, its caller told, the submit-side
+        gait target put back."""
+        msg = f"{kind} from {item.source} dropped: {why}"
+        self.issues.warn("command_dropped", msg, now=now)
+        done: Future[str] | None = getattr(item.command, "done", None)
+        if done is not None:
+            done.set_exception(Rejected("conflict", msg))
+        if isinstance(item.command, SetGait | PatchGait):
+            self._on_gait_dropped(self.plan.target)
 
     # ------------------------------------------------------------------ the snapshot
 

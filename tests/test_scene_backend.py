@@ -270,3 +270,15 @@ def test_the_scene_process_streams_at_its_frame_rate_and_the_page_at_the_shared_
     # dropped snapshot only makes a step a multiple.
     assert steps(ticks)[0] == 4 and all(d % 4 == 0 for d in steps(ticks)), steps(ticks)
     assert steps(page)[0] == 10 and all(d % 10 == 0 for d in steps(page)), steps(page)
+
+
+def test_handshakes_from_outside_the_proxy_are_budgeted() -> None:
+    from server.scene.wire import HandshakeBudget
+
+    now = [0.0]
+    budget = HandshakeBudget(rate_per_s=10.0, burst=20, clock=lambda: now[0])
+    assert sum(budget.take() for _ in range(100)) == 20  # the burst, then nothing at the same instant
+    now[0] = 1.0
+    assert sum(budget.take() for _ in range(100)) == 10  # ten a second after it
+    now[0] = 100.0
+    assert sum(budget.take() for _ in range(100)) == 20  # refilled to the burst, never beyond

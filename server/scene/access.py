@@ -49,6 +49,13 @@ def new_secret() -> str:
     return secrets.token_urlsafe(32)
 
 
+def proxy_handshake(headers: Any, secret: str, header: str = PROXY_SECRET_HEADER) -> bool:
+    """Whether handshake ``headers`` carry the proxy's ``secret`` (compared in constant time)."""
+    values = headers.get_all(header) if hasattr(headers, "get_all") else [headers.get(header)]
+    return len(values) == 1 and values[0] is not None and hmac.compare_digest(values[0].encode(),
+                                                                             secret.encode())
+
+
 def handshake_header(server: viser.ViserServer, client_id: int, header: str) -> str | None:
     """The value of ``header`` in viser client ``client_id``'s handshake, or None (also once it left)."""
     # viser 1.1 keeps each live client's websockets connection, with its handshake request, in

@@ -24,7 +24,7 @@ import viser
 
 from hardware.os_thread import name_os_thread
 from server.core.state import State
-from server.scene.access import PROXY_SECRET_HEADER, ProxyGate, new_secret
+from server.scene.access import PROXY_SECRET_HEADER, ProxyGate, new_secret, proxy_handshake
 from server.scene.operators import SESSION_HEADER
 from server.scene.panel import ControlPanel
 from server.scene.replay_panel import ReplayDriver
@@ -67,8 +67,14 @@ class SceneServer:
         self.controller = controller
         # viser prints a banner advertising its own port even with verbose=False; users must open the
         # console's port (the proxy), so keep that banner off the terminal and log the truth instead.
+        self.proxy_secret: str = proxy_secret or new_secret()
+        """What the proxy must present in ``secret_header`` for its clients to act (made here unless the
+        process that starts the scene chose it); never logged."""
+        def from_proxy(headers: Any) -> bool:
+            return proxy_handshake(headers, self.proxy_secret, secret_header)
+
         before = set(threading.enumerate())
-        with contextlib.redirect_stdout(io.StringIO()), bounded_viser():
+        with contextlib.redirect_stdout(io.StringIO()), bounded_viser(trusted=from_proxy):
             self.server = viser.ViserServer(host=host, port=port, label="Morphing MILR", verbose=False)
         for thread in set(threading.enumerate()) - before:
             if not thread.name.startswith("Thread-"):
@@ -80,9 +86,6 @@ class SceneServer:
                 name_os_thread(VISER_THREAD, native_id=thread.native_id)
         self.port: int = int(self.server.get_port())
         """The loopback port viser listens on (the FastAPI proxy connects here)."""
-        self.proxy_secret: str = proxy_secret or new_secret()
-        """What the proxy must present in ``secret_header`` for its clients to act (made here unless the
-        process that starts the scene chose it); never logged."""
         # Before any widget exists: every message viser dispatches passes the gate.
         self.gate = ProxyGate(self.server, self.proxy_secret, header=secret_header)
         log.info("3D scene: viser on %s:%d (loopback only), reached through /viser on the console's port",

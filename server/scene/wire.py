@@ -12,6 +12,8 @@ makes the port itself no worse:
   page) or whose ``Origin`` is another site's is answered 403; the proxy's upstream handshake sends no
   Origin, and viser's own page on its own port is same-origin (and view only, ``server.scene.access``);
 - **malformed frames** (not msgpack, not a viser message) close that client with 1007 and one log line;
+- **handshakes** from clients that did not come through the proxy are limited to
+  :data:`HANDSHAKES_PER_S` (each new client costs viser a whole setup before it has sent a byte);
 - every refusal is logged through :class:`server.core.ratelog.RateLimitedLog`: a flood is a few lines.
 
 The scene runs in its own process (``server.scene.process``), so even a flood that passes these checks
@@ -29,6 +31,7 @@ import http
 import ipaddress
 import logging
 import re
+import time
 from collections.abc import Callable, Iterator
 from typing import Any
 from urllib.parse import urlsplit
@@ -44,6 +47,11 @@ log = logging.getLogger(__name__)
 MAX_FRAME_BYTES = 64 * 1024
 """The largest frame a client may send to viser's port (the proxy's bound: viser's client sends its
 camera, about 210 bytes, and widget values, about 80)."""
+
+HANDSHAKES_PER_S = 10.0
+"""New clients a second that did not come through the console's proxy (viewers opening viser's port
+directly), with a burst of :data:`HANDSHAKE_BURST`; more are answered 503 before viser sets them up."""
+HANDSHAKE_BURST = 20
 
 _MALFORMED = 1007
 _refusals = RateLimitedLog(log)
@@ -91,12 +99,45 @@ def refusal(headers: Any, *, loopback: bool = True) -> str | None:
     return None
 
 
-def _checked(inner: Callable[..., Any] | None, *, loopback: bool) -> Callable[..., Any]:
+class HandshakeBudget:
+    """A token bucket for the handshakes of clients that did not come through the console's proxy.
+
+    Each new viser client costs the scene a whole setup (the scene's backlog serialised for it, the
+    panel's per-client widgets) before it has sent a byte; a flood of connections would be a flood of
+    those. The proxy's own upstream handshakes carry its secret and are never counted.
+    """
+
+    def __init__(self, *, rate_per_s: float = HANDSHAKES_PER_S, burst: int = HANDSHAKE_BURST,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.rate_per_s, self.burst, self._clock = rate_per_s, burst, clock
+        self._tokens = float(burst)
+        self._at = clock()
+
+    def take(self) -> bool:
+        """One handshake may go ahead (only viser's event loop calls this: no lock)."""
+        now = self._clock()
+        self._tokens = min(self.burst, self._tokens + (now - self._at) * self.rate_per_s)
+        self._at = now
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
+
+
+def _checked(inner: Callable[..., Any] | None, *, loopback: bool,
+             trusted: Callable[[Any], bool] | None) -> Callable[..., Any]:
+    budget = HandshakeBudget()
+
     def process_request(connection: Any, request: Any) -> Any:
         why = refusal(request.headers, loopback=loopback)
         if why is not None:
             _refusals.warn("origin", "viser port: refused a request: %s", why)
             return connection.respond(http.HTTPStatus.FORBIDDEN, f"refused: {why}\n")
+        upgrade = request.headers.get("Upgrade", "").lower() == "websocket"
+        if upgrade and not (trusted is not None and trusted(request.headers)) and not budget.take():
+            _refusals.warn("rate", "viser port: refused a handshake: more than %g a second from clients "
+                           "that did not come through the console", budget.rate_per_s)
+            return connection.respond(http.HTTPStatus.SERVICE_UNAVAILABLE, "too many connections\n")
         return None if inner is None else inner(connection, request)
 
     return process_request
@@ -136,9 +177,11 @@ def _require_internals() -> Callable[..., Any]:
 
 
 @contextlib.contextmanager
-def bounded_viser(*, loopback: bool = True) -> Iterator[None]:
+def bounded_viser(*, loopback: bool = True,
+                  trusted: Callable[[Any], bool] | None = None) -> Iterator[None]:
     """Within this block, a viser server that starts listens with the bounds above (``loopback``: its
-    host is a loopback address, see :func:`refusal`).
+    host is a loopback address, see :func:`refusal`; ``trusted(headers)``: a handshake the handshake
+    budget does not count, the console's proxy's).
 
     Build the ``viser.ViserServer`` inside it: its constructor returns once its thread has called
     ``serve``, and the patch of ``serve`` is undone on leaving. The message loop stays bounded for the
@@ -149,7 +192,8 @@ def bounded_viser(*, loopback: bool = True) -> Iterator[None]:
 
     def serve(handler: Any, host: Any = None, port: Any = None, **kwargs: Any) -> Any:
         kwargs["max_size"] = MAX_FRAME_BYTES
-        kwargs["process_request"] = _checked(kwargs.get("process_request"), loopback=loopback)
+        kwargs["process_request"] = _checked(kwargs.get("process_request"), loopback=loopback,
+                                             trusted=trusted)
         return original(handler, host, port, **kwargs)
 
     websockets.asyncio.server.serve = serve  # type: ignore[assignment]

@@ -235,7 +235,7 @@ def main() -> int:
     from hardware.os_thread import lower_priority
 
     die_with_parent()
-    lower_priority(5)  # it relays telemetry to viewers: it yields to the console's threads and the bus
+    lower_priority(0)  # the normal priority: not the console's raised one, which it would inherit
     logging.basicConfig(level=logging.INFO, stream=sys.stdout, format="%(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)  # not a line per connection opened
     with contextlib.suppress(KeyboardInterrupt):

@@ -67,7 +67,7 @@ class ServerOptions:
     the HTTP edge, the recorder. They hold the interpreter lock the gait thread needs, so on a busy
     machine they must not wait behind every other program's time slice. -20..19; 0 leaves it; a negative
     value needs CAP_SYS_NICE or a ``nice`` limit, and without it the console runs at its niceness and
-    says so. The 3D scene and the report children lower their own priority (5 and 10)."""
+    says so. The 3D scene and the Foxglove front go back to 0, the report children to 10."""
 
     def __post_init__(self) -> None:
         origins = self.allowed_origins

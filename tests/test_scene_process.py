@@ -97,10 +97,10 @@ def test_the_scene_runs_in_its_own_process_and_drives_through_the_api(served: Se
     assert {"milr-viser", "milr-scene"} <= thread_names(child)
     assert not {"milr-viser", "milr-scene"} & thread_names(served.proc.pid)
     assert "milr-gait" in thread_names(served.proc.pid)
-    # The console's threads run ahead of other programs (root here: the niceness is granted), the scene
-    # behind them: a busy scene must not keep a thread holding the loop's interpreter lock waiting.
+    # The console's threads run ahead of other programs (root here: the niceness is granted); the scene
+    # does not inherit that: it runs at the normal priority, behind the threads holding the loop's lock.
     assert os.getpriority(os.PRIO_PROCESS, served.proc.pid) == -10
-    assert os.getpriority(os.PRIO_PROCESS, child) == 5
+    assert os.getpriority(os.PRIO_PROCESS, child) == 0
 
     client = ViserWireClient(f"ws://127.0.0.1:{served.port}/viser")
     try:

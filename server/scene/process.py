@@ -116,9 +116,10 @@ def run(stdin: IO[str], stdout: IO[str]) -> int:
     return 0
 
 
-SCENE_NICE = 5
-"""The niceness the scene's process runs at (or lower priority): it serves viewers, and yields to the
-console's threads (which may run at a negative niceness it would otherwise inherit) and to the bus."""
+SCENE_NICE = 0
+"""The niceness the scene's process runs at (or lower priority): the normal one, not the console's
+raised one it would inherit. Not lower: it heartbeats the lease of an operator using the 3D panel, and
+a beat later than the deadman would stop the robot under them."""
 
 
 def main() -> int:

@@ -29,7 +29,11 @@ VERDICT_TEXT = {"pass": "✓ pass", "fail": "✗ fail", "not_checkable": "? not 
 @pytest.fixture(scope="module")
 def served(config: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
     data_dir = tmp_path_factory.mktemp("trials")
-    with serving(config=config, host="0.0.0.0", extra=["--data-dir", str(data_dir)]) as s:
+    # A 2 s deadman, as the console tests have: the page's worker beats every 200 ms, and in a clean CI
+    # run's first test (a cold browser on a loaded machine) a beat came later than the default 0.5 s,
+    # which is the deadman working (it released the lease), not the Trials card failing.
+    with serving(config=config, host="0.0.0.0",
+                 extra=["--data-dir", str(data_dir), "--deadman-s", "2"]) as s:
         assert s.token, "milr serve printed no token for a 0.0.0.0 bind"
         yield s
 
@@ -65,7 +69,10 @@ def test_record_a_trial_from_the_page_and_get_its_files_and_report(page: Page, s
     expect(page.locator("#trial-hint")).to_contain_text("Take control")
 
     page.locator("#lease-take").click()
-    expect(start).to_be_enabled()
+    # Wait for the lease on the server and in the page (as the console tests do), then the card's answer.
+    wait_until(lambda: (served.state()["lease"] or {}).get("holder") == "console", what="the page's lease")
+    expect(page.locator("#lease-text")).to_contain_text("you hold control", timeout=20_000)
+    expect(start).to_be_enabled(timeout=20_000)
     page.keyboard.press("r")  # a gait to record (the console's shortcut; the body has focus)
     wait_until(lambda: served.state()["mode"] == "running", what="R to run the gait")
 

@@ -24,6 +24,22 @@ MAX_REALTIME_PRIORITY = 99
 """The highest ``SCHED_FIFO`` priority Linux takes (1 is the lowest; 0 means time-sharing here)."""
 
 
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's switch interval in a process that runs the gait loop, s (Python's default is 5 ms)."""
+
+
+def prompt_gil_handoff(interval_s: float = GIL_SWITCH_INTERVAL_S) -> float:
+    """Shorten this process's GIL switch interval to at most ``interval_s``; returns the one in force.
+
+    The gait thread (and an in-process emulator) must get the interpreter lock back promptly after a
+    sleep or a serial wait: at the default 5 ms a busy HTTP or viser thread can delay a tick, or a servo
+    reply past its timeout, by that much. It is the whole process's setting, so the entry point that runs
+    a loop calls it (``server.app.Console.start``, the test suite's conftest), not the loop itself.
+    """
+    sys.setswitchinterval(min(sys.getswitchinterval(), interval_s))
+    return sys.getswitchinterval()
+
+
 def name_os_thread(name: str, *, native_id: int | None = None) -> None:
     """Name an OS thread of this process for top, psutil and /proc (Linux, 15 bytes): the calling one
     (``prctl(PR_SET_NAME)``), or the one with ``native_id`` (``threading.Thread.native_id``), such as a

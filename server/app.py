@@ -31,8 +31,8 @@ from fastapi import FastAPI
 from hardware.errors import HardwareError
 from hardware.factory import make_robot, make_sim_robot
 from hardware.interface import Robot
-from hardware.os_thread import freeze_startup_heap, request_nice
-from server.api import create_app
+from hardware.os_thread import freeze_startup_heap, prompt_gil_handoff, request_nice
+from server.api import create_app, web_dir
 from server.api.auth import is_loopback, new_token
 from server.api.http_limits import uvicorn_limits
 from server.api.logs import install_redaction
@@ -80,6 +80,7 @@ class Console:
                 self.store.recover_unfinished()
             except OSError as exc:  # an unreadable data dir must not keep the robot from starting
                 log.error("trials: cannot look for unfinished trials in %s: %s", self.store.root, exc)
+        prompt_gil_handoff()  # the process's interpreter setting, chosen here at the composition root
         self.controller.start()
         self._started = True
 
@@ -113,11 +114,15 @@ class Console:
 
 
 def build(settings: Settings, *, token: str | None = None, scene: bool | None = None,
-          scene_in_thread: bool = False, web_root: Path | None = None) -> Console:
+          scene_in_thread: bool = False, page: bool = True, web_root: Path | None = None) -> Console:
     """The console for ``settings``: the gait thread not yet started, and the 3D scene (``scene``, by
     default unless headless) ready to start in its own process once the API listens
     (:meth:`Console.start_scene`), behind the app's ``/viser`` proxy. ``scene_in_thread`` runs the same
-    scene in this process instead, for tests that look inside it."""
+    scene in this process instead, for tests that look inside it. ``page`` serves the console page at
+    ``/`` from ``web_root`` (default: the installed page, :func:`~server.api.web_dir`, which raises
+    FileNotFoundError when it is missing); scripted runs, which serve nothing, pass False."""
+    if page and web_root is None:
+        web_root = web_dir()
     robot_cfg = settings.robot
     robot: Robot
     time_scale = 1.0
@@ -308,8 +313,10 @@ def serve(settings: Settings) -> int:
     niceness = request_nice(settings.server.nice)
     log.info("console threads: %s (the real-time loop asks for SCHED_FIFO)", niceness)
     try:
-        check_ports(settings)  # a busy port is found before the robot is connected and torqued
-        console = build(settings, token=token)
+        # A missing page or a busy port is found before the robot is connected and torqued.
+        web_root = web_dir()
+        check_ports(settings)
+        console = build(settings, token=token, web_root=web_root)
     except (ValueError, HardwareError, OSError) as exc:  # ConfigError is a ValueError; OSError: a port
         print(f"milr serve: {exc}", file=sys.stderr)
         return 2

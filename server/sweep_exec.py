@@ -89,7 +89,7 @@ def run_point(task: RunTask) -> dict[str, Any]:
             config_path.write_text(task.config_toml, encoding="utf-8")
         settings, script = point_settings(point, config_path=config_path, data_dir=run_dir,
                                           overrides=dict(task.overrides), path=script_path)
-        console = build(settings, scene=False)
+        console = build(settings, scene=False, page=False)
         console.start()
         done = record_script(console, script, progress=False)
         store = console.store

@@ -78,7 +78,7 @@ def run_trial(script_path: Path, *, backend: str | None = None, device: str | No
     for line in summary(script):
         print(f"  {line}", flush=True)
     try:
-        console = build(settings, scene=False)
+        console = build(settings, scene=False, page=False)
     except (ValueError, HardwareError) as exc:
         _err("trial", str(exc))
         return EXIT_BAD

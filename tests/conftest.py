@@ -22,6 +22,14 @@ retries = 5
 watchdog_ms = 2000
 """
 
+def pytest_configure(config: pytest.Config) -> None:
+    """The suite is an entry point that runs gait loops (many without ``Console.start``): it takes the
+    same interpreter switch interval as ``milr serve``."""
+    from hardware.os_thread import prompt_gil_handoff
+
+    prompt_gil_handoff()
+
+
 FAST = {"speed_margin": 0.8, "ramp_s": 0.3}
 """Server-config overrides that keep tests short: motors may use 80 % of their no-load speed (the
 default is 50 %; transitions take a little over half as long) and the start/stop ramp is 0.3 s. Not the

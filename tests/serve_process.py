@@ -70,13 +70,18 @@ class ServeProcess:
         return int(self.proc.returncode)
 
 
-def start_milr_serve(args: Sequence[str], *, config: Path, new_session: bool = False) -> ServeProcess:
-    """Start ``milr serve <args> --config <config>`` from the repo root, output unbuffered; with
-    ``new_session`` it leads its own process group, as a command started from a terminal does."""
+def start_milr_serve(args: Sequence[str], *, config: Path | None, new_session: bool = False,
+                     milr: Sequence[str] = (sys.executable, "-m", "server.cli"), cwd: Path = ROOT,
+                     env: dict[str, str] | None = None) -> ServeProcess:
+    """Start ``milr serve <args> --config <config>`` (no ``--config`` when None) from ``cwd`` (the repo
+    root), output unbuffered; ``milr`` is the command (this interpreter's ``server.cli``, or an installed
+    ``milr``), ``env`` the environment (this one's); with ``new_session`` it leads its own process group,
+    as a command started from a terminal does."""
+    config_args = [] if config is None else ["--config", str(config)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", *args, "--config", str(config)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=new_session,
+        [*milr, "serve", *args, *config_args],
+        cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**(os.environ if env is None else env), "PYTHONUNBUFFERED": "1"}, start_new_session=new_session,
     )
     served = ServeProcess(proc=proc)
 

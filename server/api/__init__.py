@@ -8,6 +8,7 @@ input with the same message.
 from __future__ import annotations
 
 import asyncio
+import importlib.util
 import os
 from collections.abc import AsyncIterator, Sequence
 from contextlib import asynccontextmanager
@@ -34,13 +35,31 @@ bending-plane angle in the head frame; the rolling bases are commanded relative
 stop and e-stop need none. See docs/api.md for the safety semantics."""
 
 
+PAGE = "index.html"
+
+
 def web_dir() -> Path:
-    """The console page folder: $MILR_WEB_DIR, else the repo's web/, else ./web (installed wheels)."""
+    """The console page folder: ``$MILR_WEB_DIR``, else the installed ``web`` package (the checkout's
+    ``web/`` in a clone or an editable install, the wheel's package data otherwise).
+
+    Raises FileNotFoundError naming where it looked when there is no page there: a console without its
+    page must not start and answer 404 at ``/``.
+    """
     env = os.environ.get("MILR_WEB_DIR")
     if env:
-        return Path(env)
-    repo = Path(__file__).resolve().parents[2] / "web"
-    return repo if repo.is_dir() else Path.cwd() / "web"
+        folder, where = Path(env), "$MILR_WEB_DIR"
+    else:
+        # find_spec, not import: nothing runs from web/, and no __pycache__ appears among the page's files.
+        spec = importlib.util.find_spec("web")
+        locations = list(spec.submodule_search_locations or ()) if spec is not None else []
+        if not locations:
+            raise FileNotFoundError("the console page is not installed: no 'web' package beside 'server' "
+                                    "(reinstall morphing-milr, or set MILR_WEB_DIR to a folder with "
+                                    f"{PAGE})")
+        folder, where = Path(locations[0]), "the 'web' package"
+    if not (folder / PAGE).is_file():
+        raise FileNotFoundError(f"the console page is missing: no {PAGE} in {folder} ({where})")
+    return folder
 
 
 def create_app(
@@ -98,9 +117,8 @@ def create_app(
     app.include_router(ws_router())
     for router in routers:
         app.include_router(router)
-    web = web_root or web_dir()
-    if web.is_dir():
-        app.mount("/", StaticFiles(directory=web, html=True), name="web")
+    if web_root is not None:
+        app.mount("/", StaticFiles(directory=web_root, html=True), name="web")
     # Starlette runs the last added middleware first: host, origin and body size are checked before
     # the token, and the token before a session is made.
     app.add_middleware(SessionMiddleware)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import itertools
 import logging
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -120,10 +119,6 @@ class Controller:
         """Start the gait thread (it connects the robot first) and wait for its first tick."""
         if self._thread is not None:
             raise RuntimeError("controller already started")
-        # The gait thread (and an in-process emulator) must get the GIL back promptly after a sleep or a
-        # serial wait; the default 5 ms switch interval lets a busy HTTP or viser thread delay a tick, or a
-        # servo reply past its timeout, by that much.
-        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self._thread = threading.Thread(
             target=self.loop.run, args=(self._stop_event, self._started), name="gait", daemon=True
         )

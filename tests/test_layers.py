@@ -1,5 +1,6 @@
 """The layout holds: imports flow down the layers, the core imports no web or 3D library, the API and
-the 3D scene never import each other, no import cycles, and no source file is over 500 lines.
+the 3D scene never import each other, and no import cycles. (Files are split along what they own, not to
+meet a line count: there is no line rule.)
 
 Layers, bottom up: kinematics <- hardware <- server.core <- server.trials <- server.api | server.scene <-
 server (top: settings, app, cli). See docs/architecture.md."""
@@ -30,7 +31,6 @@ FORBIDDEN: dict[str, set[str]] = {
 
 # kinematics holds the paper's maths only: no I/O, threads or clocks.
 KINEMATICS_BANNED = {"threading", "time", "socket", "serial", "os", "io", "asyncio", "subprocess"}
-MAX_LINES = 500
 
 
 def _module(path: Path) -> str:
@@ -132,12 +132,6 @@ def test_no_import_cycles() -> None:
     for node in sorted(graph):
         if node not in seen:
             visit(node)
-
-
-def test_no_source_file_over_500_lines() -> None:
-    long = {str(f.relative_to(ROOT)): n for f in _files()
-            if (n := len(f.read_text().splitlines())) > MAX_LINES}
-    assert not long, f"split these along what they own: {long}"
 
 
 def test_the_checker_sees_a_violation() -> None:

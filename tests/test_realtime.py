@@ -293,3 +293,34 @@ def test_request_nice_sets_the_thread_and_its_children_inherit_it_until_they_low
     else:
         assert "refused" in seen["said"]
     assert os.getpriority(os.PRIO_PROCESS, 0) != -5  # only that thread: this one was left as it was
+
+
+def test_the_switch_interval_is_set_by_the_entry_point_not_by_the_core(tmp_path: Path) -> None:
+    """Starting a Controller leaves the process's interpreter setting alone; ``Console.start`` (what
+    ``milr serve``, ``milr trial`` and a sweep run call) lowers it to GIL_SWITCH_INTERVAL_S."""
+    from hardware.os_thread import GIL_SWITCH_INTERVAL_S
+    from server.app import build
+    from tests.conftest import FAST, TEST_BUS_TOML
+
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(TEST_BUS_TOML)
+    settings = load_settings(config_path=cfg, overrides={
+        "pacing": False, "deadman_s": 0.0, "emulator_process": False, "server.data_dir": tmp_path / "t",
+        **FAST})
+    before = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(0.005)
+        core_only = build(settings, scene=False, page=False)
+        core_only.controller.start()
+        try:
+            assert sys.getswitchinterval() == pytest.approx(0.005)
+        finally:
+            core_only.controller.stop()
+        console = build(settings, scene=False, page=False)
+        console.start()
+        try:
+            assert sys.getswitchinterval() == pytest.approx(GIL_SWITCH_INTERVAL_S)
+        finally:
+            console.stop()
+    finally:
+        sys.setswitchinterval(before)

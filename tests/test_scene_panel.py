@@ -350,3 +350,88 @@ def test_assign_sets_a_prop_only_when_it_changes() -> None:
     object.__setattr__(h, "visible", math.nan)  # what a client may have sent: never equal, so put back
     assign(h, "visible", True)
     assert h.sets[-1] == ("visible", True)
+
+
+def _take_control(stack: Stack, client: ViserWireClient, cid: int) -> None:
+    operator = stack.scene.panel.operators.get(cid)
+    assert operator is not None
+    client.click(operator.take)
+    wait_until(lambda: stack.scene.panel.operators.lease_id(cid) is not None,
+               what="the client to take control")
+
+
+def test_commands_run_off_visers_event_loop_in_order_and_the_estop_on_a_lane_of_its_own(
+    stack: Stack, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The REST call of a command never runs on viser's loop (it would hold every viewer's frames for a
+    round trip), the updates of a drag reach the console in the order they were sent, and an E-STOP is
+    delivered while another command still waits for the console."""
+    import asyncio
+    import threading
+
+    panel = stack.scene.panel
+    client, cid = open_wire_client(stack)
+    try:
+        _take_control(stack, client, cid)
+        seen: list[tuple[str, str, bool]] = []
+        sent_g: list[float] = []
+        hold = threading.Event()
+        real_submit = panel.controller.submit
+
+        def submit(command: Command, **kwargs: Any) -> int:
+            try:
+                asyncio.get_running_loop()
+                on_a_loop = True
+            except RuntimeError:
+                on_a_loop = False
+            seen.append((type(command).__name__, threading.current_thread().name, on_a_loop))
+            if isinstance(command, PatchGait):
+                sent_g.append(dict(command.changes)["G"])
+            if isinstance(command, SetMorphology):
+                hold.wait(30.0)  # a console that takes its time answering this one
+            return real_submit(command, **kwargs)
+
+        monkeypatch.setattr(panel.controller, "submit", submit)
+        values = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
+        for v in values:
+            client.set_value(panel.sliders["G"], v)
+        wait_until(lambda: len(sent_g) == len(values), what="every update of the drag sent")
+        assert sent_g == pytest.approx([PARAM_BOUNDS["G"].to_si(v) for v in values])
+        patches = [s for s in seen if s[0] == "PatchGait"]
+        assert all(thread.startswith("scene-commands") and not loop for _, thread, loop in patches), patches
+
+        client.click(panel.morph_buttons["sidewinding"])
+        wait_until(lambda: any(s[0] == "SetMorphology" for s in seen), what="the morphology on its lane")
+        client.click(panel.estop)
+        wait_until(lambda: stack.controller.snapshot().mode == "estop",
+                   what="the E-STOP while the morphology still waits")
+        estop = next(s for s in seen if s[0] == "EStop")
+        assert estop[1].startswith("scene-estop") and not estop[2]
+        assert not hold.is_set()
+    finally:
+        hold.set()
+        client.close()
+
+
+def test_a_failing_panel_callback_is_logged_as_its_failure_not_as_a_malformed_message(
+    stack: Stack, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    panel = stack.scene.panel
+    client, cid = open_wire_client(stack)
+    try:
+        _take_control(stack, client, cid)
+
+        def broken(command: Command, **kwargs: Any) -> int:
+            raise ValueError("a bug of the panel's own")
+
+        monkeypatch.setattr(panel.controller, "submit", broken)
+        with caplog.at_level("INFO"):
+            client.click(panel.run)
+            record = wait_until(lambda: next((r for r in caplog.records
+                                              if "3D panel: Run failed" in r.getMessage()), None),
+                                what="the Run callback's failure in the log")
+        assert record.exc_info is not None and "a bug of the panel's own" in str(record.exc_info[1])
+        assert not [r for r in caplog.records if "malformed" in r.getMessage()]
+        assert stack.controller.snapshot().mode == "idle"
+    finally:
+        client.close()

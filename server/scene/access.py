@@ -133,7 +133,8 @@ class ProxyGate:
                 await dispatch(client_id, message)
             except (ValueError, TypeError, AssertionError, KeyError) as exc:
                 # viser casts and checks a client's value before our callbacks run (float("x") raises):
-                # a malformed message is one log line, not a traceback on viser's loop.
+                # a malformed message is one log line, not a traceback on viser's loop. Our callbacks'
+                # own failures never get here: server.scene.callbacks logs each by the callback's name.
                 log.warning("viser client %d: ignored a malformed %s: %.200r", client_id, kind.__name__, exc)
             except Exception:
                 log.exception("viser client %d: handling a %s failed", client_id, kind.__name__)

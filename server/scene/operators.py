@@ -36,6 +36,7 @@ import viser
 from server.core.errors import Rejected
 from server.core.state import State
 from server.scene.access import ProxyGate, handshake_header
+from server.scene.callbacks import Lane
 from server.scene.props import assign
 
 log = logging.getLogger(__name__)
@@ -143,9 +144,12 @@ class Operators:
         notes_at: Mapping[Area, Placement],
         session_header: str = SESSION_HEADER,
         console_url: str | None = None,
+        lane: Lane,
     ) -> None:
         self.server = server
         self.controller = controller
+        self._lane = lane
+        """Where Take and Release run: the panel's command lane (they call the console, in click order)."""
         self.gate = gate
         self._view_only = plain_html(view_only_text(console_url), style="color: #c92a2a;")
         self._lease_at = lease_at
@@ -191,8 +195,8 @@ class Operators:
                     notes[area] = gui.add_html("", visible=False, order=place.order)
             op = Operator(client=client, authorised=authorised, session=session, lease_text=lease_text,
                           take=take, release=release, notes=notes)
-            take.on_click(lambda _e: self.take(cid))
-            release.on_click(lambda _e: self.release(cid))
+            take.on_click(self._lane.callback(lambda _e: self.take(cid), what="Take control"))
+            release.on_click(self._lane.callback(lambda _e: self.release(cid), what="Release control"))
             self._operators[cid] = op
             if not authorised:
                 log.warning("viser client %d connected without the console's proxy: view only", cid)

@@ -8,8 +8,11 @@ widget snaps back to the state. Widgets follow the published State (``sync``, fr
 thread), so another client, a transition or the deadman moves them too; a widget the user just touched
 is left alone for ``touch_hold_s`` so a drag does not fight the echo.
 
-Callbacks that only submit run on viser's event loop, so the updates of one drag reach the core in the
-order they were sent; Reset waits for the gait thread and runs on viser's thread pool.
+A command is a REST call to the console, so it never runs on viser's event loop: the panel's commands
+run on one lane (a worker thread of their own, :mod:`server.scene.callbacks`), in the order they were
+sent, so the updates of one drag reach the core in order; the E-STOP has a lane of its own and never
+waits behind them. What a callback reads from its event (a slider's value, the β editors) is read on
+the loop when it arrives. A failing callback is logged as that callback's failure.
 
 Only clients that came through the console's proxy act (:mod:`server.scene.access`): the gate drops what
 any other client sends before viser applies it, and every callback checks again.
@@ -20,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +37,7 @@ from server.core.config import TRANSITION_MODES
 from server.core.errors import Rejected
 from server.core.state import State
 from server.scene.access import ProxyGate
+from server.scene.callbacks import AsyncCallback, Lane, local
 from server.scene.operators import SESSION_HEADER, Area, Operators, Placement, plain_html
 from server.scene.plots import Plots
 from server.scene.props import assign
@@ -61,7 +65,6 @@ DEFAULT_TRANSITION = "default"
 """The transition dropdown's choice that sends no mode: the core's configured ``transition_mode``."""
 TRANSITION_CHOICES = (DEFAULT_TRANSITION, *TRANSITION_MODES)
 
-AsyncCallback = Callable[[viser.GuiEvent], Coroutine[Any, Any, None]]
 
 class ControlPanel:
     """Every shared widget, created once; ``sync`` makes them follow the State.
@@ -92,12 +95,16 @@ class ControlPanel:
         # viser's loop and the updater thread, which the GIL keeps whole.
         self._touched: dict[str, float] = {}
         self._last_status = ""
+        self.lane = Lane("scene-commands")
+        """Every command but the E-STOP, in arrival order, off viser's loop."""
+        self.estop_lane = Lane("scene-estop")
+        """The E-STOP's own: never behind a command that waits for the console."""
         gui = server.gui
 
         self.estop = gui.add_button(
             "E-STOP", color="red", icon=viser.Icon.HAND_STOP, hint="Cable torque off now, latched"
         )
-        self.estop.on_click(self._command_cb(EStop, area="control", what="E-STOP"))
+        self.estop.on_click(self._command_cb(EStop, area="control", what="E-STOP", lane=self.estop_lane))
         self.status = gui.add_html(plain_html("mode: –"))
         # Under the E-STOP, always in sight: says REPLAY while the view shows a recording.
         self.replay_banner = gui.add_html("", visible=False)
@@ -119,7 +126,7 @@ class ControlPanel:
                 "without forcing the joints straight; default: the server's transition_mode setting.",
             )
             self.reset = gui.add_button("Reset e-stop / fault", visible=False)
-            self.reset.on_click(self._on_reset)
+            self.reset.on_click(self.lane.callback(self._on_reset, what="Reset"))
 
         # Everything else sits in a tabbed panel docked under the main one, so the main panel stays
         # short and the E-STOP never scrolls out of view.
@@ -152,7 +159,7 @@ class ControlPanel:
                 for i, h in enumerate(self.g_inputs):
                     h.on_update(self._g_edited(i))
                 self.g_apply = gui.add_button("Apply per-joint G")
-                self.g_apply.on_click(self._on_g_apply)
+                self.g_apply.on_click(local(self._on_g_apply, what="Apply per-joint G"))
 
         with self.tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = Plots(gui, n_joints=self.n, window_s=plot_window_s,
@@ -181,7 +188,7 @@ class ControlPanel:
             for i, h in enumerate(self.beta_inputs):
                 h.on_update(self._beta_edited(i))
             self.beta_apply = gui.add_button("Apply custom β")
-            self.beta_apply.on_click(self._on_beta_apply)
+            self.beta_apply.on_click(local(self._on_beta_apply, what="Apply custom β"))
 
         with self.tabs.add_tab("Display", viser.Icon.EYE):
             self.layer_boxes: dict[Layer, viser.GuiCheckboxHandle] = {}
@@ -204,7 +211,7 @@ class ControlPanel:
                 hint="Keep the body's centre of mass over the scene's origin (the world moves under it; "
                 "your camera is never moved). Off: world coordinates, the origin at the head's start.",
             )
-            self.follow_box.on_update(self._on_follow)
+            self.follow_box.on_update(local(self._on_follow, what="follow the body"))
             self.sim_legend = gui.add_html(sim_legend_html(window_s), visible=False)
             self._sim_widgets: list[Any] = [*(self.layer_boxes[k] for k, _ in sim_layers), self.follow_box,
                                             self.sim_legend]
@@ -227,6 +234,7 @@ class ControlPanel:
         last_slider = list(self.sliders.values())[-1]
         self.operators = Operators(
             server, controller, gate=gate, session_header=session_header, console_url=console_url,
+            lane=self.lane,
             # The control line and Take/Release above Run; each refusal line under its widgets.
             lease_at=Placement(self.control_folder, self.run.order - 0.5),
             notes_at={
@@ -258,14 +266,15 @@ class ControlPanel:
         self.operators.clear_note(client_id, area)
         return True
 
-    def _command_cb(self, make: Callable[[], Command], *, area: Area, what: str) -> AsyncCallback:
-        async def cb(event: viser.GuiEvent) -> None:
+    def _command_cb(self, make: Callable[[], Command], *, area: Area, what: str,
+                    lane: Lane | None = None) -> AsyncCallback:
+        def handler(event: viser.GuiEvent) -> None:
             self.submit(make(), client_id=event.client_id, area=area, what=what)
 
-        return cb
+        return (lane or self.lane).callback(handler, what=what)
 
     def _on_reset(self, event: viser.GuiEvent) -> None:
-        # On viser's thread pool: the reset is acknowledged by the gait thread (torque back on).
+        # The console answers once the gait thread acknowledged the reset (torque back on).
         command = Reset()
         if not self.submit(command, client_id=event.client_id, area="control", what="Reset"):
             return
@@ -281,45 +290,51 @@ class ControlPanel:
         return value if value in TRANSITION_MODES else None
 
     def _gait_clicked(self, name: str) -> AsyncCallback:
-        async def cb(event: viser.GuiEvent) -> None:
+        what = f"Gait {gait_label(name)}"
+
+        def handler(event: viser.GuiEvent) -> None:
             gait = dataclasses.replace(self.controller.snapshot().gait, name=name)
             self.submit(SetGait(gait, transition=self.transition_mode()), client_id=event.client_id,
-                        area="gait", what=f"Gait {gait_label(name)}")
+                        area="gait", what=what)
 
-        return cb
+        return self.lane.callback(handler, what=what)
 
     def _slider_moved(self, key: str) -> AsyncCallback:
         bound = PARAM_BOUNDS[key]
 
-        async def cb(event: viser.GuiEvent) -> None:
+        def arrived(event: viser.GuiEvent) -> None:
             if event.client is None:
                 return  # our own sync() or snap-back wrote it: not a user action
             self._touched[key] = time.monotonic()
-            value = float(event.target.value)
+            value = float(event.target.value)  # as sent: a later update of the drag may follow
+            self.lane.submit(lambda e: patch(e, value), event, what=bound.label)
+
+        def patch(event: viser.GuiEvent, value: float) -> None:
             command = PatchGait(((bound.attr, bound.to_si(value)),))
             if not self.submit(command, client_id=event.client_id, area="gait", what=bound.label):
                 self._touched.pop(key, None)
                 self.sliders[key].value = self._slider_value(key, self.controller.snapshot())
 
-        return cb
+        return local(arrived, what=bound.label)
 
     def _morph_clicked(self, name: str) -> AsyncCallback:
-        async def cb(event: viser.GuiEvent) -> None:
-            self.submit(SetMorphology(name=name, transition=self.transition_mode()),
-                        client_id=event.client_id, area="morphology", what=f"Morphology {name}")
-
-        return cb
+        return self._command_cb(lambda: SetMorphology(name=name, transition=self.transition_mode()),
+                                area="morphology", what=f"Morphology {name}")
 
     def _beta_edited(self, i: int) -> AsyncCallback:
-        async def cb(event: viser.GuiEvent) -> None:
+        def touched(event: viser.GuiEvent) -> None:
             if event.client is not None:
                 # Keep an edit on screen while the user types the other angles (up to a minute).
                 self._touched[f"beta{i}"] = time.monotonic() + 60.0
 
-        return cb
+        return local(touched, what=f"β{i} editor")
 
-    async def _on_beta_apply(self, event: viser.GuiEvent) -> None:
+    def _on_beta_apply(self, event: viser.GuiEvent) -> None:
+        # The editors as they are at the click; the command itself on the lane.
         beta = tuple(BETA_BOUND.to_si(float(h.value)) for h in self.beta_inputs)
+        self.lane.submit(lambda e: self._apply_beta(e, beta), event, what="Custom β")
+
+    def _apply_beta(self, event: viser.GuiEvent, beta: tuple[float, ...]) -> None:
         ok = self.submit(SetMorphology(name="custom", beta=beta, transition=self.transition_mode()),
                          client_id=event.client_id, area="morphology", what="Custom β")
         for i in range(self.n):
@@ -328,14 +343,17 @@ class ControlPanel:
             self._sync_beta(self.controller.snapshot())
 
     def _g_edited(self, i: int) -> AsyncCallback:
-        async def cb(event: viser.GuiEvent) -> None:
+        def touched(event: viser.GuiEvent) -> None:
             if event.client is not None:
                 self._touched[f"G{i}"] = time.monotonic() + 60.0  # as the beta editor: kept while typing
 
-        return cb
+        return local(touched, what=f"G{i} editor")
 
-    async def _on_g_apply(self, event: viser.GuiEvent) -> None:
+    def _on_g_apply(self, event: viser.GuiEvent) -> None:
         values = tuple(float(h.value) for h in self.g_inputs)
+        self.lane.submit(lambda e: self._apply_g(e, values), event, what="G per joint")
+
+    def _apply_g(self, event: viser.GuiEvent, values: tuple[float, ...]) -> None:
         ok = self.submit(PatchGait((("G", PARAM_BOUNDS["G"].to_si(values)),)), client_id=event.client_id,
                          area="gait", what="G per joint")
         for i in range(self.n):
@@ -349,13 +367,13 @@ class ControlPanel:
                 assign(self.g_inputs[i], "value", v)
 
     def _layer_toggled(self, layer: Layer) -> AsyncCallback:
-        async def cb(event: viser.GuiEvent) -> None:
+        def toggled(event: viser.GuiEvent) -> None:
             if self.operators.authorised(event.client_id):  # shared by every viewer
                 self.view.set_layer_visible(layer, bool(event.target.value))
 
-        return cb
+        return local(toggled, what=f"the {layer} layer")
 
-    async def _on_follow(self, event: viser.GuiEvent) -> None:
+    def _on_follow(self, event: viser.GuiEvent) -> None:
         if self.operators.authorised(event.client_id):  # shared, like the layers
             self.view.set_follow(bool(event.target.value))
 
@@ -370,7 +388,9 @@ class ControlPanel:
         self.layer_boxes["measured"].label = MEASURED_SIM_LABEL if sim else MEASURED_LABEL
 
     def release_leases(self) -> None:
-        """Give back every lease the panel took (at shutdown)."""
+        """Give back every lease the panel took (at shutdown); no command runs after it."""
+        self.lane.close()
+        self.estop_lane.close()
         self.operators.release_all()
 
     def keep_leases_alive(self) -> None:

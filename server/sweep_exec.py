@@ -3,7 +3,7 @@
 
 One run is one headless console (``server.app.build(settings, scene=False)``) with the point's settings,
 recording the point's script through the console's store and runner exactly as ``milr trial`` does
-(:func:`server.trial_cli.record_script`), into ``OUT/runs/<point_id>/``. Whatever happens, the run ends
+(:func:`server.trials.scripted.record_script`), into ``OUT/runs/<point_id>/``. Whatever happens, the run ends
 as a row: a run that fails is a row with its error, never a crashed sweep. Both executors call the same
 :func:`run_point`; :func:`run_local` uses a ``spawn`` process pool, :func:`run_ray` Ray tasks.
 """
@@ -67,7 +67,7 @@ def run_point(task: RunTask) -> dict[str, Any]:
     """Run one point and return its row (never raises for a failed run; see docs/sweeps.md)."""
     from hardware.errors import HardwareError
     from server.app import build
-    from server.trial_cli import record_script
+    from server.trials.scripted import record_script
 
     point, run_dir = task.point, task.run_dir
     row = base_row(point)

@@ -12,6 +12,7 @@ import itertools
 import json
 import logging
 import math
+import statistics
 from collections.abc import Iterator
 from typing import Any
 
@@ -264,12 +265,13 @@ def test_the_scene_process_streams_at_its_frame_rate_and_the_page_at_the_shared_
         unsubscribe()
 
     def steps(seen: list[int]) -> list[int]:
-        return sorted({b - a for a, b in itertools.pairwise(seen[1:])})  # the first: the initial snapshot
+        return [b - a for a, b in itertools.pairwise(seen[1:])]  # the first: the initial snapshot
 
-    # Every 4th tick for the scene (100/25), every 10th for the page (100/10); a skipped period or a
-    # dropped snapshot only makes a step a multiple.
-    assert steps(ticks)[0] == 4 and all(d % 4 == 0 for d in steps(ticks)), steps(ticks)
-    assert steps(page)[0] == 10 and all(d % 10 == 0 for d in steps(page)), steps(page)
+    # Every 4th tick for the scene (100/25), every 10th for the page (100/10). A hub sends the first
+    # State at least that many ticks after the last one it sent, and the tick counts periods: after a
+    # skipped period a step is one longer, never shorter.
+    assert min(steps(ticks)) == 4 and statistics.median(steps(ticks)) == 4, steps(ticks)
+    assert min(steps(page)) == 10 and statistics.median(steps(page)) == 10, steps(page)
 
 
 def test_handshakes_from_outside_the_proxy_are_budgeted() -> None:

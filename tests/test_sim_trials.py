@@ -14,7 +14,7 @@ from typing import Any
 import jsonschema
 import pytest
 
-from server.trial_cli import run_trial
+from server.cli.trial import run_trial
 from server.trials.mcapio import read_states
 from server.trials.schema import state_schema
 

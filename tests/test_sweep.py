@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from server.sweep_cli import run_sweep
+from server.cli.sweep import run_sweep
 from server.sweep_exec import RunTask, run_point
 from server.trials.sweep import GridError, cell, load_grid
 from server.trials.sweep_table import HEAD_COLUMNS

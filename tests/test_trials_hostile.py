@@ -289,7 +289,7 @@ def report_files(tmp_path: Path) -> Iterator[dict[str, Path]]:
 
 def test_milr_report_exits_2_on_what_is_not_a_readable_recording(report_files: dict[str, Path],
                                                                  capsys: pytest.CaptureFixture[str]) -> None:
-    from server.trial_cli import run_report
+    from server.cli.trial import run_report
 
     assert run_report(report_files["good"]) in (0, 1)
     capsys.readouterr()

@@ -19,7 +19,7 @@ import pytest
 
 from hardware.control_table import XL2430_W250
 from hardware.emulator import EmulatedMotor, Emulator
-from server.trial_cli import run_report, run_trial
+from server.cli.trial import run_report, run_trial
 from server.trials.script import (
     ComplianceStep,
     GaitStep,

@@ -10,7 +10,6 @@ Ctrl-C (a controlled stop, the recording finished and its notes marked interrupt
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import sys
@@ -91,72 +90,12 @@ def run_trial(script_path: Path, *, backend: str | None = None, device: str | No
         console.stop()
 
 
-@dataclasses.dataclass(frozen=True)
-class Recorded:
-    """What :func:`record_script` leaves behind."""
-
-    info: Any
-    """The finished trial's ``TrialInfo`` (its report computed at the script's tolerance)."""
-    problem: str | None
-    """Why the robot could not carry on (a fault, an e-stop, a transition that gave up), or None."""
-    interrupted: bool
-    """Ctrl-C stopped the script (a controlled stop; the notes name the step)."""
-    step: int
-    """The step the script was at when it stopped (1-based, as the notes name it); 0 once every step ran."""
-
-
 def _record_and_run(console: Any, script: Any, *, progress: bool) -> int:
+    from server.trials.scripted import record_script
+
     done = record_script(console, script, progress=progress)
     return _print_outcome(console.store, done.info, script, problem=done.problem,
                           interrupted=done.interrupted)
-
-
-def record_script(console: Any, script: Any, *, progress: bool) -> Recorded:
-    """Take the lease, record ``script`` played on the started ``console`` through the console's store, and
-    finish the recording (a controlled stop first when the robot could not carry on, or on Ctrl-C).
-    Shared by ``milr trial`` and ``milr sweep``."""
-    from server.trials.runner import ScriptRunner, TrialAborted
-
-    controller, store, recorder = console.controller, console.store, console.recorder
-    lease = controller.acquire_lease(f"script {script.name}"[:64])
-    info = recorder.start(script.name, script.notes, source="script", metadata=_metadata(script))
-    runner = ScriptRunner(controller, script, lease_id=lease.lease_id, progress=progress)
-    problem: str | None = None
-    interrupted = False
-    try:
-        runner.run()
-    except TrialAborted as exc:
-        problem = str(exc)
-    except KeyboardInterrupt:
-        interrupted = True
-        step = runner.step_number
-        print(f"\nmilr trial: interrupted at step {step}: controlled stop, finishing the recording",
-              file=sys.stderr, flush=True)
-        runner.stop()
-    finally:
-        if problem is not None:
-            runner.stop()
-        info = recorder.stop(tolerance_deg=script.tolerance_deg)
-    if interrupted:
-        info = _mark(store, info, f"[interrupted by the operator at step {runner.step_number}]")
-    elif problem is not None:
-        info = _mark(store, info, f"[aborted: {problem}]")
-    return Recorded(info=info, problem=problem, interrupted=interrupted, step=runner.step_number)
-
-
-def _mark(store: Any, info: Any, note: str) -> Any:
-    marked = dataclasses.replace(info, notes=f"{info.notes} {note}".strip())
-    store.save(marked, sync=True)
-    return marked
-
-
-def _metadata(script: Any) -> dict[str, dict[str, str]]:
-    from hardware.config import read_toml_text
-    from server.trials.script import summary
-
-    text = read_toml_text(script.path)  # bounded like every TOML the console reads
-    return {"script": {"path": str(script.path), "toml": text, "steps": "\n".join(summary(script)),
-                       "settings": repr(dict(script.settings))}}
 
 
 def _print_outcome(store: Any, info: Any, script: Any, *, problem: str | None, interrupted: bool) -> int:
@@ -269,7 +208,7 @@ def add_parsers(sub: Any, *, port_type: Any) -> None:
 
     trial = sub.add_parser("trial", help="run a scripted trial headless, record it and check it")
     trial.add_argument("script", type=Path, help="trial script (TOML; see docs/trials.md)")
-    from server.cli_flags import add_sim_flags, sim_flags
+    from server.cli.flags import add_sim_flags, sim_flags
 
     trial.add_argument("--backend", choices=("emulator", "dynamixel", "sim"), default=None,
                        help="emulator (default), dynamixel (a U2D2), or sim (the MuJoCo twin)")

@@ -1,4 +1,5 @@
-"""`milr`: the console's command line (serve, emulate, scan, calibrate; trial, report, replay in trial_cli).
+"""`milr`: the console's command line (serve, emulate, scan, calibrate; trial, report, replay in
+``server.cli.trial``; sweep in ``server.cli.sweep``).
 
 Each subcommand parses its flags here and hands them to the module that owns the work,
 imported lazily so `milr scan` does not pay for FastAPI or viser. `serve` layers its flags
@@ -14,7 +15,7 @@ from pathlib import Path
 
 from hardware.control_table import BAUD_RATES
 from hardware.emulator.core import REALTIME_PRIORITY as EMULATOR_REALTIME_PRIORITY
-from server.cli_flags import add_sim_flags, bounded_float, bounded_int, setting_arg, sim_flags
+from server.cli.flags import add_sim_flags, bounded_float, bounded_int, setting_arg, sim_flags
 
 DEFAULT_BAUD = 1_000_000
 
@@ -189,10 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--config", type=Path, required=True)
     calibrate.set_defaults(func=_calibrate)
 
-    from server.trial_cli import add_parsers  # trial, report, replay (their work is imported lazily)
+    from server.cli.trial import add_parsers  # trial, report, replay (their work is imported lazily)
 
     add_parsers(sub, port_type=_port)
-    from server.sweep_cli import add_parser as add_sweep  # sweep (its work is imported lazily)
+    from server.cli.sweep import add_parser as add_sweep  # sweep (its work is imported lazily)
 
     add_sweep(sub)
     return parser

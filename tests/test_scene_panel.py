@@ -352,14 +352,6 @@ def test_assign_sets_a_prop_only_when_it_changes() -> None:
     assert h.sets[-1] == ("visible", True)
 
 
-def _take_control(stack: Stack, client: ViserWireClient, cid: int) -> None:
-    operator = stack.scene.panel.operators.get(cid)
-    assert operator is not None
-    client.click(operator.take)
-    wait_until(lambda: stack.scene.panel.operators.lease_id(cid) is not None,
-               what="the client to take control")
-
-
 def test_commands_run_off_visers_event_loop_in_order_and_the_estop_on_a_lane_of_its_own(
     stack: Stack, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -372,7 +364,7 @@ def test_commands_run_off_visers_event_loop_in_order_and_the_estop_on_a_lane_of_
     panel = stack.scene.panel
     client, cid = open_wire_client(stack)
     try:
-        _take_control(stack, client, cid)
+        take_in_panel(stack, client, cid)
         seen: list[tuple[str, str, bool]] = []
         sent_g: list[float] = []
         hold = threading.Event()
@@ -419,7 +411,7 @@ def test_a_failing_panel_callback_is_logged_as_its_failure_not_as_a_malformed_me
     panel = stack.scene.panel
     client, cid = open_wire_client(stack)
     try:
-        _take_control(stack, client, cid)
+        take_in_panel(stack, client, cid)
 
         def broken(command: Command, **kwargs: Any) -> int:
             raise ValueError("a bug of the panel's own")

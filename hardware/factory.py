@@ -13,6 +13,7 @@ ground truth (:class:`~hardware.interface.WorldTruth`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from typing import Any, Literal
@@ -67,13 +68,16 @@ def make_robot(
     baud: int | None = None,
     pacing: bool = True,
     process: bool = False,
+    lockstep_s: float | None = None,
 ) -> MilrRobot:
     """A robot, not yet connected (call ``connect()``); ``close()`` also stops an emulator it started.
 
     ``robot.emulator`` is the in-process emulator (for fault injection), the
     :class:`~hardware.emulator.EmulatorProcess` with ``process``, or None on real hardware. A child that
     dies is a lost port to the robot (its pty vanishes), as a pulled U2D2 is. ``baud`` defaults to the
-    config's ``bus.baud``. ``pacing`` (emulator only) replies at wire speed.
+    config's ``bus.baud``. ``pacing`` (emulator only) replies at wire speed. ``lockstep_s`` (the in-process,
+    unpaced emulator only): the gait period; the emulator's clock then stands still between reads and moves
+    this much at each, so a loop in lockstep (``time_scale`` math.inf) runs as fast as the machine goes.
     """
     baud = baud or config.bus.baud
     if backend == "dynamixel":
@@ -85,13 +89,24 @@ def make_robot(
         raise ValueError("backend: the sim backend is made by make_sim_robot (its options differ)")
     if backend != "emulator":
         raise ValueError(f"backend: must be 'emulator', 'dynamixel' or 'sim', got {backend!r}")
+    if lockstep_s is not None:
+        if process or pacing:
+            raise ValueError("lockstep: the emulator runs in lockstep only in this process and unpaced "
+                             f"(pacing and emulator_process false), got pacing={pacing}, process={process}")
+        if isinstance(lockstep_s, bool) or not isinstance(lockstep_s, int | float) or not 0 < lockstep_s <= 1:
+            raise ValueError(f"lockstep_s must be the gait period in (0, 1] s, got {lockstep_s!r}")
     if process:
         return _emulator_process(config, baud=baud, pacing=pacing)
-    from hardware.emulator import milr_emulator
+    from hardware.emulator import StepClock, milr_emulator
 
-    emulator = milr_emulator(config, baud=baud, pacing=pacing)
+    clock = StepClock()
+    emulator = milr_emulator(config, baud=baud, pacing=pacing,
+                             **({} if lockstep_s is None else {"clock": clock}))
     zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
-    return _on_emulator(emulator, config, zeros=zeros, baud=baud)
+    robot = _on_emulator(emulator, config, zeros=zeros, baud=baud)
+    if lockstep_s is not None:
+        robot.before_read = functools.partial(clock.advance, float(lockstep_s))
+    return robot
 
 
 def _on_emulator(emulator: Any, config: RobotConfig, *, zeros: Mapping[int, int], baud: int) -> MilrRobot:

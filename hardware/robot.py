@@ -83,6 +83,9 @@ class MilrRobot:
         """Callables run after the port is closed by close() (e.g. stop an in-process emulator)."""
         self.emulator: object | None = None
         """The in-process emulator behind this robot, if the factory started one (for fault injection)."""
+        self.before_read: Callable[[], None] | None = None
+        """Run at the start of every read(): lockstep with an emulator advances its clock one gait period
+        here (the factory sets it), so the servos move one period per tick whatever the wall clock did."""
         self._between: Callable[[], None] | None = None  # see interrupt_with
         self._status_cache: tuple[DynamixelBus, int, tuple[MotorStatus, ...]] | None = None
 
@@ -214,6 +217,8 @@ class MilrRobot:
         since the last read and a motor's Bus Watchdog has fired, BusWatchdogError. (A controller in
         fault or e-stop only reads; its reset calls :meth:`enable`, which re-arms the watchdog.)
         """
+        if self.before_read is not None:
+            self.before_read()
         between = self._between
         samples = self.bus.read_state(between=between)
         # Stamped when the samples arrived, before any health transaction delays the return.

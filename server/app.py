@@ -16,6 +16,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -127,8 +128,11 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
     robot: Robot
     time_scale = 1.0
     if settings.backend == "emulator":
+        lockstep_s = 1.0 / settings.controller.rate_hz if settings.lockstep else None
         robot = make_robot(backend="emulator", config=robot_cfg, pacing=settings.pacing,
-                           process=settings.emulator_process)
+                           process=settings.emulator_process, lockstep_s=lockstep_s)
+        if settings.lockstep:
+            time_scale = math.inf  # the loop never waits; the emulator's clock moves one period a tick
     elif settings.backend == "sim":
         sim = settings.sim
         robot = make_sim_robot(robot_cfg, arena=sim.arena, speed=sim.speed, seed=sim.seed,

@@ -181,7 +181,7 @@ _CONTROLLER_FIELDS = tuple(f.name for f in fields(ControllerConfig))
 _SERVER_FIELDS = tuple(f.name for f in fields(ServerOptions))
 _BUS_FIELDS = tuple(f.name for f in fields(BusOptions))
 _SIM_FIELDS = tuple(f.name for f in fields(SimOptions))
-_TOP_FIELDS = ("backend", "device", "config_path", "pacing", "emulator_process")
+_TOP_FIELDS = ("backend", "device", "config_path", "pacing", "emulator_process", "lockstep")
 
 SETTING_NAMES: tuple[str, ...] = (
     *_TOP_FIELDS,
@@ -214,7 +214,7 @@ FLAG_NAMES: Mapping[str, str] = MappingProxyType(
 """Dotted setting name -> the ``milr serve`` flag that sets it (the keys ``flags`` may hold)."""
 
 _SETTABLE = frozenset(
-    {"backend", "device", "pacing", "emulator_process", "bus.baud",
+    {"backend", "device", "pacing", "emulator_process", "lockstep", "bus.baud",
      *(n for n in SETTING_NAMES if n.startswith(("server.", "controller.", "sim.")))}
 )
 """Names the flag and override layers may set; the other bus options come from the TOML only."""
@@ -227,7 +227,7 @@ def _check_top(name: str, value: Any) -> Any:
         raise ValueError(f"device must be a serial device path, got {value!r}")
     if name == "config_path" and value is not None and not isinstance(value, Path):
         raise ValueError(f"config_path must be a Path, got {value!r}")
-    if name in ("pacing", "emulator_process") and not isinstance(value, bool):
+    if name in ("pacing", "emulator_process", "lockstep") and not isinstance(value, bool):
         raise ValueError(f"{name} must be true or false, got {value!r}")
     return value
 
@@ -251,6 +251,11 @@ class Settings:
     """Run the emulated bus in a child process (``milr emulate`` on a pty, as a U2D2 would be), so it does
     not share the server's GIL; False runs it in the server's process (tests that inject faults through
     ``robot.emulator``)."""
+    lockstep: bool = False
+    """The emulator in lockstep with the gait loop (``milr trial --lockstep``, the test suite): its servos
+    move one gait period per tick and the loop never waits, so a script runs as fast as the machine goes.
+    Emulator only, in this process and unpaced (``pacing`` and ``emulator_process`` false); the twin's
+    lockstep is ``sim.speed = "max"``."""
     robot: RobotConfig = field(default_factory=default_config)
     """Geometry, motor plan, calibration and bus options (the baud rate is ``robot.bus.baud``)."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -270,6 +275,11 @@ class Settings:
                            ("server", ServerOptions), ("sim", SimOptions)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
+        if self.lockstep and (self.backend != "emulator" or self.pacing or self.emulator_process):
+            raise ValueError(
+                "lockstep: only the emulator runs in lockstep, in this process and unpaced (pacing = false, "
+                f"emulator_process = false; the twin's is sim.speed = 'max'), got backend={self.backend!r}, "
+                f"pacing={self.pacing}, emulator_process={self.emulator_process}")
         if self.backend == "dynamixel" and self.device is None:
             raise ValueError("device: the dynamixel backend needs --device (the U2D2's serial port)")
         unknown = sorted(set(self.sources) - set(SETTING_NAMES))

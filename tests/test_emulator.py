@@ -98,8 +98,10 @@ def test_read_and_write_and_goal_following(bus: Bus) -> None:
     assert ph.read1ByteTxRx(port, 1, 122)[0] == 1  # Moving
     # Profile Velocity caps the speed: 10 units = 2.29 rpm = 156 ticks/s.
     assert ph.write4ByteTxRx(port, 1, 112, 10) == (COMM_SUCCESS, 0)
-    p1 = ph.read4ByteTxRx(port, 1, 132)[0]
+    # The clock starts before the first read reaches the emulator and stops after the second one's reply,
+    # so it spans the emulator's interval between them however long the machine took to deliver them.
     t1 = time.monotonic()
+    p1 = ph.read4ByteTxRx(port, 1, 132)[0]
     time.sleep(0.1)
     p2 = ph.read4ByteTxRx(port, 1, 132)[0]
     assert 0 < p2 - p1 <= 10 * 0.229 / 60 * 4096 * (time.monotonic() - t1) + 2

@@ -2,7 +2,9 @@
 pass, an injected speed cap fails the right joint, and ``milr trial`` / ``milr report`` as real commands.
 
 The example runs are real trials: the real runner, recorder, report, MilrRobot, dynamixel-sdk and the
-Protocol 2.0 emulator, at the scripts' own (highest feasible) omega. They take what the scripts take."""
+Protocol 2.0 emulator, at the scripts' own (highest feasible) omega, in lockstep with the gait loop (the
+servos move one period per tick, so a run takes what the CPU needs, not what the script lasts). The
+wall-clock path, the emulator in its own process and paced, is ``test_milr_trial_and_report_as_commands``."""
 
 from __future__ import annotations
 
@@ -33,8 +35,9 @@ from tests.conftest import TEST_BUS_TOML
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples" / "trials"
-IN_PROCESS = {"pacing": False, "emulator_process": False}
-"""The emulator in this process (faults are injected through ``robot.emulator``), replying at once."""
+IN_PROCESS = {"pacing": False, "emulator_process": False, "lockstep": True}
+"""The emulator in this process (faults are injected through ``robot.emulator``), replying at once, in
+lockstep with the loop."""
 
 
 @pytest.fixture

@@ -7,7 +7,7 @@ See docs/emulator.md.
 
 from __future__ import annotations
 
-from hardware.emulator.core import Emulator, EmulatorStats, Plant, Received, wire_time_s
+from hardware.emulator.core import Emulator, EmulatorStats, Plant, Received, StepClock, wire_time_s
 from hardware.emulator.faults import Faults
 from hardware.emulator.milr import initial_positions, initial_ticks, milr_emulator
 from hardware.emulator.motor import DeviceStatusError, EmulatedMotor
@@ -24,7 +24,7 @@ __all__ = [
     "MilrPlant",
     "Plant",
     "PlantState",
-    "Received",
+    "Received", "StepClock",
     "initial_positions",
     "initial_ticks",
     "milr_emulator",

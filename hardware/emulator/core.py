@@ -11,7 +11,7 @@ import contextlib
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -33,8 +33,31 @@ from hardware.protocol import BROADCAST_ID, CrcFailure, Packet, PacketReader, St
 
 __all__ = [
     "BITS_PER_BYTE", "REALTIME_PRIORITY", "Emulator", "EmulatorStats", "MotorsArg", "Plant", "Received",
-    "sleep_until", "wire_time_s",
+    "StepClock", "sleep_until", "wire_time_s",
 ]
+
+
+class StepClock:
+    """The emulated bus's time in lockstep with a gait loop: it stands still between the loop's ticks and
+    moves one period at each (:meth:`advance`), so the servos move exactly as far per tick as on the wall
+    clock, however long the machine takes to run the tick. Starts at ``time.monotonic()`` (the emulator's
+    wall-clock epoch), so a motor's boot time reads the same either way."""
+
+    def __init__(self) -> None:
+        self.epoch = time.monotonic()
+        """Where it started, s."""
+        self._t = self.epoch
+        self._lock = threading.Lock()  # the gait thread advances it while the emulator thread reads it
+
+    def __call__(self) -> float:
+        return self._t
+
+    def advance(self, dt: float) -> None:
+        """Move time on by ``dt`` s (> 0: the loop's period)."""
+        if not dt > 0:  # also refuses nan
+            raise ValueError(f"StepClock.advance: dt must be > 0 s, got {dt!r}")
+        with self._lock:
+            self._t += dt
 
 
 class Plant(Protocol):
@@ -49,7 +72,8 @@ class Received:
     """One well-formed instruction as it reached the emulated bus."""
 
     t: float
-    """time.monotonic() when its last byte was framed, s."""
+    """The emulator's clock (time.monotonic(), or its StepClock in lockstep) when its last byte was
+    framed, s."""
     id: int
     """Packet ID (0xFE broadcast)."""
     instruction: int
@@ -73,14 +97,22 @@ class Emulator(PacedTransport, InstructionHandlers):
     its last byte would have arrived on a real bus at ``baud`` (instruction wire time + Return Delay
     Time + reply wire time); off, replies go out at once. ``plant`` couples the motors.
     ``realtime_priority``: what the paced wire thread asks for (``hardware.os_thread``; 0: time-shared).
+    ``clock``: the devices' time (``time.monotonic``), or a :class:`StepClock` for lockstep with a gait loop
+    (unpaced only: wire pacing keeps the wall clock's time).
     """
 
     def __init__(self, motors: MotorsArg, *, baud: int = 1_000_000, pacing: bool = True,
-                 plant: Plant | None = None, realtime_priority: int = REALTIME_PRIORITY) -> None:
+                 plant: Plant | None = None, realtime_priority: int = REALTIME_PRIORITY,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         if baud not in BAUD_REGISTER_BY_RATE:
             raise ValueError(f"baud {baud} is not a Dynamixel rate {sorted(BAUD_REGISTER_BY_RATE)}")
+        if pacing and clock is not time.monotonic:
+            raise ValueError("clock: a paced emulator keeps wire time on time.monotonic; lockstep "
+                             "(a StepClock) needs pacing=False")
         self.baud = baud
         self.pacing = pacing
+        self.clock = clock
+        """The devices' time, s: every packet is handled, and every motor moved, at ``clock()``."""
         self.realtime_priority = check_realtime_priority(realtime_priority)
         """SCHED_FIFO priority asked for the wire thread when paced (0: time-shared)."""
         self.scheduling = "not started"
@@ -194,7 +226,7 @@ class Emulator(PacedTransport, InstructionHandlers):
     def sync(self) -> Iterator[None]:
         """Lock the motors and bring them (and the plant) up to now."""
         with self._state_lock:
-            self._advance(time.monotonic())
+            self._advance(self.clock())
             yield
 
     def _advance(self, now: float) -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+
 from hardware.config import RobotConfig, default_config
 from hardware.emulator.core import REALTIME_PRIORITY, Emulator
 from hardware.emulator.motor import EmulatedMotor
@@ -22,14 +25,16 @@ def initial_positions(config: RobotConfig | None = None) -> dict[int, int]:
 
 
 def milr_emulator(config: RobotConfig | None = None, *, baud: int = 1_000_000, pacing: bool = True,
-                  start: bool = True, realtime_priority: int = REALTIME_PRIORITY) -> Emulator:
+                  start: bool = True, realtime_priority: int = REALTIME_PRIORITY,
+                  clock: Callable[[], float] = time.monotonic) -> Emulator:
     """The MILR robot's bus, started (unless ``start=False``), with the MILR plant.
 
     IDs, signs, models and geometry come from ``config`` (a ``hardware.config.RobotConfig``), or
     the default plan: joint i left cable 2i+1, right 2i+2, rolling base 11+i. Every motor starts at
     a different position; ``emulator.initial_positions`` (ID -> ticks) is the straight body with
     its planes aligned, i.e. the calibration zeros. Return Delay Time is 0 (the robot's setup);
-    everything else is at factory defaults (Operating Mode 3, torque off).
+    everything else is at factory defaults (Operating Mode 3, torque off). ``clock``: see
+    :class:`~hardware.emulator.core.Emulator` (a StepClock for lockstep).
     """
     config = config or default_config()
     motors = [
@@ -40,7 +45,8 @@ def milr_emulator(config: RobotConfig | None = None, *, baud: int = 1_000_000, p
     plant = MilrPlant(geometry=config.geometry, cable_left_ids=config.cable_left_ids,
                       cable_right_ids=config.cable_right_ids, roll_ids=config.roll_ids,
                       signs=config.signs, zeros=zeros)
-    emulator = Emulator(motors, baud=baud, pacing=pacing, plant=plant, realtime_priority=realtime_priority)
+    emulator = Emulator(motors, baud=baud, pacing=pacing, plant=plant, realtime_priority=realtime_priority,
+                        clock=clock)
     if start:
         emulator.start()
     return emulator

@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from hardware.emulator.faults import Faults
@@ -102,6 +103,7 @@ class PacedTransport:
     _bus_free_at: float
     realtime_priority: int
     scheduling: str
+    clock: Callable[[], float]
 
     def _handle(self, item: Packet | CrcFailure, now: float) -> list[Reply]:
         """The replies to one received packet (the Emulator answers it)."""
@@ -157,7 +159,7 @@ class PacedTransport:
                 return
             if not data:
                 continue
-            t_in = time.monotonic()
+            t_in = self.clock()
             self.stats.bytes_in += len(data)
             for item in self._reader.feed(data):
                 try:
@@ -184,7 +186,7 @@ class PacedTransport:
             for chunk in reply.chunks:
                 t += wire_time_s(len(chunk), self.baud)
                 schedule.append((t, chunk))
-        self._bus_free_at = t if self.pacing else time.monotonic()
+        self._bus_free_at = t if self.pacing else self.clock()
         if not self.pacing:
             # Unpaced replies go out at once, except for injected latency, which is the point of it.
             latency = self.faults.latency_s if replies else 0.0

@@ -217,10 +217,14 @@ def add_parsers(sub: Any, *, port_type: Any) -> None:
                        help=f"trials directory (default ./{DEFAULT_OUT})")
     trial.add_argument("--config", type=Path, default=None, help="robot config TOML")
     trial.add_argument("--no-progress", action="store_true", help="no progress bar")
+    trial.add_argument("--lockstep", action="store_true",
+                       help="emulator: run in lockstep with the gait loop, as fast as the machine goes (the "
+                            "emulator runs in this process, unpaced); the twin's is --sim-speed max")
     add_sim_flags(trial)
+    lockstep = {"lockstep": True, "pacing": False, "emulator_process": False}
     trial.set_defaults(func=lambda a: run_trial(a.script, backend=a.backend, device=a.device, out=a.out,
                                                 config_path=a.config, progress=not a.no_progress,
-                                                sim=sim_flags(a)))
+                                                sim=sim_flags(a), overrides=lockstep if a.lockstep else None))
 
     report = sub.add_parser("report", help="check a recorded trial: the verdict table, optionally HTML")
     report.add_argument("mcap", type=Path, help="a trial's MCAP file")

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 ArenaKind = Literal["flat", "lattice", "transition"]
-ARENA_KINDS: tuple[str, ...] = ("flat", "lattice", "transition")
+ARENA_KINDS: tuple[ArenaKind, ...] = ("flat", "lattice", "transition")
 
 EXTENT_M = 25.0
 """Every post lies within this of the start, in x and in y, metres. The twin's fastest gait covers about
@@ -83,9 +83,9 @@ def _check(name: str, value: object) -> None:
     """Raise ValueError naming the field, its range (and why) and the value, unless it is in range."""
     b = ARENA_BOUNDS[name]
     integer = name in _INTEGER_FIELDS
-    types: tuple[type, ...] = (int,) if integer else (int, float)
+    types: tuple[type[int] | type[float], ...] = (int,) if integer else (int, float)
     # Comparisons are exact for any int and false for nan; inf is out of range like any other.
-    if not isinstance(value, bool) and isinstance(value, types) and b.lo <= value <= b.hi:  # type: ignore[operator]
+    if not isinstance(value, bool) and isinstance(value, types) and b.lo <= value <= b.hi:
         return
     kind = "an integer" if integer else "a number"
     raise ValueError(f"arena.{name} must be {kind} in [{b.lo:g}, {b.hi:g}] ({b.why}), got {_shown(value)}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import TypeVar, get_args
+from typing import TYPE_CHECKING, TypedDict, TypeVar, get_args
 
 import dynamixel_sdk as sdk
 from dynamixel_sdk.robotis_def import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
@@ -29,6 +29,9 @@ from hardware.errors import (
 from hardware.port import DEFAULT_MARGIN_S, BlockingPortHandler, StuffingPacketHandler
 from hardware.protocol import ALERT_BIT, describe_status_error
 
+if TYPE_CHECKING:
+    from typing_extensions import Unpack  # typing.Unpack is 3.12+
+
 DRAIN_QUIET_MAX_MS = 10.0
 """After a failed exchange, bytes are dropped until the line has been quiet this long (or the margin)."""
 DRAIN_MAX_S = 0.2
@@ -36,6 +39,15 @@ DRAIN_MAX_S = 0.2
 wire time; 200 ms of steady bytes is a line that will not go quiet)."""
 
 _T = TypeVar("_T")
+
+
+class _HealthChanges(TypedDict, total=False):
+    """The :class:`MotorHealth` fields one read updates (``_set_health``'s keywords)."""
+
+    error_bits: int | None
+    voltage_v: float | None
+    temperature_c: float | None
+    watchdog: int | None
 
 
 class BusLink:
@@ -270,7 +282,7 @@ class BusLink:
                             attempted="broadcast ping")
         return [ScanEntry(mid, model, fw) for mid, (model, fw) in sorted(found.items())]
 
-    def _set_health(self, motor_id: int, **changes: float | int | None) -> None:
+    def _set_health(self, motor_id: int, **changes: Unpack[_HealthChanges]) -> None:
         old = self.health.get(motor_id, MotorHealth())
         new = replace(old, **changes)
         if new != old:

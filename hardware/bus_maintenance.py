@@ -16,6 +16,11 @@ from hardware.control_table import watchdog_units
 from hardware.errors import BusWatchdogError, MotorTimeoutError
 
 
+def _no_value(reply: tuple[int, int]) -> tuple[None, int, int]:
+    """An SDK ``(result, error)`` pair as the ``(value, result, error)`` that ``_exchange`` takes."""
+    return (None, *reply)
+
+
 class BusMaintenance(BusSync):
     """Health reads, watchdog, reboot and clear multi-turn of a :class:`hardware.bus.DynamixelBus`."""
 
@@ -59,7 +64,7 @@ class BusMaintenance(BusSync):
 
     def reboot(self, motor_id: int, *, wait_s: float = 2.0) -> None:
         """Reboot one motor (clears a latched hardware error) and wait until it answers again."""
-        self._exchange(motor_id, "reboot", lambda: (None, *self.ph.reboot(self.port, motor_id)),
+        self._exchange(motor_id, "reboot", lambda: _no_value(self.ph.reboot(self.port, motor_id)),
                        alert_ok=True)
         deadline = time.monotonic() + wait_s
         while True:
@@ -73,7 +78,7 @@ class BusMaintenance(BusSync):
     def clear_multi_turn(self, motor_id: int) -> None:
         """Reset Present Position to within one turn (the motor must be stopped)."""
         self._exchange(motor_id, "clear multi-turn",
-                       lambda: (None, *self.ph.clearMultiTurn(self.port, motor_id)), alert_ok=True)
+                       lambda: _no_value(self.ph.clearMultiTurn(self.port, motor_id)), alert_ok=True)
 
     def health_step(self) -> None:
         """One slow-rate transaction, rotating over (group x {error status, voltage+temperature,

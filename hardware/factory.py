@@ -100,8 +100,10 @@ def make_robot(
     from hardware.emulator import StepClock, milr_emulator
 
     clock = StepClock()
-    emulator = milr_emulator(config, baud=baud, pacing=pacing,
-                             **({} if lockstep_s is None else {"clock": clock}))
+    if lockstep_s is None:
+        emulator = milr_emulator(config, baud=baud, pacing=pacing)
+    else:
+        emulator = milr_emulator(config, baud=baud, pacing=pacing, clock=clock)
     zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
     robot = _on_emulator(emulator, config, zeros=zeros, baud=baud)
     if lockstep_s is not None:

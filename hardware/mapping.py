@@ -11,6 +11,9 @@ Used by MilrRobot and importable by the emulator's plant, so both sides agree on
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -66,6 +69,8 @@ class MotorMap:
             raise ValueError("MotorMap needs a calibrated config (calibration.zeros)")
         self.config = config
         zeros, signs = config.zeros, config.signs
+        # The converters' keywords differ (only the cable ones take straight_m), hence Callable[...].
+        self._groups: dict[str, tuple[tuple[int, ...], Callable[..., IntArray], Callable[..., FloatArray]]]
         self._groups = {
             "cable_left_m": (config.cable_left_ids, cable_ticks, cable_length_m),
             "cable_right_m": (config.cable_right_ids, cable_ticks, cable_length_m),
@@ -76,8 +81,8 @@ class MotorMap:
         self.straight_m = straight_cable_length_m(config.geometry)
         """Cable length across a joint with the body straight, metres."""
 
-    def _kw(self, key: str) -> dict[str, object]:
-        kw: dict[str, object] = {
+    def _kw(self, key: str) -> dict[str, Any]:
+        kw: dict[str, Any] = {
             "zero": self._zero[key], "sign": self._sign[key], "geometry": self.config.geometry,
         }
         if key != "roll_rel_rad":
@@ -97,7 +102,7 @@ class MotorMap:
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"{key}: values must be finite, got {a.tolist()}")
             ids, to_ticks, _ = self._groups[key]
-            ticks = to_ticks(a, **self._kw(key))  # type: ignore[operator]
+            ticks = to_ticks(a, **self._kw(key))
             for j, (mid, t) in enumerate(zip(ids, ticks.tolist(), strict=True)):
                 if abs(t) > EXTENDED_POSITION_LIMIT:
                     raise ValueError(
@@ -112,5 +117,5 @@ class MotorMap:
         out = []
         for key, (ids, _, from_ticks) in self._groups.items():
             ticks = np.array([positions[i] for i in ids], dtype=np.int64)
-            out.append(np.asarray(from_ticks(ticks, **self._kw(key)), dtype=float))  # type: ignore[operator]
+            out.append(np.asarray(from_ticks(ticks, **self._kw(key)), dtype=np.float64))
         return out[0], out[1], out[2]

@@ -77,6 +77,8 @@ def ftdi_latency_timer_ms(device: str) -> float | None:
 class BlockingPortHandler(sdk.PortHandler):
     """A PortHandler whose reads sleep in ``poll()`` and whose deadlines follow the wire time."""
 
+    is_open: bool  # the (untyped) SDK's __init__ sets it; declared so mypy knows its type
+
     def __init__(self, port_name: str, *, margin_s: float = DEFAULT_MARGIN_S) -> None:
         super().__init__(port_name)
         self.margin_ms = margin_s * 1000.0

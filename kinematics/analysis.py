@@ -132,7 +132,8 @@ def _ls(t: FloatArray, x: FloatArray, f: float) -> tuple[FloatArray, FloatArray]
     basis = _basis(t, f)
     finite = np.isfinite(x)
     if np.all(finite):
-        coef, *_ = np.linalg.lstsq(basis, x, rcond=None)
+        fit, *_ = np.linalg.lstsq(basis, x, rcond=None)
+        coef = np.asarray(fit, dtype=np.float64)  # already float64; numpy's stubs say floating[Any]
         return coef, x - basis @ coef
     cols = x.reshape(t.shape[0], -1)
     coef = np.full((3, cols.shape[1]), np.nan)

@@ -210,7 +210,7 @@ def ramp_limits(
     slope = np.where(slack, l0, exact)
     # dL/dband on the slack branch: (2G - 1)(l0 - rc sin(phi + gamma/2)) for G < 1 (gamma = (2G - 1) band),
     # (2G - 1) l0 - rc sin(phi + band/2) for G >= 1.
-    s_below = 0.0
+    s_below: float | npt.NDArray[np.float64] = 0.0
     if g_lo < 1:
         k = max(abs(2 * g_lo - 1), abs(2 * min(g_hi, 1.0) - 1))
         s_below = k * (l0 - rc * np.sin(phi - 0.5 * band_hi))

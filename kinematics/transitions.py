@@ -31,6 +31,7 @@ from kinematics.motors import (
 )
 
 FloatArray = npt.NDArray[np.float64]
+IndexArray = npt.NDArray[np.intp]
 
 MIN_JERK_PEAK_VELOCITY = 15.0 / 8.0
 """Peak of ds/dtau for the minimum-jerk profile (at tau = 1/2)."""
@@ -209,7 +210,7 @@ class Transition:
         """(alpha, beta) at the end: straight joints and the target planes, ``beta_target + 2 pi turns``."""
         return self._waypoints[-1, 0].copy(), self._waypoints[-1, 1].copy()
 
-    def _locate(self, t: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _locate(self, t: npt.ArrayLike) -> tuple[FloatArray, IndexArray, FloatArray]:
         tt = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
         last = len(self._ends) - 1
         k = np.minimum(np.searchsorted(self._ends, tt, side="left"), last)
@@ -367,7 +368,7 @@ def plan_transition(
         waypoints = np.stack(
             [np.stack([a0, b0]), np.stack([zeros, b0]), np.stack([zeros, home]), np.stack([zeros, final])]
         )
-        durations = (bend_s, roll_s(_roll_need(b0, home)), roll_s(_roll_need(home, final)))
+        durations: tuple[float, ...] = (bend_s, roll_s(_roll_need(b0, home)), roll_s(_roll_need(home, final)))
     else:
         waypoints = np.stack([np.stack([a0, b0]), np.stack([a0, b0]), np.stack([zeros, final])])
         durations = (float(comply_s), max(bend_s, roll_s(_roll_need(b0, final))))

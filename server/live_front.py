@@ -42,12 +42,13 @@ from websockets.asyncio.client import connect
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, PayloadTooBig
 from websockets.http11 import Request, Response
+from websockets.typing import Subprotocol
 
 from server.trials.live_origins import FOXGLOVE_APP_ORIGIN, normalise_origin
 
 log = logging.getLogger("server.live_front")
 
-SUBPROTOCOL = "foxglove.sdk.v1"
+SUBPROTOCOL = Subprotocol("foxglove.sdk.v1")  # websockets' NewType of str: the same string
 """The only subprotocol the installed Foxglove SDK's server speaks (its handshake refuses the older
 ``foxglove.websocket.v1``); the Foxglove app offers it."""
 MAX_FRAME_BYTES = 64 * 1024
@@ -154,7 +155,7 @@ class Front:
     async def _relay(self, client: ServerConnection) -> None:
         self.clients += 1
         try:
-            async with connect(self._upstream, ssl=self._upstream_ssl, subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
+            async with connect(self._upstream, ssl=self._upstream_ssl, subprotocols=[SUBPROTOCOL],
                                compression=None, max_size=UPSTREAM_MAX_BYTES, open_timeout=OPEN_TIMEOUT_S,
                                close_timeout=CLOSE_TIMEOUT_S, ping_interval=None) as upstream:
                 down = asyncio.create_task(_pump(upstream, client))
@@ -182,7 +183,7 @@ class Front:
         o = self.options
         server: Server
         async with serve(self._relay, o.host, o.port, process_request=self._check,
-                         subprotocols=[SUBPROTOCOL], compression=None,  # type: ignore[list-item]
+                         subprotocols=[SUBPROTOCOL], compression=None,
                          max_size=o.max_frame_bytes, max_queue=4, open_timeout=OPEN_TIMEOUT_S,
                          close_timeout=CLOSE_TIMEOUT_S, ping_interval=20, ping_timeout=20) as server:
             ready(server.sockets[0].getsockname()[1])

@@ -134,7 +134,7 @@ def parse_arena(value: Any) -> Arena:
         if value not in ARENA_KINDS:
             raise ValueError(f"sim.arena must be one of {', '.join(ARENA_KINDS)} (or a table of arena "
                              f"fields), got {value!r}")
-        return Arena(kind=value)  # type: ignore[arg-type]
+        return Arena(kind=value)
     if isinstance(value, Mapping):
         known = tuple(f.name for f in fields(Arena))
         unknown = sorted(set(value) - set(known))

@@ -93,6 +93,7 @@ def run_point(task: RunTask) -> dict[str, Any]:
         console.start()
         done = record_script(console, script, progress=False)
         store = console.store
+        assert store is not None  # build() always gives the console its store
         report = store.report(done.info.id)
         row.update(row_from_trial(report, done.info))
         row["trial_dir"] = str(store.mcap_path(done.info.id).parent.relative_to(task.out_dir))

@@ -7,7 +7,7 @@ instruction packet into the devices' replies; it is called with the state lock h
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 from hardware.emulator.faults import Faults
 from hardware.emulator.motor import DeviceStatusError, EmulatedMotor
@@ -250,7 +250,8 @@ class InstructionHandlers:
                 self.stats.silent_refusals += 1
 
 
-_UNICAST_HANDLERS = {
+# Keyed by int: the dispatcher looks up the raw byte off the wire (an IntEnum member hashes as its value).
+_UNICAST_HANDLERS: dict[int, Callable[[InstructionHandlers, EmulatedMotor, bytes, float], bytes]] = {
     Instruction.PING: InstructionHandlers._i_ping,
     Instruction.READ: InstructionHandlers._i_read,
     Instruction.WRITE: InstructionHandlers._i_write,
@@ -261,7 +262,7 @@ _UNICAST_HANDLERS = {
     Instruction.CLEAR: InstructionHandlers._i_clear,
 }
 
-_GROUP_HANDLERS = {
+_GROUP_HANDLERS: dict[int, Callable[[InstructionHandlers, bytes, float], list[Reply]]] = {
     Instruction.SYNC_READ: InstructionHandlers._g_sync_read,
     Instruction.BULK_READ: InstructionHandlers._g_bulk_read,
     Instruction.FAST_SYNC_READ: InstructionHandlers._g_fast_sync_read,

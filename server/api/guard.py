@@ -70,7 +70,9 @@ def _header(scope: dict[str, Any], name: bytes) -> str | None:
 def _on_loopback_socket(scope: dict[str, Any]) -> bool:
     """Whether the connection's local address is a loopback IP (always so on a loopback bind)."""
     server = scope.get("server")
-    return bool(server) and is_loopback(str(server[0]))
+    if not server:
+        return False
+    return is_loopback(str(server[0]))
 
 
 class EdgeGuard:

@@ -44,7 +44,7 @@ class BoundedH11Protocol(H11Protocol):
     _headers_timer: Any = None
     _cycle_at_arm: Any = None
 
-    def connection_made(self, transport: Any) -> None:  # type: ignore[override]
+    def connection_made(self, transport: Any) -> None:
         super().connection_made(transport)
         self._arm_headers_deadline()
 

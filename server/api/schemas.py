@@ -68,7 +68,7 @@ def _param_field(b: Bound, *, default: float | None) -> Any:
     )
 
 
-GaitName = Literal[GAIT_NAMES]  # type: ignore[valid-type]
+GaitName = kin.GaitName
 """The gait names (``kinematics.GAITS``): a type, so /docs lists them."""
 
 
@@ -139,6 +139,8 @@ def _param_type(b: Bound) -> Any:
     return _number_or_list(b.field) if b.per_joint else float
 
 
+# mypy checks fields unpacked from a dict against every keyword of pydantic's create_model overloads
+# (__doc__, __base__ ...), which no field definition matches (here and below).
 GaitRequest = create_model(  # type: ignore[call-overload]
     "GaitRequest",
     __base__=GaitRequestBase,
@@ -432,7 +434,9 @@ _SI_UNIT = re.compile(r", (rad|m|s)\b(?=[.\s(]|$)")
 def _attribute_docs(cls: type) -> dict[str, str]:
     """``{field: docstring}`` of a class's attribute docstrings (the string literal under each field)."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body  # type: ignore[attr-defined]
+    class_def = tree.body[0]
+    assert isinstance(class_def, ast.ClassDef), f"{cls!r}: the source is not a class"
+    body = class_def.body
     docs: dict[str, str] = {}
     for node, after in itertools.pairwise(body):
         if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
@@ -452,7 +456,8 @@ def _user_doc(doc: str, user_name: str) -> str:
 
 
 def _gait_model() -> type[BaseModel]:
-    return create_model(  # type: ignore[call-overload, no-any-return]
+    # mypy checks the unpacked fields against create_model's own keywords too (see GaitRequest).
+    return create_model(  # type: ignore[call-overload]
         "GaitState",
         __doc__="A gait in user units (the bounds table's fields).",
         name=(str, Field(description=f"Gait name: one of {', '.join(GAIT_NAMES)}.")),
@@ -468,7 +473,8 @@ def _json_type(tp: Any, models: dict[type, type[BaseModel]]) -> Any:
     if origin in (Union, types.UnionType):
         return functools.reduce(operator.or_, (_json_type(a, models) for a in get_args(tp)))
     if origin is tuple:
-        return list[_json_type(get_args(tp)[0], models)]  # type: ignore[misc]
+        # list[T] with T known only at run time (mypy refuses a subscript with a computed type)
+        return types.GenericAlias(list, (_json_type(get_args(tp)[0], models),))
     if isinstance(tp, type) and is_dataclass(tp):
         return _state_model(tp, models)
     return tp
@@ -486,7 +492,7 @@ def _state_model(cls: type, models: dict[type, type[BaseModel]]) -> type[BaseMod
                 user = f.metadata.get("user", f.name)
                 description = _user_doc(docs.get(f.name, ""), user)
                 spec[user] = (_json_type(hints[f.name], models), Field(description=description))
-            models[cls] = create_model(  # type: ignore[call-overload]
+            models[cls] = create_model(
                 cls.__name__, __doc__=inspect.cleandoc(cls.__doc__ or ""), **spec
             )
     return models[cls]

@@ -244,7 +244,7 @@ def viser_proxy_router(
         try:
             upstream = await ws_connect(
                 upstream_url,
-                subprotocols=requested or None,  # type: ignore[arg-type]
+                subprotocols=requested or None,
                 additional_headers=headers,
                 max_size=None,  # viser's own frames (the scene's meshes): not bounded
                 compression=None,
@@ -269,11 +269,11 @@ def viser_proxy_router(
                 await asyncio.gather(*tasks, return_exceptions=True)
             broke: tuple[int, str] | None = None
             for task in done:
-                exc = task.exception()
-                if isinstance(exc, WebSocketDisconnect | websockets.ConnectionClosed):
-                    logger.debug("viser proxy: peer closed: %r", exc)
-                elif exc is not None:
-                    logger.error("viser proxy: bridge failed: %r", exc)
+                error = task.exception()  # not `exc`: the except clause above deletes that name
+                if isinstance(error, WebSocketDisconnect | websockets.ConnectionClosed):
+                    logger.debug("viser proxy: peer closed: %r", error)
+                elif error is not None:
+                    logger.error("viser proxy: bridge failed: %r", error)
                 elif task is tasks[0]:
                     broke = task.result()
             # Pass viser's close code through (it uses 1002 for a client/server version mismatch). The codes

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import kinematics as kin
 
@@ -254,7 +254,9 @@ GAIT_OPTIONS: dict[str, str] = {
 
 def default_gait(name: str = "lateral_undulation") -> kin.GaitParams:
     """The gait the controller starts with: ``name`` at the table's defaults."""
-    return kin.GaitParams(name=name, **{b.attr: b.to_si(b.default) for b in PARAM_BOUNDS.values()})  # type: ignore[arg-type]
+    # A name from the user is checked by GaitParams itself (ValueError), hence the cast.
+    gait_name = cast(kin.GaitName, name)
+    return kin.GaitParams(name=gait_name, **{b.attr: b.to_si(b.default) for b in PARAM_BOUNDS.values()})
 
 
 def gait_to_user(gait: kin.GaitParams) -> dict[str, Any]:

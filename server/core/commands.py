@@ -27,7 +27,8 @@ class SetGait:
 class PatchGait:
     """Change some gait parameters live: ``(GaitParams attribute, SI value)`` pairs."""
 
-    changes: tuple[tuple[str, float], ...]
+    changes: tuple[tuple[str, object], ...]
+    """A number, a per-joint tuple or a bool per attribute, as asked (``validate.patched`` checks them)."""
 
 
 @dataclass(frozen=True)

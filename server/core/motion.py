@@ -234,7 +234,8 @@ def _apply(
     if isinstance(command, SetGait):
         return _set_gait(plan, command.gait, ctx, mode)
     if isinstance(command, PatchGait):
-        return replace(plan, target=replace(plan.target, **dict(command.changes)))
+        changes: dict[str, Any] = dict(command.changes)  # validate() checked every key and value
+        return replace(plan, target=replace(plan.target, **changes))
     if isinstance(command, SetMorphology):
         assert command.beta is not None, "validate() resolves the planes"
         resume = plan.motion == "running" or (plan.motion == "transitioning" and plan.trans_resume)
@@ -270,7 +271,7 @@ def halt_unattended(plan: Plan) -> tuple[Plan, str]:
     return _stop(plan), "controlled stop"
 
 
-def _transition_G(plan: Plan, cfg: ControllerConfig) -> float | None:
+def _transition_G(plan: Plan, cfg: ControllerConfig) -> float | tuple[float, ...] | None:
     """The G a transition holds: compliant raises it to transition_G; home straightens at the G it had,
     then tightens both cables (G 0) so the measurement can confirm the joints straight and the planes turn
     with the body held exactly (at G >= 0.5 both cables are slack at alpha = 0)."""

@@ -36,7 +36,7 @@ def _slew(cur: Any, target: Any, max_step: float) -> Any:
 
 
 def slew_gait(cur: kin.GaitParams, target: kin.GaitParams, *, dt: float, config: ControllerConfig,
-              G_target: float | None = None) -> kin.GaitParams:
+              G_target: float | tuple[float, ...] | None = None) -> kin.GaitParams:
     """One tick of the slew limiter: every parameter with a ``slew`` in the bounds table ramps at that rate
     (A, A_H, A_V and the offset in deg/s, xi and G per second, the roll speed in deg/s^2); the name follows
     at once, and omega too (the phase accumulator keeps an omega change continuous) except that a faster

@@ -12,6 +12,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from numbers import Real
+from typing import Any
 
 import kinematics as kin
 from hardware.arenas import Arena
@@ -114,7 +115,8 @@ def patched(target: kin.GaitParams, changes: tuple[tuple[str, object], ...]) -> 
     """``target`` with the patch applied, after checking each key and value (``Rejected("invalid")``)."""
     if not changes:
         raise Rejected("invalid", f"a patch must set at least one of {', '.join(PARAM_BOUNDS)}", field="body")
-    values: dict[str, float | tuple[float, ...] | bool] = {}
+    # Any: the keys are known only at run time, so replace() cannot match the values to fields.
+    values: dict[str, Any] = {}
     for attr, value in changes:
         if attr in GAIT_OPTIONS:
             if not isinstance(value, bool):

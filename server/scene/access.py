@@ -22,7 +22,7 @@ from collections.abc import Callable, Coroutine
 from typing import Any
 
 import viser
-from viser import _messages
+from viser import _messages, infra
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +41,7 @@ NEVER_MESSAGES: frozenset[type[_messages.Message]] = frozenset({
 
 _REDACTED_HEADERS = frozenset({PROXY_SECRET_HEADER.lower(), "x-milr-session"})
 
-Dispatch = Callable[[int, _messages.Message], Coroutine[Any, Any, None]]
+Dispatch = Callable[[infra.ClientId, infra.Message], Coroutine[Any, Any, None]]
 
 
 def new_secret() -> str:
@@ -106,7 +106,10 @@ class ProxyGate:
         # Both dispatch paths of viser 1.1 go through ``_handle_incoming_message``: the server's (shared
         # widgets) and each connection's (client-scoped widgets, the camera). Wrap both, the latter
         # when the socket opens, before viser reads the connection's first message.
-        websock._handle_incoming_message = self._gated(websock._handle_incoming_message)  # type: ignore[method-assign]
+        # The hook replaces viser's method on the instance (mypy refuses assigning to a method, and types
+        # the attribute with its self).
+        websock._handle_incoming_message = self._gated(  # type: ignore[method-assign, assignment]
+            websock._handle_incoming_message)
         websock.on_client_connect(self._guard_connection)
 
     def __repr__(self) -> str:  # never show the secret
@@ -123,7 +126,7 @@ class ProxyGate:
         connection._handle_incoming_message = self._gated(connection._handle_incoming_message)
 
     def _gated(self, dispatch: Dispatch) -> Dispatch:
-        async def gated(client_id: int, message: _messages.Message) -> None:
+        async def gated(client_id: infra.ClientId, message: infra.Message) -> None:
             kind = type(message)
             if kind in NEVER_MESSAGES or (kind not in VIEW_ONLY_MESSAGES and not self.authorised(client_id)):
                 self.dropped += 1  # only viser's event loop runs this

@@ -53,7 +53,7 @@ from server.core.commands import (
     Stop,
     command_kind,
 )
-from server.core.errors import Rejected
+from server.core.errors import Rejected, RejectKind
 from server.core.safety import LeaseGrant
 from server.core.state import State, from_user_dict
 
@@ -68,7 +68,7 @@ SESSION_COOKIE = "milr_session"
 LEASE_HEADER = "X-Lease"
 TOKEN_HEADER = "X-Token"
 
-KINDS: dict[int, str] = {422: "invalid", 409: "conflict", 404: "not_found", 504: "timeout"}
+KINDS: dict[int, RejectKind] = {422: "invalid", 409: "conflict", 404: "not_found", 504: "timeout"}
 """``Rejected.kind`` of each API status (the inverse of ``server.api.errors.STATUS``)."""
 
 LEASE_CACHE_S = 0.25
@@ -172,7 +172,7 @@ def rejection(response: httpx.Response, *, what: str) -> Rejected:
         field = errors[0].get("field")
         detail = str(errors[0].get("message") or detail)
     holder = body.get("holder")
-    return Rejected(kind, detail, field=field if isinstance(field, str) else None,  # type: ignore[arg-type]
+    return Rejected(kind, detail, field=field if isinstance(field, str) else None,
                     holder=holder if isinstance(holder, str) else None)
 
 

@@ -15,6 +15,7 @@ The open gap around each pivot leaves the two cables of the joint visible.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -105,7 +106,8 @@ def _box(center: tuple[float, float, float], extents: tuple[float, float, float]
 
 
 def _part(name: str, meshes: list[trimesh.Trimesh], color: tuple[int, int, int]) -> MeshPart:
-    mesh = trimesh.util.concatenate(meshes)
+    # Typed as returning a Geometry; a list of Trimesh always concatenates to a Trimesh.
+    mesh = cast(trimesh.Trimesh, trimesh.util.concatenate(meshes))
     return MeshPart(
         name=name,
         vertices=np.asarray(mesh.vertices, dtype=np.float32),

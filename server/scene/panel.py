@@ -313,7 +313,9 @@ class ControlPanel:
             command = PatchGait(((bound.attr, bound.to_si(value)),))
             if not self.submit(command, client_id=event.client_id, area="gait", what=bound.label):
                 self._touched.pop(key, None)
-                self.sliders[key].value = self._slider_value(key, self.controller.snapshot())
+                # viser defines value's setter apart from its getter, so mypy sees a read-only property.
+                self.sliders[key].value = self._slider_value(  # type: ignore[misc]
+                    key, self.controller.snapshot())
 
         return local(arrived, what=bound.label)
 

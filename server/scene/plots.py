@@ -14,6 +14,7 @@ from collections import deque
 
 import numpy as np
 import viser
+from viser import uplot
 
 from server.core.state import State
 
@@ -62,22 +63,27 @@ class Plots:
         self._last_tick = -1
         n = n_joints
         self._alpha_cols = len(ALPHA_SERIES) * n
-        edge = {"stroke": "rgba(0,0,0,0)", "width": 0, "points": {"show": False}}
+        edge: uplot.Series = {"stroke": "rgba(0,0,0,0)", "width": 0, "points": {"show": False}}
+
+        # Typed functions, so the dicts are checked as viser's uplot.Series (a generator gives them no type);
+        # dash is a tuple as Series has it, the same msgpack array on the wire as a list.
+        def alpha_series(i: int) -> tuple[uplot.Series, ...]:
+            return (
+                {"label": f"α{i} cmd", "stroke": joint_color(i), "width": 1, "dash": (4, 3)},
+                {"label": f"α{i} meas", "stroke": joint_color(i), "width": 2},
+                {"label": f"α{i} max", **edge},
+                {"label": f"α{i} min", **edge},
+            )
+
+        def load_series(i: int) -> tuple[uplot.Series, ...]:
+            return (
+                {"label": f"L{i}", "stroke": joint_color(i), "width": 2},
+                {"label": f"R{i}", "stroke": joint_color(i), "width": 1, "dash": (4, 3)},
+            )
+
         self.alpha = gui.add_uplot(
             data=tuple(np.zeros(1) for _ in range(1 + self._alpha_cols)),
-            series=(
-                {"label": "t (s)"},
-                *(
-                    s
-                    for i in range(n)
-                    for s in (
-                        {"label": f"α{i} cmd", "stroke": joint_color(i), "width": 1, "dash": [4, 3]},
-                        {"label": f"α{i} meas", "stroke": joint_color(i), "width": 2},
-                        {"label": f"α{i} max", **edge},
-                        {"label": f"α{i} min", **edge},
-                    )
-                ),
-            ),
+            series=({"label": "t (s)"}, *(s for i in range(n) for s in alpha_series(i))),
             bands=tuple(
                 {"series": (alpha_series_index(i, "hi"), alpha_series_index(i, "lo")),
                  "fill": joint_color(i) + BAND_ALPHA}
@@ -91,17 +97,7 @@ class Plots:
         )
         self.load = gui.add_uplot(
             data=tuple(np.zeros(1) for _ in range(1 + 2 * n)),
-            series=(
-                {"label": "t (s)"},
-                *(
-                    s
-                    for i in range(n)
-                    for s in (
-                        {"label": f"L{i}", "stroke": joint_color(i), "width": 2},
-                        {"label": f"R{i}", "stroke": joint_color(i), "width": 1, "dash": [4, 3]},
-                    )
-                ),
-            ),
+            series=({"label": "t (s)"}, *(s for i in range(n) for s in load_series(i))),
             title="cable load, % (left solid, right dashed)",
             scales={"x": {"time": False}},
             aspect=1.6,

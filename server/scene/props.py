@@ -4,15 +4,17 @@ our own values never need."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 import viser
 
+_messages: ModuleType | None
 try:
     from viser import _messages
 except ImportError:  # a viser without its message module: the public setters still work
-    _messages = None  # type: ignore[assignment]
+    _messages = None
 
 # viser's pose setters cast the value, then compare it with ``np.allclose`` (about 40-90 us a call on
 # a two-core machine), then queue one message. A frame moves up to 13 nodes, so the checks were most
@@ -58,6 +60,7 @@ def _set(node: viser.SceneNodeHandle, field: str, value: Sequence[float] | np.nd
     if message is None or not FAST_POSES or not isinstance(current, np.ndarray) or current.shape != (length,):
         setattr(node, field, value)
         return
+    assert impl is not None  # its pose array was found above
     if len(value) != length:
         raise ValueError(f"{field} of {impl.name}: expected {length} numbers, got {len(value)}")
     if impl.removed:

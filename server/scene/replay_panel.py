@@ -250,7 +250,8 @@ class ReplayControls:
         player = ReplayPlayer(recording, clock=self._clock, speed=SPEEDS.get(str(self.speed.value), 1.0))
         self._title = title
         self.time.max = max(recording.duration_s, 0.01)
-        self.time.value = 0.0
+        # viser defines value's setter apart from its getter, so mypy sees a read-only property.
+        self.time.value = 0.0  # type: ignore[misc]
         for w in (self.play_button, self.pause_button, self.time, self.live_button):
             if w is not None:
                 w.disabled = False
@@ -342,7 +343,9 @@ class ReplayControls:
             self._refuse(event, "speed", exc)
             player = self.driver.player
             current = player.speed if player is not None else 1.0
-            self.speed.value = next((k for k, v in SPEEDS.items() if v == current), "1×")
+            # viser defines value's setter apart from its getter, so mypy sees a read-only property.
+            self.speed.value = next(  # type: ignore[misc]
+                (k for k, v in SPEEDS.items() if v == current), "1×")
 
     async def _on_time(self, event: viser.GuiEvent) -> None:
         if not self._allowed(event, "seek"):
@@ -359,7 +362,8 @@ class ReplayControls:
     def sync(self, frame: ReplayFrame) -> None:
         """Show where the replay is (the driver calls it at the GUI rate)."""
         if time.monotonic() - self._touched > self._touch_hold_s:
-            self.time.value = round(frame.time_s, 2)
+            # viser defines value's setter apart from its getter, so mypy sees a read-only property.
+            self.time.value = round(frame.time_s, 2)  # type: ignore[misc]
         state = "playing" if frame.playing else "paused"
         player = self.driver.player
         cut = "" if player is None or player.recording.complete else (

@@ -282,6 +282,7 @@ class RobotView:
         # The nodes only need the joint angles; FK is for placing the body and drawing the cables.
         if bends is not None:
             alpha_m = bends.alpha
+            assert pose.beta_meas is not None  # measured_bends gives None without it
             frames_meas = kin.forward_kinematics(alpha_m, pose.beta_meas, g)
         else:
             alpha_m = np.asarray(pose.alpha_cmd)
@@ -293,7 +294,7 @@ class RobotView:
         if world is None:
             # The display frame: virtual chassis at the origin, lowest backbone point on the ground.
             chassis = kin.body_frame(frames_meas, geometry=g, previous=self._previous_body)
-            root = np.linalg.inv(chassis)
+            root = np.asarray(np.linalg.inv(chassis), dtype=np.float64)  # float64 already (stubs: floating)
             pts = kin.body_points(frames_meas, g)
             z_world = (root[:3, :3] @ pts.T).T[:, 2] + root[2, 3]
             lift = g.diameter_m / 2 - float(z_world.min())
@@ -308,7 +309,7 @@ class RobotView:
             body_axes = head @ chassis
         self._previous_body = chassis
 
-        cable_points: FloatArray | None = None
+        cable_points: npt.NDArray[np.float32] | None = None
         colors: npt.NDArray[np.uint8] | None = None
         if pose.cable_left_m is not None and pose.cable_right_m is not None:
             polylines, excess = cable_polylines(

@@ -188,7 +188,7 @@ def bounded_viser(*, loopback: bool = True,
     life of the process (it is the same for every viser server, and only ever more careful).
     """
     original = _require_internals()
-    _infra._message_consumer = _consumer  # type: ignore[assignment]
+    _infra._message_consumer = _consumer
 
     def serve(handler: Any, host: Any = None, port: Any = None, **kwargs: Any) -> Any:
         kwargs["max_size"] = MAX_FRAME_BYTES
@@ -196,8 +196,9 @@ def bounded_viser(*, loopback: bool = True,
                                              trusted=trusted)
         return original(handler, host, port, **kwargs)
 
-    websockets.asyncio.server.serve = serve  # type: ignore[assignment]
+    # websockets types serve as a class; the patch puts a function in its place for the block.
+    websockets.asyncio.server.serve = serve  # type: ignore[misc, assignment]
     try:
         yield
     finally:
-        websockets.asyncio.server.serve = original  # type: ignore[assignment]
+        websockets.asyncio.server.serve = original  # type: ignore[misc, assignment]

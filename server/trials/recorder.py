@@ -170,10 +170,11 @@ class TrialRecorder:
             return self._live_info(s)
 
     def start(self, name: str, notes: str = "", *, source: str,
-              metadata: Mapping[str, Mapping[str, str]] | None = None) -> TrialInfo:
+              metadata: Mapping[str, dict[str, str]] | None = None) -> TrialInfo:
         """Start recording. ``Rejected("conflict")`` if one is recording, ``Rejected("invalid")`` for a bad
         name or notes; OSError (with the path and the reason) when the data directory cannot take it.
-        ``metadata`` adds this trial's own records (a script's text) to the console's."""
+        ``metadata`` adds this trial's own records (a script's text) to the console's; each record a dict,
+        as foxglove's ``write_metadata`` takes no other mapping (TypeError)."""
         name = check_text(name, name="name", limit=NAME_CHARS, required=True)
         notes = check_text(notes, name="notes", limit=NOTES_CHARS, required=False)
         with self._lock:

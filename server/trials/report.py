@@ -64,7 +64,7 @@ def _check(check: str, joint: int | None, commanded: float | None, measured: flo
         reason = f"{label} could not be measured"
     if reason is not None:
         result = NOT_CHECKABLE
-    elif commanded is not None and abs(measured - commanded) <= tolerance + 1e-9:  # type: ignore[operator]
+    elif commanded is not None and measured is not None and abs(measured - commanded) <= tolerance + 1e-9:
         result = PASS
     else:
         result = FAIL

@@ -38,7 +38,7 @@ def check_real_dir(path: Path) -> None:
         raise OSError(errno.ENOTDIR, f"{path} is not a directory")
 
 
-def open_regular(path: Path) -> int:
+def open_regular(path: str | os.PathLike[str]) -> int:
     """A read-only descriptor of ``path``, refused (OSError) when it is a symlink or not a regular file."""
     try:
         fd = os.open(path, os.O_RDONLY | _NOFOLLOW | _CLOEXEC)
@@ -54,13 +54,13 @@ def open_regular(path: Path) -> int:
 
 
 @contextlib.contextmanager
-def open_read(path: Path) -> Iterator[IO[bytes]]:
+def open_read(path: str | os.PathLike[str]) -> Iterator[IO[bytes]]:
     """``path`` opened for reading in binary, never through a symlink."""
     with os.fdopen(open_regular(path), "rb") as f:
         yield f
 
 
-def read_bounded(path: Path, max_bytes: int) -> bytes:
+def read_bounded(path: str | os.PathLike[str], max_bytes: int) -> bytes:
     """At most ``max_bytes`` + 1 bytes of ``path`` (never through a symlink): the caller sees it was over."""
     with open_read(path) as f:
         return f.read(max_bytes + 1)

@@ -260,30 +260,31 @@ class TrialSeries:
             except KeyError as exc:
                 raise ValueError(f"tick {tick}: the state has no field {exc.args[0]!r}") from None
         n = n or 0
+        arrays: dict[str, npt.ArrayLike] = dict(cols)
         for k in ("alpha_cmd", "alpha_meas", "observable", "beta_cmd", "beta_meas", "morph_beta", "alpha_lo",
                   "alpha_hi"):
             if not cols[k]:
-                cols[k] = np.zeros((0, n))  # an empty recording: shape (0, 0), no ticks and no joints
+                arrays[k] = np.zeros((0, n))  # an empty recording: shape (0, 0), no ticks and no joints
         return cls(
-            t=_frozen(cols["t"], np.float64),
-            tick=_frozen(cols["tick"], np.int64),
-            motion=_frozen(cols["motion"], np.str_),
-            safety=_frozen(cols["safety"], np.str_),
-            alpha_cmd=_frozen(cols["alpha_cmd"], np.float64),
-            alpha_meas=_frozen(cols["alpha_meas"], np.float64),
-            observable=_frozen(cols["observable"], np.bool_),
-            beta_cmd=_frozen(cols["beta_cmd"], np.float64),
-            beta_meas=_frozen(cols["beta_meas"], np.float64),
-            envelope=_frozen(cols["envelope"], np.float64),
-            measured_fresh=_frozen(cols["fresh"], np.bool_),
-            gait_id=_frozen(cols["gait"], np.int64),
-            effective_id=_frozen(cols["eff"], np.int64),
+            t=_frozen(arrays["t"], np.float64),
+            tick=_frozen(arrays["tick"], np.int64),
+            motion=_frozen(arrays["motion"], np.str_),
+            safety=_frozen(arrays["safety"], np.str_),
+            alpha_cmd=_frozen(arrays["alpha_cmd"], np.float64),
+            alpha_meas=_frozen(arrays["alpha_meas"], np.float64),
+            observable=_frozen(arrays["observable"], np.bool_),
+            beta_cmd=_frozen(arrays["beta_cmd"], np.float64),
+            beta_meas=_frozen(arrays["beta_meas"], np.float64),
+            envelope=_frozen(arrays["envelope"], np.float64),
+            measured_fresh=_frozen(arrays["fresh"], np.bool_),
+            gait_id=_frozen(arrays["gait"], np.int64),
+            effective_id=_frozen(arrays["eff"], np.int64),
             gaits=tuple(gait_list),
-            morph_beta=_frozen(cols["morph_beta"], np.float64),
-            morph_name=_frozen(cols["morph_name"], np.str_),
-            transition=_frozen(cols["transition"], np.bool_),
-            alpha_meas_lo=_frozen(cols["alpha_lo"], np.float64),
-            alpha_meas_hi=_frozen(cols["alpha_hi"], np.float64),
+            morph_beta=_frozen(arrays["morph_beta"], np.float64),
+            morph_name=_frozen(arrays["morph_name"], np.str_),
+            transition=_frozen(arrays["transition"], np.bool_),
+            alpha_meas_lo=_frozen(arrays["alpha_lo"], np.float64),
+            alpha_meas_hi=_frozen(arrays["alpha_hi"], np.float64),
             world=(_world_series([_world_row(w, n, k) for k, w in worlds])
                    if any(w is not None for _, w in worlds) else None),
             arena=arena,

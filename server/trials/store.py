@@ -11,6 +11,7 @@ anything else is refused before a path is built. Nothing under the root is follo
 
 from __future__ import annotations
 
+import builtins  # the class's own list() method shadows the type in its body
 import contextlib
 import json
 import logging
@@ -313,7 +314,7 @@ class TrialStore:
         self.pool.shutdown(reason)
 
     def recover_unfinished(self, *, limits: mcapio.Limits = mcapio.RECOVERY_LIMITS,
-                           on_progress: Callable[[str], None] | None = None) -> list[TrialInfo]:
+                           on_progress: Callable[[str], None] | None = None) -> builtins.list[TrialInfo]:
         """Trials whose ``meta.json`` still says ``recording`` (the server died): the MCAP is rewritten as a
         valid file with everything readable before the end, listed ``recovered``, and its report computed.
 
@@ -407,6 +408,6 @@ class TrialStore:
         try:
             yield
         finally:
-            for sig, prev in previous.items():
-                signal.signal(sig, prev)
+            for signum, prev in previous.items():
+                signal.signal(signum, prev)
 

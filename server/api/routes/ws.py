@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+from collections.abc import Mapping
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
@@ -40,7 +41,7 @@ def _error(detail: str) -> str:
     return json.dumps({"type": "error", "detail": detail})
 
 
-def handle_message(controller: Controller, message: dict[str, Any]) -> str | None:
+def handle_message(controller: Controller, message: Mapping[str, Any]) -> str | None:
     """The reply to one client frame (an ASGI ``websocket.receive`` message), or None."""
     text = message.get("text")
     if text is None:
@@ -64,7 +65,7 @@ def handle_message(controller: Controller, message: dict[str, Any]) -> str | Non
     return None
 
 
-def _size(message: dict[str, Any]) -> int:
+def _size(message: Mapping[str, Any]) -> int:
     text, data = message.get("text"), message.get("bytes")
     if text is not None:
         # A str is at most 4 bytes per character in UTF-8: encode only when the length leaves doubt.

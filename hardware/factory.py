@@ -34,11 +34,21 @@ EMULATOR_RETRIES = 2
 """Bounded retries on the emulator, for the same reason."""
 
 
-def emulator_bus_options(config: RobotConfig) -> RobotConfig:
-    """The config with the emulator's timing slack (never less than the config's own)."""
+LOCKSTEP_MARGIN_MS = 100.0
+"""Packet-deadline slack in lockstep, ms (the config's largest). The servos' time stands still while the
+host waits, so a wait costs the robot nothing: it only has to outlast a starved emulator thread."""
+
+LOCKSTEP_RETRIES = 5
+"""Retries in lockstep (the bus's most), for the same reason: 0.6 s of starvation before a read is a fault."""
+
+
+def emulator_bus_options(config: RobotConfig, *, lockstep: bool = False) -> RobotConfig:
+    """The config with the emulator's timing slack (never less than the config's own); more in lockstep."""
     b = config.bus
-    slack = dataclasses.replace(b, timeout_margin_ms=max(b.timeout_margin_ms, EMULATOR_MARGIN_MS),
-                                retries=max(b.retries, EMULATOR_RETRIES))
+    margin, retries = (LOCKSTEP_MARGIN_MS, LOCKSTEP_RETRIES) if lockstep else (EMULATOR_MARGIN_MS,
+                                                                              EMULATOR_RETRIES)
+    slack = dataclasses.replace(b, timeout_margin_ms=max(b.timeout_margin_ms, margin),
+                                retries=max(b.retries, retries))
     return dataclasses.replace(config, bus=slack)
 
 
@@ -105,18 +115,19 @@ def make_robot(
     else:
         emulator = milr_emulator(config, baud=baud, pacing=pacing, clock=clock)
     zeros = {mid: round(emulator.initial_positions[mid]) for mid in config.all_ids}
-    robot = _on_emulator(emulator, config, zeros=zeros, baud=baud)
+    robot = _on_emulator(emulator, config, zeros=zeros, baud=baud, lockstep=lockstep_s is not None)
     if lockstep_s is not None:
         robot.before_read = functools.partial(clock.advance, float(lockstep_s))
     return robot
 
 
-def _on_emulator(emulator: Any, config: RobotConfig, *, zeros: Mapping[int, int], baud: int) -> MilrRobot:
+def _on_emulator(emulator: Any, config: RobotConfig, *, zeros: Mapping[int, int], baud: int,
+                 lockstep: bool = False) -> MilrRobot:
     """The robot driving ``emulator`` (in-process or child), calibrated to where it started; closing the
     robot stops the emulator, and so does a failure to make it."""
     try:
         # The stable path is a symlink that follows the pty across pull_port()/replug().
-        calibrated = emulator_bus_options(config).with_zeros(zeros)
+        calibrated = emulator_bus_options(config, lockstep=lockstep).with_zeros(zeros)
         robot = MilrRobot(calibrated, device=emulator.stable_path, baud=baud)
     except BaseException:
         emulator.stop()

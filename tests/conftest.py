@@ -22,12 +22,43 @@ retries = 5
 watchdog_ms = 2000
 """
 
+TIERS = ("browser", "integration", "unit")
+"""The suite's tiers, one per test (a module's ``pytestmark``, or the test's own marker, which wins):
+``unit`` needs no wire, server or browser and runs in under 90 s alone (``make test-unit``);
+``integration`` drives the emulator on a pty, the twin, a live server or a subprocess; ``browser``
+drives headless Chromium. The order is the order ``make test`` hands tests to its workers: the longest
+kinds first, so the short ones fill the gaps at the end."""
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """The suite is an entry point that runs gait loops (many without ``Console.start``): it takes the
     same interpreter switch interval as ``milr serve``."""
     from hardware.os_thread import prompt_gil_handoff
 
     prompt_gil_handoff()
+
+
+def tier_of(item: pytest.Item) -> str:
+    """The test's tier: its own marker if it has one, else its module's; a UsageError names a test with
+    none or with two, so no test can fall out of every tier's run."""
+    own = {m.name for m in item.own_markers if m.name in TIERS}
+    marks = own or {m.name for m in item.iter_markers() if m.name in TIERS}
+    if len(marks) != 1:
+        raise pytest.UsageError(f"{item.nodeid}: a test needs exactly one tier marker of {', '.join(TIERS)} "
+                                f"(a module's pytestmark or its own), found {sorted(marks) or 'none'}")
+    return marks.pop()
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Every test has one tier; the tiers run longest first (a stable sort keeps each module's order).
+    Under xdist (``--dist loadgroup``) the browser tests share one worker: a second software-rendering
+    Chromium on two cores would starve everything else, and their fixtures are per module anyway."""
+    rank = {name: k for k, name in enumerate(TIERS)}
+    tiers = {item.nodeid: tier_of(item) for item in items}
+    items.sort(key=lambda item: rank[tiers[item.nodeid]])
+    for item in items:
+        if tiers[item.nodeid] == "browser":
+            item.add_marker(pytest.mark.xdist_group("browser"))
 
 
 FAST = {"speed_margin": 0.8, "ramp_s": 0.3}

@@ -17,6 +17,8 @@ from server.api.auth import SESSION_COOKIE
 from server.core.bounds import PARAM_BOUNDS
 from tests.conftest import take_lease, wait_mode, wait_until
 
+pytestmark = pytest.mark.integration
+
 DEG = math.pi / 180
 
 

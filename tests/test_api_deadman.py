@@ -8,9 +8,12 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 
 from tests.conftest import take_lease, wait_mode, wait_until
+
+pytestmark = pytest.mark.integration
 
 
 def _client(make_controller: Callable[..., tuple[Any, Any]], **kw: Any) -> TestClient:

@@ -12,6 +12,8 @@ from websockets.exceptions import InvalidStatus
 from server.api.auth import SESSION_COOKIE, is_loopback, scope_parts, token_ok
 from tests.conftest import emulator_controller, live_server, wait_until
 
+pytestmark = pytest.mark.integration
+
 TOKEN = "test-token-123"
 
 

@@ -27,6 +27,8 @@ from hardware.errors import (
 from hardware.robot import make_bus
 from hardware.tools import scan
 
+pytestmark = pytest.mark.integration
+
 BAUD = 1_000_000
 CONFIG: RobotConfig = load_config(None)
 # The emulator is a thread in this test process, on two cores shared with whatever else runs: give its

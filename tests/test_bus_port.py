@@ -17,6 +17,8 @@ from hardware.bus import DynamixelBus
 from hardware.errors import PortLostError
 from hardware.port import BlockingPortHandler, StuffingPacketHandler, sdk_packet_timeout_ms
 
+pytestmark = pytest.mark.integration
+
 Pty = tuple[int, str]
 
 # -131073 is FF FF FD FF little endian, inside the extended-position range: it must be stuffed.

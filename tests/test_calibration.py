@@ -17,6 +17,8 @@ from hardware.emulator import Emulator, milr_emulator
 from hardware.robot import MilrRobot
 from kinematics import cable_lengths
 
+pytestmark = pytest.mark.integration
+
 BAUD = 1_000_000
 
 

@@ -13,6 +13,8 @@ from fastapi.testclient import TestClient
 
 from tests.conftest import take_lease, wait_mode, wait_until
 
+pytestmark = pytest.mark.integration
+
 
 def _emulator(client: TestClient) -> Any:
     emu = client.app.state.controller.robot.emulator

@@ -16,6 +16,8 @@ import server.core.validate as validate_mod
 from server.core import EStop, PatchGait, Rejected, Stop
 from tests.conftest import take_lease, wait_until
 
+pytestmark = pytest.mark.unit
+
 
 def test_estop_is_queued_while_a_gait_request_holds_the_submit_lock(
     controller_app: tuple[Any, Any], monkeypatch: pytest.MonkeyPatch

@@ -10,10 +10,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pytest
 from fastapi.testclient import TestClient
 
 from server.core.commands import Run
 from tests.conftest import TEST_BUS_TOML, take_lease, wait_mode, wait_until
+
+pytestmark = pytest.mark.integration
 
 
 def _stall_gait_thread_until_watchdog_fires(controller: Any, emu: Any) -> None:

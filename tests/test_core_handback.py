@@ -20,6 +20,8 @@ from server.core.config import ControllerConfig
 from server.core.errors import Rejected
 from server.core.validate import check_gait
 
+pytestmark = pytest.mark.unit
+
 DEG = math.pi / 180
 DT = 0.01
 CFG = ControllerConfig()  # the shipped speed margin and ramp time

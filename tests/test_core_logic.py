@@ -18,6 +18,8 @@ from server.core.feasibility import feasibility_problem, max_speeds
 from server.core.safety import LeaseBook
 from server.core.timing import LoopStats, next_tick, tick_lateness
 
+pytestmark = pytest.mark.unit
+
 DEG = math.pi / 180
 
 

@@ -38,6 +38,8 @@ from server.core import (
 from server.core.modes import ALLOWED, MOTIONS, SAFETIES, check_allowed
 from tests.conftest import TEST_BUS_TOML, wait_until
 
+pytestmark = pytest.mark.integration
+
 DEG = math.pi / 180
 DT = 0.01
 

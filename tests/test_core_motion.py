@@ -18,6 +18,8 @@ from server.core.bounds import default_gait
 from server.core.commands import Home, PatchGait, Run, SetGait, SetMorphology, Stop
 from server.core.config import ControllerConfig
 
+pytestmark = pytest.mark.unit
+
 DEG = math.pi / 180
 DT = 0.01
 CTX = motion.PlanContext(config=ControllerConfig(ramp_s=0.5), geometry=kin.RobotGeometry())

@@ -9,6 +9,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -19,6 +20,8 @@ from server.core.commands import PatchGait, Run, Stop
 from server.core.config import ControllerConfig
 from server.core.errors import Rejected
 from server.core.validate import check_gait
+
+pytestmark = pytest.mark.unit
 
 DEG = math.pi / 180
 DT = 0.01

@@ -23,6 +23,8 @@ from hardware.protocol import ALERT_BIT, Instruction, StatusError
 from tests.emulator_fixtures import *  # noqa: F403
 from tests.emulator_fixtures import SLACK_MS, Bus, open_port
 
+pytestmark = pytest.mark.integration
+
 
 def s32(v: int) -> int:
     return v - (1 << 32) if v & 0x80000000 else v

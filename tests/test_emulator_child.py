@@ -11,11 +11,14 @@ import textwrap
 import time
 
 import psutil
+import pytest
 
 from hardware.emulator import EmulatorProcess
 from server.app import build
 from server.settings import load_settings
 from tests.conftest import wait_until
+
+pytestmark = pytest.mark.integration
 
 
 def _console():

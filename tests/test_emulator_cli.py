@@ -22,6 +22,8 @@ from hardware.protocol import ALERT_BIT
 from tests.conftest import wait_until
 from tests.emulator_fixtures import open_port
 
+pytestmark = pytest.mark.integration
+
 REPO = Path(__file__).resolve().parents[1]
 
 

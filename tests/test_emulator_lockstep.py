@@ -24,6 +24,8 @@ from server.settings import load_settings
 from tests.conftest import TEST_BUS_TOML, emulator_controller, wait_until
 from tests.emulator_fixtures import open_port
 
+pytestmark = pytest.mark.integration
+
 GOAL = 116
 PRESENT = 132
 TORQUE = 64
@@ -144,3 +146,17 @@ def test_milr_trial_lockstep_runs_a_script_and_records_that_it_did(tmp_path: Pat
         settings = {m.name: m.metadata for m in make_reader(f).iter_metadata()}["settings"]
     shown = (settings["lockstep"], settings["pacing"], settings["emulator_process"])
     assert shown == ("true", "false", "false")
+
+
+def test_lockstep_gives_the_bus_the_slack_of_a_clock_that_stands_still() -> None:
+    """In lockstep a wait on the wire costs the servos no time, so the host waits out a starved emulator
+    thread (the largest margin, more retries) instead of faulting; wall-clock emulation keeps its own."""
+    config = default_config()
+    locked = make_robot(backend="emulator", config=config, pacing=False, lockstep_s=0.01)
+    plain = make_robot(backend="emulator", config=config, pacing=False)
+    try:
+        assert (locked.config.bus.timeout_margin_ms, locked.config.bus.retries) == (100.0, 5)
+        assert (plain.config.bus.timeout_margin_ms, plain.config.bus.retries) == (20.0, 2)
+    finally:
+        locked.close()
+        plain.close()

@@ -23,6 +23,8 @@ from kinematics import DEG, RobotGeometry, alpha_from_cable, cable_length_slopes
 from tests.emulator_fixtures import *  # noqa: F403
 from tests.emulator_fixtures import Bus
 
+pytestmark = pytest.mark.integration
+
 GEOMETRY = RobotGeometry()
 TICK_M = RAD_PER_TICK * GEOMETRY.pulley_radius_m
 STRAIGHT_M = float(np.asarray(cable_lengths(0.0, GEOMETRY)[0]))

@@ -15,6 +15,8 @@ from fastapi.testclient import TestClient
 from tests.conftest import take_lease, wait_mode, wait_until
 from tests.fault_matrix import FAULTS, MODES, MOTOR, Fault, table
 
+pytestmark = pytest.mark.integration
+
 TRANSITION_BETA = [90.0, -90.0, 90.0, -90.0, 90.0]  # seconds of rolling behind the worm gears
 STALL_S = 2.6  # longer than the suite's 2 s Bus Watchdog (tests/conftest.py TEST_BUS_TOML)
 

@@ -32,6 +32,8 @@ from server.core.commands import Reset, Run, Stop
 from server.core.state import State
 from tests.conftest import emulator_controller, live_server, wait_until
 
+pytestmark = pytest.mark.integration
+
 EXAMPLES_PER_ENDPOINT = int(os.environ.get("MILR_FUZZ_EXAMPLES", "8"))
 """Per endpoint and run; bounded so the runs over every endpoint take well under a minute on a loaded
 2-core box. Raise it (``MILR_FUZZ_EXAMPLES=200``) for a deeper run."""

@@ -61,6 +61,8 @@ from hardware.protocol import (
     write_params,
 )
 
+pytestmark = pytest.mark.integration
+
 HANG_GUARD_S = 10.0
 """A single parse of at most a few kB taking this long can only be an endless loop."""
 

@@ -23,6 +23,8 @@ from websockets.sync.client import ClientConnection, connect
 from server.api.routes.ws import MAX_MESSAGE_BYTES
 from tests.conftest import emulator_controller, live_server
 
+pytestmark = pytest.mark.integration
+
 REPLY_TIMEOUT_S = 20.0
 """A frame not answered in this long is a hang (an answer takes milliseconds)."""
 

@@ -20,6 +20,8 @@ from kinematics import (
 )
 from kinematics.analysis import estimate_frequency, fit_spatial_frequency, phase_drift
 
+pytestmark = pytest.mark.unit
+
 D = math.pi / 180
 # jittered ticks around 50 Hz for 20 s, like a real gait loop's timestamps
 T = np.cumsum(np.random.default_rng(7).uniform(0.015, 0.025, 1000))

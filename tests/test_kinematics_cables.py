@@ -19,6 +19,8 @@ from kinematics import (
     compliant_cable_slopes,
 )
 
+pytestmark = pytest.mark.unit
+
 GEOM = RobotGeometry()
 LIMIT = GEOM.bend_limit_rad
 # A 3-4-5 joint (Lc = 3 cm, Lj = 4 cm) makes hand computation easy: sqrt(Lc^2 + Lj^2) = 5 cm.

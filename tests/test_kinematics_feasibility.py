@@ -21,6 +21,8 @@ from kinematics import (
     peak_motor_speeds,
 )
 
+pytestmark = pytest.mark.unit
+
 GEOM = RobotGeometry()
 D = math.pi / 180
 

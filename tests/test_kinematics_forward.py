@@ -21,6 +21,8 @@ from kinematics import (
     morphology_beta,
 )
 
+pytestmark = pytest.mark.unit
+
 GEOM = RobotGeometry()
 ELL = GEOM.module_length_m
 LIMIT = GEOM.bend_limit_rad

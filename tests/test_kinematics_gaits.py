@@ -28,6 +28,8 @@ from kinematics import (
     relative_roll,
 )
 
+pytestmark = pytest.mark.unit
+
 D = math.pi / 180
 # xi = 1.25 on N = 5 joints puts consecutive joints a quarter wave apart: 2 pi xi i / N = i pi / 2.
 P = GaitParams(A=40 * D, xi=1.25, omega=0.5, G=0.0, A_h=50 * D, A_v=20 * D, roll_speed=10 * D)

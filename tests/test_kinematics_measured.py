@@ -14,6 +14,8 @@ from hypothesis import strategies as st
 import kinematics as kin
 from kinematics import DEG, MeasurementThresholds, RobotGeometry, estimate_alpha
 
+pytestmark = pytest.mark.unit
+
 G = RobotGeometry()
 TH = MeasurementThresholds()
 N = G.n_joints

@@ -37,6 +37,8 @@ from kinematics import (
     relative_roll,
 )
 
+pytestmark = pytest.mark.unit
+
 GEOM = RobotGeometry()
 D = math.pi / 180
 DT = 0.01  # the 100 Hz grid of the gait loop

@@ -23,6 +23,8 @@ from kinematics import (
     relative_roll,
 )
 
+pytestmark = pytest.mark.unit
+
 GEOM = RobotGeometry()
 LIMIT = GEOM.bend_limit_rad
 LIMITS = TransitionLimits(max_bend_rate_rad_s=1.2, max_roll_rate_rad_s=0.4)

@@ -31,6 +31,8 @@ from server.trials.live_origins import FOXGLOVE_APP_ORIGIN, console_origins
 from tests.conftest import emulator_controller, wait_until
 from tests.serve_process import ROOT
 
+pytestmark = pytest.mark.integration
+
 SUB = ["foxglove.sdk.v1"]
 
 

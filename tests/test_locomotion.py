@@ -11,6 +11,8 @@ import pytest
 import kinematics as kin
 from kinematics.locomotion import MIN_SPEED_M_S
 
+pytestmark = pytest.mark.unit
+
 BODY = kin.RobotGeometry().body_length_m  # 0.70 m
 
 

@@ -18,6 +18,8 @@ from websockets.exceptions import ConnectionClosed
 from server.api.guard import BODY_TIMEOUT_S, MAX_BODY_BYTES
 from tests.conftest import emulator_controller, live_server, wait_until
 
+pytestmark = pytest.mark.integration
+
 
 class _Records(logging.Handler):
     def __init__(self) -> None:

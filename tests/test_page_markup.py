@@ -8,6 +8,10 @@ from __future__ import annotations
 from html.parser import HTMLParser
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.unit
+
 PAGE = Path(__file__).resolve().parents[1] / "web" / "index.html"
 
 

@@ -15,6 +15,8 @@ from server.preflight import check_bindable, check_ports
 from server.settings import Settings, load_settings
 from tests.conftest import live_server
 
+pytestmark = pytest.mark.integration
+
 
 @contextmanager
 def _listening(host: str = "127.0.0.1") -> Iterator[int]:

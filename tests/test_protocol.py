@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 from hardware import protocol as p
 from hardware.protocol import Instruction
 
+pytestmark = pytest.mark.unit
+
 
 def h(text: str) -> bytes:
     return bytes.fromhex(text)

@@ -18,6 +18,8 @@ from hardware.control_table import (
     model_by_number,
 )
 
+pytestmark = pytest.mark.unit
+
 # (name, address, size, signed, access) from the e-manual control tables, common to all three.
 COMMON = [
     ("Model_Number", 0, 2, False, "R"), ("Model_Information", 2, 4, False, "R"),

@@ -35,6 +35,8 @@ from hardware.os_thread import (
 from server.settings import ConfigError, load_settings
 from tests.conftest import wait_until
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -23,6 +23,8 @@ from server.trials.report import build_report, format_table
 from server.trials.series import TrialSeries
 from tests.test_trials_report import LU, _gait, _parse, _run
 
+pytestmark = pytest.mark.unit
+
 G = 9.80665
 BODY, MASS = 0.70, 6 * 0.25  # the defaults: RobotGeometry's 0.70 m body, six modules of 0.25 kg
 Path2 = Callable[[float], tuple[float, float]]

@@ -15,6 +15,8 @@ from hardware.control_table import RAD_PER_TICK
 from hardware.mapping import MotorMap, straight_cable_length_m
 from kinematics import RobotGeometry, cable_lengths
 
+pytestmark = pytest.mark.unit
+
 
 def test_defaults_follow_the_documented_id_plan() -> None:
     cfg = load_config(None)

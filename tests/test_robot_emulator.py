@@ -24,6 +24,8 @@ from hardware.interface import MeasuredState, Robot
 from hardware.robot import MilrRobot
 from kinematics import cable_lengths
 
+pytestmark = pytest.mark.integration
+
 # The emulator is a thread in this test process on two shared cores: slack for its replies.
 _DEFAULTS = load_config(None)
 CONFIG = dataclasses.replace(

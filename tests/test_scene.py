@@ -41,6 +41,8 @@ from tests.e2e.stack import (
     running_stack,
 )
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture
 def stack() -> Iterator[Stack]:

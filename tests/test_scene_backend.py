@@ -33,6 +33,8 @@ from server.scene.backend import BackendClient, request_of
 from server.scene.wire import refusal
 from tests.conftest import emulator_controller, live_server, wait_until
 
+pytestmark = pytest.mark.integration
+
 DEG = math.pi / 180
 
 

@@ -25,6 +25,8 @@ from server.scene.meshes import (
     rolling_base_parts,
 )
 
+pytestmark = pytest.mark.unit
+
 GEOM = kin.RobotGeometry()
 
 

@@ -27,6 +27,8 @@ from server.scene.status import slider_label
 from tests.conftest import wait_until
 from tests.e2e.stack import Stack, ViserWireClient, encode, open_wire_client, running_stack
 
+pytestmark = pytest.mark.integration
+
 SESSION_COOKIE = "milr_session"
 
 
@@ -424,6 +426,7 @@ def test_a_failing_panel_callback_is_logged_as_its_failure_not_as_a_malformed_me
                                 what="the Run callback's failure in the log")
         assert record.exc_info is not None and "a bug of the panel's own" in str(record.exc_info[1])
         assert not [r for r in caplog.records if "malformed" in r.getMessage()]
-        assert stack.controller.snapshot().mode == "idle"
+        # Nothing ran (motion, not mode: a machine starved past the Bus Watchdog faults the idle robot).
+        assert stack.controller.snapshot().motion == "idle"
     finally:
         client.close()

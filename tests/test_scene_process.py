@@ -25,6 +25,8 @@ from tests.conftest import wait_until
 from tests.e2e.serve import Served, serving, write_test_config
 from tests.e2e.stack import VISER_SUBPROTOCOL, ViserWireClient, encode
 
+pytestmark = pytest.mark.integration
+
 FLOOD_FRAME_BYTES = 40 * 1024 * 1024
 """The size of the frames the probe flooded viser's port with."""
 

@@ -44,6 +44,8 @@ from server.trials.store import TrialStore
 from tests.conftest import emulator_controller, wait_until
 from tests.e2e.stack import ViserWireClient
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[1]
 STARTED = datetime(2026, 1, 1, 12, 0, 0, tzinfo=UTC)
 TRIAL_ID = "20260101T120000Z-replay-test"
@@ -75,8 +77,10 @@ def write_mcap(path: Path, states: list[dict[str, Any]], *, log_times_ns: list[i
 
 
 def run_and_record(ticks: int) -> list[State]:
-    """States of ``ticks`` ticks of a running lateral undulation on the emulator."""
-    with emulator_controller() as (controller, _app):
+    """States of ``ticks`` ticks of a running lateral undulation on the emulator, in lockstep: every tick
+    is one period of loop time (on the wall clock a loaded machine skips ticks, and the recording would be
+    sparser than the draw rate that the decimation tests need it to exceed)."""
+    with emulator_controller(lockstep=True) as (controller, _app):
         lease = controller.acquire_lease("replay-test")
         gait = dataclasses.replace(controller.snapshot().gait, name="lateral_undulation")
         controller.submit(SetGait(gait), source="test", lease_id=lease.lease_id)

@@ -32,6 +32,8 @@ from server.scene.world import GROUND_AHEAD_M, TrailStyle
 from tests.conftest import wait_until
 from tests.test_scene_replay import write_mcap
 
+pytestmark = pytest.mark.integration
+
 GEOM = kin.RobotGeometry()
 N = GEOM.n_joints
 ALPHA_TRUE = (0.35, -0.3, 0.25, -0.2, 0.15)

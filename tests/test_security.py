@@ -17,6 +17,8 @@ from websockets.exceptions import InvalidStatus
 from server.api.guard import host_name, normalise_origin
 from tests.conftest import emulator_controller, live_server, take_lease
 
+pytestmark = pytest.mark.integration
+
 TOKEN = "security-token-456"
 EVIL = "http://evil.example"
 

@@ -12,10 +12,13 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
+import pytest
 
 from tests.conftest import TEST_BUS_TOML, wait_until
 from tests.serve_process import ROOT, ServeProcess, free_port
 from tests.serve_process import milr_serve as _milr_serve
+
+pytestmark = pytest.mark.integration
 
 
 @contextmanager

@@ -15,6 +15,8 @@ import pytest
 from server.api.telemetry import TelemetryHub, encode_state
 from server.core.state import State, user_dict
 
+pytestmark = pytest.mark.unit
+
 
 def _run_hub(make_controller: Callable[..., tuple[Any, Any]]) -> None:
     controller, _ = make_controller()

@@ -16,6 +16,8 @@ from hardware.config import DEFAULT_BAUD, MAX_TOML_BYTES, ConfigError, load_conf
 from server.core.config import CONFIG_BOUNDS, ControllerConfig
 from server.settings import SETTING_NAMES, ServerOptions, Settings, format_settings, load_settings
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

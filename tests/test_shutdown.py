@@ -23,6 +23,8 @@ from server.settings import load_settings
 from tests.conftest import FAST, TEST_BUS_TOML, wait_until
 from tests.serve_process import ServeProcess, free_port, milr_serve
 
+pytestmark = pytest.mark.integration
+
 CONFIRMED = re.compile(r"shut down: controlled stop, cable torque off, port closed "
                        r"\(torque off read back from (\d+) motors\)")
 

@@ -15,6 +15,8 @@ from hardware.arenas import ARENA_BOUNDS, EXTENT_M, Arena
 from hardware.config import ConfigError
 from server.settings import load_settings
 
+pytestmark = pytest.mark.unit
+
 NUMBERS = ("friction", "post_friction", "spacing_m", "radius_m", "height_m", "start_m", "open_m")
 
 

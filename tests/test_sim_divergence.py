@@ -27,6 +27,8 @@ from hardware.sim import SimRobot
 from hardware.sim.robot import INTERRUPT_EVERY_STEPS, MAX_CATCH_UP_S, SimDivergedError
 from tests.conftest import emulator_controller, live_server, take_lease, wait_until
 
+pytestmark = pytest.mark.integration
+
 CFG = default_config()
 
 

@@ -20,6 +20,8 @@ from hardware.interface import Robot
 from hardware.sim import MUJOCO_MISSING, SimRobot
 from hardware.sim.model import build_model, model_index
 
+pytestmark = pytest.mark.integration
+
 CFG = default_config()
 GEO = CFG.geometry
 DEG = math.pi / 180

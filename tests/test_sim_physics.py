@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
+import pytest
 
 import kinematics as kin
 from hardware.arenas import FLAT, Arena
@@ -22,6 +23,8 @@ from hardware.config import default_config
 from hardware.sim import SimRobot
 from hardware.sim.model import DEFAULT_PARAMS
 from server.core import Controller, ControllerConfig, MotorIds, Rejected, Run, SetGait, State
+
+pytestmark = pytest.mark.integration
 
 FloatArray = npt.NDArray[np.float64]
 DEG = math.pi / 180

@@ -16,6 +16,8 @@ import pytest
 
 from tests.conftest import emulator_controller, live_server, take_lease, wait_mode, wait_until
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -18,6 +18,8 @@ from server.cli.trial import run_trial
 from server.trials.mcapio import read_states
 from server.trials.schema import state_schema
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples" / "trials").glob("*.toml"))
 

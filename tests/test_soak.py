@@ -11,9 +11,13 @@ from __future__ import annotations
 import math
 import time
 
+import pytest
+
 from server.core.commands import Run, SetMorphology
 from tests.benchmarks.soak import report, run_soak
 from tests.conftest import emulator_controller, wait_until
+
+pytestmark = pytest.mark.integration
 
 MINUTES = 2.0
 THREADS_SLACK = 6

@@ -20,6 +20,8 @@ from server.sweep_exec import RunTask, run_point
 from server.trials.sweep import GridError, cell, load_grid
 from server.trials.sweep_table import HEAD_COLUMNS
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "examples" / "sweeps" / "smoke.toml"
 

@@ -18,6 +18,8 @@ from mcap.reader import make_reader
 
 from tests.conftest import emulator_controller, live_server, take_lease, wait_until
 
+pytestmark = pytest.mark.integration
+
 ID = re.compile(r"[0-9]{8}T[0-9]{6}Z-[a-z0-9-]{1,40}")
 
 

@@ -17,6 +17,8 @@ from server.trials.store import REPORT_NAME
 from server.trials.summary import summarize, summarize_in_child
 from tests.conftest import emulator_controller, wait_until
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture
 def recorded(tmp_path: Path) -> Iterator[tuple[Any, Any, Path]]:

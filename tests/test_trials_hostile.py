@@ -23,6 +23,8 @@ from server.trials import mcapio
 from server.trials.store import MCAP_NAME, META_NAME, REPORT_NAME, TrialStore
 from tests import trial_fixtures as fx
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture
 def root(tmp_path: Path) -> Path:

@@ -15,12 +15,15 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 import websockets
 
 from server.core.commands import Run
 from server.trials.store import CSV_NAME, MCAP_NAME, META_NAME
 from tests import trial_fixtures as fx
 from tests.conftest import emulator_controller, live_server, take_lease, wait_until
+
+pytestmark = pytest.mark.integration
 
 
 @contextmanager

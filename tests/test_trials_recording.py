@@ -38,6 +38,8 @@ from server.trials.store import TrialStore
 from tests.conftest import TEST_BUS_TOML, emulator_controller, wait_until
 from tests.serve_process import free_port, milr_serve, wait_served
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -23,6 +23,8 @@ from server.trials.report import build_report, format_table
 from server.trials.series import TrialSeries, gait_from_user
 from tests.conftest import emulator_controller, wait_until
 
+pytestmark = pytest.mark.integration
+
 D = math.pi / 180
 RATE = 50.0
 SIDEWINDING_BETA = [90.0, 0.0, -90.0, 0.0, 90.0]
@@ -350,7 +352,9 @@ def test_a_real_run_on_the_emulator_passes_and_renders() -> None:
 
     states: list[dict[str, Any]] = []
     gait = kin.GaitParams(name="lateral_undulation", A=30 * D, xi=1.2, omega=0.5, G=0.0)
-    with emulator_controller() as (controller, _app):
+    # Lockstep: the report judges the body's motion; on a loaded machine the wall-clock loop skips ticks,
+    # and the phase it drifts by then is the machine's, not the gait's (test_realtime owns that path).
+    with emulator_controller(lockstep=True) as (controller, _app):
         lease = controller.acquire_lease("report test").lease_id
         unsubscribe = controller.subscribe(lambda s: states.append(user_dict(s)))
         controller.submit(SetGait(gait), source="test", lease_id=lease)

@@ -33,6 +33,8 @@ from server.trials.script import (
 )
 from tests.conftest import TEST_BUS_TOML
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples" / "trials"
 IN_PROCESS = {"pacing": False, "emulator_process": False, "lockstep": True}

@@ -37,6 +37,8 @@ from tests.e2e.stack import (
     running_stack,
 )
 
+pytestmark = pytest.mark.integration
+
 SESSION_COOKIE = "milr_session"
 LOAD_FAULTS = {"bus_watchdog", "motor_timeout", "comm_error"}
 """Faults that a stall of this process can cause on a loaded machine, whatever the frames held."""

@@ -21,6 +21,8 @@ import pytest
 
 from tests.serve_process import ROOT, free_port, start_milr_serve, wait_served
 
+pytestmark = pytest.mark.integration
+
 # What this checkout may hold beside its source (its venv, caches, build and run outputs): at any depth,
 # and at the top only (``server/trials`` is source).
 _ANYWHERE = shutil.ignore_patterns(".git", "__pycache__", "*.pyc", ".pytest_cache", ".ruff_cache",

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import dynamixel_sdk as sdk
 from dynamixel_sdk.robotis_def import BROADCAST_ID, COMM_RX_CORRUPT, COMM_SUCCESS, COMM_TX_FAIL
 
+from hardware.compat_dynamixel import read_length, read_results, set_read_ok
 from hardware.control_table import MotorModel
 from hardware.port import BlockingPortHandler, StuffingPacketHandler
 
@@ -33,28 +34,30 @@ class CheckedSyncRead(sdk.GroupSyncRead):
         """The first servo whose status was missing or unusable in the last read."""
 
     def _reset(self) -> None:
-        self.last_result = False
+        set_read_ok(self, False)
         self.errors = {}
         self.failed_id = None
 
     def rxPacket(self) -> int:
         self._reset()
         result = COMM_TX_FAIL
+        length, results = read_length(self), read_results(self)
         for dxl_id in self.ids:
-            data, result, error = self.ph.readRx(self.port, dxl_id, self.data_length)
-            if result == COMM_SUCCESS and len(data) != self.data_length:
+            data, result, error = self.ph.readRx(self.port, dxl_id, length)
+            if result == COMM_SUCCESS and len(data) != length:
                 result = COMM_RX_CORRUPT
             if result != COMM_SUCCESS:
                 self.failed_id = dxl_id
                 return result
-            self.data_dict[dxl_id] = data
+            results[dxl_id] = data
             self.errors[dxl_id] = error
-        self.last_result = True
+        set_read_ok(self, True)
         return result
 
     def fastSyncReadRxPacket(self) -> int:
         self._reset()
-        seg = self.data_length + 4  # error, ID, data, CRC
+        length, results = read_length(self), read_results(self)
+        seg = length + 4  # error, ID, data, CRC
         raw, result, _ = self.ph.fastSyncReadRx(self.port, BROADCAST_ID, seg * len(self.ids))
         if result != COMM_SUCCESS:
             return result
@@ -66,13 +69,13 @@ class CheckedSyncRead(sdk.GroupSyncRead):
                 # Someone's segment is missing; the bus pings the group to find out who.
                 return COMM_RX_CORRUPT
             self.errors[expected] = chunk[0]
-            self.data_dict[expected] = chunk[2 : 2 + self.data_length]
-        self.last_result = True
+            results[expected] = chunk[2 : 2 + length]
+        set_read_ok(self, True)
         return COMM_SUCCESS
 
     def block(self, dxl_id: int) -> bytes:
         """The raw bytes last read for one servo."""
-        return bytes(self.data_dict[dxl_id])
+        return bytes(read_results(self)[dxl_id])
 
 
 @dataclass

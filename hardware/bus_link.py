@@ -18,6 +18,7 @@ from dynamixel_sdk.robotis_def import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUC
 
 from hardware.bus_groups import CheckedSyncRead, ReadGroup
 from hardware.bus_types import HARDWARE_ERROR_STATUS, FastSyncRead, MotorHealth, ScanEntry
+from hardware.compat_dynamixel import release
 from hardware.control_table import MotorModel, describe_hardware_error, watchdog_units
 from hardware.errors import (
     CommError,
@@ -129,7 +130,7 @@ class BusLink:
         if not self.port.is_open:
             raise PortLostError(f"{self.device} is not open", attempted="bus transaction")
         # A transaction interrupted by an exception leaves the SDK's busy flag set.
-        self.port.is_using = False
+        release(self.port)
 
     def _lost(self, exc: PortLostError) -> PortLostError:
         self.close()

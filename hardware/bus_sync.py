@@ -19,6 +19,7 @@ from hardware.bus_types import (
     STATE_LENGTH,
     MotorSample,
 )
+from hardware.compat_dynamixel import mark_params_changed
 from hardware.control_table import MODELS_BY_NUMBER
 from hardware.errors import CommError, MotorTimeoutError, PortLostError
 
@@ -82,7 +83,7 @@ class BusSync(BusLink):
         group.clearParam()
         for mid, data in params.items():
             group.addParam(mid, data)
-        group.is_param_changed = True
+        mark_params_changed(group)
         self._send(group, "sync write of Goal Position")
 
     def _read_group(self, group: ReadGroup, reader: CheckedSyncRead, what: str,

@@ -15,6 +15,9 @@
 ``StuffingPacketHandler`` is the SDK's Protocol 2.0 handler with transmit byte stuffing that works:
 the stock ``txPacket`` calls ``addStuffing`` and drops its result whenever stuffing grew the
 packet, so an instruction whose payload holds ``FF FF FD`` goes out unstuffed.
+
+Both rely on SDK internals (the packet deadline's attributes, which methods the SDK calls): those live
+in :mod:`hardware.compat_dynamixel`.
 """
 
 from __future__ import annotations
@@ -31,6 +34,13 @@ from pathlib import Path
 import dynamixel_sdk as sdk
 import serial
 
+from hardware.compat_dynamixel import (
+    PKT_LENGTH_H,
+    PKT_LENGTH_L,
+    SDK_LATENCY_TIMER_MS,
+    deadline_ms,
+    start_deadline,
+)
 from hardware.control_table import BAUD_RATES
 from hardware.errors import PortLostError
 from hardware.protocol import stuff
@@ -51,9 +61,6 @@ WRITE_TIMEOUT_S = 0.5
 """How long a packet may wait for room in the adapter's output queue beyond its wire time, s: a packet
 is at most a few hundred bytes (a fraction of a millisecond at 1 Mbps), so half a second of a queue that
 never drains is a dead adapter, reported as a lost port."""
-
-SDK_LATENCY_TIMER_MS = sdk.port_handler.LATENCY_TIMER
-"""The stock SDK's fixed latency constant (16 ms in 4.1.0)."""
 
 SUPPORTED_BAUD_RATES = tuple(BAUD_RATES.values())
 """Rates a Protocol 2.0 X-series servo can be set to (Baud Rate register values 0..7)."""
@@ -152,8 +159,7 @@ class BlockingPortHandler(sdk.PortHandler):
         self.setPacketTimeoutMillis(self.timeout_ms_for(tx_bytes=self._last_tx_len, rx_bytes=packet_length))
 
     def setPacketTimeoutMillis(self, msec: float) -> None:
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = msec
+        start_deadline(self, msec)
         # The SDK zeroes packet_timeout once it fires; keep the value for error messages and tests.
         self.last_timeout_ms = msec
 
@@ -201,9 +207,9 @@ class BlockingPortHandler(sdk.PortHandler):
         poller = self._poll
         if poller is None:
             raise PortLostError(f"{self.port_name} is not open", attempted="read")
-        deadline_ms = self.packet_start_time + self.packet_timeout
+        deadline = deadline_ms(self)
         while len(rx) < length:
-            remaining = deadline_ms - self.getCurrentTime()
+            remaining = deadline - self.getCurrentTime()
             if remaining <= 0.0:
                 return
             events = poller.poll(remaining)
@@ -229,9 +235,7 @@ class StuffingPacketHandler(sdk.Protocol2PacketHandler):
     def addStuffing(self, packet: list[int]) -> list[int]:
         # The stock txPacket ignores the return value, so stuff in place: the caller's list grows,
         # the LENGTH field is updated, and the CRC the SDK then appends covers the stuffed bytes.
-        length = packet[sdk.protocol2_packet_handler.PKT_LENGTH_L] | (
-            packet[sdk.protocol2_packet_handler.PKT_LENGTH_H] << 8
-        )
+        length = packet[PKT_LENGTH_L] | (packet[PKT_LENGTH_H] << 8)
         body = bytes(packet[7 : 7 + length - 2])  # instruction + parameters, CRC excluded
         stuffed = stuff(body)
         if len(stuffed) != len(body):

@@ -3,7 +3,8 @@ the 3D scene never import each other, and no import cycles. (Files are split alo
 meet a line count: there is no line rule.)
 
 Layers, bottom up: kinematics <- hardware <- server.core <- server.trials <- server.api | server.scene <-
-server (top: settings, app, cli). See docs/architecture.md."""
+server (top: settings, app, cli); ``server.compat_viser`` sits beside them and imports none. See
+docs/architecture.md."""
 
 from __future__ import annotations
 
@@ -28,6 +29,10 @@ FORBIDDEN: dict[str, set[str]] = {
     "server.api": {"server.scene", "server.settings", "server.app", "server.cli"},
     "server.scene": {"server.api", "server.settings", "server.app", "server.cli", "fastapi", "starlette",
                      "uvicorn"},
+    # viser's internals, for the api and the scene alike: beside the layers, so it imports none of them.
+    "server.compat_viser": {"kinematics", "hardware", "server.core", "server.trials", "server.api",
+                            "server.scene", "server.settings", "server.app", "server.cli", "fastapi",
+                            "starlette", "uvicorn"},
 }
 """Module prefix -> prefixes it must never import."""
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from uvicorn.protocols.http.h11_impl import H11Protocol
+from server.api.compat_uvicorn import H11Protocol
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,8 @@ class BoundedH11Protocol(H11Protocol):
     """uvicorn's h11 protocol with a deadline for the request line and headers (slowloris).
 
     uvicorn's keep-alive timer is reset by every byte received, so a client trickling a header a byte
-    at a time would hold the connection (and its memory) forever; this deadline is not reset."""
+    at a time would hold the connection (and its memory) forever; this deadline is not reset. The hooks
+    and state it uses are uvicorn's internals: ``server.api.compat_uvicorn``."""
 
     _headers_timer: Any = None
     _cycle_at_arm: Any = None

@@ -12,6 +12,14 @@ import logging
 import re
 from typing import Any
 
+from server.api.compat_uvicorn import (
+    ACCESS_ARGS,
+    ACCESS_METHOD,
+    ACCESS_PATH,
+    ACCESS_STATUS,
+    INVALID_UTF8_MESSAGE,
+)
+
 REDACTED = "<redacted>"
 SECRET_QUERY = re.compile(r"(?<![A-Za-z0-9_])((?:token|lease|milr_token)=)[^&\s\"';#]*", re.IGNORECASE)
 """A secret query parameter and its value (up to the next separator)."""
@@ -46,7 +54,7 @@ class OneLineClientErrors(logging.Filter):
     uvicorn's WebSocket protocol logs a text frame that is not UTF-8 with the decoding traceback (it then
     closes the socket 1007, which is right); the traceback says nothing about the server."""
 
-    MESSAGES = ("Invalid UTF-8 sequence received from client.",)
+    MESSAGES = (INVALID_UTF8_MESSAGE,)
 
     def filter(self, record: logging.LogRecord) -> bool:
         if record.getMessage() in self.MESSAGES and record.exc_info:
@@ -69,8 +77,10 @@ class QuietPolls(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         args = record.args
         # uvicorn's access record: (client, method, path, http version, status)
-        if isinstance(args, tuple) and len(args) == 5 and args[4] == 200 and isinstance(args[2], str):
-            return (args[1], args[2].split("?", 1)[0]) not in self.POLLS
+        if isinstance(args, tuple) and len(args) == ACCESS_ARGS and args[ACCESS_STATUS] == 200:
+            path = args[ACCESS_PATH]
+            if isinstance(path, str):
+                return (args[ACCESS_METHOD], path.split("?", 1)[0]) not in self.POLLS
         return True
 
 

@@ -39,20 +39,19 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import msgspec
-import viser
 import websockets
 from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, RedirectResponse, Response
 from starlette.requests import HTTPConnection
-from viser import _messages
 from websockets.asyncio.client import connect as ws_connect
 
 from server.api.auth import SESSION_COOKIE, token_ok
 from server.api.scene_link import SceneLink
+from server.compat_viser import CLIENT_DIR, deserialize, message_type_names
 
 logger = logging.getLogger(__name__)
 
-VISER_CLIENT_DIR = Path(viser.__file__).resolve().parent / "client" / "build"
+VISER_CLIENT_DIR = CLIENT_DIR
 """viser's prebuilt client bundle (ships with the wheel)."""
 
 SESSION_HEADER = "X-Milr-Session"
@@ -82,7 +81,7 @@ _UNSENDABLE: dict[int, tuple[int, str]] = {
 }
 """Close codes a peer may report but never send, and what the bridge sends the browser instead."""
 
-_VISER_MESSAGE_TYPES = frozenset(_messages.Message._subclass_from_type_string())
+_VISER_MESSAGE_TYPES = message_type_names()
 """The ``type`` names of viser's messages."""
 
 _UPSTREAM_LOG = logging.getLogger(__name__ + ".upstream")
@@ -146,7 +145,7 @@ def refused_frame(frame: bytes) -> str | None:
             keys = sorted(map(str, updates)) if isinstance(updates, dict) else updates
             return f"a GuiUpdateMessage may only set the value, not {keys!r}"
     try:
-        _messages.Message.deserialize(frame)
+        deserialize(frame)
     except Exception as exc:  # what viser's reader would fail on, dropping the socket with a traceback
         return f"a malformed {kind} ({type(exc).__name__})"
     return None

@@ -18,31 +18,30 @@ from __future__ import annotations
 import hmac
 import logging
 import secrets
-from collections.abc import Callable, Coroutine
 from typing import Any
 
 import viser
-from viser import _messages, infra
+from viser import infra
+
+from server import compat_viser
+from server.compat_viser import Dispatch, handshake_header
 
 log = logging.getLogger(__name__)
 
 PROXY_SECRET_HEADER = "X-Milr-Proxy"
 """Header of viser's handshake carrying the per-start secret (set by ``server.api.viser_proxy``)."""
 
-VIEW_ONLY_MESSAGES: frozenset[type[_messages.Message]] = frozenset({_messages.ViewerCameraMessage})
+VIEW_ONLY_MESSAGES: frozenset[type[compat_viser.Message]] = frozenset({compat_viser.CAMERA_MESSAGE})
 """What a client without the secret may send: its own camera (viser counts a client as connected after
 its first camera message)."""
 
-NEVER_MESSAGES: frozenset[type[_messages.Message]] = frozenset({
-    _messages.ShareUrlRequest, _messages.ShareUrlDisconnect,  # would expose the scene on a public tunnel
-    _messages.FileTransferStartUpload, _messages.FileTransferPart,  # the panel has no upload widget
+NEVER_MESSAGES: frozenset[type[compat_viser.Message]] = frozenset({
+    *compat_viser.SHARE_MESSAGES,  # would expose the scene on a public tunnel
+    *compat_viser.UPLOAD_MESSAGES,  # the panel has no upload widget
 })
 """Dropped for every client."""
 
 _REDACTED_HEADERS = frozenset({PROXY_SECRET_HEADER.lower(), "x-milr-session"})
-
-Dispatch = Callable[[infra.ClientId, infra.Message], Coroutine[Any, Any, None]]
-
 
 def new_secret() -> str:
     """A fresh secret for one start of the scene (256 random bits)."""
@@ -54,15 +53,6 @@ def proxy_handshake(headers: Any, secret: str, header: str = PROXY_SECRET_HEADER
     values = headers.get_all(header) if hasattr(headers, "get_all") else [headers.get(header)]
     return len(values) == 1 and values[0] is not None and hmac.compare_digest(values[0].encode(),
                                                                              secret.encode())
-
-
-def handshake_header(server: viser.ViserServer, client_id: int, header: str) -> str | None:
-    """The value of ``header`` in viser client ``client_id``'s handshake, or None (also once it left)."""
-    # viser 1.1 keeps each live client's websockets connection, with its handshake request, in
-    # WebsockServer._live_connections; no public API exposes the handshake headers.
-    connections = getattr(server._websock_server, "_live_connections", {})
-    request = getattr(connections.get(client_id), "request", None)
-    return None if request is None else request.headers.get(header)
 
 
 class _RedactHandshake(logging.Filter):
@@ -98,19 +88,8 @@ class ProxyGate:
         self.header = header
         self.dropped = 0
         _redact_handshake_logs()
-        websock = server._websock_server
-        if not callable(getattr(websock, "_handle_incoming_message", None)):
-            # Fail at start, never open: without this hook the gate would guard nothing.
-            raise RuntimeError("this viser has no WebsockServer._handle_incoming_message: the panel's "
-                               "proxy gate needs viser 1.1")
-        # Both dispatch paths of viser 1.1 go through ``_handle_incoming_message``: the server's (shared
-        # widgets) and each connection's (client-scoped widgets, the camera). Wrap both, the latter
-        # when the socket opens, before viser reads the connection's first message.
-        # The hook replaces viser's method on the instance (mypy refuses assigning to a method, and types
-        # the attribute with its self).
-        websock._handle_incoming_message = self._gated(  # type: ignore[method-assign, assignment]
-            websock._handle_incoming_message)
-        websock.on_client_connect(self._guard_connection)
+        # In front of viser's own dispatch, both paths (raises at start, never open, on a viser without it).
+        compat_viser.gate_dispatch(server, self._gated)
 
     def __repr__(self) -> str:  # never show the secret
         return f"ProxyGate(header={self.header!r}, dropped={self.dropped})"
@@ -121,9 +100,6 @@ class ProxyGate:
             return False
         value = handshake_header(self.server, client_id, self.header)
         return value is not None and hmac.compare_digest(value.encode(), self._secret)
-
-    def _guard_connection(self, connection: Any) -> None:
-        connection._handle_incoming_message = self._gated(connection._handle_incoming_message)
 
     def _gated(self, dispatch: Dispatch) -> Dispatch:
         async def gated(client_id: infra.ClientId, message: infra.Message) -> None:

@@ -4,31 +4,23 @@ our own values never need."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 import viser
 
-_messages: ModuleType | None
-try:
-    from viser import _messages
-except ImportError:  # a viser without its message module: the public setters still work
-    _messages = None
+from server import compat_viser
 
 # viser's pose setters cast the value, then compare it with ``np.allclose`` (about 40-90 us a call on
 # a two-core machine), then queue one message. A frame moves up to 13 nodes, so the checks were most
 # of the scene's draw time, on a thread that shares the GIL with the gait loop. Our poses are already
 # float64 from our own kinematics, so the fast path writes the node's state and queues the same
 # message the setter would, through the same owner-stamping queue. It is taken only where this viser
-# has what it needs; otherwise the public setter is used (tests/test_scene.py checks both reach a client).
-_POSE_MESSAGES: dict[str, tuple[type[Any] | None, int]] = {
-    "wxyz": (getattr(_messages, "SetOrientationMessage", None), 4),
-    "position": (getattr(_messages, "SetPositionMessage", None), 3),
-}
+# has what it needs (``server.compat_viser``); otherwise the public setter is used (tests/test_scene.py
+# checks both reach a client).
+_POSE_MESSAGES = compat_viser.POSE_MESSAGES
 
-FAST_POSES = all(cls is not None for cls, _ in _POSE_MESSAGES.values()) and hasattr(
-    viser.SceneApi, "_queue_scene_message")
+FAST_POSES = all(cls is not None for cls, _ in _POSE_MESSAGES.values()) and compat_viser.SCENE_QUEUE
 """Whether :func:`set_pose` queues pose messages itself (False: through viser's public setters)."""
 
 
@@ -55,7 +47,7 @@ def set_pose(node: viser.SceneNodeHandle, *, wxyz: Sequence[float] | np.ndarray 
 
 def _set(node: viser.SceneNodeHandle, field: str, value: Sequence[float] | np.ndarray) -> None:
     message, length = _POSE_MESSAGES[field]
-    impl = getattr(node, "_impl", None)
+    impl = compat_viser.node_state(node)
     current = getattr(impl, field, None)
     if message is None or not FAST_POSES or not isinstance(current, np.ndarray) or current.shape != (length,):
         setattr(node, field, value)
@@ -69,4 +61,4 @@ def _set(node: viser.SceneNodeHandle, field: str, value: Sequence[float] | np.nd
     if tuple(current.tolist()) == cast:
         return
     current[:] = cast
-    impl.api._queue_scene_message(message(impl.name, cast))
+    compat_viser.queue_scene_message(impl, message(impl.name, cast))

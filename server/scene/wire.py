@@ -21,7 +21,8 @@ costs that process, never the gait loop's.
 
 viser exposes none of this, so :func:`bounded_viser` reaches into two of its internals, and fails at
 start, never open, when they are not there: the ``websockets.asyncio.server.serve`` call its server
-thread makes (patched only while the server starts) and its per-connection ``_message_consumer``.
+thread makes (patched only while the server starts) and its per-connection ``_message_consumer``
+(both through ``server.compat_viser``).
 """
 
 from __future__ import annotations
@@ -36,10 +37,9 @@ from collections.abc import Callable, Iterator
 from typing import Any
 from urllib.parse import urlsplit
 
-import websockets.asyncio.server
-from viser.infra import _infra
 from websockets.exceptions import ConnectionClosed
 
+from server import compat_viser
 from server.core.ratelog import RateLimitedLog
 
 log = logging.getLogger(__name__)
@@ -168,14 +168,6 @@ async def _consumer(websocket: Any, handle_message: Callable[[Any], None], messa
         handle_message(message)
 
 
-def _require_internals() -> Callable[..., Any]:
-    original = getattr(websockets.asyncio.server, "serve", None)
-    if not callable(original) or not callable(getattr(_infra, "_message_consumer", None)):
-        raise RuntimeError("this viser/websockets lacks the internals the bounded viser port needs "
-                           "(websockets.asyncio.server.serve, viser.infra._infra._message_consumer)")
-    return original
-
-
 @contextlib.contextmanager
 def bounded_viser(*, loopback: bool = True,
                   trusted: Callable[[Any], bool] | None = None) -> Iterator[None]:
@@ -187,8 +179,8 @@ def bounded_viser(*, loopback: bool = True,
     ``serve``, and the patch of ``serve`` is undone on leaving. The message loop stays bounded for the
     life of the process (it is the same for every viser server, and only ever more careful).
     """
-    original = _require_internals()
-    _infra._message_consumer = _consumer
+    original = compat_viser.wire_internals()
+    compat_viser.replace_message_consumer(_consumer)
 
     def serve(handler: Any, host: Any = None, port: Any = None, **kwargs: Any) -> Any:
         kwargs["max_size"] = MAX_FRAME_BYTES
@@ -196,9 +188,5 @@ def bounded_viser(*, loopback: bool = True,
                                              trusted=trusted)
         return original(handler, host, port, **kwargs)
 
-    # websockets types serve as a class; the patch puts a function in its place for the block.
-    websockets.asyncio.server.serve = serve  # type: ignore[misc, assignment]
-    try:
+    with compat_viser.serve_replaced(serve, original):
         yield
-    finally:
-        websockets.asyncio.server.serve = original  # type: ignore[misc, assignment]

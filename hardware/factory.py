@@ -16,14 +16,13 @@ import dataclasses
 import functools
 import math
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any
 
 from hardware.arenas import FLAT, Arena
+from hardware.backends import Backend
 from hardware.config import RobotConfig
 from hardware.interface import Robot
 from hardware.robot import MilrRobot
-
-Backend = Literal["emulator", "dynamixel", "sim"]
 
 EMULATOR_MARGIN_MS = 20.0
 """Packet-deadline slack on the in-process emulator, ms. The emulator is a Python thread sharing a

@@ -15,10 +15,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Literal, get_args
+from typing import Any
 from urllib.parse import urlsplit
 
 from hardware.arenas import ARENA_KINDS, Arena
+from hardware.backends import BACKENDS as BACKEND_TRAITS
+from hardware.backends import Backend, traits
 from hardware.config import (
     BusOptions,
     ConfigError,
@@ -30,8 +32,7 @@ from hardware.config import (
 )
 from server.core.config import ControllerConfig
 
-Backend = Literal["emulator", "dynamixel", "sim"]
-BACKENDS: tuple[str, ...] = get_args(Backend)
+BACKENDS: tuple[str, ...] = tuple(BACKEND_TRAITS)
 
 DEFAULT_SOURCE = "default"
 """Source of a value nobody set."""
@@ -275,12 +276,13 @@ class Settings:
                            ("server", ServerOptions), ("sim", SimOptions)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
-        if self.lockstep and (self.backend != "emulator" or self.pacing or self.emulator_process):
+        takes_lockstep = traits(self.backend).lockstep_setting
+        if self.lockstep and (not takes_lockstep or self.pacing or self.emulator_process):
             raise ValueError(
                 "lockstep: only the emulator runs in lockstep, in this process and unpaced (pacing = false, "
                 f"emulator_process = false; the twin's is sim.speed = 'max'), got backend={self.backend!r}, "
                 f"pacing={self.pacing}, emulator_process={self.emulator_process}")
-        if self.backend == "dynamixel" and self.device is None:
+        if traits(self.backend).real_hardware and self.device is None:
             raise ValueError("device: the dynamixel backend needs --device (the U2D2's serial port)")
         unknown = sorted(set(self.sources) - set(SETTING_NAMES))
         if unknown:

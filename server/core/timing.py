@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from hardware.backends import traits
 from hardware.os_thread import request_realtime
 
 log = logging.getLogger(__name__)
@@ -25,7 +26,7 @@ def gait_thread_scheduling(priority: int, *, time_scale: float, backend: str) ->
         got = request_realtime(priority)
     refused = priority > 0 and not got.startswith("SCHED_FIFO")
     # On the robot a refused priority costs ticks under load: say so loudly there, quietly elsewhere.
-    level = logging.WARNING if refused and backend == "dynamixel" else logging.INFO
+    level = logging.WARNING if refused and traits(backend).real_hardware else logging.INFO
     log.log(level, "gait thread: %s", got)
     return got
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import kinematics as kin
 from hardware.arenas import Arena
+from hardware.backends import traits
 from server.core.bounds import (
     BETA_BOUND,
     BY_ATTR,
@@ -213,7 +214,7 @@ def validate(command: Command, ctx: Context) -> Command:
     if isinstance(command, SetMorphology):
         return morphology(command, n_joints=ctx.geometry.n_joints)
     if isinstance(command, SetArena):
-        if ctx.backend != "sim":
+        if not traits(ctx.backend).arenas:
             raise Rejected("conflict", f"arena: only the physics twin has one (milr serve --backend sim); "
                            f"this console drives the {ctx.backend} backend")
         if not isinstance(command.arena, Arena):

@@ -22,12 +22,15 @@ from pathlib import Path
 from typing import Any
 
 from hardware.arenas import Arena
+from hardware.backends import BACKENDS as BACKEND_TRAITS
+from hardware.backends import traits
 from hardware.config import TomlTooLargeError, read_toml_text
 from server.core.bounds import GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS
 from server.core.config import ControllerConfig
 
-BACKENDS = ("sim", "emulator")
-"""Backends a sweep may run on: the twin, or the emulator (never the one real robot, many times at once)."""
+BACKENDS = tuple(name for name, t in BACKEND_TRAITS.items() if not t.real_hardware)
+"""Backends a sweep may run on: the emulator or the twin (the default); never the one real robot, many times
+at once."""
 MAX_POINTS = 100_000
 """Largest grid :func:`load_grid` expands."""
 
@@ -184,7 +187,7 @@ def parse_grid(raw: Mapping[str, Any], *, path: Path, config_path: Path | None =
     if not isinstance(base_arena, Mapping):
         raise GridError(path, "sweep.arena", f"must be a table of arena fields, got {base_arena!r:.80}")
     _known(base_arena, _ARENA_FIELDS, path=path, where="[sweep.arena]", prefix="sweep.arena.")
-    if base_arena and backend != "sim":
+    if base_arena and not traits(backend).arenas:
         raise GridError(path, "sweep.arena", f"an arena needs backend = \"sim\", got {backend!r}")
     script = _base_script(raw.get("script"), path)
     axes = _axes(raw.get("grid", {}), path=path, backend=backend, script=script)
@@ -206,7 +209,7 @@ def _known(table: Mapping[str, Any], known: Sequence[str], *, path: Path, where:
 
 def _speed(options: Mapping[str, Any], backend: str, path: Path) -> float | None:
     """``max`` as math.inf, a number as it is: its range is the settings' (``check_grid``)."""
-    if backend != "sim":
+    if not traits(backend).faster_than_real_time:
         if "speed" in options:
             raise GridError(path, "sweep.speed", f"the speed is the sim backend's; backend is {backend!r}")
         return None
@@ -296,7 +299,7 @@ def _axes(table: Any, *, path: Path, backend: str, script: Mapping[str, Any]) ->
         elif head == "arena" and field:
             if field not in _ARENA_FIELDS:
                 raise GridError(path, where, f"unknown arena field; known: {', '.join(_ARENA_FIELDS)}")
-            if backend != "sim":
+            if not traits(backend).arenas:
                 raise GridError(path, where, f"an arena needs backend = \"sim\", got {backend!r}")
         elif head == "settings" and field:
             if field not in _CONTROLLER_FIELDS:
@@ -345,7 +348,7 @@ def _expand(axes: tuple[Axis, ...], *, script: Mapping[str, Any], path: Path, ba
             # The trial's name (and id slug) says which point it is; the script's name comes first.
             point_script["name"] = f"{base_name.strip()[:NAME_MAX - len(pid) - 1]} {pid}"
         settings: list[tuple[str, Any]] = [("backend", backend)]
-        if backend == "sim":
+        if traits(backend).arenas:
             swept = {k.removeprefix("arena."): v for k, v in params if k.startswith("arena.")}
             arena = {**base_arena, **swept}
             settings.append(("sim.speed", speed))
@@ -357,7 +360,7 @@ def _expand(axes: tuple[Axis, ...], *, script: Mapping[str, Any], path: Path, ba
                                     f"point {pid} ({_label(params)}): {exc}") from None
                 settings.append(("sim.arena", tuple(arena.items())))
         seed = dict(params).get("seed")
-        if seed is not None and backend == "sim":
+        if seed is not None and traits(backend).seeded:
             settings.append(("sim.seed", seed))
         try:
             text = tomli_w.dumps(_toml_value_tree(point_script))

@@ -35,6 +35,7 @@ from hardware.interface import Robot
 from hardware.os_thread import freeze_startup_heap, prompt_gil_handoff, request_nice
 from server.api import create_app, web_dir
 from server.api.auth import is_loopback, new_token
+from server.api.compat_uvicorn import HookedServer
 from server.api.http_limits import uvicorn_limits
 from server.api.logs import install_redaction
 from server.core import Controller, MotorIds
@@ -283,30 +284,6 @@ class _Signals:
                 signal.signal(s, handler)
 
 
-class _Server(uvicorn.Server):
-    """uvicorn without its own signal handling (``_Signals`` owns SIGINT/SIGTERM for the whole run,
-    shutdown included: uvicorn would re-raise them once it returns), which starts the 3D scene once it
-    listens and stops it before it stops serving."""
-
-    console: Console | None = None
-
-    @contextlib.contextmanager
-    def capture_signals(self) -> Iterator[None]:
-        yield
-
-    async def startup(self, sockets: list[Any] | None = None) -> None:
-        await super().startup(sockets=sockets)
-        if self.started and self.console is not None:
-            cfg = self.config
-            self.console.start_scene(internal_url(cfg.host, cfg.port))
-
-    async def shutdown(self, sockets: list[Any] | None = None) -> None:
-        if self.console is not None:
-            # Off the event loop: it waits for the scene process to end, which releases its leases here.
-            await asyncio.to_thread(self.console.stop_scene)
-        await super().shutdown(sockets=sockets)
-
-
 def serve(settings: Settings) -> int:
     """``milr serve``: build, start, serve until Ctrl-C or SIGTERM, shut down cleanly."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -344,12 +321,15 @@ def serve(settings: Settings) -> int:
             # permessage-deflate would compress every snapshot once per client: CPU for little gain on a
             # LAN. Fast pings: the viser panel's lease lives as long as its socket, so a laptop that drops
             # off the network must be noticed in about a second, not after uvicorn's default 40 s.
-            server = _Server(uvicorn.Config(
+            # The 3D scene starts once the API listens and stops before it stops serving (``_Signals``
+            # owns SIGINT/SIGTERM for the whole run). Its stop waits for the scene process to end, which
+            # releases its leases here: off the event loop.
+            server = HookedServer(uvicorn.Config(
                 console.app, host=host, port=port, log_level="info", lifespan="on",
                 ws_per_message_deflate=False, ws_ping_interval=WS_PING_INTERVAL_S,
                 ws_ping_timeout=WS_PING_TIMEOUT_S, **uvicorn_limits(),
-            ))
-            server.console = console
+            ), on_started=lambda cfg: console.start_scene(internal_url(cfg.host, cfg.port)),
+                before_shutdown=lambda: asyncio.to_thread(console.stop_scene))
             signals.server = server
             if signals.count == 0:  # a signal during start-up: go straight to the shutdown
                 server.run()

@@ -82,7 +82,7 @@ def test_invalid_utf8_message() -> None:
 
 @pytest.mark.parametrize("name", compat.SERVER_HOOKS)
 def test_server_hooks(name: str) -> None:
-    """server/app.py's _Server overrides these; uvicorn.Server.serve must still go through them."""
+    """HookedServer overrides these; uvicorn.Server.serve must still go through them."""
     assert callable(getattr(uvicorn.Server, name, None)), f"{VERSION}: uvicorn.Server.{name} is gone"
     src = inspect.getsource(uvicorn.Server)
     assert f"self.{name}(" in src, f"{VERSION}: uvicorn.Server no longer calls self.{name}()"

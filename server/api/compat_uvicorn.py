@@ -14,16 +14,21 @@ keywords and ``uvicorn.Server.run``; the console leans on more:
   (:data:`ACCESS_ARGS`, :data:`ACCESS_METHOD`, :data:`ACCESS_PATH`, :data:`ACCESS_STATUS`);
 - **a log message**: the text uvicorn's WebSocket protocol logs, with a traceback, for a text frame that
   is not UTF-8 (:data:`INVALID_UTF8_MESSAGE`), which ``server.api.logs`` turns into one line;
-- **the server's hooks** (:data:`SERVER_HOOKS`), still used directly by ``server/app.py``'s ``_Server``:
-  it subclasses ``uvicorn.Server``, replaces ``capture_signals`` (so uvicorn installs no signal handler
-  and re-raises none at exit), extends ``startup(sockets)`` and ``shutdown(sockets)`` to start and stop
-  the 3D scene, and reads ``started``, ``config`` and sets ``should_exit``.
+- **the server's hooks** (:data:`SERVER_HOOKS`), used by :class:`HookedServer`: it subclasses
+  ``uvicorn.Server``, replaces ``capture_signals`` (so uvicorn installs no signal handler and re-raises
+  none at exit), extends ``startup(sockets)`` and ``shutdown(sockets)`` (``milr serve`` starts and stops
+  the 3D scene there), and reads ``started`` and ``config``; ``should_exit`` is set by the console's own
+  signal handler.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Awaitable, Callable, Iterator
 from importlib import metadata
+from typing import Any
 
+import uvicorn
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 __all__ = ["H11Protocol"]  # re-exported: the base class of server.api.http_limits.BoundedH11Protocol
@@ -54,4 +59,30 @@ INVALID_UTF8_MESSAGE = "Invalid UTF-8 sequence received from client."
 """What uvicorn's WebSocket protocol logs, with the traceback, for a text frame that is not UTF-8."""
 
 SERVER_HOOKS = ("capture_signals", "startup", "shutdown")
-"""The ``uvicorn.Server`` methods ``server/app.py``'s ``_Server`` overrides."""
+"""The ``uvicorn.Server`` methods :class:`HookedServer` overrides."""
+
+
+class HookedServer(uvicorn.Server):
+    """uvicorn without its own signal handling (the caller owns SIGINT/SIGTERM for the whole run, shutdown
+    included: uvicorn would re-raise them once it returns), calling ``on_started(config)`` once it listens
+    and awaiting ``before_shutdown()`` before it stops serving."""
+
+    def __init__(self, config: uvicorn.Config, *, on_started: Callable[[uvicorn.Config], None] | None = None,
+                 before_shutdown: Callable[[], Awaitable[None]] | None = None) -> None:
+        super().__init__(config)
+        self._on_started = on_started
+        self._before_shutdown = before_shutdown
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+    async def startup(self, sockets: list[Any] | None = None) -> None:
+        await super().startup(sockets=sockets)
+        if self.started and self._on_started is not None:
+            self._on_started(self.config)
+
+    async def shutdown(self, sockets: list[Any] | None = None) -> None:
+        if self._before_shutdown is not None:
+            await self._before_shutdown()
+        await super().shutdown(sockets=sockets)

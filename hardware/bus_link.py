@@ -1,9 +1,10 @@
-"""The bus's port, timing and transaction plumbing: open/close, drain, single-motor exchanges with
-bounded retries, every status packet's error byte checked, Sync Write and broadcast ping.
+"""The bus's link: the port and packet handler, timing, bounded retries, every status packet's error
+byte checked, and the per-motor status those packets report (alert bits, health).
 
-:class:`BusLink` holds the whole bus state; :mod:`hardware.bus_sync`, :mod:`hardware.bus_maintenance`
-and :class:`hardware.bus.DynamixelBus` build on it. Only the thread that owns the bus may call it (the
-SDK's port is not thread-safe).
+:class:`BusLink` is the one part of a :class:`hardware.bus.DynamixelBus` that touches the port; the other
+parts (:mod:`hardware.bus_sync`, :mod:`hardware.bus_health`, :mod:`hardware.bus_maintenance`) run their
+transactions through it. Only the thread that owns the bus may call it (the SDK's port is not
+thread-safe).
 """
 
 from __future__ import annotations
@@ -11,15 +12,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import TYPE_CHECKING, TypedDict, TypeVar, get_args
+from typing import TYPE_CHECKING, TypedDict, TypeVar
 
 import dynamixel_sdk as sdk
 from dynamixel_sdk.robotis_def import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
 
-from hardware.bus_groups import CheckedSyncRead, ReadGroup
-from hardware.bus_types import HARDWARE_ERROR_STATUS, FastSyncRead, MotorHealth, ScanEntry
+from hardware.bus_types import HARDWARE_ERROR_STATUS, MotorHealth, ScanEntry
 from hardware.compat_dynamixel import release
-from hardware.control_table import MotorModel, describe_hardware_error, watchdog_units
+from hardware.control_table import MotorModel, describe_hardware_error
 from hardware.errors import (
     CommError,
     HardwareAlertError,
@@ -43,7 +43,7 @@ _T = TypeVar("_T")
 
 
 class _HealthChanges(TypedDict, total=False):
-    """The :class:`MotorHealth` fields one read updates (``_set_health``'s keywords)."""
+    """The :class:`MotorHealth` fields one read updates (``set_health``'s keywords)."""
 
     error_bits: int | None
     voltage_v: float | None
@@ -52,7 +52,7 @@ class _HealthChanges(TypedDict, total=False):
 
 
 class BusLink:
-    """The port and the single-motor and broadcast exchanges of a :class:`hardware.bus.DynamixelBus`."""
+    """The port, its exchanges with retries, and the motor status their replies report."""
 
     def __init__(
         self,
@@ -63,15 +63,9 @@ class BusLink:
         labels: Mapping[int, str] | None = None,
         margin_s: float = DEFAULT_MARGIN_S,
         retries: int = 1,
-        fast_sync_read: FastSyncRead = "auto",
-        watchdog_ms: int = 200,
     ) -> None:
         if not 0 <= retries <= 5:
             raise ValueError(f"retries: must be in 0..5, got {retries}")
-        watchdog_units(watchdog_ms)
-        if fast_sync_read not in get_args(FastSyncRead):
-            choices = get_args(FastSyncRead)
-            raise ValueError(f"fast_sync_read: must be one of {choices}, got {fast_sync_read!r}")
         self.device = device
         self.baud = baud
         self.motors = dict(motors or {})
@@ -79,25 +73,16 @@ class BusLink:
         self.labels = dict(labels or {})
         """Motor ID -> what it drives, for error messages (e.g. "joint 2 left cable")."""
         self.retries = retries
-        self.fast_sync_read: FastSyncRead = fast_sync_read
-        self.watchdog_ms = watchdog_ms
-        self._armed_ms = watchdog_ms  # the last non-zero watchdog armed: what a fired one was set to
         self.port = BlockingPortHandler(device, margin_s=margin_s)
         self.ph = StuffingPacketHandler()
-        self.firmware: dict[int, int] = {}
-        """Firmware Version (6) per motor, read by :meth:`check_models`."""
         self.health: dict[int, MotorHealth] = {i: MotorHealth() for i in self.motors}
         """Latest slow-rate status per motor."""
         self.alerts: dict[int, bool] = dict.fromkeys(self.motors, False)
         """Alert bit of each motor's last status packet."""
         self.status_version = 0
         """Bumped whenever :attr:`health` or an alert bit changes, so readers can cache what they derive."""
-        self._groups: list[ReadGroup] = []
-        self._goal: sdk.GroupSyncWrite | None = None
-        self._health_reads: list[tuple[ReadGroup, CheckedSyncRead]] = []
-        self._health_next = 0
-        self._item_reads: dict[tuple[int, int, tuple[int, ...]], CheckedSyncRead] = {}
-        self._failed_timeout_ms = 0.0
+        self.last_failed_timeout_ms = 0.0
+        """The deadline of the last exchange that failed, ms (what a timeout error reports)."""
 
     # --- naming ------------------------------------------------------------------------------------
     def describe(self, motor_id: int) -> str:
@@ -154,33 +139,52 @@ class BusLink:
             self.port.setPacketTimeoutMillis(quiet_ms)
         self.port.clearPort()
 
-    @property
-    def last_failed_timeout_ms(self) -> float:
-        """The deadline of the last exchange that failed, ms (what a timeout error reports)."""
-        return self._failed_timeout_ms
+    # --- transactions -----------------------------------------------------------------------------
+    def attempt(self, call: Callable[[], int]) -> int:
+        """Run one transaction (``call`` returns the SDK's result code) up to ``retries`` + 1 times.
 
-    # --- single-motor exchanges --------------------------------------------------------------------
-    def _exchange(self, motor_id: int, what: str, call: Callable[[], tuple[_T, int, int]], *,
-                  alert_ok: bool = False) -> _T:
+        The port is checked before each try and the line drained after each failed one; returns
+        COMM_SUCCESS or the last failure's code (:attr:`last_failed_timeout_ms` holds its deadline).
+        A lost port closes the link and raises :class:`PortLostError`."""
         result = COMM_RX_TIMEOUT
         for _attempt in range(self.retries + 1):
             self._begin()
             try:
-                value, result, error = call()
+                result = call()
             except PortLostError as exc:
                 raise self._lost(exc) from None
             if result == COMM_SUCCESS:
-                self._check_error(motor_id, error, what, alert_ok=alert_ok)
-                return value
-            self._failed_timeout_ms = self.port.last_timeout_ms
+                return result
+            self.last_failed_timeout_ms = self.port.last_timeout_ms
             self._drain()
-        raise self._failure(motor_id, result, what)
+        return result
 
-    def _failure(self, motor_id: int, result: int, what: str) -> HardwareError:
+    def exchange(self, motor_id: int, what: str, call: Callable[[], tuple[_T, int, int]], *,
+                 alert_ok: bool = False) -> _T:
+        """One single-motor exchange with retries: ``call`` returns (value, result, error byte); the
+        error byte is checked, a failure raised as a typed error naming the motor."""
+        got: list[tuple[_T, int]] = []  # the successful call's (value, error byte)
+
+        def once() -> int:
+            value, result, error = call()
+            if result == COMM_SUCCESS:
+                got.append((value, error))
+            return result
+
+        result = self.attempt(once)
+        if not got:
+            raise self.failure(motor_id, result, what)
+        value, error = got[0]
+        self.check_error(motor_id, error, what, alert_ok=alert_ok)
+        return value
+
+    def failure(self, motor_id: int, result: int, what: str) -> HardwareError:
+        """The typed error for ``motor_id`` after ``what`` failed with SDK result ``result``."""
         attempts = self.retries + 1
         if result == COMM_RX_TIMEOUT:
             return MotorTimeoutError(
-                f"{self.describe(motor_id)} did not answer {what} within {self._failed_timeout_ms:.1f} ms "
+                f"{self.describe(motor_id)} did not answer {what} within "
+                f"{self.last_failed_timeout_ms:.1f} ms "
                 f"({attempts} attempt{'s' if attempts > 1 else ''})",
                 motor_id=motor_id, attempted=what,
             )
@@ -188,8 +192,10 @@ class BusLink:
         return CommError(f"{self.describe(motor_id)}: {what} failed after {attempts} attempt(s): {reason}",
                          motor_id=motor_id, attempted=what)
 
-    def _check_error(self, motor_id: int, error: int, what: str, *, alert_ok: bool = False,
-                     known_bits: int | None = None) -> None:
+    def check_error(self, motor_id: int, error: int, what: str, *, alert_ok: bool = False,
+                    known_bits: int | None = None) -> None:
+        """Record a status packet's alert bit; raise on an instruction error, or on an alert unless
+        ``alert_ok`` (reading Hardware Error Status unless ``known_bits`` already holds it)."""
         alert = bool(error & ALERT_BIT)
         if self.alerts.get(motor_id) is not alert:
             self.alerts[motor_id] = alert
@@ -201,7 +207,7 @@ class BusLink:
             bits = known_bits
             if bits is None:
                 bits = self.read_item(motor_id, HARDWARE_ERROR_STATUS, 1, alert_ok=True)
-            self._set_health(motor_id, error_bits=bits)
+            self.set_health(motor_id, error_bits=bits)
             raise HardwareAlertError(
                 f"{self.describe(motor_id)} reports a hardware error during {what}: "
                 f"{describe_hardware_error(bits)} (Hardware Error Status 0x{bits:02X}); reboot the motor",
@@ -210,7 +216,7 @@ class BusLink:
 
     def ping(self, motor_id: int, *, alert_ok: bool = True) -> int:
         """Model Number of one motor. MotorTimeoutError if it does not answer."""
-        return self._exchange(motor_id, "ping", lambda: self.ph.ping(self.port, motor_id), alert_ok=alert_ok)
+        return self.exchange(motor_id, "ping", lambda: self.ph.ping(self.port, motor_id), alert_ok=alert_ok)
 
     def read_item(self, motor_id: int, address: int, size: int, *, signed: bool = False,
                   alert_ok: bool = False) -> int:
@@ -223,7 +229,7 @@ class BusLink:
                 result = COMM_RX_CORRUPT
             return bytes(data), result, error
 
-        data = self._exchange(motor_id, what, call, alert_ok=alert_ok)
+        data = self.exchange(motor_id, what, call, alert_ok=alert_ok)
         return int.from_bytes(data, "little", signed=signed)
 
     def write_item(self, motor_id: int, address: int, size: int, value: int, *, signed: bool = False,
@@ -236,7 +242,7 @@ class BusLink:
             result, error = self.ph.writeTxRx(self.port, motor_id, address, size, data)
             return None, result, error
 
-        self._exchange(motor_id, what, call, alert_ok=alert_ok)
+        self.exchange(motor_id, what, call, alert_ok=alert_ok)
 
     def item(self, motor_id: int, name: str) -> tuple[int, int, bool]:
         """(address, size, signed) of a named control-table item of a motor's model."""
@@ -259,9 +265,10 @@ class BusLink:
         group = sdk.GroupSyncWrite(self.port, self.ph, address, size)
         for mid, v in values.items():
             group.addParam(mid, list(int(v).to_bytes(size, "little", signed=signed)))
-        self._send(group, f"sync write of address {address}")
+        self.send(group, f"sync write of address {address}")
 
-    def _send(self, group: sdk.GroupSyncWrite, what: str) -> None:
+    def send(self, group: sdk.GroupSyncWrite, what: str) -> None:
+        """Send a prepared Sync Write (no replies); PortLostError if it did not go out."""
         self._begin()
         try:
             result = group.txPacket()
@@ -283,7 +290,9 @@ class BusLink:
                             attempted="broadcast ping")
         return [ScanEntry(mid, model, fw) for mid, (model, fw) in sorted(found.items())]
 
-    def _set_health(self, motor_id: int, **changes: Unpack[_HealthChanges]) -> None:
+    # --- status bookkeeping ------------------------------------------------------------------------
+    def set_health(self, motor_id: int, **changes: Unpack[_HealthChanges]) -> None:
+        """Update one motor's :attr:`health`; bumps :attr:`status_version` only on a change."""
         old = self.health.get(motor_id, MotorHealth())
         new = replace(old, **changes)
         if new != old:

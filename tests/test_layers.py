@@ -53,7 +53,7 @@ def _files() -> list[Path]:
 
 
 def _type_only(tree: ast.AST) -> set[int]:
-    """ids of the import nodes under ``if TYPE_CHECKING:``: annotations only, never run, so no cycle."""
+    """ids of the import nodes under ``if TYPE_CHECKING:`` (annotations only, never run)."""
     out: set[int] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
@@ -61,13 +61,18 @@ def _type_only(tree: ast.AST) -> set[int]:
     return out
 
 
-def _imports(path: Path) -> set[str]:
-    """Absolute module names imported by ``path`` at run time (relative imports resolved)."""
+def _imports(path: Path, *, type_checking: bool = False) -> set[str]:
+    """Absolute module names imported by ``path`` at run time (relative imports resolved); with
+    ``type_checking``, those under ``if TYPE_CHECKING:`` too."""
     tree = ast.parse(path.read_text(), filename=str(path))
     package = _module(path).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
-    skip = _type_only(tree)
+    return _names(tree, package, type_checking=type_checking)
+
+
+def _names(tree: ast.AST, package: list[str], *, type_checking: bool) -> set[str]:
+    skip = set() if type_checking else _type_only(tree)
     names: set[str] = set()
     for node in ast.walk(tree):
         if id(node) in skip:
@@ -111,11 +116,13 @@ def test_kinematics_does_no_io_threads_or_clocks() -> None:
 
 
 def test_no_import_cycles() -> None:
+    """Not even through ``if TYPE_CHECKING:``: a module that needs another's type to describe its own
+    input is one half of a pair that cannot be read, tested or moved apart."""
     modules = {_module(f): f for f in _files()}
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
         deps = set()
-        for imp in _imports(path):
+        for imp in _imports(path, type_checking=True):
             # "from server.core import loop" names the module server.core.loop if it exists.
             target = imp if imp in modules else imp.rsplit(".", 1)[0]
             if target in modules and target != name and not _under(name, target):
@@ -145,3 +152,7 @@ def test_the_checker_sees_a_violation() -> None:
     """The import parser resolves what the layer tests rely on (a checker that sees nothing passes all)."""
     core = _imports(ROOT / "server" / "core" / "controller.py")
     assert "server.core.validate" in core and "kinematics" in core
+    # An import for annotations only: seen by the cycle test, not by the layer tests.
+    typed = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .loop import GaitLoop\n")
+    assert "server.core.loop" in _names(typed, ["server", "core"], type_checking=True)
+    assert "server.core.loop" not in _names(typed, ["server", "core"], type_checking=False)

@@ -45,7 +45,7 @@ from server.core.errors import Rejected
 from server.core.issues import IssueBoard, hardware_issue
 from server.core.modes import Motion, Safety, check_allowed, display_mode
 from server.core.safety import LeaseBook
-from server.core.snapshot import build_state
+from server.core.snapshot import StateBuilder, TickView
 from server.core.state import CommandRecord, Issue, MotorIds, State
 from server.core.timing import LoopStats, gait_thread_scheduling, next_tick, tick_lateness
 from server.core.tracking import TrackingMonitor
@@ -122,6 +122,9 @@ class GaitLoop:
         self._next_fault_read = 0.0
         self.last_cmd: CommandRecord | None = None
         self._cmd_pending_write = False
+        self._states = StateBuilder(backend=backend, motor_ids=motor_ids, config=self.config,
+                                    bend_limit_rad=ctx.geometry.bend_limit_rad, stats=self.stats,
+                                    leases=leases, issues=self.issues)
         self.state = self._build_state(t=0.0)
 
     # ------------------------------------------------------------------ modes
@@ -446,4 +449,8 @@ class GaitLoop:
     # ------------------------------------------------------------------ the snapshot
 
     def _build_state(self, *, t: float) -> State:
-        return build_state(self, t=t)
+        return self._states.build(TickView(
+            t=t, now=self.clock(), tick=self.tick_index, plan=self.plan, safety=self.safety,
+            estop_confirmed=self.estop_confirmed, meas=self.last_meas, estimate=self.last_estimate,
+            meas_fresh=self.meas_fresh, last_cmd=self.last_cmd, arena=getattr(self.robot, "arena", None),
+        ))

@@ -9,19 +9,42 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from concurrent.futures import Future
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from hardware.arenas import Arena
 from hardware.errors import HardwareError
+from hardware.interface import Robot
 from server.core.commands import RebootMotor, Reconnect, Reset, SetArena
 from server.core.errors import Rejected
+from server.core.issues import IssueBoard
+from server.core.modes import Safety
 from server.core.state import Issue
-
-if TYPE_CHECKING:
-    from server.core.loop import GaitLoop
+from server.core.tracking import TrackingMonitor
 
 
-def answer(loop: GaitLoop, cmd: Reset | RebootMotor | Reconnect | SetArena) -> None:
+class RobotOwner(Protocol):
+    """What these commands use of the loop that owns the robot (:class:`server.core.loop.GaitLoop`)."""
+
+    estop_latched: bool
+    estop_confirmed: bool | None
+
+    @property
+    def robot(self) -> Robot: ...
+    @property
+    def backend(self) -> str: ...
+    @property
+    def issues(self) -> IssueBoard: ...
+    @property
+    def tracking(self) -> TrackingMonitor: ...
+    @property
+    def mode(self) -> str: ...
+    @property
+    def safety(self) -> Safety: ...
+    def clock(self) -> float: ...
+    def hold_measured(self) -> None: ...
+
+
+def answer(loop: RobotOwner, cmd: Reset | RebootMotor | Reconnect | SetArena) -> None:
     """Run ``cmd`` on ``loop``'s robot and resolve ``cmd.done``."""
     if isinstance(cmd, Reset):
         _reply(cmd.done, lambda: reset(loop))
@@ -48,7 +71,7 @@ def _reply(done: Future[str], fn: Callable[[], str]) -> None:
         raise
 
 
-def reset(loop: GaitLoop) -> str:
+def reset(loop: RobotOwner) -> str:
     """Leave e-stop or fault: hold the measured pose, torque on, faults and the latch cleared."""
     loop.hold_measured()
     loop.robot.enable()
@@ -59,7 +82,7 @@ def reset(loop: GaitLoop) -> str:
     return loop.mode
 
 
-def set_arena(loop: GaitLoop, arena: Arena) -> str:
+def set_arena(loop: RobotOwner, arena: Arena) -> str:
     """Rebuild the twin's world with ``arena``."""
     rebuild = getattr(loop.robot, "set_arena", None)
     if rebuild is None:
@@ -71,7 +94,7 @@ def set_arena(loop: GaitLoop, arena: Arena) -> str:
     return loop.mode
 
 
-def reboot(loop: GaitLoop, motor_id: int) -> str:
+def reboot(loop: RobotOwner, motor_id: int) -> str:
     loop.robot.reboot(motor_id)
     # The motor came back with torque off: nothing may run until a reset torques it on again.
     loop.issues.fault(Issue("motor_rebooted", f"motor {motor_id} was rebooted: its torque is off until reset",
@@ -79,7 +102,7 @@ def reboot(loop: GaitLoop, motor_id: int) -> str:
     return loop.mode
 
 
-def reconnect(loop: GaitLoop) -> str:
+def reconnect(loop: RobotOwner) -> str:
     loop.robot.reconnect()
     loop.issues.warn("reconnect", "port reopened; reset to resume", now=loop.clock())
     if loop.safety == "ok":

@@ -1,0 +1,77 @@
+"""DynamixelBus is a composition of parts (link, sync groups, health, maintenance) behind the API its
+callers use; what a caller sets on the bus reaches the part that acts on it. No wire: the port is
+never opened."""
+
+from __future__ import annotations
+
+import pytest
+
+from hardware.bus import DynamixelBus
+from hardware.bus_health import BusHealth
+from hardware.bus_link import BusLink
+from hardware.bus_maintenance import BusMaintenance
+from hardware.bus_sync import SyncGroups
+from hardware.config import load_config
+from hardware.port import BlockingPortHandler
+
+pytestmark = pytest.mark.unit
+
+CONFIG = load_config(None)
+
+CALLER_API = (
+    # hardware/robot.py, tools.py, calibration.py, the tests and benchmarks
+    "open", "close", "is_open", "check_models", "configure", "configure_motor", "read_health",
+    "torque_on", "torque_off", "check_torque_off", "set_watchdog", "check_watchdog", "write_goals",
+    "read_state", "health_step", "status_version", "health", "alerts", "motors", "read_named", "reboot",
+    "broadcast_ping", "port", "ph", "baud", "retries", "groups", "ping", "read_item", "write_item",
+    "sync_read_values", "clear_multi_turn", "last_failed_timeout_ms", "firmware", "watchdog_ms",
+    "fast_sync_read", "_build_groups",
+)
+
+
+def _bus() -> DynamixelBus:
+    ids = CONFIG.all_ids
+    return DynamixelBus(device="/dev/null", baud=1_000_000, motors={m: CONFIG.model_of(m) for m in ids},
+                        retries=1)
+
+
+def test_the_bus_holds_its_parts_and_inherits_none() -> None:
+    bus = _bus()
+    assert DynamixelBus.__mro__ == (DynamixelBus, object)
+    assert isinstance(bus.link, BusLink) and isinstance(bus.sync, SyncGroups)
+    assert isinstance(bus.monitor, BusHealth) and isinstance(bus.maintenance, BusMaintenance)
+    missing = [name for name in CALLER_API if not hasattr(bus, name)]
+    assert not missing, f"DynamixelBus lost what its callers use: {missing}"
+
+
+def test_what_a_caller_sets_reaches_the_link_and_the_groups() -> None:
+    bus = _bus()
+    bus.retries = 0
+    assert bus.link.retries == 0
+    other = BlockingPortHandler("/dev/null-too")
+    bus.port = other
+    assert bus.link.port is other
+    # A smaller plan and its firmware, then the groups (as the fuzz harness and bench_bus do).
+    bus.motors = {mid: CONFIG.model_of(mid) for mid in CONFIG.cable_ids}
+    bus.firmware = {mid: model.firmware_version for mid, model in bus.motors.items()}
+    bus._build_groups()
+    assert [ids for _, ids, _ in bus.groups] == [tuple(sorted(CONFIG.cable_ids))]
+    assert all(g.state.port is other for g in bus.sync.read_groups), "groups built on the old port"
+
+
+def test_a_bad_option_names_the_field_and_builds_nothing() -> None:
+    with pytest.raises(ValueError, match=r"retries: must be in 0\.\.5, got 9"):
+        DynamixelBus(device="/dev/null", baud=1_000_000, retries=9)
+    with pytest.raises(ValueError, match="fast_sync_read: must be one of"):
+        DynamixelBus(device="/dev/null", baud=1_000_000, fast_sync_read="fast")  # type: ignore[arg-type]
+
+
+def test_groups_are_empty_until_built_and_reads_say_so() -> None:
+    from hardware.errors import PortLostError
+
+    bus = _bus()
+    assert bus.groups == []
+    with pytest.raises(PortLostError, match="call check_models first"):
+        bus.read_state()
+    with pytest.raises(PortLostError, match="call check_models first"):
+        bus.write_goals({1: 0})

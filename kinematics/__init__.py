@@ -39,8 +39,11 @@ from kinematics.feasibility import (
 from kinematics.forward import body_frame, body_points, forward_kinematics, module_centres
 from kinematics.gaits import (
     GAITS,
+    PARAM_RANGES,
+    Gait,
     GaitName,
     GaitParams,
+    ParamRange,
     gait_amplitudes,
     gait_angles,
     gait_morphology,
@@ -48,6 +51,11 @@ from kinematics.gaits import (
     gait_rates,
     joint_angles,
 )
+from kinematics.gaits import find as find_gait
+from kinematics.gaits import get as get_gait
+from kinematics.gaits import names as gait_names
+from kinematics.gaits import register as register_gait
+from kinematics.gaits import unregister as unregister_gait
 from kinematics.geometry import DEG, RobotGeometry
 from kinematics.locomotion import (
     GRAVITY_M_S2,
@@ -120,6 +128,7 @@ __all__ = [
     "MORPHOLOGIES",
     "MOTOR_MAX_SPEED_RAD_S",
     "MOTOR_NO_LOAD_RPM",
+    "PARAM_RANGES",
     "PHASE_NAMES",
     "RAMP_CHANNELS",
     "RAMP_RESERVE",
@@ -132,11 +141,13 @@ __all__ = [
     "Displacement",
     "EstimateError",
     "FrequencyEstimate",
+    "Gait",
     "GaitName",
     "GaitParams",
     "LatticeTraversal",
     "Locomotion",
     "MeasurementThresholds",
+    "ParamRange",
     "PhaseDrift",
     "RampLimits",
     "RobotGeometry",
@@ -162,6 +173,7 @@ __all__ = [
     "estimate_alpha",
     "estimate_error",
     "estimate_frequency",
+    "find_gait",
     "fit_gait_wave",
     "fit_roll_speeds",
     "fit_sinusoid",
@@ -170,8 +182,10 @@ __all__ = [
     "gait_amplitudes",
     "gait_angles",
     "gait_morphology",
+    "gait_names",
     "gait_peak_bends",
     "gait_rates",
+    "get_gait",
     "heading_change",
     "joint_angles",
     "joints_straight",
@@ -191,7 +205,9 @@ __all__ = [
     "plan_transition",
     "plane_flip_signs",
     "ramp_limits",
+    "register_gait",
     "relative_roll",
     "time_mean",
+    "unregister_gait",
     "virtual_chassis",
 ]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from kinematics.gaits import GAITS, _constants, _flip_signs
+from kinematics.gaits import get, registered
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -312,11 +312,21 @@ def fit_sinusoid(t: npt.ArrayLike, x: npt.ArrayLike, *, frequency_hz: float | No
 
 def _wave_constants(gait: str, n: int, flip_compensation: bool) -> FloatArray:
     """c_i of Eqs. 6, 7 (-pi/2 on even joints of sidewinding and rolling), plus pi on a joint whose
-    amplitude ``flip_compensation`` negates."""
-    c = np.array(_constants(gait, n)[1])
-    if flip_compensation and gait in ("sidewinding", "rolling"):
-        c = c + np.where(_flip_signs(gait, n) < 0, math.pi, 0.0)
-    return c
+    amplitude ``flip_compensation`` negates: the gait's own ``Gait.wave_offsets``."""
+    c = get(gait).wave_offsets(n, flip=flip_compensation) if gait in registered() else None
+    if c is None:
+        raise ValueError(f"gait must be one of {_travelling()}, got {gait!r}")
+    return np.asarray(c, dtype=np.float64)
+
+
+def _travelling() -> list[str]:
+    """The registered gaits whose wave is a travelling serpenoid (``Gait.wave_offsets`` not None)."""
+    return [name for name, g in registered().items() if g.wave_offsets(1, flip=False) is not None]
+
+
+def _check_travelling(gait: str) -> None:
+    if gait not in _travelling():
+        raise ValueError(f"gait must be one of {_travelling()}, got {gait!r}")
 
 
 def _phase_line(idx: FloatArray, u: FloatArray, guess: float) -> tuple[float, float, FloatArray]:
@@ -348,8 +358,7 @@ def fit_spatial_frequency(
     neighbouring joints finite, the lag over a gap is ambiguous: the turn nearest ``xi_hint`` is taken.
     ``flip_compensation`` adds pi to the joints whose amplitude the gait switch negates.
     """
-    if gait not in GAITS or gait == "twisting":
-        raise ValueError(f"gait must be one of {[g for g in GAITS if g != 'twisting']}, got {gait!r}")
+    _check_travelling(gait)
     phi = np.asarray(phases, dtype=np.float64)
     if phi.ndim != 1:
         raise ValueError(f"phases must be 1-D (one per joint), got shape {phi.shape}")
@@ -397,8 +406,7 @@ def fit_gait_wave(
     NaN samples (not observed) are left out of their joint's fit; a joint with fewer than 4 finite samples
     gets NaN amplitude and no say in xi.
     """
-    if gait not in GAITS or gait == "twisting":
-        raise ValueError(f"gait must be one of {[g for g in GAITS if g != 'twisting']}, got {gait!r}")
+    _check_travelling(gait)
     tt, aa = _check_series(t, alpha, "alpha")
     if aa.ndim != 2:
         raise ValueError(f"alpha must have shape (T, N), got {aa.shape}")

@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kinematics.cables import compliant_cable_slopes
-from kinematics.gaits import GaitParams, gait_amplitudes, gait_angles, gait_peak_bends, gait_rates
+from kinematics.gaits import GaitParams, gait_amplitudes, gait_angles, gait_peak_bends, gait_rates, get
 from kinematics.geometry import RobotGeometry
 from kinematics.motors import (
     CABLE_MOTOR_MODEL,
@@ -42,11 +42,12 @@ def peak_motor_speeds(
 
     Cable: max over joints, both cables and one wave period of |dL/dalpha (Eq. 2)| |dalpha/dt (Eqs. 4, 6, 7)|
     / pulley radius, sampled at 2048 phases. Roll: |roll_speed| x gear ratio for twisting (Eq. 9: every base
-    turns at roll_speed relative to its predecessor), else 0 (the bases hold still). Compare with
+    turns at roll_speed relative to its predecessor; any gait whose ``Gait.rolls``), else 0 (the bases hold
+    still). Compare with
     ``MOTOR_MAX_SPEED_RAD_S["2XL430-W250"]`` and ``["XC330-T288"]``.
     """
     n = geometry.n_joints
-    roll = abs(params.roll_speed) * geometry.roll_gear_ratio if gait == "twisting" else 0.0
+    roll = abs(params.roll_speed) * geometry.roll_gear_ratio if get(gait).rolls else 0.0
     phase = np.linspace(0.0, 2.0 * math.pi, _SAMPLES, endpoint=False)
     alpha, _ = gait_angles(gait, phase, params, n_joints=n)
     dalpha, _ = gait_rates(gait, phase, params, n_joints=n)
@@ -190,6 +191,7 @@ def ramp_limits(
     if not (0 <= reserve < 1):
         raise ValueError(f"reserve must be in [0, 1), got {reserve!r}")
     n = geometry.n_joints
+    g = get(gait)
     to = params if toward is None else toward
     r = np.zeros(n) if rest is None else np.abs(np.asarray(rest, dtype=np.float64))
     if r.shape != (n,):
@@ -223,15 +225,15 @@ def ramp_limits(
     i = np.arange(n)
     sens = {
         "A": float(np.max(slope + d_band)),
-        "offset": float(np.max(slope + d_band)) if gait == "lateral_undulation" else 0.0,
+        "offset": float(np.max(slope + d_band)) if any(p.attr == "offset" for p in g.params) else 0.0,
         "xi": float(np.max(slope * amp_hi * 2 * math.pi * i / n, initial=0.0)),
         "G": float(np.max(d_G, initial=0.0)),
         "envelope": float(np.max(slope * (band_hi + r), initial=0.0)),
     }
-    if gait == "twisting":
+    if not g.wave:  # the joints hold straight (twisting, Eq. 8): no wave to ramp
         sens["A"] = sens["offset"] = sens["xi"] = sens["G"] = 0.0
     corner = _upper(params, to)
-    if gait == "twisting":
+    if not g.wave:
         wave = 0.0
     elif not np.any(r > 0):
         # With a straight rest pose the blend e alpha_w never needs more than e W (docs/kinematics.md).

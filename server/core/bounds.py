@@ -2,20 +2,41 @@
 
 It is the single source for validation (``server.core.validate``), the API schemas, the viser panel's
 sliders and the page's controls (served as ``GET /api/limits``). Adding a gait parameter means adding
-its field to ``kinematics.GaitParams`` and one :class:`Bound` here; every front end follows.
+its field to ``kinematics.GaitParams``, its range to ``kinematics.PARAM_RANGES`` and one :class:`Bound`
+here; every front end follows. The ranges, and which gaits use a parameter, are the gaits' own
+declarations (``kinematics.gaits``): a registered gait needs no edit here.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, cast
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Any, overload
 
 import kinematics as kin
 
-GAIT_NAMES: tuple[str, ...] = tuple(kin.GAITS)
-"""Gait names (``kinematics.GAITS``)."""
+
+class _GaitNames(Sequence[str]):
+    """The registered gait names, read from the registry on every use (a gait registered after import,
+    such as a test's, is listed at once)."""
+
+    @overload
+    def __getitem__(self, index: int) -> str: ...
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[str]: ...
+    def __getitem__(self, index: int | slice) -> str | Sequence[str]:
+        return kin.gait_names()[index]
+
+    def __len__(self) -> int:
+        return len(kin.gait_names())
+
+    def __repr__(self) -> str:
+        return repr(kin.gait_names())
+
+
+GAIT_NAMES: Sequence[str] = _GaitNames()
+"""Gait names (``kinematics.gait_names()``, the registry: the paper's four first), a live view."""
 
 BEND_LIMIT_DEG = 70.0
 """Joint bend limit of the default geometry, degrees (the paper: module self-collision)."""
@@ -51,13 +72,18 @@ class Bound:
     """Reason for the upper bound, quoted when a value is refused."""
     description: str
     """One line for tooltips and the API reference."""
-    gaits: tuple[str, ...] = GAIT_NAMES
-    """The gaits that use this parameter (the UIs show it for these)."""
     per_joint: bool = False
     """Whether the value may also be a list with one entry per joint (G: Eq. 2's G_i)."""
     slew: str | None = None
     """The ``ControllerConfig`` field that limits how fast the loop moves this parameter (in user units
     per second); None: applied at once (omega, whose phase accumulator keeps a change continuous)."""
+
+    @property
+    def gaits(self) -> tuple[str, ...]:
+        """The registered gaits that use this parameter (their ``Gait.params``; the UIs show it for these)."""
+        if self.attr in kin.PARAM_RANGES:
+            return kin.gaits.gaits_using(self.attr)
+        return kin.gait_names()
 
     def to_si(self, value: Any) -> Any:
         """SI value of a user one (a per-joint list becomes a tuple)."""
@@ -83,138 +109,106 @@ class Bound:
         return None
 
 
+def _table(attr: str, scale: float) -> dict[str, Any]:
+    """A Bound's attr, range and reasons from the gaits' table (``kinematics.PARAM_RANGES``), user unit."""
+    r = kin.PARAM_RANGES[attr]
+    return {"attr": attr, "lo": round(r.lo / scale, 9), "hi": round(r.hi / scale, 9), "why_lo": r.why_lo,
+            "why_hi": r.why_hi}
+
+
 PARAM_BOUNDS: dict[str, Bound] = {
     b.field: b
     for b in (
         Bound(
-            attr="A",
+            **_table("A", _DEG),
             field="A_deg",
             scale=_DEG,
-            lo=0.0,
-            hi=BEND_LIMIT_DEG,
             default=30.0,
             step=1.0,
             unit="deg",
             label="amplitude A",
-            why_lo="amplitude is a magnitude",
-            why_hi="bend limit",
             description="Joint-wave amplitude A, degrees (lateral undulation, rolling).",
-            gaits=("lateral_undulation", "rolling"),
             slew="amplitude_slew_deg_s",
         ),
         Bound(
-            attr="xi",
+            **_table("xi", 1.0),
             field="xi",
             scale=1.0,
-            lo=0.0,
-            hi=2.5,
             default=1.1,
             step=0.05,
             unit="",
             label="spatial frequency ξ",
-            why_lo="waves on the body cannot be negative",
-            why_hi="N/2 waves on 5 joints is the sampling limit",
             description="Spatial frequency ξ: waves expressed on the body (dimensionless).",
-            gaits=("lateral_undulation", "sidewinding", "rolling"),
             slew="xi_slew_per_s",
         ),
         Bound(
-            attr="omega",
+            **_table("omega", 1.0),
             field="omega_hz",
             scale=1.0,
-            lo=-5.0,
-            hi=5.0,
             default=0.2,
             step=0.01,
             unit="Hz",
             label="temporal frequency ω",
-            why_lo="API range",
-            why_hi="API range",
             description="Temporal frequency ω: cycles per second of each joint's wave; the sign sets the "
             "direction of travel. The motor-speed feasibility check may refuse values inside this range.",
-            gaits=("lateral_undulation", "sidewinding", "rolling"),
         ),
         Bound(
-            attr="G",
+            **_table("G", 1.0),
             field="G",
             scale=1.0,
-            lo=0.0,
-            hi=3.0,
             default=0.0,
             step=0.05,
             unit="",
             label="compliance G",
-            why_lo="G=0 is the rigid (bidirectionally non-compliant) end",
-            why_hi="beyond G=3 the slack stops the wave (paper: high G loses progression)",
             description="Generalised compliance G (dimensionless): 0 rigid, 0.5 directional, "
             "1 the paper's lattice setting.",
             per_joint=True,
             slew="G_slew_per_s",
         ),
         Bound(
-            attr="A_h",
+            **_table("A_h", _DEG),
             field="A_h_deg",
             scale=_DEG,
-            lo=0.0,
-            hi=BEND_LIMIT_DEG,
             default=20.0,
             step=1.0,
             unit="deg",
             label="horizontal amplitude A_H",
-            why_lo="amplitude is a magnitude",
-            why_hi="bend limit",
             description="Sidewinding: amplitude of the horizontal-plane wave (odd joints), degrees.",
-            gaits=("sidewinding",),
             slew="amplitude_slew_deg_s",
         ),
         Bound(
-            attr="A_v",
+            **_table("A_v", _DEG),
             field="A_v_deg",
             scale=_DEG,
-            lo=0.0,
-            hi=BEND_LIMIT_DEG,
             default=30.0,
             step=1.0,
             unit="deg",
             label="vertical amplitude A_V",
-            why_lo="amplitude is a magnitude",
-            why_hi="bend limit",
             description="Sidewinding: amplitude of the vertical-plane wave (even joints), degrees.",
-            gaits=("sidewinding",),
             slew="amplitude_slew_deg_s",
         ),
         Bound(
-            attr="roll_speed",
+            **_table("roll_speed", _DEG),
             field="roll_speed_deg_s",
             scale=_DEG,
-            lo=-60.0,
-            hi=60.0,
             default=10.0,
             step=0.5,
             unit="deg/s",
             label="roll speed",
-            why_lo="API range",
-            why_hi="API range",
             description="Twisting: rolling-base angular speed per joint, degrees per second "
             "(paper: 5.6 to 22.5).",
-            gaits=("twisting",),
             slew="roll_speed_slew_deg_s2",
         ),
         Bound(
-            attr="offset",
+            **_table("offset", _DEG),
             field="offset_deg",
             scale=_DEG,
-            lo=-BEND_LIMIT_DEG,
-            hi=BEND_LIMIT_DEG,
             default=0.0,
             step=1.0,
             unit="deg",
             label="turning offset",
-            why_lo="bend limit",
-            why_hi="bend limit",
             description="Lateral undulation: turning offset added to every bend angle, degrees "
             "(steers; |A| + |offset| must stay within the bend limit).",
-            gaits=("lateral_undulation",),
             slew="amplitude_slew_deg_s",
         ),
     )
@@ -252,11 +246,24 @@ GAIT_OPTIONS: dict[str, str] = {
 """Switches of the gait (``GaitParams`` bool fields), by name, with what they do; the same name at the API."""
 
 
+def gait_bound(gait: str, attr: str) -> Bound | None:
+    """The Bound of ``attr`` with the range gait ``gait`` declares for it (``Gait.params``: the table's, or
+    narrower), None when the gait does not use it. ValueError naming the registered gaits for an unknown
+    one."""
+    r = kin.gaits.param_range(gait, attr)
+    b = BY_ATTR.get(attr)
+    if r is None or b is None:
+        return None
+    lo, hi = round(r.lo / b.scale, 9), round(r.hi / b.scale, 9)
+    if (lo, hi, r.why_lo, r.why_hi) == (b.lo, b.hi, b.why_lo, b.why_hi):
+        return b
+    return replace(b, lo=lo, hi=hi, why_lo=r.why_lo, why_hi=r.why_hi)
+
+
 def default_gait(name: str = "lateral_undulation") -> kin.GaitParams:
     """The gait the controller starts with: ``name`` at the table's defaults."""
-    # A name from the user is checked by GaitParams itself (ValueError), hence the cast.
-    gait_name = cast(kin.GaitName, name)
-    return kin.GaitParams(name=gait_name, **{b.attr: b.to_si(b.default) for b in PARAM_BOUNDS.values()})
+    # A name from the user is checked by GaitParams itself (ValueError naming the registered gaits).
+    return kin.GaitParams(name=name, **{b.attr: b.to_si(b.default) for b in PARAM_BOUNDS.values()})
 
 
 def gait_to_user(gait: kin.GaitParams) -> dict[str, Any]:
@@ -304,6 +311,12 @@ def limits_dict(n_joints: int) -> dict[str, Any]:
 
     return {
         "gaits": list(GAIT_NAMES),
+        # Per gait, the parameters it uses and the range it accepts (narrower than "params" for some gaits).
+        "gait_params": {
+            name: {b.field: {"lo": b.lo, "hi": b.hi}
+                   for b in (gait_bound(name, r.attr) for r in kin.get_gait(name).params) if b is not None}
+            for name in GAIT_NAMES
+        },
         "params": {k: plain(b) for k, b in PARAM_BOUNDS.items()},
         "beta_deg": plain(BETA_BOUND),
         "options": dict(GAIT_OPTIONS),

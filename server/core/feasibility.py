@@ -64,10 +64,19 @@ def feasibility_problem(
     return None
 
 
+_SHAPE_PARAMS = (
+    ("A", "A_deg"), ("A_h", "A_h_deg"), ("A_v", "A_v_deg"), ("xi", "xi"), ("offset", "offset_deg"),
+)
+"""The wave-shape parameters a feasibility message quotes (those the gait uses), with their API names."""
+
+
 def _amp_text(g: kin.GaitParams) -> str:
-    if g.name == "sidewinding":
-        return f"A_h_deg={math.degrees(g.A_h):g}, A_v_deg={math.degrees(g.A_v):g}, xi={g.xi:g}"
-    text = f"A_deg={math.degrees(g.A):g}, xi={g.xi:g}"
-    if g.name == "lateral_undulation" and g.offset != 0.0:
-        text += f", offset_deg={math.degrees(g.offset):g}"
-    return text
+    """The gait's wave shape in user units, e.g. ``A_deg=60, xi=1.1`` (its own ``Gait.params``; the
+    offset only when set)."""
+    used = {r.attr for r in kin.get_gait(g.name).params}
+    parts = []
+    for attr, field in _SHAPE_PARAMS:
+        value = getattr(g, attr)
+        if attr in used and not (attr == "offset" and value == 0.0):
+            parts.append(f"{field}={math.degrees(value) if field.endswith('_deg') else value:g}")
+    return ", ".join(parts)

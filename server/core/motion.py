@@ -120,7 +120,7 @@ def morphology_name(beta: FloatArray, n: int) -> str:
 
 
 def gait_planes(gait: str, n: int) -> tuple[str, FloatArray] | None:
-    """The morphology a gait needs, or None when it runs in any (twisting)."""
+    """The morphology a gait needs (its ``Gait.morphology``), or None when it runs in any (twisting)."""
     want = kin.gait_morphology(gait)
     if want is None:
         return None
@@ -424,11 +424,12 @@ def step(plan: Plan, dt: float, *, ctx: PlanContext,
         ramp = e_step
         e = min(1.0, plan.envelope + ramp) if plan.motion == "running" else max(0.0, plan.envelope - ramp)
         phase = (plan.phase + 2.0 * math.pi * eff.omega * dt) % (2.0 * math.pi)
-        roll = plan.roll_angle + (e * eff.roll_speed * dt if eff.name == "twisting" else 0.0)
+        rolls = kin.get_gait(eff.name).rolls  # the bases turn while it runs (twisting, Eq. 9)
+        roll = plan.roll_angle + (e * eff.roll_speed * dt if rolls else 0.0)
         alpha_w, beta = kin.gait_angles(
             eff.name, phase, eff, n_joints=ctx.n, beta0=plan.morph_beta, roll_angle=roll
         )
-        if eff.name != "twisting":
+        if not rolls:
             beta = plan.morph_beta  # the gait's planes, with any whole turns the bases have made
         alpha = e * np.asarray(alpha_w) + (1.0 - e) * plan.alpha_rest
         if np.any(np.abs(alpha) > limit + 1e-9):

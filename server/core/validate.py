@@ -14,6 +14,8 @@ from dataclasses import dataclass, replace
 from numbers import Real
 from typing import Any
 
+import numpy as np
+
 import kinematics as kin
 from hardware.arenas import Arena
 from hardware.backends import traits
@@ -25,6 +27,7 @@ from server.core.bounds import (
     PARAM_BOUNDS,
     Bound,
     default_gait,
+    gait_bound,
 )
 from server.core.commands import Command, PatchGait, RebootMotor, SetArena, SetGait, SetMorphology
 from server.core.config import TRANSITION_MODES
@@ -88,6 +91,12 @@ def check_gait(gait: kin.GaitParams, *, geometry: kin.RobotGeometry, speed_margi
         if isinstance(value, tuple) and len(value) != geometry.n_joints:
             raise Rejected("invalid", f"{b.field} must be one number or a list of {geometry.n_joints} "
                            f"(one per joint), got {len(value)} entries", field=b.field)
+    template = kin.get_gait(gait.name)
+    for r in template.params:
+        # The gait's own range (Gait.params), where it is narrower than the table's.
+        own = gait_bound(gait.name, r.attr)
+        if own is not None and own is not BY_ATTR[r.attr]:
+            _value(own, getattr(gait, r.attr))
     limit = math.degrees(float(geometry.bend_limit_rad))
     for attr in ("A", "A_h", "A_v"):
         b = BY_ATTR[attr]
@@ -98,15 +107,19 @@ def check_gait(gait: kin.GaitParams, *, geometry: kin.RobotGeometry, speed_margi
                 f"got {b.from_si(getattr(gait, attr)):g}",
                 field=b.field,
             )
-    if gait.name == "lateral_undulation":
-        a, off = BY_ATTR["A"].from_si(gait.A), BY_ATTR["offset"].from_si(gait.offset)
-        if abs(a) + abs(off) > limit + 1e-9:
+    # The wave's peak bend (Gait.peak_bends: A + |offset| for lateral undulation) within the bend limit.
+    peak = math.degrees(float(np.max(template.peak_bends(gait, n_joints=geometry.n_joints), initial=0.0)))
+    if peak > limit + 1e-9:
+        if any(r.attr == "offset" for r in template.params) and gait.offset != 0.0:
+            a, off = BY_ATTR["A"].from_si(gait.A), BY_ATTR["offset"].from_si(gait.offset)
             raise Rejected(
                 "invalid",
                 f"offset_deg must keep |A_deg| + |offset_deg| <= {limit:g} (bend limit), "
                 f"got |{a:g}| + |{off:g}| = {abs(a) + abs(off):g}",
                 field="offset_deg",
             )
+        raise Rejected("invalid", f"gait {gait.name} reaches a bend of {peak:g} deg > {limit:g} (bend limit "
+                       "of this robot)", field="gait")
     problem = feasibility_problem(gait, geometry=geometry, margin=speed_margin)
     if problem is not None:
         raise Rejected("invalid", problem[1], field=problem[0])

@@ -136,7 +136,7 @@ class ControlPanel:
         self.gait_tab = self.tabs.add_tab("Gait", viser.Icon.WAVE_SINE)
         with self.gait_tab:
             self.gait_buttons: dict[str, viser.GuiButtonHandle] = {}
-            for name in GAIT_NAMES:
+            for name in GAIT_NAMES:  # the registry (kinematics.gait_names()): a registered gait gets a button
                 b = gui.add_button(gait_label(name))
                 b.on_click(self._gait_clicked(name))
                 self.gait_buttons[name] = b

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+import kinematics as kin
 from hardware.arenas import Arena
 from server.trials.series import TrialSeries
 
@@ -265,7 +266,8 @@ def render_html(report: Mapping[str, Any], series: TrialSeries, *, title: str, n
         _joint_plots(report, series, series.alpha_cmd, meas, "bend alpha",
                      None if world is None else world.alpha_true),
     ]
-    if any(s["gait"]["name"] == "twisting" for s in report.get("segments", [])):
+    # Plot the planes when a gait turns the bases (Gait.rolls; an old recording's gait may be unregistered).
+    if any(getattr(kin.find_gait(s["gait"]["name"]), "rolls", False) for s in report.get("segments", [])):
         parts += ["<h2>Bending planes, commanded against measured</h2>",
                   _joint_plots(report, series, np.unwrap(series.beta_cmd, axis=0),
                                _unwrap_nan(series.beta_observed()), "plane beta")]

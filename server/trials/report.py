@@ -25,7 +25,6 @@ from server.trials.series import SETTLE_CYCLES, FloatArray, Segment, TrialSeries
 from server.trials.series import json_number as _num
 
 PASS, FAIL, NOT_CHECKABLE = "pass", "fail", "not_checkable"
-_WAVES = ("lateral_undulation", "sidewinding", "rolling")
 
 
 @dataclass(frozen=True)
@@ -279,15 +278,57 @@ def _verdict(checks: list[dict]) -> str:
     return PASS if PASS in results else NOT_CHECKABLE
 
 
+CheckFamily = Callable[[TrialSeries, Segment, Tolerances, _Source, dict[str, Any]], list[dict]]
+"""One family of checks on a segment: (series, segment, tolerances, source of angles, the segment's report
+block, which it may annotate, e.g. ``cycles``) -> the check dicts (:func:`make_check`)."""
+
+Source = _Source
+"""Where a check family reads the body's angles (``alpha``, ``beta`` per tick and joint, NaN where they do
+not count; ``unseen`` says why a joint counts too little)."""
+
+make_check = _check
+"""Build one check dict: ``make_check(check, joint, commanded, measured, unit, tolerance, label=...,
+reason=None)``; pass or fail by |measured - commanded| <= tolerance, not checkable when ``reason`` is set."""
+
+_CHECKS: dict[str, CheckFamily] = {
+    # The paper's criteria (Sec. IV-A); a gait names the ones that judge it (Gait.report_checks).
+    "wave": _wave_checks,
+    "beta": lambda series, seg, tol, src, out: _beta_checks(series, seg, tol, src),
+    "bend": lambda series, seg, tol, src, out: _bend_checks(series, seg, tol, src),
+    "roll_speed": _speed_checks,
+}
+
+
+def check_families() -> tuple[str, ...]:
+    """The names a gait's ``report_checks`` may use."""
+    return tuple(_CHECKS)
+
+
+def register_check(name: str, family: CheckFamily) -> None:
+    """Add a check family a gait's ``report_checks`` can name; ValueError if the name is taken."""
+    if name in _CHECKS:
+        raise ValueError(f"report check {name!r} is already registered; known: {', '.join(_CHECKS)}")
+    _CHECKS[name] = family
+
+
+def unregister_check(name: str) -> None:
+    """Remove a check family added by :func:`register_check` (the paper's cannot be removed)."""
+    if name in ("wave", "beta", "bend", "roll_speed") or name not in _CHECKS:
+        raise ValueError(f"report check {name!r} is not a registered extra one; known: {', '.join(_CHECKS)}")
+    del _CHECKS[name]
+
+
 def _criteria(series: TrialSeries, seg: Segment, tol: Tolerances, src: _Source,
               out: dict[str, Any]) -> None:
-    """The segment's checks from one source of angles, with their verdict, into ``out``."""
-    if seg.params.name == "twisting":
-        checks = _bend_checks(series, seg, tol, src) + _speed_checks(series, seg, tol, src, out)
-    elif seg.params.omega == 0:
-        checks = _bend_checks(series, seg, tol, src) + _beta_checks(series, seg, tol, src)
-    else:
-        checks = _wave_checks(series, seg, tol, src, out) + _beta_checks(series, seg, tol, src)
+    """The segment's checks from one source of angles, with their verdict, into ``out``: the families its
+    gait names (``Gait.report_checks``)."""
+    checks: list[dict] = []
+    for name in kin.get_gait(seg.params.name).report_checks(seg.params):
+        family = _CHECKS.get(name)
+        if family is None:
+            raise ValueError(f"gait {seg.params.name} asks for the report check {name!r}; known: "
+                             f"{', '.join(_CHECKS)}")
+        checks += family(series, seg, tol, src, out)
     out["verdict"] = _verdict(checks)
     out["failures"] = [c["reason"] for c in checks if c["result"] == FAIL]
     out["not_checkable"] = [c["reason"] for c in checks if c["result"] == NOT_CHECKABLE]
@@ -306,7 +347,7 @@ def _segment_report(series: TrialSeries, seg: Segment, tol: Tolerances, encoder:
     w = slice(seg.settled, seg.stop)
     # ground truth (a physics backend): the same criteria on the true angles, apart from the verdict
     if truth is not None and series.world is not None and series.world.present[w].any():
-        wave = seg.params.name != "twisting" and seg.params.omega != 0
+        wave = kin.get_gait(seg.params.name).wave and seg.params.omega != 0
         out["locomotion"] = gt.locomotion_block(series, w, truth, omega_hz=seg.params.omega if wave else None)
         block: dict[str, Any] = {"cycles": None, "frequency_hz": None, "drift": None}
         _criteria(series, seg, tol, _truth_source(series.world), block)

@@ -271,8 +271,8 @@ def _duration(entry: Mapping[str, Any], gait: kin.GaitParams, *,
     if not 0 < x <= hi:
         raise _FieldError(key, f"{key} must be > 0 and <= {hi:g}, got {x:g}")
     if key == "cycles":
-        if gait.name == "twisting":
-            raise _FieldError("cycles", "cycles: twisting has no joint wave to count; give seconds")
+        if not kin.get_gait(gait.name).wave:
+            raise _FieldError("cycles", f"cycles: {gait.name} has no joint wave to count; give seconds")
         if gait.omega == 0.0:
             raise _FieldError("cycles", "cycles: at omega_hz = 0 the wave does not advance; give seconds")
         return x, None

@@ -6,23 +6,19 @@ bool for a number is refused, not coerced): ranges, finiteness, morphology names
 are the core's to check (``Controller.submit``), so every front end gets the same message for the
 same input. The ranges are still documented on each field.
 
-The State models are generated from the ``server.core.state`` dataclasses (their fields, their
-``user`` names and units, and their attribute docstrings), so /docs describes exactly the JSON that
-``user_dict`` produces.
+The State models are generated from the State's field plan (``server.core.state_schema``: each field's
+``user`` name, unit and description, from the dataclasses' metadata), the plan ``user_dict`` follows,
+so /docs describes exactly the JSON it produces.
 """
 
 from __future__ import annotations
 
-import ast
 import functools
 import inspect
-import itertools
 import operator
 import re
-import textwrap
 import types
-from dataclasses import fields, is_dataclass
-from typing import Annotated, Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     AfterValidator,
@@ -39,6 +35,7 @@ from pydantic import (
 import kinematics as kin
 from hardware.arenas import ARENA_BOUNDS, Arena
 from server.core import state as core_state
+from server.core import state_schema
 from server.core.bounds import BETA_BOUND, GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS, Bound
 from server.core.commands import PatchGait, SetArena, SetGait, SetMorphology
 from server.core.errors import Rejected as CoreRejected
@@ -68,8 +65,21 @@ def _param_field(b: Bound, *, default: float | None) -> Any:
     )
 
 
-GaitName = kin.GaitName
-"""The gait names (``kinematics.GAITS``): a type, so /docs lists them."""
+def _registered_gait(value: str, info: ValidationInfo) -> str:
+    # The registry, not a Literal: a gait registered after import (kinematics.register_gait) is accepted.
+    if value not in GAIT_NAMES:
+        raise ValueError(f"{info.field_name} must be one of {', '.join(GAIT_NAMES)}, got {value!r}")
+    return value
+
+
+def _gait_enum(schema: dict[str, Any]) -> None:
+    # Called when the schema is generated (an app's first /openapi.json): the gaits registered by then.
+    schema["enum"] = list(GAIT_NAMES)
+    schema["description"] = f"Gait name: one of {', '.join(GAIT_NAMES)}."
+
+
+GaitName = Annotated[str, AfterValidator(_registered_gait)]
+"""A registered gait's name (``kinematics.gait_names()``); /docs lists the names as an enum."""
 
 
 def _transition_field() -> Any:
@@ -86,7 +96,8 @@ class GaitRequestBase(_Body):
     """The gait name; the parameters are added from the bounds table."""
 
     name: GaitName = Field(
-        description=f"Gait name: one of {', '.join(GAIT_NAMES)}.", examples=["sidewinding"]
+        description=f"Gait name: one of {', '.join(GAIT_NAMES)}.", examples=["sidewinding"],
+        json_schema_extra=_gait_enum,
     )
     transition: str | None = _transition_field()
 
@@ -420,31 +431,18 @@ class TrialDetail(TrialInfo):
 
 
 # ---------------------------------------------------------------------------------------------
-# The State JSON, generated from server.core.state for /docs (never used to validate: the JSON is
-# built by user_dict and sent as is).
+# The State JSON, generated from the State's field plan (server.core.state_schema) for /docs (never
+# used to validate: the JSON is built by user_dict and sent as is).
 
 _USER_UNITS: dict[str, str] = {"_deg": "degrees", "_mm": "millimetres", "_ms": "milliseconds (ms)"}
 """User-name suffix -> unit word, for the fields whose metadata scales them from SI."""
 
 _SI_UNIT = re.compile(r", (rad|m|s)\b(?=[.\s(]|$)")
-"""The SI unit in a State docstring (``Commanded bend angle, rad.``), replaced by the user's unit."""
+"""The SI unit in a State field's description (``Commanded bend angle, rad.``), replaced by the user's."""
 
 
-@functools.cache
-def _attribute_docs(cls: type) -> dict[str, str]:
-    """``{field: docstring}`` of a class's attribute docstrings (the string literal under each field)."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    class_def = tree.body[0]
-    assert isinstance(class_def, ast.ClassDef), f"{cls!r}: the source is not a class"
-    body = class_def.body
-    docs: dict[str, str] = {}
-    for node, after in itertools.pairwise(body):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
-                and isinstance(after.value.value, str)):
-            doc = inspect.cleandoc(after.value.value).replace("``", "")
-            docs[node.target.id] = re.sub(r"\bNone\b", "null", doc)  # JSON's word for it
-    return docs
+def _json_doc(doc: str) -> str:
+    return re.sub(r"\bNone\b", "null", doc.replace("``", ""))  # JSON's word for it
 
 
 def _user_doc(doc: str, user_name: str) -> str:
@@ -467,38 +465,55 @@ def _gait_model() -> type[BaseModel]:
     )
 
 
-def _json_type(tp: Any, models: dict[type, type[BaseModel]]) -> Any:
-    """The JSON-side type of a State field's type: tuples become lists, dataclasses models."""
-    origin = get_origin(tp)
-    if origin in (Union, types.UnionType):
-        return functools.reduce(operator.or_, (_json_type(a, models) for a in get_args(tp)))
-    if origin is tuple:
+def _borrowed_docs(cls: type) -> dict[str, str]:
+    """Descriptions of a dataclass from outside the State, which carries none in its metadata: the
+    twin's arena has the request body's (the same fields, ``PUT /api/arena``)."""
+    if cls is Arena:
+        return {k: f.description or "" for k, f in ArenaRequest.model_fields.items()}
+    return {}
+
+
+def _json_type(n: state_schema.Node, models: dict[type, type[BaseModel]]) -> Any:
+    """The JSON-side type of a State field's type tree: tuples become lists, records models."""
+    if isinstance(n, state_schema.Nullable):
+        return _json_type(n.inner, models) | None
+    if isinstance(n, state_schema.OneOf):
+        return functools.reduce(operator.or_, (_json_type(o, models) for o in n.options))
+    if isinstance(n, state_schema.Array):
         # list[T] with T known only at run time (mypy refuses a subscript with a computed type)
-        return types.GenericAlias(list, (_json_type(get_args(tp)[0], models),))
-    if isinstance(tp, type) and is_dataclass(tp):
-        return _state_model(tp, models)
-    return tp
+        return types.GenericAlias(list, (_json_type(n.item, models),))
+    if isinstance(n, state_schema.Fixed):
+        return types.GenericAlias(tuple, tuple(_json_type(o, models) for o in n.items))
+    if isinstance(n, state_schema.Choice):
+        return Literal.__getitem__(n.values)
+    if isinstance(n, state_schema.Gait):
+        if kin.GaitParams not in models:
+            models[kin.GaitParams] = _gait_model()
+        return models[kin.GaitParams]
+    if isinstance(n, state_schema.Record):
+        return _record_model(n.cls, models)
+    if isinstance(n, state_schema.Scalar):
+        return n.py
+    return Any
 
 
-def _state_model(cls: type, models: dict[type, type[BaseModel]]) -> type[BaseModel]:
+def _record_model(cls: type, models: dict[type, type[BaseModel]]) -> type[BaseModel]:
     if cls not in models:
-        if cls is kin.GaitParams:
-            models[cls] = _gait_model()
-        else:
-            hints = get_type_hints(cls)
-            docs = _attribute_docs(cls)
-            spec: dict[str, Any] = {}
-            for f in fields(cls):
-                user = f.metadata.get("user", f.name)
-                description = _user_doc(docs.get(f.name, ""), user)
-                spec[user] = (_json_type(hints[f.name], models), Field(description=description))
-            models[cls] = create_model(
-                cls.__name__, __doc__=inspect.cleandoc(cls.__doc__ or ""), **spec
-            )
+        borrowed = _borrowed_docs(cls)
+        spec: dict[str, Any] = {}
+        for f in state_schema.field_plan(cls):
+            description = _user_doc(_json_doc(f.doc or borrowed.get(f.attr, "")), f.user)
+            spec[f.user] = (_json_type(f.node, models), Field(description=description))
+        models[cls] = create_model(cls.__name__, __doc__=inspect.cleandoc(cls.__doc__ or ""), **spec)
     return models[cls]
 
 
-StateModel: type[BaseModel] = _state_model(core_state.State, {})
+def state_model(cls: type = core_state.State) -> type[BaseModel]:
+    """The pydantic model of the JSON of the State dataclass ``cls`` (a variant of it: a fresh model)."""
+    return _record_model(cls, {})
+
+
+StateModel: type[BaseModel] = state_model()
 """The documented shape of ``GET /api/state`` and of each WebSocket state message."""
 
 Morphologies = dict[str, list[float]]

@@ -33,6 +33,7 @@ from mcap.exceptions import McapError
 import kinematics as kin
 from hardware.arenas import Arena
 from server.core.state import JointsState, WorldState
+from server.core.state_schema import Nullable, Scalar, field_plan, per_joint
 from server.scene.poses import RobotPose, pose_from_joints
 from server.scene.world import WorldPose, make_world_pose
 from server.trials.channels import STATE_TOPIC
@@ -49,21 +50,26 @@ MAX_SPEED = 100.0
 FloatArray = npt.NDArray[np.float64]
 Clock = Callable[[], float]
 
-# SI field of JointsState -> (its key in the recorded JSON, SI per user unit): read from the dataclass,
-# as ``user_dict`` writes it, so the replay cannot drift from the recording's names or units.
-_JOINT_KEYS: dict[str, tuple[str, float]] = {
-    f.name: (f.metadata.get("user", f.name), float(f.metadata.get("scale", 1.0))) for f in fields(JointsState)
-}
-_WORLD_KEYS: dict[str, tuple[str, float]] = {
-    f.name: (f.metadata.get("user", f.name), float(f.metadata.get("scale", 1.0))) for f in fields(WorldState)
-}
+
+def _keys(cls: type) -> dict[str, tuple[str, float]]:
+    """SI field of a State dataclass -> (its key in the recorded JSON, SI per user unit), from the field
+    plan ``user_dict`` follows, so the replay cannot drift from the recording's names or units."""
+    return {f.attr: (f.user, 1.0 if f.scale is None else float(f.scale)) for f in field_plan(cls)}
+
+
+def joint_columns(cls: type = JointsState) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The per-joint number fields of ``JointsState`` (or a variant) the replay keeps: (those every
+    state must have, those it may lack or hold null), from the field plan."""
+    numbers = [f for f in field_plan(cls) if per_joint(f.node) in (Scalar(float), Nullable(Scalar(float)))]
+    return (tuple(f.attr for f in numbers if f.required), tuple(f.attr for f in numbers if not f.required))
+
+
+_JOINT_KEYS = _keys(JointsState)
+_WORLD_KEYS = _keys(WorldState)
 _ARENA_FIELDS = frozenset(f.name for f in fields(Arena))
 _WORLD_VECTORS = {"head_origin_m": 3, "head_quat_wxyz": 4, "com_m": 3}
 """The twin's per-frame vectors the replay keeps (WorldState field -> length); the true angles are per
 joint, ``sim_time_s`` a number."""
-_REQUIRED = ("alpha_cmd", "beta_cmd", "cable_left_cmd", "cable_right_cmd")
-_OPTIONAL = ("alpha_meas", "alpha_meas_lo", "alpha_meas_hi", "beta_meas", "cable_left_meas",
-             "cable_right_meas", "load_left", "load_right")
 
 
 class ReplayError(ValueError):
@@ -115,6 +121,8 @@ class Recording:
     """Each distinct arena of the recording, in the order met."""
     arena_index: npt.NDArray[np.int64] | None = None
     """(F,) index into ``arenas`` of each frame's arena, -1 for none (None: no state had one)."""
+    joints_cls: type[JointsState] = JointsState
+    """What :meth:`joints` builds (a variant of ``JointsState`` reads its own fields too)."""
 
     def __len__(self) -> int:
         return int(self.times_s.shape[0])
@@ -139,7 +147,7 @@ class Recording:
                 values[name] = tuple(None if math.isnan(x) else x for x in col[i].tolist())
         if self.observable_present[i]:
             values["observable"] = tuple(bool(x) for x in self.observable[i])
-        return JointsState(**values)
+        return self.joints_cls(**values)
 
     def world_pose(self, i: int) -> WorldPose | None:
         """Frame ``i``'s ground truth (None for a frame, or a recording, without the twin)."""
@@ -168,9 +176,11 @@ class Recording:
 class _Rows:
     """Growing (F, N) buffers, so a long trial is not held as Python lists of floats."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, joints_cls: type[JointsState] = JointsState) -> None:
         self.n, self.size, self.cap = n, 0, 1024
-        self.cols = {k: np.full((self.cap, n), np.nan) for k in (*_REQUIRED, *_OPTIONAL)}
+        self.required, self.optional = joint_columns(joints_cls)
+        self.keys = _keys(joints_cls)
+        self.cols = {k: np.full((self.cap, n), np.nan) for k in (*self.required, *self.optional)}
         self.present = {k: np.zeros(self.cap, dtype=bool) for k in self.cols}
         self.obs = np.zeros((self.cap, n), dtype=bool)
         self.obs_present = np.zeros(self.cap, dtype=bool)
@@ -248,11 +258,11 @@ class _Rows:
         joints = state.get("joints")
         if not isinstance(joints, dict):
             raise ReplayError(f"{where}: joints must be an object, got {_short(joints)}")
-        for name in (*_REQUIRED, *_OPTIONAL):
-            key, scale = _JOINT_KEYS[name]
+        for name in (*self.required, *self.optional):
+            key, scale = self.keys[name]
             value = joints.get(key)
             if value is None:
-                if name in _REQUIRED:
+                if name in self.required:
                     raise ReplayError(f"{where}: joints.{key} is missing")
                 continue
             self.cols[name][i] = _vector(value, self.n, f"{where}: joints.{key}") * scale
@@ -312,14 +322,15 @@ def recorded_geometry(path: Path) -> kin.RobotGeometry | None:
 
 
 def load_recording(path: Path, *, rate_hz: float | None = DRAW_RATE_HZ,
-                   geometry: kin.RobotGeometry | None = None) -> Recording:
+                   geometry: kin.RobotGeometry | None = None,
+                   joints_cls: type[JointsState] = JointsState) -> Recording:
     """Read ``path``'s states once, keeping at most ``rate_hz`` frames per second of recording (None: all).
 
     The bodies are drawn with ``geometry`` (the console's robot), else the one the trial recorded, else
     the built-in defaults. The first and the last state are always kept. A file cut short (its writer
     killed) replays what was flushed (``Recording.complete`` is False). Raises :class:`ReplayError`
     naming the file, the state and the field for a file that is missing, not MCAP, unreadable, or holds
-    no state.
+    no state. ``joints_cls``: a variant of ``JointsState`` whose per-joint fields are read too.
     """
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ReplayError(f"rate_hz must be a finite number > 0 (or None for every state), got {rate_hz}")
@@ -349,7 +360,7 @@ def load_recording(path: Path, *, rate_hz: float | None = DRAW_RATE_HZ,
                 if not isinstance(alpha, list) or not alpha:
                     raise ReplayError(f"{where}: joints.alpha_cmd_deg must be a non-empty list, "
                                       f"got {_short(alpha)}")
-                rows = _Rows(len(alpha))
+                rows = _Rows(len(alpha), joints_cls)
             if t >= next_t:
                 rows.add(state, t, where)
                 # On the frame grid; after a gap (or at the start) the grid starts again from here.
@@ -389,7 +400,7 @@ def load_recording(path: Path, *, rate_hz: float | None = DRAW_RATE_HZ,
         if rows.any_world else {},
         world_present=rows.world_present[:size].copy() if rows.any_world else None,
         arenas=tuple(rows.arenas),
-        arena_index=rows.arena_index[:size].copy() if rows.arenas else None,
+        arena_index=rows.arena_index[:size].copy() if rows.arenas else None, joints_cls=joints_cls,
     )
 
 

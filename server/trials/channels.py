@@ -12,17 +12,14 @@ The messages here are built from the immutable State and ``CommandEvent`` values
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Mapping
-from dataclasses import fields, is_dataclass
 from typing import Any
 
-import kinematics as kin
 from server.core.bounds import GAIT_OPTIONS, PARAM_BOUNDS, gait_to_user
 from server.core.commands import PatchGait, RebootMotor, SetGait, SetMorphology
 from server.core.controller import CommandEvent
-from server.core.state import State
+from server.core.state import State, user_dict
 
 STATE_TOPIC = "/state"
 COMMANDS_TOPIC = "/commands"
@@ -35,39 +32,9 @@ METADATA_NAMES: tuple[str, ...] = ("trial", "software", "settings", "calibration
 """The MCAP metadata records a recording writes at its start (``name -> {key: str}``)."""
 
 
-@functools.cache
-def _plan(cls: type) -> tuple[tuple[str, str, float | None], ...]:
-    """``(attribute, user name, scale)`` of each field of a State dataclass (its ``user_dict`` metadata)."""
-    return tuple((f.name, f.metadata.get("user", f.name), f.metadata.get("scale")) for f in fields(cls))
-
-
-_PLAIN = (bool, int, float, str, type(None))
-
-
-def _user(value: Any) -> Any:
-    if type(value) in _PLAIN:
-        return value
-    if isinstance(value, kin.GaitParams):
-        return gait_to_user(value)
-    if isinstance(value, tuple | list):
-        return [_user(v) for v in value]
-    if not is_dataclass(value) or isinstance(value, type):
-        return value
-    out: dict[str, Any] = {}
-    for attr, user, scale in _plan(type(value)):
-        v = getattr(value, attr)
-        if scale is not None and v is not None:
-            out[user] = [None if x is None else x / scale for x in v] if isinstance(v, tuple) else v / scale
-        else:
-            out[user] = _user(v)
-    return out
-
-
 def state_message(state: State) -> dict[str, Any]:
-    """``user_dict(state)`` (the ``/state`` message), computed from the same field metadata with the
-    per-class walk cached: the recorder does this every tick, ``user_dict`` several times slower.
-    ``tests/test_trials_recording.py`` checks the two agree on real states."""
-    out: dict[str, Any] = _user(state)
+    """The ``/state`` message: ``user_dict(state)``, the JSON of ``GET /api/state``."""
+    out: dict[str, Any] = user_dict(state)
     return out
 
 

@@ -14,7 +14,7 @@ import csv
 import io
 import json
 import os
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -22,7 +22,9 @@ from typing import IO, Any
 import mcap.records as rec
 from mcap.writer import CompressionType, Writer
 
+from server.core import state_schema
 from server.core.bounds import PARAM_BOUNDS
+from server.core.state import State
 from server.trials import safefs
 from server.trials.channels import STATE_TOPIC
 from server.trials.mcapread import READ_LIMITS, RECOVERY_LIMITS, BoundedReader, Limits, UnreadableError
@@ -157,28 +159,31 @@ def recover_file(src: Path, dst: Path, *, limits: Limits = RECOVERY_LIMITS,
 
 # ------------------------------------------------------------------ CSV
 
-_JOINT_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("alpha_cmd_deg", "alpha_cmd_deg"),
-    ("alpha_meas_deg", "alpha_meas_deg"),
-    ("observable", "observable"),
-    ("beta_cmd_deg", "beta_cmd_deg"),
-    ("beta_meas_deg", "beta_meas_deg"),
-    ("cable_left_cmd_mm", "cable_left_cmd_mm"),
-    ("cable_right_cmd_mm", "cable_right_cmd_mm"),
-    ("cable_left_meas_mm", "cable_left_meas_mm"),
-    ("cable_right_meas_mm", "cable_right_meas_mm"),
-)
-"""Per-joint CSV columns (``<name>_<i>``) and the ``joints`` key each comes from."""
+LOG_TIME = state_schema.CsvColumn(name="log_time_ns", path=(), rank=1, per_joint=False)
+"""The CSV's own column: the message's MCAP log time, ns."""
 
-TICK_COLUMNS: tuple[str, ...] = ("time_s", "log_time_ns", "tick", "mode", "motion", "safety", "gait",
-                                 "morphology", "envelope", "phase_rad", "measured_fresh",
-                                 *(f"gait_{k}" for k in PARAM_BOUNDS))
+
+def csv_plan(cls: type = State) -> tuple[state_schema.CsvColumn, ...]:
+    """The CSV columns of the State (or a variant ``cls``): its fields that carry a ``Csv`` (their
+    metadata in ``server.core.state``), with ``log_time_ns``; per-tick columns, then the per-joint ones."""
+    return state_schema.csv_plan(cls, extra=(LOG_TIME,))
+
+
+def _tick_names(col: state_schema.CsvColumn) -> list[str]:
+    # a gait's parameters: one column per bounds-table field (``gait_<field>``: the effective parameters)
+    return [f"{col.name}{k}" for k in PARAM_BOUNDS] if col.gait == "params" else [col.name]
+
+
+TICK_COLUMNS: tuple[str, ...] = tuple(n for c in csv_plan() if not c.per_joint for n in _tick_names(c))
 """The CSV columns before the per-joint ones (``gait_<field>``: the effective parameters)."""
 
 
-def csv_columns(n_joints: int) -> list[str]:
-    """Every CSV column, in order, for ``n_joints`` joints."""
-    return [*TICK_COLUMNS, *(f"{name}_{i}" for i in range(n_joints) for name, _ in _JOINT_COLUMNS)]
+def csv_columns(n_joints: int, *, cls: type = State) -> list[str]:
+    """Every CSV column, in order, for ``n_joints`` joints (of the State or a variant ``cls``)."""
+    plan = csv_plan(cls)
+    joint = [c.name for c in plan if c.per_joint]
+    return [*(n for c in plan if not c.per_joint for n in _tick_names(c)),
+            *(f"{name}_{i}" for i in range(n_joints) for name in joint)]
 
 
 FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
@@ -205,25 +210,38 @@ def _cell(value: Any) -> str:
     return _text(str(value))
 
 
-def _joint_value(joints: Mapping[str, Any], key: str, i: int) -> Any:
-    values: Sequence[Any] | None = joints.get(key)
-    return None if values is None or i >= len(values) else values[i]
+def _get(state: Mapping[str, Any], path: tuple[str, ...], *, strict: bool = True) -> Any:
+    """The value at ``path``; strict: a missing key is KeyError (a per-tick value), else None."""
+    value: Any = state
+    for key in path:
+        value = value[key] if strict else None if value is None else value.get(key)
+    return value
 
 
-def csv_row(log_time_ns: int, state: Mapping[str, Any], n_joints: int) -> list[str]:
+def _tick_cells(col: state_schema.CsvColumn, log_time_ns: int, state: Mapping[str, Any]) -> list[Any]:
+    if col is LOG_TIME:
+        return [log_time_ns]
+    value = _get(state, col.path)
+    if col.gait == "name":
+        return [value["name"]]
+    if col.gait == "params":
+        return [value.get(k) for k in PARAM_BOUNDS]
+    return [value]
+
+
+def csv_row(log_time_ns: int, state: Mapping[str, Any], n_joints: int, *, cls: type = State) -> list[str]:
     """One tick's CSV row (columns of :func:`csv_columns`)."""
-    eff = state["gait_effective"]
-    head = [state["t"], log_time_ns, state["tick"], state["mode"], state["motion"], state["safety"],
-            state["gait"]["name"], state["morphology"]["name"], state["envelope"], state["phase_rad"],
-            state["joints"]["measured_fresh"], *(eff.get(k) for k in PARAM_BOUNDS)]
-    joints = state["joints"]
-    observable = joints.get("observable")
+    plan = csv_plan(cls)
+    head = [v for c in plan if not c.per_joint for v in _tick_cells(c, log_time_ns, state)]
+    joint = [(_get(state, c.path, strict=False),
+              None if c.blank_unless is None else _get(state, c.blank_unless, strict=False))
+             for c in plan if c.per_joint]
     per_joint: list[Any] = []
     for i in range(n_joints):
-        for _, key in _JOINT_COLUMNS:
-            v = _joint_value(joints, key, i)
-            if key == "alpha_meas_deg" and observable is not None and not observable[i]:
-                v = None  # the contract: empty when the joint is not observable
+        for values, flags in joint:
+            v = None if values is None or i >= len(values) else values[i]
+            if flags is not None and not flags[i]:
+                v = None  # the contract: alpha_meas empty when the joint is not observable
             per_joint.append(v)
     return [_cell(v) for v in (*head, *per_joint)]
 

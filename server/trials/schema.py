@@ -1,7 +1,7 @@
 """JSON schemas of the recorded JSON channels, for the MCAP schema records and Foxglove.
 
-The ``/state`` schema is generated from the ``server.core.state`` dataclasses the way
-``server.core.state.user_dict`` walks them (their ``user`` names, tuples as arrays, None as null), so
+The ``/state`` schema is generated from the State's field plan (``server.core.state_schema``: the
+``user`` names, tuples as arrays, None as null), the one ``server.core.state.user_dict`` follows, so
 it cannot drift from the recorded JSON; strict (every key required, no others) so a test that
 validates the recorded messages against it catches a drift at once.
 """
@@ -9,12 +9,10 @@ validates the recorded messages against it catches a drift at once.
 from __future__ import annotations
 
 import functools
-import types
-from dataclasses import fields, is_dataclass
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Any
 
-import kinematics as kin
 from server.core import state as core_state
+from server.core import state_schema as ss
 from server.core.bounds import GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS
 
 _NUMBER = {"type": "number"}
@@ -35,42 +33,40 @@ def gait_schema() -> dict[str, Any]:
     return {"type": "object", "properties": props, "required": list(props), "additionalProperties": False}
 
 
-def _type_schema(tp: Any) -> dict[str, Any]:
-    origin = get_origin(tp)
-    if origin in (Union, types.UnionType):
-        args = get_args(tp)
-        parts = [_type_schema(a) for a in args if a is not type(None)]
-        inner = parts[0] if len(parts) == 1 else {"anyOf": parts}
-        return _nullable(inner) if type(None) in args else inner
-    if origin is tuple:
-        return {"type": "array", "items": _type_schema(get_args(tp)[0])}
-    if origin is dict:
-        return {"type": "object"}
-    if origin is Literal:
-        return {"enum": list(get_args(tp))}
-    if tp is kin.GaitParams:
+_SIMPLE = {bool: "boolean", int: "integer", float: "number", str: "string"}
+
+
+def _node_schema(n: ss.Node) -> dict[str, Any]:
+    if isinstance(n, ss.Nullable):
+        return _nullable(_node_schema(n.inner))
+    if isinstance(n, ss.OneOf):
+        return {"anyOf": [_node_schema(o) for o in n.options]}
+    if isinstance(n, ss.Array):
+        return {"type": "array", "items": _node_schema(n.item)}
+    if isinstance(n, ss.Fixed):
+        items = [_node_schema(o) for o in n.items]
+        return {"type": "array", "prefixItems": items, "minItems": len(items), "maxItems": len(items)}
+    if isinstance(n, ss.Choice):
+        return {"enum": list(n.values)}
+    if isinstance(n, ss.Gait):
         return gait_schema()
-    if isinstance(tp, type) and is_dataclass(tp):
-        return _dataclass_schema(tp)
-    simple = {bool: "boolean", int: "integer", float: "number", str: "string"}
-    if tp in simple:
-        return {"type": simple[tp]}
-    if tp is Any:
-        return {}
-    raise TypeError(f"no JSON schema for State field type {tp!r}")
+    if isinstance(n, ss.Record):
+        return _record_schema(n.cls)
+    if isinstance(n, ss.Scalar):
+        return {"type": _SIMPLE[n.py]}
+    return {}  # Opaque: any JSON
 
 
-def _dataclass_schema(cls: type) -> dict[str, Any]:
-    hints = get_type_hints(cls)
-    props = {f.metadata.get("user", f.name): _type_schema(hints[f.name]) for f in fields(cls)}
+def _record_schema(cls: type) -> dict[str, Any]:
+    props = {spec.user: _node_schema(spec.node) for spec in ss.field_plan(cls)}
     return {"type": "object", "title": cls.__name__, "properties": props, "required": list(props),
             "additionalProperties": False}
 
 
 @functools.cache
-def state_schema() -> dict[str, Any]:
-    """The schema of one ``/state`` message (``user_dict(State)``)."""
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **_dataclass_schema(core_state.State),
+def state_schema(cls: type = core_state.State) -> dict[str, Any]:
+    """The schema of one ``/state`` message (``user_dict(State)``); ``cls``: a variant of the State."""
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **_record_schema(cls),
             "title": "milr.State"}
 
 

@@ -342,7 +342,7 @@ class TrialSeries:
                 j += 1
             gait = self.gaits[int(self.gait_id[i])]
             params = gait_from_user(gait)
-            periodic = params.name != "twisting" and params.omega != 0
+            periodic = kin.get_gait(params.name).wave and params.omega != 0  # Gait.wave: cycles to settle in
             wait = settle_cycles / abs(params.omega) if periodic else settle_s
             settled = int(np.searchsorted(self.t[i:j], self.t[i] + wait - 1e-9)) + i
             out.append(Segment(

@@ -17,6 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import kinematics as kin
 from server.trials import mcapio, safefs
 from server.trials.info import CSV_NAME, HTML_NAME, MCAP_NAME, REPORT_NAME, Segments
 from server.trials.pool import ChildPool, PoolBusyError, PoolClosedError
@@ -147,7 +148,8 @@ def summarize_in_child(folder: Path, *, title: str, tolerance_deg: float | None 
                        pool: ChildPool | None = None) -> dict[str, Any]:
     """:func:`summarize` in a child of ``pool``; a child that fails gives a summary naming why."""
     job = {"job": "report", "folder": str(folder), "title": title,
-           "tolerance_deg": None if tolerance_deg is None else float(tolerance_deg)}
+           "tolerance_deg": None if tolerance_deg is None else float(tolerance_deg),
+           "gaits": list(kin.gaits.loaders())}  # gaits registered at run time, for the child to load
     try:
         return run_job(job, pool=pool or DEFAULT_POOL, timeout_s=FINISH_TIMEOUT_S)
     except JobError as exc:
@@ -164,6 +166,8 @@ def main() -> int:
     job = json.loads(sys.stdin.read())
     folder = Path(job["folder"])
     if job["job"] == "report":
+        for loader in job.get("gaits", ()):
+            kin.gaits.load(loader)  # a gait registered at run time in the parent (kinematics.gaits.register)
         tolerance = job.get("tolerance_deg")
         answer = summarize(folder, title=str(job["title"]),
                            tolerance_deg=None if tolerance is None else float(tolerance))

@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+# The console page's lint, type check and Node tests (package.json); the page itself has no build step.
+NODE_STAMP := node_modules/.installed-stamp
 
 .PHONY: serve test test-unit test-integration test-browser lint typecheck bench browser-deps clean
 
@@ -11,6 +13,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,sim,cluster]'
 	@touch $(STAMP)
+
+$(NODE_STAMP): package.json package-lock.json
+	npm ci --no-audit --no-fund
+	@touch $(NODE_STAMP)
 
 serve: $(STAMP)
 	$(BIN)/milr serve $(ARGS)
@@ -22,7 +28,8 @@ browser-deps:
 # Every tier at once on parallel workers (the browser tests share one of them; see tests/conftest.py).
 WORKERS ?= 3
 
-test: $(STAMP) browser-deps lint typecheck
+test: $(STAMP) $(NODE_STAMP) browser-deps lint typecheck
+	node --test tests/web/
 	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 # One tier alone: unit (no wire, server or browser; under 90 s), integration, browser.
@@ -35,14 +42,18 @@ test-integration: $(STAMP)
 test-browser: $(STAMP) browser-deps
 	$(BIN)/python -m pytest -m browser $(PYTEST_ARGS)
 
-lint: $(STAMP)
+lint: $(STAMP) $(NODE_STAMP)
 	$(BIN)/ruff check .
+	npx eslint web tests/web
 
-typecheck: $(STAMP)
+# mypy, the page's JavaScript against web/state.d.ts, and that file against the State dataclasses.
+typecheck: $(STAMP) $(NODE_STAMP)
 	$(BIN)/mypy
+	npx tsc -p .
+	$(BIN)/python -m server.core.state_ts --check
 
 bench: $(STAMP)
 	@for b in tests/benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache .hypothesis
+	rm -rf $(VENV) node_modules .pytest_cache .ruff_cache .mypy_cache .hypothesis

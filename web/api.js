@@ -3,8 +3,8 @@
 // The access token (non-loopback binds) never appears in a URL the page makes: the server answers the
 // first load of /?token=... with the milr_token cookie (HttpOnly) and a redirect to the same URL
 // without it, and the browser then sends the cookie with every fetch, the /ws socket and the viser
-// iframe. So the page itself needs no token at all.
-sessionStorage.removeItem("milr_token"); // left by an older version of this page
+// iframe. So the page itself needs no token at all. (Nothing here touches the page when loaded: Node
+// tests this module.)
 
 /** A same-origin path as is: kept for callers; the cookie carries the token. */
 export function withToken(path) {
@@ -22,6 +22,11 @@ export function wsUrl(path) {
  * list of a 422 ([{field, message}]), `holder` the lease holder of a 409 on POST /api/lease.
  */
 export class ApiError extends Error {
+  /**
+   * @param {number} status the HTTP status (0: no answer)
+   * @param {string} detail
+   * @param {{errors?: {field: string, message: string}[], holder?: string | null}} [extra]
+   */
   constructor(status, detail, { errors = [], holder = null } = {}) {
     super(detail);
     this.status = status;
@@ -34,8 +39,13 @@ export class ApiError extends Error {
 /**
  * Call the API. `lease` adds X-Lease (ids travel in that header only, never in a URL).
  * Resolves to the parsed JSON body (or null), rejects with ApiError.
+ * @param {string} method
+ * @param {string} path
+ * @param {{body?: unknown, lease?: string | null}} [options]
+ * @returns {Promise<any>}
  */
 export async function api(method, path, { body, lease } = {}) {
+  /** @type {Record<string, string>} */
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";
   if (lease) headers["X-Lease"] = lease;

@@ -2,6 +2,9 @@
 // shows "not observable" and the interval its readings allow, never a number it does not know.
 // Every value is read from the state's `joints` field by field; nothing is derived from the command.
 
+/** @typedef {import("./state").State} State */
+/** @typedef {import("./state").JointsState} JointsState */
+
 export const NOT_OBSERVABLE_HELP =
   "Not observable: both cables of this joint are slack (inside the compliance band), so the spool " +
   "encoders cannot tell its bend. Only the interval the two cable readings allow is known (lo…hi).";
@@ -21,7 +24,11 @@ function num(x, digits) {
   return typeof x === "number" && Number.isFinite(x) ? x.toFixed(digits) : null;
 }
 
-/** One joint's measured bend as shown: {text, title, observable} (observable null: no read yet). */
+/**
+ * One joint's measured bend as shown: {text, title, observable} (observable null: no read yet).
+ * @param {Partial<JointsState>} joints
+ * @param {number} i
+ */
 export function measuredAlpha(joints, i, { estop = false } = {}) {
   const obs = Array.isArray(joints.observable) ? joints.observable[i] : null;
   const alpha = Array.isArray(joints.alpha_meas_deg) ? joints.alpha_meas_deg[i] : null;
@@ -34,14 +41,13 @@ export function measuredAlpha(joints, i, { estop = false } = {}) {
   return { text: `– not observable${range}`, title, observable: false };
 }
 
-/** A per-joint parameter (G as a list) as text: "0 · 0.5 · 1". */
-export function listText(values, digits) {
-  return values.map((v) => (typeof v === "number" && Number.isFinite(v) ? v.toFixed(digits) : "–")).join(" · ");
-}
-
 const COLS = 5;
 
-/** Fill the joints table: joint, α commanded, α measured (or not observable + interval), cables, β. */
+/**
+ * Fill the joints table: joint, α commanded, α measured (or not observable + interval), cables, β.
+ * @param {HTMLTableElement} table
+ * @param {Pick<State, "joints" | "safety">} state
+ */
 export function renderJoints(table, state) {
   const j = state.joints;
   const body = table.tBodies[0];

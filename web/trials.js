@@ -23,7 +23,7 @@ async function fetchPage(before) {
   } catch (err) {
     throw new ApiError(0, `server unreachable (${err.message})`);
   }
-  let data = null;
+  let data;
   try {
     data = await response.json();
   } catch {
@@ -154,6 +154,8 @@ function renderReport(box, info) {
 /**
  * Mount the panel into `root` (an empty element). `lease()` returns the page's lease id or null;
  * call the returned `leaseChanged()` whenever it changes, so Start and Stop follow it at once.
+ * @param {HTMLElement} root
+ * @param {{lease: () => string | null, log?: (kind: string, text: string) => void}} options
  */
 export function mountTrials(root, { lease, log = () => {} }) {
   const ids = (s) => `trial-${s}`;

@@ -186,9 +186,16 @@ def field_plan(cls: type) -> tuple[FieldSpec, ...]:
     if not (isinstance(cls, type) and is_dataclass(cls)):
         raise TypeError(f"{cls!r} is not a dataclass")
     hints = typing.get_type_hints(cls)
+
+    def typed(name: str) -> Node:
+        try:
+            return node(hints[name])
+        except TypeError as e:
+            raise TypeError(f"{cls.__name__}.{name}: {e}") from e
+
     return tuple(
         FieldSpec(attr=f.name, user=f.metadata.get("user", f.name), scale=f.metadata.get("scale"),
-                  hint=hints[f.name], node=node(hints[f.name]), doc=f.metadata.get("doc", ""),
+                  hint=hints[f.name], node=typed(f.name), doc=f.metadata.get("doc", ""),
                   required=f.default is MISSING and f.default_factory is MISSING, csv=f.metadata.get("csv"))
         for f in fields(cls)
     )

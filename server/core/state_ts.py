@@ -1,10 +1,10 @@
 """TypeScript declarations of the State JSON the console page receives (``GET /api/state`` and ``/ws``).
 
-Generated from the :mod:`server.core.state` dataclasses the way :func:`server.core.state.user_dict`
-writes them: each field under its ``user`` name (``alpha_cmd_deg``, ``lateness_p50_ms``), tuples as
-arrays, None as null, the gait through the bounds table. The output is checked in as ``web/state.d.ts``;
-the page's JSDoc reads its types from there, so ``npx tsc -p .`` fails when a field the page reads is
-renamed here. Nothing of it runs in the browser.
+Generated from the State's one field plan (:func:`server.core.state_schema.field_plan`), the way
+:func:`server.core.state.user_dict` writes them: each field under its ``user`` name
+(``alpha_cmd_deg``, ``lateness_p50_ms``), tuples as arrays, None as null, the gait through the bounds
+table. The output is checked in as ``web/state.d.ts``; the page's JSDoc reads its types from there, so
+``npx tsc -p .`` fails when a field the page reads is renamed here. Nothing of it runs in the browser.
 
     python -m server.core.state_ts --write   # regenerate web/state.d.ts
     python -m server.core.state_ts --check   # exit 1, naming the difference, when the file is stale
@@ -17,14 +17,12 @@ import difflib
 import inspect
 import json
 import sys
-import types
 from collections.abc import Sequence
-from dataclasses import fields, is_dataclass
+from dataclasses import is_dataclass
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
-import kinematics as kin
 from server.core import state as core_state
+from server.core import state_schema as schema
 from server.core.bounds import GAIT_NAMES, GAIT_OPTIONS, PARAM_BOUNDS
 
 DEFAULT_PATH = Path(__file__).resolve().parents[2] / "web" / "state.d.ts"
@@ -48,41 +46,36 @@ def _first_line(cls: type) -> str:
 
 
 class _Writer:
-    """Collects one interface per dataclass reached from the root, in the order they are first met."""
+    """Collects one interface per dataclass reached from the root, in the order they are first met. The
+    fields and their JSON types come from the State's one field plan (``server.core.state_schema``)."""
 
     def __init__(self) -> None:
         self.blocks: dict[str, str] = {}
         self._classes: dict[str, type] = {}
 
-    def type_of(self, tp: Any, *, where: str) -> str:
-        origin = get_origin(tp)
-        if origin in (Union, types.UnionType):
-            args = get_args(tp)
-            parts = [self.type_of(a, where=where) for a in args if a is not type(None)]
-            if type(None) in args:
-                parts.append("null")
-            return " | ".join(dict.fromkeys(parts))
-        if origin is tuple:
-            args = get_args(tp)
-            if len(args) == 2 and args[1] is Ellipsis:
-                inner = self.type_of(args[0], where=where)
-                return f"({inner})[]" if " | " in inner else f"{inner}[]"
-            return "[" + ", ".join(self.type_of(a, where=where) for a in args) + "]"
-        if origin is Literal:
-            return " | ".join(json.dumps(v) for v in get_args(tp))
-        if origin is dict:
-            return "Record<string, unknown>"
-        if tp is kin.GaitParams:
+    def type_of(self, n: schema.Node, *, where: str) -> str:
+        if isinstance(n, schema.Nullable):
+            return " | ".join(dict.fromkeys([*self.type_of(n.inner, where=where).split(" | "), "null"]))
+        if isinstance(n, schema.OneOf):
+            return " | ".join(dict.fromkeys(self.type_of(o, where=where) for o in n.options))
+        if isinstance(n, schema.Array):
+            inner = self.type_of(n.item, where=where)
+            return f"({inner})[]" if " | " in inner else f"{inner}[]"
+        if isinstance(n, schema.Fixed):
+            return "[" + ", ".join(self.type_of(o, where=where) for o in n.items) + "]"
+        if isinstance(n, schema.Choice):
+            return " | ".join(json.dumps(v) for v in n.values)
+        if isinstance(n, schema.Gait):
             self._gait()
             return _GAIT
-        if isinstance(tp, type) and is_dataclass(tp):
-            self.dataclass(tp)
-            return tp.__name__
-        if tp in _SIMPLE:
-            return _SIMPLE[tp]
-        if tp is Any:
+        if isinstance(n, schema.Record):
+            self.dataclass(n.cls)
+            return n.cls.__name__
+        if isinstance(n, schema.Scalar) and n.py in _SIMPLE:
+            return _SIMPLE[n.py]
+        if isinstance(n, schema.Opaque):
             return "unknown"
-        raise TypeError(f"{where}: no TypeScript type for the State field type {tp!r}")
+        raise TypeError(f"{where}: no TypeScript type for the State field type {n!r}")
 
     def dataclass(self, cls: type) -> None:
         name = cls.__name__
@@ -93,12 +86,10 @@ class _Writer:
             return
         self._classes[name] = cls
         self.blocks[name] = ""  # reserved: the order is the order of first use
-        hints = get_type_hints(cls)
         lines = [f"/** {cls.__module__}.{cls.__qualname__}: {_first_line(cls)} */",
                  f"export interface {name} {{"]
-        for f in fields(cls):
-            user = f.metadata.get("user", f.name)
-            lines.append(f"  {user}: {self.type_of(hints[f.name], where=f'{name}.{user}')};")
+        for spec in schema.field_plan(cls):
+            lines.append(f"  {spec.user}: {self.type_of(spec.node, where=f'{name}.{spec.user}')};")
         lines.append("}")
         self.blocks[name] = "\n".join(lines)
 

@@ -58,7 +58,9 @@ def test_transition_respects_limits_and_lands_exactly(
     a0, b0 = tr.sample(0.0)
     np.testing.assert_array_equal(a0, alpha)
     np.testing.assert_array_equal(b0, beta)
-    if tr.duration == 0:
+    if tr.duration < 1e-9:
+        # A move of a few subnormal radians (hypothesis finds 5e-324) lasts a subnormal time: 4001 samples
+        # of it share their times, so finite differences are 0/0. It landed exactly, checked above.
         return
     t, a, b = _dense(tr)
     # finite differences of the samples, not the planner's own velocity()

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Literal
 
-Backend = Literal["emulator", "dynamixel", "sim"]
+Backend = Literal["emulator", "dynamixel", "sim", "fake"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -47,6 +47,11 @@ BACKENDS: Mapping[str, BackendTraits] = MappingProxyType({
     "sim": BackendTraits(
         name="sim", summary="the MuJoCo physics twin", real_hardware=False, world_truth=True, arenas=True,
         faster_than_real_time=True, lockstep_setting=False, seeded=True),
+    # For tests only: not on the command line. Its lockstep is the ``lockstep`` setting, like the
+    # emulator's (it does not read sim.speed, so it is not faster_than_real_time in that field's sense).
+    "fake": BackendTraits(
+        name="fake", summary="the in-memory fake robot (tests only)", real_hardware=False, world_truth=False,
+        arenas=False, faster_than_real_time=False, lockstep_setting=True, seeded=False),
 })
 """Backend name -> its traits, in the order ``--backend`` lists them."""
 

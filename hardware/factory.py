@@ -7,7 +7,9 @@ emulated robot lies straight, planes aligned), and drives it through the very sa
 dynamixel-sdk code as the real robot. ``backend="dynamixel"`` opens a real
 U2D2 and refuses to run without calibration zeros in the config. ``backend="sim"`` is the MuJoCo twin
 (``hardware.sim``, the ``sim`` extra): cables, slack and obstacles are physical, and every read carries the
-ground truth (:class:`~hardware.interface.WorldTruth`).
+ground truth (:class:`~hardware.interface.WorldTruth`). ``backend="fake"`` is the in-memory
+:class:`~hardware.fake.FakeRobot`, for tests of the core and the API that do not need the wire
+(:func:`make_fake_robot`).
 """
 
 from __future__ import annotations
@@ -69,6 +71,15 @@ def make_sim_robot(config: RobotConfig, *, arena: Arena = FLAT, speed: float = 1
     return SimRobot(config, arena=arena, speed=speed, seed=seed)
 
 
+def make_fake_robot(config: RobotConfig, *, lockstep_s: float | None = None) -> Robot:
+    """The in-memory fake robot (tests only), calibrated where it starts (straight, planes aligned).
+    ``lockstep_s``: the gait period; its time then moves exactly that much at each read and stands still
+    in between, so a loop in lockstep (``time_scale`` math.inf) runs as fast as the machine goes."""
+    from hardware.fake import FakeRobot
+
+    return FakeRobot(config, lockstep_s=lockstep_s)
+
+
 def make_robot(
     *,
     backend: Backend,
@@ -96,8 +107,10 @@ def make_robot(
         return MilrRobot(config, device=device, baud=baud)
     if backend == "sim":
         raise ValueError("backend: the sim backend is made by make_sim_robot (its options differ)")
+    if backend == "fake":
+        raise ValueError("backend: the fake backend is made by make_fake_robot (it is no MilrRobot)")
     if backend != "emulator":
-        raise ValueError(f"backend: must be 'emulator', 'dynamixel' or 'sim', got {backend!r}")
+        raise ValueError(f"backend: must be 'emulator', 'dynamixel', 'sim' or 'fake', got {backend!r}")
     if lockstep_s is not None:
         if process or pacing:
             raise ValueError("lockstep: the emulator runs in lockstep only in this process and unpaced "

@@ -30,7 +30,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from hardware.errors import HardwareError
-from hardware.factory import make_robot, make_sim_robot
+from hardware.factory import make_fake_robot, make_robot, make_sim_robot
 from hardware.interface import Robot
 from hardware.os_thread import freeze_startup_heap, prompt_gil_handoff, request_nice
 from server.api import create_app, web_dir
@@ -134,6 +134,11 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
                            process=settings.emulator_process, lockstep_s=lockstep_s)
         if settings.lockstep:
             time_scale = math.inf  # the loop never waits; the emulator's clock moves one period a tick
+    elif settings.backend == "fake":  # tests only: the in-memory robot (hardware/fake.py)
+        lockstep_s = 1.0 / settings.controller.rate_hz if settings.lockstep else None
+        robot = make_fake_robot(robot_cfg, lockstep_s=lockstep_s)
+        if settings.lockstep:
+            time_scale = math.inf
     elif settings.backend == "sim":
         sim = settings.sim
         robot = make_sim_robot(robot_cfg, arena=sim.arena, speed=sim.speed, seed=sim.seed,

@@ -1,12 +1,14 @@
-"""Shared fixtures: a controller on the real emulator backend, the app through TestClient or a
-live uvicorn on a free port, and polling helpers (no wall-clock assertions anywhere)."""
+"""Shared fixtures: a controller on the real emulator backend (or on the in-memory fake robot, for tests
+whose subject is the core or the API), the app through TestClient or a live uvicorn on a free port, and
+polling helpers (no wall-clock assertions anywhere)."""
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
+from types import MappingProxyType
 from typing import Any
 
 import pytest
@@ -90,8 +92,9 @@ def emulator_controller(**overrides: Any) -> Iterator[Any]:
     """A started Controller on the emulator backend (the real MilrRobot, dynamixel-sdk and Protocol 2.0
     emulator on a pty), with its app, built by ``server.app.build`` like ``milr serve``; stopped and closed
     afterwards. ``token`` turns auth on; every other keyword is a settings override (``deadman_s``,
-    ``rate_hz``, ``pacing``, ``config_path``, any controller setting). The emulator runs in this process
-    (``emulator_process=False``) so that tests can inject faults through ``robot.emulator``.
+    ``rate_hz``, ``pacing``, ``config_path``, any controller setting; ``backend="fake"`` is
+    :func:`fake_controller`). The emulator runs in this process (``emulator_process=False``) so that tests
+    can inject faults through ``robot.emulator``.
 
     The emulator answers at once (``pacing=False``) unless asked: paced replies need several wake-ups of
     the emulator thread per exchange, and on a loaded 2-core box those wake-ups can starve past any
@@ -127,13 +130,29 @@ def emulator_controller(**overrides: Any) -> Iterator[Any]:
             Path(tmp.name).unlink()
 
 
-@pytest.fixture
-def make_controller() -> Iterator[Callable[..., tuple[Any, Any]]]:
-    """Factory fixture: ``controller, app = make_controller(deadman_s=0.3, ...)``; all torn down."""
+@contextmanager
+def fake_controller(**overrides: Any) -> Iterator[Any]:
+    """:func:`emulator_controller` on the in-memory fake robot (``hardware.fake.FakeRobot``): the same
+    ``server.app.build``, Controller, gait thread and app, with no pty, emulator thread or SDK under them.
+    For tests whose subject is the core or the API; faults go in through ``controller.robot.faults``.
+    ``lockstep=True`` runs the loop as fast as the machine goes (the fake's time moves one period a tick)."""
+    with emulator_controller(**{"backend": "fake", **overrides}) as pair:
+        yield pair
+
+
+FAKE: Mapping[str, Any] = MappingProxyType({"backend": "fake"})
+"""Controller overrides for the in-memory fake robot, on the wall clock."""
+FAKE_LOCKSTEP: Mapping[str, Any] = MappingProxyType({"backend": "fake", "lockstep": True})
+"""... and in lockstep: the fake's time moves one gait period a tick and the loop never waits, so motion
+that takes seconds of robot time takes a fraction of one. Wall-clock rules (deadman, lease staleness,
+retry delays) stay in wall time, as on the emulator in lockstep."""
+
+
+def _controller_factory(defaults: Mapping[str, Any]) -> Iterator[Callable[..., tuple[Any, Any]]]:
     stack: list[Any] = []
 
     def make(**overrides: Any) -> tuple[Any, Any]:
-        cm = emulator_controller(**overrides)
+        cm = emulator_controller(**{**defaults, **overrides})
         pair = cm.__enter__()
         stack.append(cm)
         return pair
@@ -144,6 +163,26 @@ def make_controller() -> Iterator[Callable[..., tuple[Any, Any]]]:
 
 
 @pytest.fixture
+def controller_defaults() -> Mapping[str, Any]:
+    """Overrides under every controller :func:`make_controller` (so ``controller_app`` and ``client``)
+    builds: none, the emulator. A module whose subject is the core or the API overrides this fixture to
+    return :data:`FAKE` or :data:`FAKE_LOCKSTEP`."""
+    return {}
+
+
+@pytest.fixture
+def make_controller(controller_defaults: Mapping[str, Any]) -> Iterator[Callable[..., tuple[Any, Any]]]:
+    """Factory fixture: ``controller, app = make_controller(deadman_s=0.3, ...)``; all torn down."""
+    yield from _controller_factory(controller_defaults)
+
+
+@pytest.fixture
+def make_fake_controller() -> Iterator[Callable[..., tuple[Any, Any]]]:
+    """:func:`make_controller` on the fake robot (wall clock; pass ``lockstep=True`` for lockstep)."""
+    yield from _controller_factory(FAKE)
+
+
+@pytest.fixture
 def controller_app(make_controller: Callable[..., tuple[Any, Any]]) -> tuple[Any, Any]:
     """Controller + app with the deadman off (scripted use)."""
     return make_controller()
@@ -151,7 +190,7 @@ def controller_app(make_controller: Callable[..., tuple[Any, Any]]) -> tuple[Any
 
 @pytest.fixture
 def client(controller_app: tuple[Any, Any]) -> Iterator[Any]:
-    """A TestClient (lifespan on) over the emulator-backed app."""
+    """A TestClient (lifespan on) over the app (on the emulator unless ``controller_defaults`` says)."""
     from fastapi.testclient import TestClient
 
     _, app = controller_app

@@ -1,10 +1,13 @@
-"""The API end to end: TestClient over the app over the Controller over make_robot("emulator")
-(real MilrRobot + dynamixel-sdk + Protocol 2.0 emulator on a pty). No mocks."""
+"""The API end to end: TestClient over the app over the Controller over the in-memory fake robot
+(``hardware.fake.FakeRobot``: its motors follow their goals at the datasheet speed, so a Run that moves
+nothing, or moves it wrong, still fails here). The wire under the same app is tests/test_robot_emulator.py's
+and the fault matrix's subject. No mocks of the core or the app."""
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -15,9 +18,15 @@ from fastapi.testclient import TestClient
 import kinematics as kin
 from server.api.auth import SESSION_COOKIE
 from server.core.bounds import PARAM_BOUNDS
-from tests.conftest import take_lease, wait_mode, wait_until
+from tests.conftest import FAKE, take_lease, wait_mode, wait_until
 
 pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def controller_defaults() -> Mapping[str, Any]:
+    """Every controller here (``client``, ``controller_app``, ``make_controller``) is on the fake robot."""
+    return FAKE
 
 DEG = math.pi / 180
 
@@ -46,7 +55,7 @@ def _settled(client: TestClient, gait: str) -> dict[str, Any]:
 
 def test_health(client: TestClient) -> None:
     r = client.get("/api/health")
-    assert r.status_code == 200 and r.json() == {"status": "ok", "backend": "emulator"}
+    assert r.status_code == 200 and r.json() == {"status": "ok", "backend": "fake"}
 
 
 def test_state_has_every_documented_field(client: TestClient) -> None:
@@ -67,7 +76,7 @@ def test_state_has_every_documented_field(client: TestClient) -> None:
     assert {"rate_hz", "lateness_p50_ms", "lateness_p99_ms", "overruns"} <= set(s["loop"])
     assert s["faults"] == [] and s["lease"] is None and s["world"] is None
     assert isinstance(s["t"], float) and isinstance(s["tick"], int)
-    # The emulated robot starts straight with its planes aligned; the server measures that.
+    # The fake robot starts straight with its planes aligned; the server measures that.
     assert np.allclose(s["joints"]["alpha_meas_deg"], 0.0, atol=1.0)
     assert np.allclose(s["joints"]["beta_meas_deg"], 0.0, atol=1.0)
 
@@ -102,8 +111,8 @@ def test_every_gait_runs_and_commands_the_paper_angles(client: TestClient, gait:
     left, right = kin.compliant_cable_lengths(alpha, kin.gait_amplitudes(gait, p), p.G, kin.RobotGeometry())
     assert np.allclose(s["joints"]["cable_left_cmd_mm"], left * 1e3, atol=1e-6)
     assert np.allclose(s["joints"]["cable_right_cmd_mm"], right * 1e3, atol=1e-6)
-    # The emulated robot follows: measured within the paper's +-5 deg criterion (polled, since
-    # a read taken while the loaded box starved the emulator can lag a little).
+    # The robot follows: measured within the paper's +-5 deg criterion (polled, since a read taken
+    # while the loaded box starved the gait thread can lag a little).
     errors: list[tuple[float, float]] = []
 
     def tracking() -> bool:

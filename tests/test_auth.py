@@ -10,7 +10,7 @@ import websockets.sync.client as ws_client
 from websockets.exceptions import InvalidStatus
 
 from server.api.auth import SESSION_COOKIE, is_loopback, scope_parts, token_ok
-from tests.conftest import emulator_controller, live_server, wait_until
+from tests.conftest import fake_controller, live_server, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -46,7 +46,7 @@ def test_a_malformed_cookie_header_carries_no_token_but_the_header_still_counts(
 
 @pytest.fixture(scope="module")
 def secured() -> str:
-    with emulator_controller(token=TOKEN) as (_, app), live_server(app, host="0.0.0.0") as base:
+    with fake_controller(token=TOKEN) as (_, app), live_server(app, host="0.0.0.0") as base:
         yield base
 
 
@@ -102,6 +102,6 @@ def test_websocket_needs_the_token(secured: str) -> None:
 
 
 def test_loopback_bind_needs_no_token() -> None:
-    with emulator_controller(token=None) as (_, app), live_server(app, host="127.0.0.1") as base:
+    with fake_controller(token=None) as (_, app), live_server(app, host="127.0.0.1") as base:
         r = wait_until(lambda: (x := httpx.get(f"{base}/api/health")).status_code == 200 and x)
         assert r.json()["status"] == "ok"

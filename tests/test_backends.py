@@ -25,15 +25,16 @@ def _context(backend: str) -> Context:
 
 
 def test_each_backend_declares_its_traits() -> None:
-    assert tuple(BACKENDS) == ("emulator", "dynamixel", "sim")
+    assert tuple(BACKENDS) == ("emulator", "dynamixel", "sim", "fake")
     assert with_trait("real_hardware") == ("dynamixel",)
     assert with_trait("arenas") == with_trait("world_truth") == with_trait("seeded") == ("sim",)
-    assert with_trait("lockstep_setting") == ("emulator",)
+    assert with_trait("lockstep_setting") == ("emulator", "fake")
     assert all(t.name == name for name, t in BACKENDS.items())
 
 
 def test_an_unknown_backend_is_refused_naming_the_known_ones() -> None:
-    with pytest.raises(ValueError, match="backend must be one of emulator, dynamixel, sim, got 'mujoco'"):
+    with pytest.raises(ValueError,
+                       match="backend must be one of emulator, dynamixel, sim, fake, got 'mujoco'"):
         traits("mujoco")
 
 

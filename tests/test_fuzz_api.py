@@ -1,4 +1,4 @@
-"""schemathesis against the live OpenAPI schema of an emulator-backed console, every endpoint.
+"""schemathesis against the live OpenAPI schema of a console on the fake robot, every endpoint.
 
 Two runs, each on its own console served by a real uvicorn (so header and body parsing are uvicorn's,
 as under ``milr serve``):
@@ -6,7 +6,7 @@ as under ``milr serve``):
 - **without a lease**: nobody holds a valid lease id, so every motion command must be refused; stop and
   e-stop (no lease needed) and taking the lease may be accepted.
 - **with the lease**: every request carries the holder's ``X-Lease``, so the fuzzer reaches the core's
-  value checks and the commands it accepts really move the emulated robot.
+  value checks and the commands it accepts really move the (fake) robot.
 
 In both: no 5xx, no hang (each request has a timeout), and a 4xx leaves the state's gait, morphology,
 motion, safety and last command as they were. A command the gait thread applies at the next tick would
@@ -30,7 +30,7 @@ from schemathesis import GenerationMode
 from server.core import Controller
 from server.core.commands import Reset, Run, Stop
 from server.core.state import State
-from tests.conftest import emulator_controller, live_server, wait_until
+from tests.conftest import fake_controller, live_server, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -153,7 +153,7 @@ def check_call(fuzzed: Fuzzed, case: Any, *, leased: bool) -> Any:
 @pytest.fixture(scope="class")
 def fuzzed() -> Iterator[Fuzzed]:
     """A console of its own per run (the runs leave the robot latched, faulted or holding a lease)."""
-    with emulator_controller() as (controller, app), live_server(app) as url:
+    with fake_controller() as (controller, app), live_server(app) as url:
         yield Fuzzed(controller=controller, url=url)
 
 

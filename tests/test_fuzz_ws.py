@@ -21,7 +21,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
 from server.api.routes.ws import MAX_MESSAGE_BYTES
-from tests.conftest import emulator_controller, live_server
+from tests.conftest import fake_controller, live_server
 
 pytestmark = pytest.mark.integration
 
@@ -85,7 +85,7 @@ class Served:
 def served() -> Iterator[Served]:
     records = Records()
     loggers = [logging.getLogger(name) for name in Records.LOGGERS]
-    with emulator_controller() as (_controller, app), live_server(app) as base:
+    with fake_controller() as (_controller, app), live_server(app) as base:
         # Only now: uvicorn's start-up (dictConfig) replaces the handlers of its own loggers.
         for logger in loggers:
             logger.addHandler(records)

@@ -16,7 +16,7 @@ import websockets.sync.client as ws_client
 from websockets.exceptions import ConnectionClosed
 
 from server.api.guard import BODY_TIMEOUT_S, MAX_BODY_BYTES
-from tests.conftest import emulator_controller, live_server, wait_until
+from tests.conftest import fake_controller, live_server, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -38,7 +38,7 @@ def served() -> Iterator[tuple[Any, str, _Records]]:
     for lg in loggers:
         lg.addHandler(records)
     try:
-        with emulator_controller() as (controller, app), live_server(app) as base:
+        with fake_controller() as (controller, app), live_server(app) as base:
             yield controller, base, records
     finally:
         for lg in loggers:

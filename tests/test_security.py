@@ -15,7 +15,7 @@ import websockets.sync.client as ws_client
 from websockets.exceptions import InvalidStatus
 
 from server.api.guard import host_name, normalise_origin
-from tests.conftest import emulator_controller, live_server, take_lease
+from tests.conftest import fake_controller, live_server, take_lease
 
 pytestmark = pytest.mark.integration
 
@@ -45,7 +45,7 @@ def test_host_name(host: str, name: str | None) -> None:
 @pytest.fixture(scope="module")
 def loopback() -> Iterator[tuple[Any, str]]:
     """A console on the default loopback bind (no token), allowing one extra origin."""
-    with (emulator_controller(**{"server.allowed_origins": ["https://robot.lab"]}) as (controller, app),
+    with (fake_controller(**{"server.allowed_origins": ["https://robot.lab"]}) as (controller, app),
           live_server(app) as base):
         yield controller, base
 
@@ -148,7 +148,7 @@ def test_docs_and_redoc_load_with_no_network(loopback: tuple[Any, str]) -> None:
 
 @pytest.fixture(scope="module")
 def secured() -> Iterator[str]:
-    with (emulator_controller(token=TOKEN, **{"server.host": "0.0.0.0"}) as (_, app),
+    with (fake_controller(token=TOKEN, **{"server.host": "0.0.0.0"}) as (_, app),
           live_server(app, host="0.0.0.0") as base):
         yield base
 

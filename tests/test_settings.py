@@ -194,7 +194,8 @@ def test_the_dynamixel_backend_needs_a_device() -> None:
     s = load_settings(flags={"backend": "dynamixel", "device": "/dev/ttyUSB0"})
     assert (s.backend, s.device) == ("dynamixel", "/dev/ttyUSB0")
     assert s.sources["backend"] == "flag --backend" and s.sources["device"] == "flag --device"
-    with pytest.raises(ValueError, match="backend must be one of emulator, dynamixel, sim, got 'mujoco'"):
+    with pytest.raises(ValueError,
+                       match="backend must be one of emulator, dynamixel, sim, fake, got 'mujoco'"):
         Settings(backend="mujoco")  # type: ignore[arg-type]
 
 

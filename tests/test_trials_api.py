@@ -1,4 +1,4 @@
-"""The trial routes end to end on a live uvicorn over the emulator-backed console: the lease, the body
+"""The trial routes end to end on a live uvicorn over the fake-robot console: the lease, the body
 checks, the list, the report and the downloads with their content types and headers; ids and paths
 that try to leave the data directory are refused; the token, the Origin check and the body bound hold
 for these routes as for every other."""
@@ -16,7 +16,7 @@ import httpx
 import pytest
 from mcap.reader import make_reader
 
-from tests.conftest import emulator_controller, live_server, take_lease, wait_until
+from tests.conftest import fake_controller, live_server, take_lease, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -26,7 +26,7 @@ ID = re.compile(r"[0-9]{8}T[0-9]{6}Z-[a-z0-9-]{1,40}")
 @pytest.fixture
 def served(tmp_path: Path) -> Iterator[tuple[httpx.Client, Path]]:
     data = tmp_path / "trials"
-    with emulator_controller(**{"server.data_dir": data}) as (_, app), live_server(app) as url, \
+    with fake_controller(**{"server.data_dir": data}) as (_, app), live_server(app) as url, \
             httpx.Client(base_url=url, timeout=30) as client:
         yield client, data
 
@@ -135,7 +135,7 @@ def test_ids_and_paths_that_leave_the_data_dir_are_refused(served: tuple[httpx.C
 def test_the_token_the_origin_check_and_the_body_bound_cover_the_trial_routes(tmp_path: Path) -> None:
     token = "t0ken-for-the-test"
     auth = {"X-Token": token}
-    with emulator_controller(token=token, **{"server.data_dir": tmp_path / "trials"}) as (_, app), \
+    with fake_controller(token=token, **{"server.data_dir": tmp_path / "trials"}) as (_, app), \
             live_server(app) as url, httpx.Client(base_url=url, timeout=30, headers=auth) as http:
         assert httpx.get(f"{url}/api/trials").status_code == 401
         lease = take_lease(http)
@@ -159,7 +159,7 @@ def test_a_repeated_listing_is_served_from_its_encoding_until_an_entry_changes(t
     from tests.trial_fixtures import make_data_dir
 
     ids = make_data_dir(tmp_path, 3)
-    with emulator_controller(**{"server.data_dir": tmp_path}) as (_c, app), live_server(app) as url, \
+    with fake_controller(**{"server.data_dir": tmp_path}) as (_c, app), live_server(app) as url, \
             httpx.Client(base_url=url) as http:
         store: TrialStore = app.state.trial_store
         first = http.get("/api/trials").json()

@@ -15,7 +15,7 @@ from server.core.commands import Run
 from server.trials import pool as pool_module
 from server.trials.store import REPORT_NAME
 from server.trials.summary import summarize, summarize_in_child
-from tests.conftest import emulator_controller, wait_until
+from tests.conftest import fake_controller, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.integration
 @pytest.fixture
 def recorded(tmp_path: Path) -> Iterator[tuple[Any, Any, Path]]:
     """A short recorded trial (a running gait), its TrialInfo and its folder."""
-    with emulator_controller(**{"server.data_dir": tmp_path / "trials"}) as (controller, app):
+    with fake_controller(**{"server.data_dir": tmp_path / "trials"}) as (controller, app):
         recorder, store = app.state.trial_recorder, app.state.trial_store
         lease = controller.acquire_lease("tester").lease_id
         recorder.start("finish", source="script")

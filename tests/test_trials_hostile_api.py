@@ -1,4 +1,4 @@
-"""Hostile trials input through the real app on a live uvicorn over the emulator-backed console: a data
+"""Hostile trials input through the real app on a live uvicorn over the fake-robot console: a data
 directory full of damaged and planted entries still lets the console start and list; text that is not
 valid Unicode is a 422 naming the field (a documented error on ``/ws``) and makes nothing; 5000 trials
 are paged; the CSV is refused to a foreign page and its cells are neutralised; a stop whose report is cut
@@ -21,14 +21,14 @@ import websockets
 from server.core.commands import Run
 from server.trials.store import CSV_NAME, MCAP_NAME, META_NAME
 from tests import trial_fixtures as fx
-from tests.conftest import emulator_controller, live_server, take_lease, wait_until
+from tests.conftest import fake_controller, live_server, take_lease, wait_until
 
 pytestmark = pytest.mark.integration
 
 
 @contextmanager
 def served(data: Path, **overrides: Any) -> Iterator[tuple[httpx.Client, Any, str]]:
-    with emulator_controller(**{"server.data_dir": data, **overrides}) as (_, app), \
+    with fake_controller(**{"server.data_dir": data, **overrides}) as (_, app), \
             live_server(app) as url, httpx.Client(base_url=url, timeout=60) as client:
         yield client, app, url
 

@@ -85,8 +85,10 @@ def test_a_blown_up_world_is_a_named_fault_and_reconnect_then_reset_recover_it()
         bend2 = robot.model.joint("bend2").dofadr[0]
         blown: list[bool] = []
 
-        def blow_up(_state: object) -> None:  # on the gait thread, between ticks: no race with the stepping
-            if not blown:
+        def blow_up(state: Any) -> None:  # on the gait thread, between ticks: no race with the stepping
+            # Not before 1 s of physics: the rebuilt world's clock, read a few ticks after the reconnect,
+            # must be behind the broken one's even when a loaded machine takes a while to answer.
+            if not blown and state.world is not None and state.world.sim_time_s >= 1.0:
                 robot.data.qvel[bend2] = 5e3  # rad/s: what a step that blows up produces
                 blown.append(True)
 

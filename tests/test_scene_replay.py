@@ -389,12 +389,21 @@ def test_list_trials_finds_the_recordings_of_the_data_dir(
     assert list_trials(tmp_path) == []
 
 
-def test_milr_replay_serves_the_view_and_ctrl_c_exits_0(recorded: tuple[Path, list[dict[str, Any]]]) -> None:
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("inherited", ["default", "ignored"])
+def test_milr_replay_serves_the_view_and_ctrl_c_exits_0(recorded: tuple[Path, list[dict[str, Any]]],
+                                                       inherited: str) -> None:
+    """Ctrl-C stops it, also when it inherits SIGINT ignored (a script's background job does): Python then
+    raises no KeyboardInterrupt, so the replay handles the signal itself."""
     code = ("import sys; from pathlib import Path; from server.scene.replay import serve_replay; "
             "sys.exit(serve_replay(Path(sys.argv[1]), host='127.0.0.1', port=0))")
     proc = subprocess.Popen([sys.executable, "-c", code, str(recorded[0])], cwd=ROOT, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+                            env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            preexec_fn=_ignore_sigint if inherited == "ignored" else None)
     try:
         assert proc.stdout is not None
         lines = [proc.stdout.readline() for _ in range(2)]
@@ -408,7 +417,13 @@ def test_milr_replay_serves_the_view_and_ctrl_c_exits_0(recorded: tuple[Path, li
         finally:
             client.close()
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
+        try:
+            out, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+            raise AssertionError(f"milr replay did not stop within 20 s of SIGINT; stdout {out!r}, "
+                                 f"stderr {err[-3000:]!r}") from None
     finally:
         if proc.poll() is None:
             proc.kill()

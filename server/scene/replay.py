@@ -83,17 +83,18 @@ def serve_replay(path: Path, *, host: str = "127.0.0.1", port: int = DEFAULT_POR
         print(f"milr replay: cannot serve on {host}:{port}: {exc}", file=sys.stderr)
         return 2
     done = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
+    # Both signals explicitly, as milr serve does: a SIGINT disposition inherited as "ignored" (a script's
+    # background job, a parent that ignores Ctrl-C) must not leave a replay that Ctrl-C cannot stop.
+    previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     print(f"milr replay: {path}: {recording.duration_s:.1f} s, {len(recording)} frames "
           f"({recording.states_read} states)", flush=True)
     print(f"milr replay: open {scene.url}  (Ctrl-C to quit)", flush=True)
     try:
         while not done.wait(0.2):
             pass
-    except KeyboardInterrupt:
-        pass  # Ctrl-C is how the user quits: a normal exit
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         scene.stop()
     print("milr replay: stopped", flush=True)
     return 0

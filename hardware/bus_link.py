@@ -36,8 +36,15 @@ if TYPE_CHECKING:
 DRAIN_QUIET_MAX_MS = 10.0
 """After a failed exchange, bytes are dropped until the line has been quiet this long (or the margin)."""
 DRAIN_MAX_S = 0.2
-"""The most time spent dropping late bytes after a failed exchange, s (a reply is under a millisecond of
-wire time; 200 ms of steady bytes is a line that will not go quiet)."""
+"""After a failed exchange, late bytes still arriving after this long, s, and more of them than
+DRAIN_LATE_BYTES, are a line that will not go quiet (a reply is under a millisecond of wire time)."""
+DRAIN_LATE_BYTES = 4096
+"""More bytes than any replies a failed exchange can still owe: the robot's largest, a Sync Read of its 15
+motors, is under 500 bytes. A line that only owed late replies may trickle them past DRAIN_MAX_S when the
+sender is starved of CPU (the emulator on a loaded host); a babbling one sends far more (25 kB in 0.2 s at
+1 Mbps)."""
+DRAIN_HARD_MAX_S = 1.0
+"""The most time spent dropping late bytes, however few, s: then it is a fault whatever the count."""
 
 _T = TypeVar("_T")
 
@@ -125,16 +132,18 @@ class BusLink:
         """After a failed exchange, let late replies arrive and drop them, so they cannot pass for fresh.
 
         Bounded: a line that never goes quiet (a babbling adapter or a servo stuck sending) is a
-        communication fault after DRAIN_MAX_S, not a gait thread that never comes back."""
+        communication fault after DRAIN_MAX_S (after DRAIN_HARD_MAX_S if it sends no more than late replies
+        could be), not a gait thread that never comes back."""
         quiet_ms = min(self.port.extra_latency_ms(), DRAIN_QUIET_MAX_MS)
-        deadline = time.monotonic() + DRAIN_MAX_S
+        start = time.monotonic()
         dropped = 0
         self.port.setPacketTimeoutMillis(quiet_ms)
         while chunk := self.port.readPort(4096):
             dropped += len(chunk)
-            if time.monotonic() > deadline:
+            elapsed = time.monotonic() - start
+            if (elapsed > DRAIN_MAX_S and dropped > DRAIN_LATE_BYTES) or elapsed > DRAIN_HARD_MAX_S:
                 self.port.clearPort()
-                raise CommError(f"the bus never went quiet: {dropped} bytes arrived in {DRAIN_MAX_S:g} s "
+                raise CommError(f"the bus never went quiet: {dropped} bytes arrived in {elapsed:.2f} s "
                                 "after a failed exchange", attempted="drain the bus")
             self.port.setPacketTimeoutMillis(quiet_ms)
         self.port.clearPort()

@@ -75,3 +75,63 @@ def test_groups_are_empty_until_built_and_reads_say_so() -> None:
         bus.read_state()
     with pytest.raises(PortLostError, match="call check_models first"):
         bus.write_goals({1: 0})
+
+
+class _TricklePort:
+    """A port whose reads return ``chunk`` bytes ``calls`` times (then nothing: the line is quiet), each read
+    taking ``step_s`` of a fake clock: what _drain sees after a failed exchange, without a wire or a wait."""
+
+    def __init__(self, clock: list[float], *, chunk: int, calls: int | None, step_s: float) -> None:
+        self.clock, self.chunk, self.left, self.step_s = clock, chunk, calls, step_s
+        self.cleared = False
+
+    def extra_latency_ms(self) -> float:
+        return 10.0
+
+    def setPacketTimeoutMillis(self, ms: float) -> None:  # the SDK's names, as the link calls them
+        pass
+
+    def readPort(self, length: int) -> bytes:
+        self.clock[0] += self.step_s
+        if self.left is not None:
+            if self.left == 0:
+                return b""
+            self.left -= 1
+        return b"\xff" * self.chunk
+
+    def clearPort(self) -> None:
+        self.cleared = True
+
+
+def _drain_with(monkeypatch: pytest.MonkeyPatch, **port: object) -> _TricklePort:
+    import hardware.bus_link as bus_link
+
+    clock = [0.0]
+    monkeypatch.setattr(bus_link.time, "monotonic", lambda: clock[0])
+    link = BusLink(device="/dev/null-milr-test", baud=1_000_000)
+    fake = _TricklePort(clock, **port)  # type: ignore[arg-type]
+    link.port = fake  # type: ignore[assignment]
+    link._drain()
+    return fake
+
+
+def test_late_replies_trickling_past_200_ms_are_dropped_not_a_fault(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A starved sender's late Sync Read replies: 60 reads of 20 bytes, 5 ms apart, 0.3 s in all, 1200 bytes.
+    port = _drain_with(monkeypatch, chunk=20, calls=60, step_s=0.005)
+    assert port.left == 0 and port.cleared
+
+
+def test_a_babbling_line_is_a_comm_fault_after_200_ms(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hardware.errors import CommError
+
+    with pytest.raises(CommError, match=r"never went quiet: \d+ bytes arrived in 0\.20 s") as err:
+        _drain_with(monkeypatch, chunk=640, calls=None, step_s=0.005)  # 128 kB/s, without end
+    dropped = int(str(err.value).split("quiet: ")[1].split()[0])
+    assert dropped > 4096
+
+
+def test_a_trickle_that_never_ends_is_a_comm_fault_after_1_s(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hardware.errors import CommError
+
+    with pytest.raises(CommError, match=r"never went quiet: \d+ bytes arrived in 1\.00 s"):
+        _drain_with(monkeypatch, chunk=2, calls=None, step_s=0.005)  # 400 B/s, without end

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -216,31 +218,59 @@ def test_a_port_that_takes_no_data_is_a_lost_port_not_a_hung_write(pty_pair: Pty
     assert "takes no data" in str(exc) and "not written within" in str(exc)
 
 
+_BABBLER = """
+import os, sys, time
+fd = int(sys.argv[1])
+try:  # a servo stuck sending never pauses; the host's scheduler must not make this one pause either
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+except (OSError, AttributeError):
+    pass  # no real-time priority here: a pause then shows in the worst gap and the try is repeated
+os.set_blocking(fd, False)
+worst, last = 0.0, time.monotonic()
+deadline = last + float(sys.argv[2])
+while last < deadline:
+    try:  # BlockingIOError included: the host reads when it reads
+        os.write(fd, b"\\x00" * 64)
+    except OSError:
+        pass
+    try:
+        os.read(fd, 4096)  # and what the host sends is swallowed
+    except OSError:
+        pass
+    now = time.monotonic()
+    worst, last = max(worst, now - last), now
+    time.sleep(0.0005)
+print(worst)
+"""
+
+
 def test_a_line_that_never_goes_quiet_is_a_comm_fault_not_a_hung_drain(pty_pair: Pty) -> None:
-    from hardware.bus_link import BusLink
+    from hardware.bus_link import DRAIN_QUIET_MAX_MS, BusLink
     from hardware.errors import CommError, MotorTimeoutError
 
     master, path = pty_pair
-    stop = threading.Event()
-
-    def babble() -> None:  # a servo stuck sending: bytes that are never a reply to anything
-        os.set_blocking(master, False)
-        while not stop.is_set():
-            with contextlib.suppress(OSError):  # BlockingIOError included: the host reads when it reads
-                os.write(master, b"\x00" * 64)
-            with contextlib.suppress(OSError):
-                os.read(master, 4096)  # and what the host sends is swallowed
-            time.sleep(0.0005)
-
-    link = BusLink(device=path, baud=1_000_000, retries=0)
-    link.open()
-    talker = threading.Thread(target=babble, daemon=True)
-    talker.start()
-    try:
-        exc = _returns_within(lambda: link.ping(7), deadline_s=30.0)
-    finally:
-        stop.set()
-        talker.join(5)
-        link.close()
-    assert isinstance(exc, CommError | MotorTimeoutError), exc
-    assert isinstance(exc, CommError) and "never went quiet" in str(exc), exc
+    outcomes: list[str] = []
+    # The premise is a line that never pauses: a talker process at real-time priority (the machine's root
+    # grants it, as it does the gait thread). Should it still pause for as long as the drain's quiet gap,
+    # the line did go quiet and the drain rightly ends: such a try proves nothing either way, so it is
+    # repeated (up to 5 times); the first try whose talker never paused must give the fault, and every
+    # try must return.
+    for _try in range(5):
+        talker = subprocess.Popen([sys.executable, "-c", _BABBLER, str(master), "1.5"], pass_fds=(master,),
+                                  stdout=subprocess.PIPE, text=True)
+        link = BusLink(device=path, baud=1_000_000, retries=0)
+        link.open()
+        quiet_ms = min(link.port.extra_latency_ms(), DRAIN_QUIET_MAX_MS)
+        try:
+            time.sleep(0.2)  # the talker is talking before the host asks anything
+            exc = _returns_within(lambda link=link: link.ping(7), deadline_s=30.0)
+        finally:
+            out, _ = talker.communicate(timeout=30)
+            link.close()
+        worst_ms = float(out) * 1000.0
+        assert isinstance(exc, CommError | MotorTimeoutError), exc
+        if worst_ms < quiet_ms / 2:
+            assert isinstance(exc, CommError) and "never went quiet" in str(exc), exc
+            return
+        outcomes.append(f"{exc} (the talker paused {worst_ms:.1f} ms, the quiet gap is {quiet_ms:g} ms)")
+    raise AssertionError(f"the talker paused in every try, the premise never held: {outcomes}")

@@ -26,7 +26,7 @@ browser-deps:
 	@bash scripts/ensure-chromium.sh
 
 # Every tier at once on parallel workers (the browser tests share one of them; see tests/conftest.py).
-WORKERS ?= 3
+WORKERS ?= 2
 
 test: $(STAMP) $(NODE_STAMP) browser-deps lint typecheck
 	node --test tests/web/

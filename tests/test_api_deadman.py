@@ -31,6 +31,14 @@ def _heartbeat_age(client: TestClient) -> float:
     return float(lease["heartbeat_age_s"]) if lease else -1.0
 
 
+def _deadman_stopped(client: TestClient, holder: str, says: str) -> dict[str, Any] | None:
+    """The State once it is idle with the deadman's warning about ``holder`` saying ``says``."""
+    s = client.get("/api/state").json()
+    warned = any(w["code"] == "deadman" and repr(holder) in w["message"] and says in w["message"]
+                 for w in s["warnings"])
+    return s if warned and s["mode"] == "idle" else None
+
+
 def test_a_rest_heartbeat_reaches_the_deadman(make_controller: Callable[..., Any]) -> None:
     """Whether a heartbeat arrives in time is the deadman's logic, tested tick by tick on an injected
     clock (tests/test_core_loop.py); here: a REST heartbeat really resets the age the deadman reads."""
@@ -54,17 +62,12 @@ def test_silence_makes_a_controlled_stop_and_frees_the_lease(make_controller: Ca
     with _client(make_controller, deadman_s=0.3) as client:
         lease = take_lease(client, "alice")
         assert client.post("/api/run", headers=lease).status_code == 202
-        seen: list[str] = []
-
-        def idle_after_running() -> dict[str, Any] | None:
-            x = client.get("/api/state").json()
-            seen.append(x["mode"])
-            # (The ramp through stopping is asserted tick by tick in tests/test_core_loop.py.)
-            return x if x["mode"] == "idle" and {"running", "stopping"} & set(seen) else None
-
-        s = wait_until(idle_after_running, timeout_s=15, what="the deadman stop")
+        # The warning says the deadman found the robot moving ("controlled stop"): a poller starved past
+        # the run and its ramp (the parallel suite) would miss every moving state. (The ramp through
+        # stopping is asserted tick by tick in tests/test_core_loop.py.)
+        s = wait_until(lambda: _deadman_stopped(client, "alice", "controlled stop, lease released"),
+                       timeout_s=15, what="the deadman stop")
         assert s["lease"] is None
-        assert any(w["code"] == "deadman" and "alice" in w["message"] for w in s["warnings"])
         assert s["last_command"]["source"] == "deadman"
         # The old lease is gone: its heartbeat is refused, and motion with it too.
         assert client.post("/api/lease/heartbeat", headers=lease).status_code == 409
@@ -76,13 +79,14 @@ def test_a_lease_in_the_websocket_url_is_not_a_heartbeat(make_controller: Callab
     with _client(make_controller, deadman_s=0.3) as client:
         lease = take_lease(client, "alice")
         with client.websocket_connect(f"/ws?lease={lease['X-Lease']}") as ws:
-            client.post("/api/run", headers=lease)
-            wait_mode(client, "running")
+            assert client.post("/api/run", headers=lease).status_code == 202
             ws.send_json({"type": "heartbeat"})
             error = wait_until(lambda: (m := ws.receive_json()).get("type") == "error" and m,
                              what="the error answer to a heartbeat without a lease")
             assert "lease" in error["detail"]
-            s = wait_mode(client, "idle", timeout_s=10)
+            # Neither the socket nor its heartbeats kept the lease: the deadman stopped the running robot.
+            s = wait_until(lambda: _deadman_stopped(client, "alice", "controlled stop, lease released"),
+                           timeout_s=15, what="the deadman stop")
             assert s["lease"] is None
 
 
@@ -105,8 +109,10 @@ def test_idle_lease_lapses_too(make_controller: Callable[..., Any]) -> None:
         r = wait_until(lambda: (x := bob.post("/api/lease", json={"name": "bob"})).status_code == 200 and x,
                      what="the lease to lapse")
         assert r.json()["holder"] == "bob"
-        s = client.get("/api/state").json()
-        assert any(w["code"] == "deadman" and "alice" in w["message"] for w in s["warnings"])
+        # The lease is free the moment the gait thread drops it; the State with the warning is published at
+        # the end of that tick, which a starved gait thread can reach after bob's request is answered.
+        s = wait_until(lambda: _deadman_stopped(client, "alice", "lease released"), what="the warning")
+        assert "stop" not in next(w["message"] for w in s["warnings"] if w["code"] == "deadman")
 
 
 def test_silence_during_a_transition_halts_it_where_it_is(make_controller: Callable[..., Any]) -> None:

@@ -131,9 +131,16 @@ def test_missing_motor_times_out_naming_it_well_under_the_sdk_floor(emulator: Em
     bus.retries = CONFIG.bus.retries
     assert (bus.port.margin_ms, bus.retries) == (4.0, 1)
     emulator.faults.drop(5)
-    with pytest.raises(MotorTimeoutError) as info:
-        bus.read_state()
-    assert info.value.motor_id == 5
+    # At the real margin a starved emulator (the parallel suite on two cores) can answer an earlier motor
+    # late, and that motor is then rightly named: such a try says nothing about motor 5 and is repeated.
+    late: list[str] = []
+    for _try in range(5):
+        with pytest.raises(MotorTimeoutError) as info:
+            bus.read_state()
+        if info.value.motor_id == 5 or info.value.motor_id not in (1, 2, 3, 4):
+            break
+        late.append(str(info.value))
+    assert info.value.motor_id == 5, (info.value, late)
     assert "motor 5" in str(info.value) and "joint 2 left cable" in str(info.value)
     # The deadline our port set for that sync read vs the one the stock SDK computes for it.
     sdk_ms = _sdk_timeout_ms((11 + 10) * 10)

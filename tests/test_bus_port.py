@@ -253,8 +253,8 @@ def test_a_line_that_never_goes_quiet_is_a_comm_fault_not_a_hung_drain(pty_pair:
     # The premise is a line that never pauses: a talker process at real-time priority (the machine's root
     # grants it, as it does the gait thread). Should it still pause for as long as the drain's quiet gap,
     # the line did go quiet and the drain rightly ends: such a try proves nothing either way, so it is
-    # repeated (up to 5 times); the first try whose talker never paused must give the fault, and every
-    # try must return.
+    # repeated (up to 5 times); a try whose talker never paused must give the fault, and every try must
+    # return.
     for _try in range(5):
         talker = subprocess.Popen([sys.executable, "-c", _BABBLER, str(master), "1.5"], pass_fds=(master,),
                                   stdout=subprocess.PIPE, text=True)
@@ -269,8 +269,9 @@ def test_a_line_that_never_goes_quiet_is_a_comm_fault_not_a_hung_drain(pty_pair:
             link.close()
         worst_ms = float(out) * 1000.0
         assert isinstance(exc, CommError | MotorTimeoutError), exc
-        if worst_ms < quiet_ms / 2:
-            assert isinstance(exc, CommError) and "never went quiet" in str(exc), exc
-            return
+        if isinstance(exc, CommError) and "never went quiet" in str(exc):
+            return  # the fault, whatever the talker's pauses (a pause shorter than the gap is still talk)
+        # The drain ended as if the line had gone quiet: wrong, unless the talker did pause that long.
+        assert worst_ms >= quiet_ms / 2, (exc, f"the talker paused at most {worst_ms:.1f} ms")
         outcomes.append(f"{exc} (the talker paused {worst_ms:.1f} ms, the quiet gap is {quiet_ms:g} ms)")
     raise AssertionError(f"the talker paused in every try, the premise never held: {outcomes}")

@@ -29,12 +29,17 @@ SET_VISIBILITY_JS = """state => {
 }"""
 
 
+HEADLESS = ["--headless"]
+
+
 @pytest.fixture(scope="module")
 def served(config: Path) -> Iterator[Served]:
     # A 2 s deadman: the page's own heartbeat has to keep the lease. Not the default 0.5 s: the page's
     # worker beats every 200 ms, and on a loaded 2-core machine a beat can come later than 0.5 s, which
     # is the deadman working, not the page failing.
-    with serving(config=config, extra=["--deadman-s", "2"]) as s:
+    # Headless (no scene process): these tests open the page with ?scene=off, and a scene process nobody
+    # views still costs the parallel suite a share of its two cores.
+    with serving(config=config, extra=["--deadman-s", "2", *HEADLESS]) as s:
         yield s
 
 
@@ -47,11 +52,12 @@ roll_ids = [15, 14, 13, 12, 11]
 """
 
 
-@pytest.fixture(scope="module")
-def served_swapped_ids(config: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
-    path = tmp_path_factory.mktemp("swapped-ids") / "robot.toml"
+@pytest.fixture
+def served_swapped_ids(config: Path, tmp_path: Path) -> Iterator[Served]:
+    # One test's server: stopped after it, not kept running beside the others until the module ends.
+    path = tmp_path / "robot.toml"
     path.write_text(config.read_text() + SWAPPED_IDS_TOML)
-    with serving(config=path) as s:
+    with serving(config=path, extra=HEADLESS) as s:
         yield s
 
 
@@ -346,13 +352,13 @@ def test_a_hidden_tab_holding_control_says_the_deadman_will_stop_the_robot(
 
 
 def test_the_console_shows_a_lost_server_and_reconnects(page: Page, config: Path) -> None:
-    with serving(config=config) as first:
+    with serving(config=config, extra=HEADLESS) as first:
         port = first.port
         open_console(page, first.page_url + "?scene=off", wait_for_panel=False)
         stop_serve(first)
         expect(page.locator("#offline")).to_be_visible(timeout=10_000)
         expect(page.locator("#conn")).to_have_attribute("data-state", "offline")
-        again = start_serve(port=port, config=config)
+        again = start_serve(port=port, config=config, extra=HEADLESS)
         try:
             expect(page.locator("#conn")).to_have_text("connected", timeout=30_000)
             expect(page.locator("#offline")).to_be_hidden()

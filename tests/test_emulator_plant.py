@@ -92,6 +92,30 @@ def test_slack_cable_reads_no_load_and_a_straight_joint_stays(emu: Emulator) -> 
     assert 0 < load(emu.motors[2]) < 10
 
 
+def test_updates_at_one_instant_follow_every_changed_input(emu: Emulator) -> None:
+    """In lockstep the clock stands still between ticks, so several packets update the plant at one
+    instant: an update with nothing changed keeps the last result, and any changed input is taken."""
+    z, plant, motors = emu.initial_positions, emu.plant, emu.motors
+    hold(motors[1], z[1])
+    hold(motors[2], z[2])
+    plant.update(motors, 5.0)
+    first = plant.state
+    plant.update(motors, 5.0)
+    assert plant.state is first  # nothing moved: nothing recomputed
+    hold(motors[1], z[1] - 130)  # a shaft moved, no time passed
+    plant.update(motors, 5.0)
+    assert plant.state.interval_rad[0][1] > 0.05 and load(motors[1]) == 0
+    motors[2].write_item("Torque_Enable", 0)  # a torque change
+    plant.update(motors, 5.0)
+    assert plant.state.interval_rad[0][0] == -math.inf and load(motors[2]) == 0
+    before = plant.state
+    plant.update(motors, 5.0)
+    assert plant.state is before
+    plant.set_disturbance(1, 0.1)  # a disturbance is an input too: recomputed (joint 1 rests on a cable)
+    plant.update(motors, 5.0)
+    assert plant.state is not before and plant.state.interval_rad[0][0] == -math.inf
+
+
 def test_both_over_tight_both_read_load(emu: Emulator) -> None:
     z = emu.initial_positions
     hold(emu.motors[3], z[3] + 60)  # reels in ~1 mm on each side of joint 1

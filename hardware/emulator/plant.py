@@ -112,6 +112,9 @@ class MilrPlant:
         self.joint_damping = joint_damping_nms_per_rad
         """c: viscous damping of each joint, N m s/rad (time constant c / k)."""
         self._last_now: float | None = None
+        self._last_inputs: tuple[object, ...] | None = None
+        """What the last update read (every motor's shaft, torque and speed; the disturbances)."""
+        self._last_loads: list[tuple[EmulatedMotor, int]] = []
         self._straight_m = straight_cable_length_m(geometry)
         self._alpha = np.zeros(n)
         # Guards the disturbances, set from test threads and read by the emulator thread.
@@ -167,6 +170,17 @@ class MilrPlant:
             return  # IDs were changed on the bus: the plant no longer knows its motors
         left_m = [motors[i] for i in self.left_ids]
         right_m = [motors[i] for i in self.right_ids]
+        with self._disturbance_lock:
+            inputs = (tuple((m.physical_position, m.torque_on, m.velocity) for m in motors.values()),
+                      self._disturbance.tobytes())
+        if dt == 0.0 and inputs == self._last_inputs:
+            # No time passed and no input moved (several packets of one lockstep tick): the clamps of the
+            # last update hold, so it would compute what it computed then. Loads are set again all the same
+            # (a reboot resets a motor's): the values of the last update.
+            for motor, load in self._last_loads:
+                motor.external_load = load
+            return
+        self._last_inputs = inputs
         # Physical shaft angles: a reboot re-reads the turn count, it does not move the spool.
         ll = np.array([self.cable_length_m(m.id, m.physical_position) for m in left_m])
         lr = np.array([self.cable_length_m(m.id, m.physical_position) for m in right_m])
@@ -199,17 +213,21 @@ class MilrPlant:
         t_left = self._tension(exact_l - ll, left_on, np.where(net > 0, net, 0.0) / arm_l)
         t_right = self._tension(exact_r - lr, right_on, np.where(net < 0, -net, 0.0) / arm_r)
         r = g.pulley_radius_m
+        loads: list[tuple[EmulatedMotor, int]] = []
         for j in range(n):
             for motor, tension in ((left_m[j], t_left[j]), (right_m[j], t_right[j])):
                 units = 1000.0 * tension * r / self.stall_torque_nm
-                motor.external_load = self.signs[motor.id] * round(min(units, 1000.0))
+                loads.append((motor, self.signs[motor.id] * round(min(units, 1000.0))))
         rolls = []
         for i in self.roll_ids:
             m = motors[i]
             rolls.append(float(roll_rel_rad(m.physical_position, zero=self.zeros[i],
                                             sign=self.signs[i], geometry=g)))
             moving = m.torque_on and abs(m.velocity) > 0
-            m.external_load = self.roll_moving_ma if moving else self.roll_idle_ma
+            loads.append((m, self.roll_moving_ma if moving else self.roll_idle_ma))
+        for motor, load in loads:
+            motor.external_load = load
+        self._last_loads = loads
         self._state = PlantState(
             alpha_rad=tuple(float(a) for a in alpha),
             interval_rad=tuple((float(a), float(b)) for a, b in zip(lo, hi, strict=True)),

@@ -149,14 +149,17 @@ class BusLink:
         self.port.clearPort()
 
     # --- transactions -----------------------------------------------------------------------------
-    def attempt(self, call: Callable[[], int]) -> int:
+    def attempt(self, call: Callable[[], int], *, between_tries: Callable[[], None] | None = None) -> int:
         """Run one transaction (``call`` returns the SDK's result code) up to ``retries`` + 1 times.
 
         The port is checked before each try and the line drained after each failed one; returns
         COMM_SUCCESS or the last failure's code (:attr:`last_failed_timeout_ms` holds its deadline).
-        A lost port closes the link and raises :class:`PortLostError`."""
+        A lost port closes the link and raises :class:`PortLostError`. ``between_tries`` runs before
+        each retry, on the drained line (an e-stop's torque off then waits for no retry)."""
         result = COMM_RX_TIMEOUT
-        for _attempt in range(self.retries + 1):
+        for k in range(self.retries + 1):
+            if k and between_tries is not None:
+                between_tries()
             self._begin()
             try:
                 result = call()

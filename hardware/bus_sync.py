@@ -91,14 +91,15 @@ class SyncGroups:
         link.send(group, "sync write of Goal Position")
 
     def read_group(self, group: ReadGroup, reader: CheckedSyncRead, what: str,
-                   known_bits: Callable[[int], int] | None = None, *, alert_ok: bool = False) -> None:
+                   known_bits: Callable[[int], int] | None = None, *, alert_ok: bool = False,
+                   between: Callable[[], None] | None = None) -> None:
         """One (Fast) Sync Read of ``group`` by ``reader``, retried; every servo's error byte checked.
 
         A failure names the motor that did not answer (pinging the group when one fast status packet
-        hides who)."""
+        hides who). ``between`` runs before a retry (see :meth:`read_state`)."""
         link = self._link
         call = reader.fastSyncRead if group.fast else reader.txRxPacket
-        result = link.attempt(call)
+        result = link.attempt(call, between_tries=between)
         if result != COMM_SUCCESS:
             failed = reader.failed_id
             if failed is None:
@@ -131,9 +132,9 @@ class SyncGroups:
     def read_state(self, *, between: Callable[[], None] | None = None) -> dict[int, MotorSample]:
         """Load/current, velocity and position of every motor: one transaction per model group.
 
-        ``between`` is called between those transactions, on the bus's own thread: a caller's chance to
-        put an urgent write (an e-stop's torque off) on the wire without waiting for the other groups'
-        reads. It may use the bus; it must not read state.
+        ``between`` is called between those transactions, and before a failed read's retry, on the bus's
+        own thread: a caller's chance to put an urgent write (an e-stop's torque off) on the wire without
+        waiting for the other groups' reads or a retry. It may use the bus; it must not read state.
         """
         if not self.read_groups:
             raise PortLostError(f"{self._link.device}: bus not set up (call check_models first)",
@@ -143,7 +144,8 @@ class SyncGroups:
             if k and between is not None:
                 between()
             reader = group.state
-            self.read_group(group, reader, f"{'fast ' if group.fast else ''}sync read of 126..135")
+            self.read_group(group, reader, f"{'fast ' if group.fast else ''}sync read of 126..135",
+                            between=between)
             for mid in group.ids:
                 b = reader.block(mid)
                 out[mid] = MotorSample(

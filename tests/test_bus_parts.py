@@ -135,3 +135,27 @@ def test_a_trickle_that_never_ends_is_a_comm_fault_after_1_s(monkeypatch: pytest
 
     with pytest.raises(CommError, match=r"never went quiet: \d+ bytes arrived in 1\.00 s"):
         _drain_with(monkeypatch, chunk=2, calls=None, step_s=0.005)  # 400 B/s, without end
+
+
+def test_an_urgent_write_goes_out_before_a_retry_not_after_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A read that failed once: the hook (an e-stop's torque off) runs on the drained line, before the retry,
+    and once per retry only; a read that succeeds at once never calls it."""
+    from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS
+
+    link = BusLink(device="/dev/null-milr-test", baud=1_000_000, retries=2)
+    events: list[str] = []
+    monkeypatch.setattr(link, "_begin", lambda: events.append("begin"))
+    monkeypatch.setattr(link, "_drain", lambda: events.append("drain"))
+    results = iter([COMM_RX_TIMEOUT, COMM_RX_TIMEOUT, COMM_SUCCESS])
+
+    def call() -> int:
+        events.append("read")
+        return next(results)
+
+    assert link.attempt(call, between_tries=lambda: events.append("torque off")) == COMM_SUCCESS
+    assert events == ["begin", "read", "drain", "torque off", "begin", "read", "drain", "torque off",
+                      "begin", "read"]
+    events.clear()
+    hook = lambda: events.append("torque off")  # noqa: E731
+    assert link.attempt(lambda: COMM_SUCCESS, between_tries=hook) == COMM_SUCCESS
+    assert events == ["begin"]

@@ -402,6 +402,44 @@ def test_an_estop_during_a_tick_cuts_torque_between_the_reads(rig: Rig) -> None:
     assert s.mode == "estop" and s.last_command is not None and s.last_command.kind == "EStop"
 
 
+_READS = (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
+
+
+class _EStopOnAFailedRead(_EStopOnFirstRead):
+    """As above, and that first read fails (its first motor is silent for it): the retry comes next."""
+
+    def __init__(self, controller: Controller) -> None:
+        super().__init__(controller)
+        self.silent = controller.robot.bus.sync.read_groups[0].ids[0]  # type: ignore[attr-defined]
+
+    def append(self, item: Received) -> None:
+        emu = self.controller.robot.emulator  # type: ignore[attr-defined]
+        first_read = not self.fired and item.instruction in _READS
+        if first_read:
+            emu.faults.drop(self.silent)
+        elif self.fired and emu.faults.is_dropped(self.silent):
+            emu.faults.restore(self.silent)  # the next instruction on the bus: the e-stop's, or the retry
+        super().append(item)
+
+
+def test_an_estop_during_a_failed_read_cuts_torque_before_the_retry(rig: Rig) -> None:
+    """A read that times out is retried; an e-stop that came meanwhile goes out first, not after the retry."""
+    c, clock = rig
+    assert c.robot.bus.retries >= 1  # type: ignore[attr-defined]
+    _leased_run(c, clock)
+    emu = c.robot.emulator  # type: ignore[attr-defined]
+    log = emu.received = _EStopOnAFailedRead(c)
+    _tick(c, clock)
+    assert log.fired and c.loop.estop_latched and c.loop.estop_confirmed
+    order = [(r.instruction, int.from_bytes(r.address, "little")) for r in log]
+    reads = (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
+    goal, torque_off = (Instruction.SYNC_WRITE, 116), (Instruction.SYNC_WRITE, 64)
+    assert order[0] == goal and order[1][0] in reads, order
+    assert order[2] == torque_off, order  # before the retry of the read that failed
+    assert order[3] == order[1], order  # the retry
+    assert c.snapshot().mode == "estop"
+
+
 def test_the_estop_hook_runs_inside_a_read_only(rig: Rig) -> None:
     """Not inside enable() (a reset): an e-stop cut in there would be undone by its torque on."""
     c, _ = rig

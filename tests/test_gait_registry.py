@@ -172,7 +172,7 @@ def test_the_toy_gait_runs_through_the_api_on_the_emulator(toy: toy_gait.Standin
 
 
 def test_the_panel_has_a_button_for_the_toy_gait_and_it_selects_it(toy: toy_gait.StandingWave) -> None:
-    from tests.e2e.stack import open_wire_client, running_stack
+    from tests.e2e.stack import open_wire_client, running_stack, take_in_panel
 
     with running_stack() as stack:
         panel = stack.scene.panel
@@ -180,10 +180,7 @@ def test_the_panel_has_a_button_for_the_toy_gait_and_it_selects_it(toy: toy_gait
         assert panel.gait_buttons[TOY].label == "toy standing"
         client, cid = open_wire_client(stack)
         try:
-            operator = panel.operators.get(cid)
-            assert operator is not None
-            client.click(operator.take)
-            wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+            take_in_panel(stack, client, cid)
             client.click(panel.gait_buttons[TOY])
             wait_until(lambda: stack.controller.snapshot().gait.name == TOY, what="the toy gait selected")
             wait_until(lambda: panel.gait_buttons[TOY].color == "blue", what="the toy's button to light")

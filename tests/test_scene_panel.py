@@ -25,7 +25,7 @@ from server.scene import SESSION_HEADER
 from server.scene.operators import Area
 from server.scene.status import slider_label
 from tests.conftest import wait_until
-from tests.e2e.stack import Stack, ViserWireClient, encode, open_wire_client, running_stack
+from tests.e2e.stack import Stack, ViserWireClient, encode, open_wire_client, running_stack, take_in_panel
 
 pytestmark = pytest.mark.integration
 
@@ -73,10 +73,7 @@ def test_an_out_of_bound_slider_value_is_refused_by_the_core_and_shown_to_that_c
     client, cid = open_wire_client(stack)
     bystander, other = open_wire_client(stack)
     try:
-        operator = panel.operators.get(cid)
-        assert operator is not None
-        client.click(operator.take)  # in control: the value, not the lease, is what is refused
-        wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+        take_in_panel(stack, client, cid)  # in control: the value, not the lease, is what is refused
         before = stack.controller.snapshot()
         shown_before = panel.sliders[key].value
         expected = core_refusal(stack, PatchGait(((bound.attr, bound.to_si(value)),)),
@@ -100,10 +97,7 @@ def test_an_out_of_bound_beta_entry_is_refused_and_the_editor_snaps_back(stack: 
     panel = stack.scene.panel
     client, cid = open_wire_client(stack)
     try:
-        operator = panel.operators.get(cid)
-        assert operator is not None
-        client.click(operator.take)
-        wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+        take_in_panel(stack, client, cid)
         before = stack.controller.snapshot()
         client.set_value(panel.beta_inputs[2], 36000.0)
         wait_until(lambda: panel.beta_inputs[2].value == 36000.0, what="the typed beta to arrive")
@@ -132,10 +126,7 @@ def test_the_turning_offset_slider_follows_the_bounds_table(stack: Stack) -> Non
     assert stack.controller.snapshot().gait.name in bound.gaits and s.visible
     client, cid = open_wire_client(stack)
     try:
-        operator = panel.operators.get(cid)
-        assert operator is not None
-        client.click(operator.take)
-        wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+        take_in_panel(stack, client, cid)
         client.set_value(s, 10.0)
         wait_until(lambda: math.isclose(stack.controller.snapshot().gait.offset, math.radians(10.0)),
                    what="the offset to reach the core's gait target")
@@ -234,10 +225,7 @@ def test_the_panel_heartbeats_its_lease_while_its_client_is_connected() -> None:
         panel = stack.scene.panel
         client, cid = open_wire_client(stack)
         try:
-            operator = panel.operators.get(cid)
-            assert operator is not None
-            client.click(operator.take)
-            wait_until(lambda: panel.operators.lease_id(cid) is not None, what="the client to take control")
+            take_in_panel(stack, client, cid)
             client.click(panel.run)
             wait_until(lambda: stack.controller.snapshot().mode == "running", what="the panel's Run")
             # Ten deadman periods of gait-loop ticks later, the panel's heartbeat still holds the lease.
@@ -263,14 +251,6 @@ def test_a_client_cannot_rewrite_a_shared_widget_through_the_proxy(stack: Stack)
         assert panel.estop._impl.update_cb and not panel.run._impl.removed
     finally:
         client.close()
-
-
-def take_in_panel(stack: Stack, client: ViserWireClient, cid: int) -> None:
-    operator = stack.scene.panel.operators.get(cid)
-    assert operator is not None
-    client.click(operator.take)
-    wait_until(lambda: stack.scene.panel.operators.lease_id(cid) is not None,
-               what="the client to take control")
 
 
 @pytest.mark.parametrize("mode", ["compliant", "home"])

@@ -217,6 +217,15 @@ def _client_id_of(stack: Stack, client: ViserWireClient, *, what: str) -> int:
     return client_id
 
 
+def take_in_panel(stack: Stack, client: ViserWireClient, cid: int) -> None:
+    """Take control in the 3D panel as viser client ``cid`` (its Take control button), and wait for it."""
+    operator = stack.scene.panel.operators.get(cid)
+    assert operator is not None
+    client.click(operator.take)
+    wait_until(lambda: stack.scene.panel.operators.lease_id(cid) is not None,
+               what="the client to take control")
+
+
 def open_wire_client(stack: Stack, *, headers: dict[str, str] | None = None) -> tuple[ViserWireClient, int]:
     """A wire client through the proxy, and its viser client id once the panel knows it."""
     client = ViserWireClient(f"{stack.ws_url}/viser", headers=headers)

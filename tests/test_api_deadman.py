@@ -31,6 +31,23 @@ def _heartbeat_age(client: TestClient) -> float:
     return float(lease["heartbeat_age_s"]) if lease else -1.0
 
 
+def _running_under(client: TestClient, holder: str) -> dict[str, str]:
+    """Take the lease and run under it; a new lease if the deadman took the last one before the run came.
+
+    With a deadman of a few tenths of a second, a starved test process (the parallel suite) can be slower
+    than that between two requests: the run is then refused (409) for a lapsed lease, rightly, and that
+    try proves nothing about what the test is for."""
+    refused: list[str] = []
+    for _try in range(5):
+        lease = take_lease(client, holder)
+        r = client.post("/api/run", headers=lease)
+        if r.status_code == 202:
+            return lease
+        assert r.status_code == 409 and "lease" in r.text, r.text
+        refused.append(r.text)
+    raise AssertionError(f"every run was refused: {refused}")
+
+
 def _deadman_stopped(client: TestClient, holder: str, says: str) -> dict[str, Any] | None:
     """The State once it is idle with the deadman's warning about ``holder`` saying ``says``."""
     s = client.get("/api/state").json()
@@ -60,8 +77,7 @@ def test_a_websocket_heartbeat_reaches_the_deadman(make_controller: Callable[...
 
 def test_silence_makes_a_controlled_stop_and_frees_the_lease(make_controller: Callable[..., Any]) -> None:
     with _client(make_controller, deadman_s=0.3) as client:
-        lease = take_lease(client, "alice")
-        assert client.post("/api/run", headers=lease).status_code == 202
+        lease = _running_under(client, "alice")
         # The warning says the deadman found the robot moving ("controlled stop"): a poller starved past
         # the run and its ramp (the parallel suite) would miss every moving state. (The ramp through
         # stopping is asserted tick by tick in tests/test_core_loop.py.)
@@ -77,9 +93,8 @@ def test_silence_makes_a_controlled_stop_and_frees_the_lease(make_controller: Ca
 def test_a_lease_in_the_websocket_url_is_not_a_heartbeat(make_controller: Callable[..., Any]) -> None:
     """The lease id is a secret: it travels in the message, never in a URL that lands in logs."""
     with _client(make_controller, deadman_s=0.3) as client:
-        lease = take_lease(client, "alice")
+        lease = _running_under(client, "alice")
         with client.websocket_connect(f"/ws?lease={lease['X-Lease']}") as ws:
-            assert client.post("/api/run", headers=lease).status_code == 202
             ws.send_json({"type": "heartbeat"})
             error = wait_until(lambda: (m := ws.receive_json()).get("type") == "error" and m,
                              what="the error answer to a heartbeat without a lease")

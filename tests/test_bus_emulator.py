@@ -137,7 +137,7 @@ def test_missing_motor_times_out_naming_it_well_under_the_sdk_floor(emulator: Em
     for _try in range(5):
         with pytest.raises(MotorTimeoutError) as info:
             bus.read_state()
-        if info.value.motor_id == 5 or info.value.motor_id not in (1, 2, 3, 4):
+        if info.value.motor_id not in (1, 2, 3, 4):
             break
         late.append(str(info.value))
     assert info.value.motor_id == 5, (info.value, late)

@@ -385,24 +385,30 @@ class _EStopOnFirstRead(deque[Received]):
             self.controller.submit(EStop(), source="test")
 
 
+GOAL_WRITE, TORQUE_OFF = (Instruction.SYNC_WRITE, 116), (Instruction.SYNC_WRITE, 64)
+_READS = (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
+
+
+def _bus_order_of_an_estop_tick(c: Controller, clock: FakeClock,
+                                log: _EStopOnFirstRead) -> list[tuple[int, int]]:
+    """Run, then one tick with ``log`` as the emulator's arrival log (it submits the e-stop): the
+    (instruction, start address) of what reached the bus, once the e-stop latched and was confirmed."""
+    _leased_run(c, clock)
+    c.robot.emulator.received = log  # type: ignore[attr-defined]
+    _tick(c, clock)
+    assert log.fired and c.loop.estop_latched and c.loop.estop_confirmed
+    return [(r.instruction, int.from_bytes(r.address, "little")) for r in log]
+
+
 def test_an_estop_during_a_tick_cuts_torque_between_the_reads(rig: Rig) -> None:
     """Torque off goes out after the transaction in flight, not after the tick's other reads."""
     c, clock = rig
-    _leased_run(c, clock)
-    emu = c.robot.emulator  # type: ignore[attr-defined]
-    log = emu.received = _EStopOnFirstRead(c)
-    _tick(c, clock)
-    assert log.fired and c.loop.estop_latched and c.loop.estop_confirmed
-    order = [(r.instruction, int.from_bytes(r.address, "little")) for r in log]
-    goal, torque_off = (Instruction.SYNC_WRITE, 116), (Instruction.SYNC_WRITE, 64)
-    assert order[0] == goal and order[2] == torque_off, order
-    assert order[1][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
-    assert order[3][0] in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)  # the tick's read went on
+    order = _bus_order_of_an_estop_tick(c, clock, _EStopOnFirstRead(c))
+    assert order[0] == GOAL_WRITE and order[2] == TORQUE_OFF, order
+    assert order[1][0] in _READS
+    assert order[3][0] in _READS  # the tick's read went on
     s = c.snapshot()  # the tick's own state already shows the EStop beside the mode it made
     assert s.mode == "estop" and s.last_command is not None and s.last_command.kind == "EStop"
-
-
-_READS = (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
 
 
 class _EStopOnAFailedRead(_EStopOnFirstRead):
@@ -426,16 +432,9 @@ def test_an_estop_during_a_failed_read_cuts_torque_before_the_retry(rig: Rig) ->
     """A read that times out is retried; an e-stop that came meanwhile goes out first, not after the retry."""
     c, clock = rig
     assert c.robot.bus.retries >= 1  # type: ignore[attr-defined]
-    _leased_run(c, clock)
-    emu = c.robot.emulator  # type: ignore[attr-defined]
-    log = emu.received = _EStopOnAFailedRead(c)
-    _tick(c, clock)
-    assert log.fired and c.loop.estop_latched and c.loop.estop_confirmed
-    order = [(r.instruction, int.from_bytes(r.address, "little")) for r in log]
-    reads = (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ)
-    goal, torque_off = (Instruction.SYNC_WRITE, 116), (Instruction.SYNC_WRITE, 64)
-    assert order[0] == goal and order[1][0] in reads, order
-    assert order[2] == torque_off, order  # before the retry of the read that failed
+    order = _bus_order_of_an_estop_tick(c, clock, _EStopOnAFailedRead(c))
+    assert order[0] == GOAL_WRITE and order[1][0] in _READS, order
+    assert order[2] == TORQUE_OFF, order  # before the retry of the read that failed
     assert order[3] == order[1], order  # the retry
     assert c.snapshot().mode == "estop"
 

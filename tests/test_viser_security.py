@@ -35,6 +35,7 @@ from tests.e2e.stack import (
     open_direct_client,
     open_wire_client,
     running_stack,
+    take_in_panel,
 )
 
 pytestmark = pytest.mark.integration
@@ -55,14 +56,6 @@ def control(state: State) -> tuple[Any, ...]:
     holder = None if state.lease is None else state.lease.holder
     last = None if state.last_command is None else state.last_command.id
     return state.motion, state.safety, state.gait, state.morphology, holder, last
-
-
-def take_control(stack: Stack, client: ViserWireClient, cid: int) -> None:
-    operator = stack.scene.panel.operators.get(cid)
-    assert operator is not None
-    client.click(operator.take)
-    wait_until(lambda: stack.scene.panel.operators.lease_id(cid) is not None,
-               what="the client to take control")
 
 
 def test_the_proxy_presents_the_header_the_scene_checks() -> None:
@@ -112,7 +105,7 @@ def test_the_same_actions_through_the_proxy_work(stack: Stack) -> None:
     try:
         operator = panel.operators.get(cid)
         assert operator is not None and operator.authorised
-        take_control(stack, client, cid)
+        take_in_panel(stack, client, cid)
         client.set_value(panel.sliders["G"], 0.5)
         wait_until(lambda: stack.controller.snapshot().gait.G == 0.5, what="the slider's patch")
         client.click(panel.run)
@@ -148,7 +141,7 @@ def test_with_a_token_the_proxy_refuses_a_socket_without_it() -> None:
         assert not stack.scene.server.get_clients()
         client, cid = open_wire_client(stack, headers={"X-Token": "s3cret-token"})
         try:
-            take_control(stack, client, cid)
+            take_in_panel(stack, client, cid)
             client.click(stack.scene.panel.run)
             wait_until(lambda: stack.controller.snapshot().motion == "running", what="the proxied Run")
         finally:
@@ -284,7 +277,7 @@ def test_random_frames_through_the_proxy_never_break_it(stack: Stack) -> None:
         # The proxy and viser still serve: a new client through the proxy is seen and can drive.
         fresh, cid = open_wire_client(stack)
         try:
-            take_control(stack, fresh, cid)
+            take_in_panel(stack, fresh, cid)
         finally:
             fresh.close()
     finally:

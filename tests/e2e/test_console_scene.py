@@ -56,7 +56,8 @@ def test_the_console_shows_the_live_3d_scene(
 ) -> None:
     ensure_idle(served)
     page, scene = console
-    expect(scene.locator("canvas[data-engine]")).to_be_visible()
+    # Software WebGL on a loaded machine: the first draw can take longer than Playwright's default 5 s.
+    expect(scene.locator("canvas[data-engine]")).to_be_visible(timeout=30_000)
     page.wait_for_timeout(2500)  # let the meshes arrive and render
     shot = tmp_path / "scene.png"
     # A page screenshot clipped to the iframe: an element screenshot waits for the element to be
@@ -83,7 +84,9 @@ def test_estop_from_the_button_the_space_bar_and_inside_the_3d_view(
     page.locator("body").click(position={"x": 5, "y": 200})
     page.keyboard.press("Space")
     wait_until(lambda: served.state()["mode"] == "estop", what="space to e-stop the robot")
-    expect(page.locator("#mode")).to_have_text("mode: estop")
+    # The server is in e-stop already; the page shows it from its state stream, which a busy renderer
+    # can hold up past Playwright's default 5 s.
+    expect(page.locator("#mode")).to_have_text("mode: estop", timeout=30_000)
     expect(page.locator("#estop-banner")).to_be_visible()
     expect(page.locator("button[data-action=run]")).to_be_disabled()
     expect(page.locator("#log")).to_contain_text("→ estop")

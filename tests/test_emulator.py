@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 from dynamixel_sdk import (
@@ -489,6 +491,19 @@ def test_pull_port_and_replug(bus: Bus) -> None:
     finally:
         port.closePort()
     bus.port = open_port(new_path)  # for the fixture's teardown
+
+
+def test_an_emulator_leaves_no_folder_behind(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its pty's stable link lives in a temporary folder of its own: made when it starts, removed when it
+    stops, and never made for an emulator that never started (the suite builds hundreds of those)."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    Emulator({1: XL2430_W250}, pacing=False)
+    assert list(tmp_path.iterdir()) == []
+    emulator = Emulator({1: XL2430_W250}, pacing=False).start()
+    link = Path(emulator.stable_path)
+    assert link.parent.parent == tmp_path and os.path.realpath(link) == emulator.device_path
+    emulator.stop()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_fault_arguments_are_checked(bus: Bus) -> None:

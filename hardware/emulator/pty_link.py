@@ -22,11 +22,16 @@ class PtyLink:
         self.slave_fd = -1
         self.device_path = ""
         self._own_dir = link_dir is None
-        if link_dir is None:
-            link_dir = Path(tempfile.mkdtemp(prefix="milr-emu-"))
-        self._link_dir = Path(link_dir)
-        self.stable_path = self._link_dir / "ttyMILR"
+        # Our own folder is made at the first open, not here: an emulator built and never started (a
+        # unit test's) must leave nothing behind in /tmp.
+        self._link_dir = Path(link_dir) if link_dir is not None else None
+
+    @property
+    def stable_path(self) -> Path:
         """A symlink that follows the current pty across :meth:`open` calls."""
+        if self._link_dir is None:
+            self._link_dir = Path(tempfile.mkdtemp(prefix="milr-emu-"))
+        return self._link_dir / "ttyMILR"
 
     def open(self) -> str:
         """Create a fresh pty; returns the slave device path."""
@@ -58,6 +63,8 @@ class PtyLink:
 
     def remove_link(self) -> None:
         """Remove the stable symlink (and its temporary directory if we made it)."""
+        if self._link_dir is None:
+            return
         with contextlib.suppress(FileNotFoundError):
             self.stable_path.unlink()
         if self._own_dir:

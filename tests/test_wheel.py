@@ -21,7 +21,9 @@ import pytest
 
 from tests.serve_process import ROOT, free_port, start_milr_serve, wait_served
 
-pytestmark = pytest.mark.integration
+# One worker builds the wheel once for every test here (a module fixture on two xdist workers is built
+# twice: 30 s of CPU each).
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("wheel")]
 
 # What this checkout may hold beside its source (its venv, caches, build and run outputs): at any depth,
 # and at the top only (``server/trials`` is source).

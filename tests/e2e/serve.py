@@ -21,6 +21,9 @@ CHROMIUM_ARGS = [
     # WebGL without a GPU: SwiftShader through ANGLE.
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
+    # The page itself is composited in software: through SwiftShader's GL every repaint of the console
+    # (20 states a second) cost the GPU process three quarters of a core, idle robot and no 3D view.
+    "--disable-gpu-compositing",
     "--no-sandbox",
     "--disable-background-networking",
     "--disable-component-update",

@@ -6,12 +6,15 @@ STAMP  := $(VENV)/.installed-stamp
 # The console page's lint, type check and Node tests (package.json); the page itself has no build step.
 NODE_STAMP := node_modules/.installed-stamp
 
-.PHONY: serve test test-unit test-integration test-browser lint typecheck bench browser-deps clean
+.PHONY: serve test checks test-unit test-integration test-browser lint typecheck bench browser-deps clean
 
+# The development venv is filled by uv (from PyPI, into the venv itself): the same releases pip resolves,
+# in a quarter of the time (10 s against 40 s on a fresh clone here). Users install with pip, and
+# tests/test_wheel.py installs the wheel with pip as they would.
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,sim,cluster]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check uv
+	$(BIN)/uv pip install --quiet --python $(BIN)/python -e '.[test,sim,cluster]'
 	@touch $(STAMP)
 
 $(NODE_STAMP): package.json package-lock.json
@@ -25,12 +28,16 @@ serve: $(STAMP)
 browser-deps:
 	@bash scripts/ensure-chromium.sh
 
-# Every tier at once on parallel workers (the browser tests share one of them; see tests/conftest.py).
+# Every tier at once on parallel workers (the browser tests share one of them; see tests/conftest.py),
+# with the static checks beside them at a lower priority (scripts/test-all.sh).
 WORKERS ?= 2
 
-test: $(STAMP) $(NODE_STAMP) browser-deps lint typecheck
+test: $(STAMP) $(NODE_STAMP) browser-deps
+	@bash scripts/test-all.sh $(BIN)/python $(WORKERS) $(PYTEST_ARGS)
+
+# The linters, the type checks and the page's Node tests.
+checks: lint typecheck
 	node --test tests/web/
-	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 # One tier alone: unit (no wire, server or browser; under 90 s), integration, browser.
 test-unit: $(STAMP)

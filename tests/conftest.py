@@ -4,6 +4,7 @@ polling helpers (no wall-clock assertions anywhere)."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -51,16 +52,38 @@ def tier_of(item: pytest.Item) -> str:
     return marks.pop()
 
 
+PARTS = ("lockstep", "wall")
+"""``MILR_TEST_PART``: the share of the selected tests this run takes (unset: all of them). ``make test``
+runs the ``lockstep`` tests (the marker) in a second pytest at a lower priority beside the ``wall`` ones:
+they need CPU, not time, and take what the waiting wall-clock tests leave idle (scripts/test-all.sh)."""
+
+
+def _take_part(config: pytest.Config, items: list[pytest.Item]) -> None:
+    part = os.environ.get("MILR_TEST_PART", "")
+    if not part:
+        return
+    if part not in PARTS:
+        raise pytest.UsageError(f"MILR_TEST_PART must be one of {', '.join(PARTS)} (or unset), got {part!r}")
+    want = part == "lockstep"
+    keep = [item for item in items if (item.get_closest_marker("lockstep") is not None) == want]
+    if len(keep) < len(items):
+        kept = set(map(id, keep))
+        config.hook.pytest_deselected(items=[item for item in items if id(item) not in kept])
+        items[:] = keep
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Every test has one tier; the tiers run longest first (a stable sort keeps each module's order).
     Under xdist (``--dist loadgroup``) the browser tests share one worker: a second software-rendering
-    Chromium on two cores would starve everything else, and their fixtures are per module anyway."""
+    Chromium on two cores would starve everything else, and their fixtures are per module anyway.
+    ``MILR_TEST_PART`` then keeps one part (:data:`PARTS`)."""
     rank = {name: k for k, name in enumerate(TIERS)}
     tiers = {item.nodeid: tier_of(item) for item in items}
     items.sort(key=lambda item: rank[tiers[item.nodeid]])
     for item in items:
         if tiers[item.nodeid] == "browser":
             item.add_marker(pytest.mark.xdist_group("browser"))
+    _take_part(config, items)
 
 
 FAST = {"speed_margin": 0.8, "ramp_s": 0.3}

@@ -108,6 +108,7 @@ def test_settings_refuse_lockstep_outside_the_in_process_unpaced_emulator(overri
     assert named in str(err.value)
 
 
+@pytest.mark.lockstep
 def test_the_loop_in_lockstep_moves_the_servos_one_period_per_tick() -> None:
     """The emulator's clock is the loop's: after n reads it has moved exactly n periods (a lost or doubled
     step would show), the loop never waits (time_scale inf), and the gait tracks its goals."""
@@ -128,6 +129,7 @@ def test_the_loop_in_lockstep_moves_the_servos_one_period_per_tick() -> None:
     assert math.isclose(clock() - clock.epoch, robot._reads * period, rel_tol=0, abs_tol=1e-6)
 
 
+@pytest.mark.lockstep
 def test_milr_trial_lockstep_runs_a_script_and_records_that_it_did(tmp_path: Path) -> None:
     """``milr trial --lockstep`` (through the command line's own parser): the trial passes, and its
     recording says it ran in lockstep, so nobody mistakes it for a wall-clock run."""

@@ -196,6 +196,7 @@ def test_the_panel_has_a_button_for_the_toy_gait_and_it_selects_it(toy: toy_gait
 # ---------------------------------------------------------------------------------------------- trial
 
 
+@pytest.mark.lockstep
 def test_a_recorded_toy_trial_is_judged_by_the_toys_own_checks(toy: toy_gait.StandingWave,
                                                                 tmp_path: Path) -> None:
     from server.cli.trial import run_trial

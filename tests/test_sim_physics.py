@@ -24,7 +24,8 @@ from hardware.sim import SimRobot
 from hardware.sim.model import DEFAULT_PARAMS
 from server.core import Controller, ControllerConfig, MotorIds, Rejected, Run, SetGait, State
 
-pytestmark = pytest.mark.integration
+# Every study here runs the twin in lockstep, as fast as the CPU allows.
+pytestmark = [pytest.mark.integration, pytest.mark.lockstep]
 
 FloatArray = npt.NDArray[np.float64]
 DEG = math.pi / 180

@@ -29,6 +29,7 @@ def _only_trial(out: Path) -> tuple[dict[str, Any], Path]:
     return json.loads((folder / "meta.json").read_text()), folder
 
 
+@pytest.mark.lockstep
 @pytest.mark.parametrize("example", EXAMPLES, ids=lambda p: p.stem)
 def test_every_shipped_example_runs_on_the_twin(example: Path, tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:

@@ -193,6 +193,7 @@ def test_speed_cap_limits_one_motor_and_is_checked() -> None:
 # ---------------------------------------------------------------------------------------------- trials
 
 
+@pytest.mark.lockstep
 @pytest.mark.parametrize("name", ["sidewinding", "rolling", "environment_transition"])
 def test_example_trial_passes_on_the_emulator(name: str, tmp_path: Path, bus_toml: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
@@ -228,6 +229,7 @@ def test_example_trial_passes_on_the_emulator(name: str, tmp_path: Path, bus_tom
                     assert c["result"] == "pass", c
 
 
+@pytest.mark.lockstep
 def test_injected_speed_cap_fails_that_joint(tmp_path: Path, bus_toml: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     """Joint 2's left cable motor (ID 5) capped at 30 % of its no-load speed cannot keep up with a 60 deg

@@ -211,6 +211,7 @@ def test_a_run_that_raises_is_an_error_row_not_a_crash(tmp_path: Path,
     assert (tmp_path / "runs" / "p0000" / "script.toml").read_text() == point.script_toml
 
 
+@pytest.mark.lockstep  # speed = "max": the twin in lockstep in each pool process
 def test_a_small_grid_on_the_local_pool(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = _write(tmp_path, GRID)
     out = tmp_path / "out"

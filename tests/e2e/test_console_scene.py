@@ -180,6 +180,12 @@ def test_a_killed_scene_process_is_shown_on_the_page_and_its_view_comes_back(
     with served.http() as c:
         after = c.get("/api/scene").json()
     assert after["state"] == "running" and after["restarts"] >= 1 and after["pid"] != before["pid"]
+    # The page reloads the view for the new scene: wait until the new client's document is the one in the
+    # frame (until then the old document, and its E-STOP, are still there, and a click on them waits for
+    # the reload; a clean-clone run saw that wait pass 30 s under load).
+    page.wait_for_function(
+        "() => document.querySelector('#viser').contentWindow.location.href.includes('restart=')",
+        timeout=60_000)
     expect(scene.get_by_role("button", name="E-STOP", exact=True)).to_be_visible(timeout=60_000)
     scene.get_by_role("button", name="E-STOP", exact=True).click()
     wait_until(lambda: served.state()["mode"] == "estop", what="the new scene's E-STOP")

@@ -277,9 +277,12 @@ def test_widgets_follow_changes_made_elsewhere(stack: Stack) -> None:
             lease = http.post("/api/lease", json={"name": "script"}).json()["lease"]
             r = http.patch("/api/gait", json={"xi": 0.75, "G": 0.5}, headers={"X-Lease": lease})
             assert r.status_code == 202, r.text
-            wait_until(lambda: panel.sliders["xi"].value == pytest.approx(0.75),
-                       what="the xi slider to follow")
-            assert panel.sliders["G"].value == pytest.approx(0.5)
+            # sync() sets the sliders one after the other on the updater thread: wait for both (a clean-clone
+            # run read G between the two).
+            wait_until(lambda: (panel.sliders["xi"].value == pytest.approx(0.75)
+                                and panel.sliders["G"].value == pytest.approx(0.5)),
+                       what=lambda: f"the xi and G sliders to follow (xi {panel.sliders['xi'].value}, "
+                                    f"G {panel.sliders['G'].value})")
             assert not panel.sliders["roll_speed_deg_s"].visible
             assert panel.sliders["offset_deg"].visible
             body = {**stack.state()["gait"], "name": "twisting", "roll_speed_deg_s": 12.5}

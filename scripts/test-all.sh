@@ -14,12 +14,13 @@ set -uo pipefail
 python=$1
 workers=$2
 shift 2
+nice=19
 logs=$(mktemp -d -t milr-test-XXXXXX)
 trap 'rm -rf "$logs"' EXIT
 
-nice -n 19 make --no-print-directory checks >"$logs/checks.log" 2>&1 &
+nice -n "$nice" make --no-print-directory checks >"$logs/checks.log" 2>&1 &
 checks=$!
-MILR_TEST_PART=lockstep nice -n 19 "$python" -m pytest -n "$workers" --dist loadgroup "$@" \
+MILR_TEST_PART=lockstep nice -n "$nice" "$python" -m pytest -n "$workers" --dist loadgroup "$@" \
   >"$logs/lockstep.log" 2>&1 &
 lockstep=$!
 
@@ -29,12 +30,12 @@ wall=$?
 wait "$lockstep"
 behind=$?
 echo
-echo "== the lockstep tests (MILR_TEST_PART=lockstep, at nice 19): exit $behind"
+echo "== the lockstep tests (MILR_TEST_PART=lockstep, at nice $nice): exit $behind"
 cat "$logs/lockstep.log"
 wait "$checks"
 checked=$?
 echo
-echo "== static checks (make checks, at nice 19): $([ "$checked" -eq 0 ] && echo passed || echo "FAILED, exit $checked")"
+echo "== static checks (make checks, at nice $nice): $([ "$checked" -eq 0 ] && echo passed || echo "FAILED, exit $checked")"
 cat "$logs/checks.log"
 
 if [ "$wall" -eq 5 ] && [ "$behind" -eq 5 ]; then exit 5; fi

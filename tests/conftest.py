@@ -64,11 +64,13 @@ def _take_part(config: pytest.Config, items: list[pytest.Item]) -> None:
         return
     if part not in PARTS:
         raise pytest.UsageError(f"MILR_TEST_PART must be one of {', '.join(PARTS)} (or unset), got {part!r}")
-    want = part == "lockstep"
-    keep = [item for item in items if (item.get_closest_marker("lockstep") is not None) == want]
-    if len(keep) < len(items):
-        kept = set(map(id, keep))
-        config.hook.pytest_deselected(items=[item for item in items if id(item) not in kept])
+    keep: list[pytest.Item] = []
+    drop: list[pytest.Item] = []
+    for item in items:
+        in_part = (item.get_closest_marker("lockstep") is not None) == (part == "lockstep")
+        (keep if in_part else drop).append(item)
+    if drop:
+        config.hook.pytest_deselected(items=drop)
         items[:] = keep
 
 

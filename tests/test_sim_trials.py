@@ -46,12 +46,12 @@ def test_every_shipped_example_runs_on_the_twin(example: Path, tmp_path: Path,
     sim_t = [s["world"]["sim_time_s"] for s in states]
     assert all(b > a for a, b in itertools.pairwise(sim_t))
     assert sim_t[-1] - sim_t[0] == pytest.approx(states[-1]["t"] - states[0]["t"], abs=0.05)
-    # One validator, the schema checked once (jsonschema.validate checks the schema again at every call).
-    validator = jsonschema.validators.validator_for(state_schema())
-    validator.check_schema(state_schema())
-    checker = validator(state_schema())
+    # The schema checked once, then one validator (jsonschema.validate checks the schema at every call).
+    schema = state_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    validator = jsonschema.Draft202012Validator(schema)
     for s in states[:: max(1, len(states) // 20)]:
-        checker.validate(s)
+        validator.validate(s)
 
 
 def test_milr_trial_on_the_twin_at_four_times_real_time(tmp_path: Path) -> None:

@@ -28,9 +28,9 @@ class PtyLink:
 
     @property
     def stable_path(self) -> Path:
-        """A symlink that follows the current pty across :meth:`open` calls."""
+        """A symlink that follows the current pty across :meth:`open` calls (there from the first one)."""
         if self._link_dir is None:
-            self._link_dir = Path(tempfile.mkdtemp(prefix="milr-emu-"))
+            raise RuntimeError("the pty was never opened: it has no stable link yet")
         return self._link_dir / "ttyMILR"
 
     def open(self) -> str:
@@ -41,6 +41,8 @@ class PtyLink:
         os.set_blocking(master, False)
         self.master_fd, self.slave_fd = master, slave
         self.device_path = os.ttyname(slave)
+        if self._link_dir is None:
+            self._link_dir = Path(tempfile.mkdtemp(prefix="milr-emu-"))
         tmp = self.stable_path.with_name(self.stable_path.name + ".new")
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()

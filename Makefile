@@ -10,11 +10,14 @@ NODE_STAMP := node_modules/.installed-stamp
 
 # The development venv is filled by uv (from PyPI, into the venv itself): the same releases pip resolves,
 # in a quarter of the time (10 s against 40 s on a fresh clone here). Users install with pip, and
-# tests/test_wheel.py installs the wheel with pip as they would.
+# tests/test_wheel.py installs the wheel with pip as they would. uv, unlike pip, leaves the installed
+# modules uncompiled unless asked; where PYTHONDONTWRITEBYTECODE is set (as on this machine) nothing
+# caches them later either, and every Python process the suite starts compiled fastapi, numpy, viser
+# and the rest from source again: 1.3 s of CPU more per start of `milr serve` (2.6 s against 1.3 s).
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check uv
-	$(BIN)/uv pip install --quiet --python $(BIN)/python -e '.[test,sim,cluster]'
+	$(BIN)/uv pip install --quiet --compile-bytecode --python $(BIN)/python -e '.[test,sim,cluster]'
 	@touch $(STAMP)
 
 $(NODE_STAMP): package.json package-lock.json
@@ -32,8 +35,12 @@ browser-deps:
 # with the static checks beside them at a lower priority (scripts/test-all.sh).
 WORKERS ?= 2
 
+# The suite writes bytecode caches (gitignored) even where PYTHONDONTWRITEBYTECODE is set: it starts
+# hundreds of Python processes (consoles, emulators, scene processes, CLIs, pool workers), and without
+# the caches each one compiles the project's modules again, and each pytest worker rewrites every test
+# module's asserts again.
 test: $(STAMP) $(NODE_STAMP) browser-deps
-	@bash scripts/test-all.sh $(BIN)/python $(WORKERS) $(PYTEST_ARGS)
+	@PYTHONDONTWRITEBYTECODE= bash scripts/test-all.sh $(BIN)/python $(WORKERS) $(PYTEST_ARGS)
 
 # The linters, the type checks and the page's Node tests.
 checks: lint typecheck

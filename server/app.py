@@ -159,7 +159,8 @@ def build(settings: Settings, *, token: str | None = None, scene: bool | None = 
         host = settings.server.host
         kind = SceneInThread if scene_in_thread else SceneSupervisor
         scene_link = kind(data_dir=settings.server.data_dir, max_rate_hz=settings.server.scene_fps,
-                          token=token, public_url=public_url(host, settings.server.port))
+                          shadows=settings.server.scene_shadows, token=token,
+                          public_url=public_url(host, settings.server.port))
         routers.append(viser_proxy_router(scene=scene_link, token=token))
     app = create_app(controller, token=token, web_root=web_root, routers=routers,
                      allowed_origins=settings.server.allowed_origins,

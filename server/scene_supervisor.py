@@ -78,11 +78,12 @@ class SceneSupervisor:
     """The scene's child process and its state; thread-safe."""
 
     def __init__(self, *, data_dir: Path | None, max_rate_hz: float, token: str | None,
-                 public_url: str | None) -> None:
+                 public_url: str | None, shadows: bool = True) -> None:
         self.secret = secrets.token_urlsafe(32)
         """What the child sends in ``X-Milr-Scene`` (``server.api.scene_link``); never logged."""
         self._data_dir = data_dir
         self._max_rate_hz = max_rate_hz
+        self._shadows = shadows
         self._token = token
         self._public_url = public_url
         # Guards the fields the API reads (the endpoint and the status) against the watcher thread.
@@ -181,7 +182,7 @@ class SceneSupervisor:
             "console_url": self._console_url, "proxy_secret": proxy_secret, "scene_secret": self.secret,
             "token": self._token, "public_url": self._public_url,
             "data_dir": None if self._data_dir is None else str(self._data_dir),
-            "max_rate_hz": self._max_rate_hz,
+            "max_rate_hz": self._max_rate_hz, "shadows": self._shadows,
         }
         # Its own session: a Ctrl-C in the terminal is the console's to handle, not the scene's.
         proc = subprocess.Popen(
@@ -311,9 +312,10 @@ class SceneInThread:
     (its panel, its drawn frames). It is the same client of the API; only where it runs differs."""
 
     def __init__(self, *, data_dir: Path | None, max_rate_hz: float, token: str | None,
-                 public_url: str | None) -> None:
+                 public_url: str | None, shadows: bool = True) -> None:
         self.secret = secrets.token_urlsafe(32)
         self._data_dir, self._max_rate_hz, self._public_url = data_dir, max_rate_hz, public_url
+        self._shadows = shadows
         self._token = token
         self.server: SceneServer | None = None
         """The scene once started."""
@@ -327,7 +329,7 @@ class SceneInThread:
         client.connect(timeout_s=30.0)
         self._client = client
         self.server = SceneServer(client, data_dir=self._data_dir, max_rate_hz=self._max_rate_hz,
-                                  console_url=self._public_url)
+                                  console_url=self._public_url, shadows=self._shadows)
 
     def endpoint(self) -> tuple[int, str] | None:
         server = self.server

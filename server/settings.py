@@ -63,6 +63,11 @@ class ServerOptions:
     """Most frames a second the 3D scene draws (``--scene-fps``, 1..60). Each frame costs the scene's
     process once and then once per viewer; on a small machine a lower rate leaves the others more of
     the cores."""
+    scene_shadows: bool = True
+    """Whether the 3D view's sun casts shadows (``--scene-shadows``/``--no-scene-shadows``). Each frame
+    then draws three shadow maps of 1024x1024 first, whatever the window's size: a small cost on a GPU,
+    most of a core under software WebGL (a browser without a GPU draws the idle view at 0.6 cores
+    without them against 1.2 with them)."""
     nice: int = -10
     """Niceness of the console process's threads other than the gait thread (which runs SCHED_FIFO):
     the HTTP edge, the recorder. They hold the interpreter lock the gait thread needs, so on a busy
@@ -94,6 +99,8 @@ class ServerOptions:
         if fp is not None and (isinstance(fp, bool) or not isinstance(fp, int) or not 1 <= fp <= 65535):
             raise ValueError(f"foxglove_port must be an integer in 1..65535 (a TCP port; unset: off), "
                              f"got {fp!r}")
+        if not isinstance(self.scene_shadows, bool):
+            raise ValueError(f"scene_shadows must be true or false, got {self.scene_shadows!r}")
         fps = self.scene_fps
         if isinstance(fps, bool) or not isinstance(fps, int | float) or not 1 <= fps <= 60:  # refuses nan
             raise ValueError(f"scene_fps must be a number in 1..60 (60: a display's refresh; each frame "
@@ -205,6 +212,7 @@ FLAG_NAMES: Mapping[str, str] = MappingProxyType(
         "server.data_dir": "--data-dir",
         "server.foxglove_port": "--foxglove-port",
         "server.scene_fps": "--scene-fps",
+        "server.scene_shadows": "--scene-shadows",
         "controller.rate_hz": "--rate",
         "controller.deadman_s": "--deadman-s",
         "sim.speed": "--sim-speed",

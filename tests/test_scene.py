@@ -380,6 +380,19 @@ def test_with_auth_on_the_proxy_needs_the_token() -> None:
             assert anon2.get("/viser/?token=wrong").status_code == 401
 
 
+@pytest.mark.parametrize("shadows", [True, False], ids=["default", "no-scene-shadows"])
+def test_the_scene_tells_every_viewer_whether_the_sun_casts_shadows(shadows: bool) -> None:
+    # A viewer that joins after the scene started is told too: viser keeps the message for late joiners.
+    overrides = {} if shadows else {"server.scene_shadows": False}
+    with running_stack(overrides=overrides) as stack:
+        client = ViserWireClient(f"{stack.ws_url}/viser")
+        try:
+            wait_until(lambda: client.lights, what="the default-light settings to reach the viewer")
+            assert [(m["enabled"], m["cast_shadow"]) for m in client.lights] == [(True, shadows)]
+        finally:
+            client.close()
+
+
 def test_gui_ranges_come_from_the_bounds_table(stack: Stack) -> None:
     panel = stack.scene.panel
     assert set(panel.sliders) == set(PARAM_BOUNDS)

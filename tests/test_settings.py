@@ -94,6 +94,15 @@ def test_the_scene_frame_rate_comes_from_the_file_or_the_flag(tmp_path: Path) ->
     assert s.server.scene_fps == 20.0 and s.sources["server.scene_fps"] == "flag --scene-fps"
 
 
+def test_the_scene_shadows_come_from_the_file_or_the_flag(tmp_path: Path) -> None:
+    assert load_settings().server.scene_shadows is True
+    path = _toml(tmp_path, "[server]\nscene_shadows = false\n")
+    s = load_settings(config_path=path)
+    assert s.server.scene_shadows is False and s.sources["server.scene_shadows"] == f"file {path}"
+    s = load_settings(config_path=path, flags={"server.scene_shadows": True})
+    assert s.server.scene_shadows is True and s.sources["server.scene_shadows"] == "flag --scene-shadows"
+
+
 def test_server_table_may_hold_controller_fields_but_not_the_same_one_twice(tmp_path: Path) -> None:
     path = _toml(tmp_path, "[server]\nramp_s = 0.25\nport = 8123\n")
     s = load_settings(config_path=path)
@@ -135,6 +144,7 @@ def test_host_in_controller_table_is_unknown(tmp_path: Path) -> None:
         ('[server]\nramp_s = "slow"\n', "ramp_s", "'slow'"),
         ("[server]\nscene_fps = 90\n", "scene_fps", "90"),
         ('[server]\nscene_fps = "30"\n', "scene_fps", "'30'"),
+        ('[server]\nscene_shadows = "no"\n', "scene_shadows", "'no'"),
     ],
 )
 def test_a_wrong_typed_value_is_refused_naming_key_and_value(
@@ -222,11 +232,12 @@ def test_print_config_reports_a_missing_file(tmp_path: Path) -> None:
 
 def test_milr_serve_print_config_shows_effective_values_and_sources(tmp_path: Path) -> None:
     path = _toml(tmp_path, '[controller]\nrate_hz = 50\ndeadman_s = 2\n[server]\nport = 9002\n')
-    proc = _milr_serve("--print-config", "--config", str(path), "--rate", "75")
+    proc = _milr_serve("--print-config", "--config", str(path), "--rate", "75", "--no-scene-shadows")
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     src = re.escape(f"file {path}")
     assert re.search(r"^controller\.rate_hz\s+75\s+flag --rate$", out, re.MULTILINE), out
+    assert re.search(r"^server\.scene_shadows\s+false\s+flag --no-scene-shadows$", out, re.MULTILINE), out
     assert re.search(rf"^controller\.deadman_s\s+2\s+{src}$", out, re.MULTILINE), out
     assert re.search(rf"^server\.port\s+9002\s+{src}$", out, re.MULTILINE), out
     assert re.search(r"^server\.host\s+127\.0\.0\.1\s+default$", out, re.MULTILINE), out

@@ -81,6 +81,7 @@ def _serve(args: argparse.Namespace) -> int:
         "server.data_dir": args.data_dir,
         "server.foxglove_port": args.foxglove_port,
         "server.scene_fps": args.scene_fps,
+        "server.scene_shadows": args.scene_shadows,
         "controller.rate_hz": args.rate,
         "controller.deadman_s": args.deadman_s,
         **sim_flags(args),
@@ -154,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--scene-fps", type=_scene_fps, default=None,
                        help="most frames a second the 3D scene draws, 1..60 (default 30); lower it for "
                             "many viewers on a small machine")
+    serve.add_argument("--scene-shadows", action=argparse.BooleanOptionalAction, default=None,
+                       help="the 3D view's sun casts shadows (default on); off, a viewer without a GPU "
+                            "draws the view in half the CPU")
     add_sim_flags(serve)
     serve.add_argument("--print-config", action="store_true",
                        help="print every effective setting and where it came from, then exit")

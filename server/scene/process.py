@@ -58,6 +58,8 @@ class SceneOptions:
     """The trials directory, for the Replay tab."""
     max_rate_hz: float = 30.0
     """Frames drawn per second at most (``--scene-fps``)."""
+    shadows: bool = True
+    """Whether the view's sun casts shadows (``--scene-shadows``)."""
 
     @classmethod
     def from_json(cls, line: str) -> SceneOptions:
@@ -90,7 +92,7 @@ def run(stdin: IO[str], stdout: IO[str]) -> int:
         client.connect(timeout_s=READY_TIMEOUT_S)
         scene = SceneServer(client, proxy_secret=options.proxy_secret, console_url=options.public_url,
                             data_dir=None if options.data_dir is None else Path(options.data_dir),
-                            max_rate_hz=options.max_rate_hz)
+                            max_rate_hz=options.max_rate_hz, shadows=options.shadows)
     except (BackendUnavailableError, OSError, RuntimeError, ValueError) as exc:
         client.close()
         _say(stdout, {"ready": False, "error": str(exc)})

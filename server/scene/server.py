@@ -61,6 +61,7 @@ class SceneServer:
         console_url: str | None = None,
         data_dir: Path | None = None,
         proxy_secret: str | None = None,
+        shadows: bool = True,
     ) -> None:
         if max_rate_hz <= 0 or gui_rate_hz <= 0:
             raise ValueError(f"rates must be > 0, got max_rate_hz={max_rate_hz}, gui_rate_hz={gui_rate_hz}")
@@ -91,6 +92,8 @@ class SceneServer:
         log.info("3D scene: viser on %s:%d (loopback only), reached through /viser on the console's port",
                  host, self.port)
         lay_out(self.server, controller.geometry)
+        # Sent either way, so a viewer that joins later is told too (viser keeps it for late joiners).
+        self.server.scene.configure_default_lights(cast_shadow=shadows)
         self.view = RobotView(self.server, controller.geometry)
         # Guards the pairing of the drawn nodes with the State they show (read by ``drawn``), and keeps
         # the live drawing and a replay's apart: the live one is skipped while a replay is shown.

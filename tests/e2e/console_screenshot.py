@@ -35,8 +35,10 @@ def _hidden(served: Served) -> tuple[int, ...]:
 
 def main(out: Path, *, unobservable: bool = False) -> int:
     gait: dict[str, Any] = UNOBSERVABLE_GAIT if unobservable else OBSERVABLE_GAIT
-    with tempfile.TemporaryDirectory() as tmp, serving(config=write_test_config(Path(tmp)),
-                                                       extra=["--deadman-s", "0", "--rate", "100"]) as served:
+    # The docs show the view as a lab sees it: at 100 Hz, with the sun's shadows.
+    extra = ["--deadman-s", "0", "--rate", "100", "--scene-shadows"]
+    with tempfile.TemporaryDirectory() as tmp, \
+            serving(config=write_test_config(Path(tmp)), extra=extra) as served:
         with served.http() as http:
             lease = http.post("/api/lease", json={"name": "researcher"}).json()["lease"]
             r = http.put("/api/gait", json={**served.state()["gait"], **gait}, headers={"X-Lease": lease})

@@ -92,15 +92,22 @@ LOOP_RATE_HZ = 50
 emulator cost per tick: 47 % of a core at 100 Hz, 26 % at 50 (headless; 61 and 38 % with the scene),
 which the browser's software renderer and the parallel suite need more. A test can pass its own."""
 
+SHADOWS_FLAG = "--no-scene-shadows"
+"""What these consoles are served with unless a test says otherwise: Chromium here draws the 3D view in
+software (SwiftShader), where the sun's three shadow maps are half of what an idle view costs (1.2 cores
+with them, 0.6 without). Nothing these tests check is in a shadow; the docs' screenshots keep them."""
+
 
 def start_serve(
     *, port: int, config: Path, host: str = "127.0.0.1", extra: list[str] | None = None
 ) -> Served:
-    """Start ``milr serve`` (``python -m server.cli``) at :data:`LOOP_RATE_HZ` unless ``extra`` says
-    ``--rate``, and wait until /api/health answers."""
+    """Start ``milr serve`` (``python -m server.cli``) at :data:`LOOP_RATE_HZ` and with
+    :data:`SHADOWS_FLAG` unless ``extra`` says otherwise, and wait until /api/health answers."""
     args = list(extra or [])
     if "--rate" not in args:
         args = ["--rate", str(LOOP_RATE_HZ), *args]
+    if not {"--scene-shadows", "--no-scene-shadows"} & set(args):
+        args = [SHADOWS_FLAG, *args]
     process = start_milr_serve(["--host", host, "--port", str(port), *args], config=config)
     served = Served(proc=process.proc, port=port, token=None, process=process, output=process.output)
     deadline = time.monotonic() + 90.0  # a start on a loaded machine can take 30 s

@@ -119,6 +119,8 @@ class ViserWireClient:
         self.notifications: list[dict[str, Any]] = []
         self.poses: dict[str, dict[str, tuple[float, ...]]] = {}
         """The last ``wxyz`` and ``position`` this client was sent, per scene node name."""
+        self.lights: list[dict[str, Any]] = []
+        """The default-light settings this client was sent (``EnableLightsMessage``), oldest first."""
         self._closed = threading.Event()
         # viser streams the whole scene at us; drain it so the server never blocks on this client.
         self._reader = threading.Thread(target=self._drain, name="viser-wire-reader", daemon=True)
@@ -139,10 +141,12 @@ class ViserWireClient:
                     gui = [m for m in messages if str(m.get("type", "")).startswith("Gui")]
                     shown = [m for m in messages if m.get("type") == "NotificationShowMessage"]
                     moved = [m for m in messages if m.get("type") in _POSE_FIELDS]
-                    if gui or shown or moved:
+                    lit = [m for m in messages if m.get("type") == "EnableLightsMessage"]
+                    if gui or shown or moved or lit:
                         with self._gui_lock:
                             self.gui_messages.extend(gui)
                             self.notifications.extend(shown)
+                            self.lights.extend(lit)
                             for m in moved:
                                 field = _POSE_FIELDS[m["type"]]
                                 self.poses.setdefault(m["name"], {})[field] = tuple(m[field])

@@ -7,13 +7,16 @@ operator: the panel of a socket carrying the page's session cookie acts under th
 
 from __future__ import annotations
 
+import asyncio
 import html
 import math
 from collections.abc import Iterator
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
+import viser
 from viser import _messages
 
 from server.api.viser_proxy import SESSION_HEADER as PROXY_SESSION_HEADER
@@ -23,6 +26,7 @@ from server.core.errors import Rejected
 from server.core.state import State
 from server.scene import SESSION_HEADER
 from server.scene.operators import Area
+from server.scene.props import Shown
 from server.scene.status import slider_label
 from tests.conftest import wait_until
 from tests.e2e.stack import Stack, ViserWireClient, encode, open_wire_client, running_stack, take_in_panel
@@ -309,6 +313,61 @@ def test_the_per_joint_g_editor_sends_one_patch_with_a_value_per_joint(stack: St
                    what="the editor to follow the state")
     finally:
         client.close()
+
+
+def test_a_client_value_is_not_lost_to_a_sync_before_its_callback(stack: Stack) -> None:
+    """viser stores the value a client sends, then runs the widget's callback on its loop; the updater
+    thread may sync the panel in between. The callback must still send the client's value. Only the
+    interleaving is staged: the store is viser's own attribute, the callbacks are the panel's real ones."""
+    panel = stack.scene.panel
+    client, cid = open_wire_client(stack)
+    try:
+        take_in_panel(stack, client, cid)
+        viewer = stack.scene.server.get_clients()[cid]
+        slider = panel.sliders["A_deg"]
+        target = float(slider.value) + 5.0
+        slider._impl.value = target
+        panel.sync(stack.controller.snapshot())  # the updater, between viser's store and the callback
+        assert slider.value == target, "sync() overwrote a client's slider move"
+        asyncio.run(panel._slider_moved("A_deg")(viser.GuiEvent(viewer, cid, slider)))
+        wanted = math.radians(target)
+        wait_until(lambda: math.isclose(stack.controller.snapshot().gait.A, wanted),
+                   what=f"the core to take the slider's {target} deg")
+        # A β entry, the same way, then applied.
+        entry = panel.beta_inputs[1]
+        typed = float(entry.value) + 10.0
+        entry._impl.value = typed
+        panel.sync(stack.controller.snapshot())
+        assert entry.value == typed, "sync() overwrote a client's typed beta"
+        asyncio.run(panel._beta_edited(1)(viser.GuiEvent(viewer, cid, entry)))
+        client.click(panel.beta_apply)
+        beta = BETA_BOUND.to_si(typed)
+        wait_until(lambda: (m := stack.controller.snapshot().morphology).name == "custom"
+                   and math.isclose(m.beta[1], beta), what=f"the core to take beta {typed}")
+    finally:
+        client.close()
+
+
+def test_shown_leaves_a_clients_value_until_its_callback_settles_it() -> None:
+    now = [0.0]
+    shown = Shown(pending_s=2.0, clock=lambda: now[0])
+    widget = SimpleNamespace(value=0.0)
+    assert shown.show("w", widget, 1.0) and widget.value == 1.0
+    widget.value = 7.0  # a client's value, its callback not run yet
+    assert not shown.show("w", widget, 1.0) and widget.value == 7.0
+    shown.take("w", 7.0)  # the callback read it
+    assert shown.show("w", widget, 2.0) and widget.value == 2.0
+    widget.value = 9.0  # a client's value that nothing settles (its callback never ran)...
+    assert not shown.show("w", widget, 2.0)
+    now[0] = 1.9
+    assert not shown.show("w", widget, 2.0) and widget.value == 9.0
+    now[0] = 2.0
+    assert shown.show("w", widget, 2.0) and widget.value == 2.0  # ...is taken back after pending_s
+    widget.value = 5.0
+    shown.forget("w")  # e.g. a view-only client's move: sync puts its own value back at once
+    assert shown.show("w", widget, 2.0) and widget.value == 2.0
+    shown.put("w", widget, 3.0)  # a snap-back is known as shown
+    assert widget.value == 3.0 and shown.show("w", widget, 4.0) and widget.value == 4.0
 
 
 def test_assign_sets_a_prop_only_when_it_changes() -> None:

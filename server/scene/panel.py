@@ -6,7 +6,8 @@ but they only guide the user: a client can send any value over viser's WebSocket
 refuses it. When it does, the clicking client sees the core's message next to the widget and the
 widget snaps back to the state. Widgets follow the published State (``sync``, from the scene's updater
 thread), so another client, a transition or the deadman moves them too; a widget the user just touched
-is left alone for ``touch_hold_s`` so a drag does not fight the echo.
+is left alone for ``touch_hold_s`` so a drag does not fight the echo, and a value a client has sent is
+never written over before its callback has read it (:class:`~server.scene.props.Shown`).
 
 A command is a REST call to the console, so it never runs on viser's event loop: the panel's commands
 run on one lane (a worker thread of their own, :mod:`server.scene.callbacks`), in the order they were
@@ -40,7 +41,7 @@ from server.scene.access import ProxyGate
 from server.scene.callbacks import AsyncCallback, Lane, local
 from server.scene.operators import SESSION_HEADER, Area, Operators, Placement, plain_html
 from server.scene.plots import Plots
-from server.scene.props import assign
+from server.scene.props import Shown, assign
 from server.scene.replay_panel import ReplayControls, ReplayDriver, list_trials
 from server.scene.status import (
     MEASURED_LABEL,
@@ -94,6 +95,8 @@ class ControlPanel:
         # Widget key -> when the user last touched it (monotonic s); single dict writes and reads from
         # viser's loop and the updater thread, which the GIL keeps whole.
         self._touched: dict[str, float] = {}
+        self._shown = Shown()
+        """What sync last put in the sliders and the per-joint editors."""
         self._last_status = ""
         self.lane = Lane("scene-commands")
         """Every command but the E-STOP, in arrival order, off viser's loop."""
@@ -306,6 +309,7 @@ class ControlPanel:
             if event.client is None:
                 return  # our own sync() or snap-back wrote it: not a user action
             self._touched[key] = time.monotonic()
+            self._shown.take(key, event.target.value)
             value = float(event.target.value)  # as sent: a later update of the drag may follow
             self.lane.submit(lambda e: patch(e, value), event, what=bound.label)
 
@@ -313,9 +317,7 @@ class ControlPanel:
             command = PatchGait(((bound.attr, bound.to_si(value)),))
             if not self.submit(command, client_id=event.client_id, area="gait", what=bound.label):
                 self._touched.pop(key, None)
-                # viser defines value's setter apart from its getter, so mypy sees a read-only property.
-                self.sliders[key].value = self._slider_value(  # type: ignore[misc]
-                    key, self.controller.snapshot())
+                self._shown.put(key, self.sliders[key], self._slider_value(key, self.controller.snapshot()))
 
         return local(arrived, what=bound.label)
 
@@ -328,6 +330,7 @@ class ControlPanel:
             if event.client is not None:
                 # Keep an edit on screen while the user types the other angles (up to a minute).
                 self._touched[f"beta{i}"] = time.monotonic() + 60.0
+                self._shown.take(f"beta{i}", event.target.value)
 
         return local(touched, what=f"β{i} editor")
 
@@ -348,6 +351,7 @@ class ControlPanel:
         def touched(event: viser.GuiEvent) -> None:
             if event.client is not None:
                 self._touched[f"G{i}"] = time.monotonic() + 60.0  # as the beta editor: kept while typing
+                self._shown.take(f"G{i}", event.target.value)
 
         return local(touched, what=f"G{i} editor")
 
@@ -366,7 +370,7 @@ class ControlPanel:
     def _sync_g(self, state: State) -> None:
         for i, v in enumerate(g_values(state.gait, self.n)):
             if self._fresh(f"G{i}"):
-                assign(self.g_inputs[i], "value", v)
+                self._shown.show(f"G{i}", self.g_inputs[i], v)
 
     def _layer_toggled(self, layer: Layer) -> AsyncCallback:
         def toggled(event: viser.GuiEvent) -> None:
@@ -417,7 +421,7 @@ class ControlPanel:
         beta = state.morphology.beta
         for i, h in enumerate(self.beta_inputs):
             if self._fresh(f"beta{i}") and i < len(beta):
-                assign(h, "value", BETA_BOUND.from_si(float(beta[i])))
+                self._shown.show(f"beta{i}", h, BETA_BOUND.from_si(float(beta[i])))
 
     def sync(self, state: State) -> None:
         """Make every widget show ``state`` (called at the GUI rate from the updater thread)."""
@@ -426,7 +430,7 @@ class ControlPanel:
         with self.server.atomic():
             for key, s in self.sliders.items():
                 if self._fresh(key):
-                    assign(s, "value", self._slider_value(key, state))
+                    self._shown.show(key, s, self._slider_value(key, state))
                 assign(s, "visible", gait.name in PARAM_BOUNDS[key].gaits)
             for name, b in self.gait_buttons.items():
                 assign(b, "color", "blue" if name == gait.name else "gray")

@@ -3,7 +3,8 @@ our own values never need."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,59 @@ def assign(handle: Any, name: str, value: Any) -> None:
     """
     if getattr(handle, name) != value:
         setattr(handle, name, value)
+
+
+_NOTHING = object()
+
+
+class Shown:
+    """What a panel's sync last put in each of its widgets, so that sync never overwrites a client's value.
+
+    viser stores the value a client sends in the widget, then runs the widget's callback on its event
+    loop. A sync on another thread in between would write the State's value over it before the callback
+    read it: the move lost, the widget snapping back. So sync writes a widget only while it still holds
+    what sync last put there. A callback settles its widget with :meth:`take` (the client's value is now
+    accounted for) or :meth:`forget` (sync may put its own back); a client's value that nothing settles
+    within ``pending_s`` (a callback that never ran) is taken back all the same. Single dict reads and
+    writes from viser's loop and the sync thread, which the GIL keeps whole.
+    """
+
+    def __init__(self, *, pending_s: float = 2.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.pending_s = pending_s
+        self._clock = clock
+        self._last: dict[str, Any] = {}
+        self._pending_since: dict[str, float] = {}
+
+    def show(self, key: str, handle: Any, value: Any) -> bool:
+        """Sync's write: put ``value`` in ``handle`` unless a client's value waits for its callback.
+        Returns whether the widget now shows ``value``."""
+        current = handle.value
+        last = self._last.get(key, _NOTHING)
+        if last is not _NOTHING and current != last:
+            since = self._pending_since.setdefault(key, self._clock())
+            if self._clock() - since < self.pending_s:
+                return False
+        self._pending_since.pop(key, None)
+        if current != value:
+            handle.value = value
+        self._last[key] = handle.value  # as viser holds it (its setter may cast)
+        return True
+
+    def put(self, key: str, handle: Any, value: Any) -> None:
+        """A write that is not sync's (a refused move put back): shown at once, and known as shown."""
+        self._pending_since.pop(key, None)
+        handle.value = value
+        self._last[key] = handle.value
+
+    def take(self, key: str, value: Any) -> None:
+        """A callback read the client's ``value``: sync may write the widget again (after its own hold)."""
+        self._pending_since.pop(key, None)
+        self._last[key] = value
+
+    def forget(self, key: str) -> None:
+        """Whatever the widget holds, the next sync puts its own value there."""
+        self._pending_since.pop(key, None)
+        self._last.pop(key, None)
 
 
 def set_pose(node: viser.SceneNodeHandle, *, wxyz: Sequence[float] | np.ndarray | None = None,

@@ -21,6 +21,7 @@ from typing import Any
 
 import viser
 
+from server.scene.props import Shown
 from server.scene.replay_player import (
     DRAW_RATE_HZ,
     Clock,
@@ -205,10 +206,9 @@ class ReplayControls:
         self._authorised = authorised
         self._touch_hold_s = touch_hold_s
         self._touched = -math.inf
-        # The time the slider was last set to by sync(), None to take it back whatever it shows: a value
-        # other than this one is a client's move whose callback has not run yet, and sync() leaves it be
-        # (else the callback would read sync's value and seek there, losing the move).
-        self._shown: float | None = None
+        # What sync() last put in the time slider: another value there is a client's move whose callback
+        # has not run yet, and sync() leaves it be (else the callback would seek to sync's value).
+        self._shown = Shown()
         self._title = ""
         self._live_mode: str | None = None
         self._choices: dict[str, Path] = {}
@@ -254,9 +254,7 @@ class ReplayControls:
         player = ReplayPlayer(recording, clock=self._clock, speed=SPEEDS.get(str(self.speed.value), 1.0))
         self._title = title
         self.time.max = max(recording.duration_s, 0.01)
-        # viser defines value's setter apart from its getter, so mypy sees a read-only property.
-        self.time.value = 0.0  # type: ignore[misc]
-        self._shown = None
+        self._shown.put("time", self.time, 0.0)
         for w in (self.play_button, self.pause_button, self.time, self.live_button):
             if w is not None:
                 w.disabled = False
@@ -356,7 +354,7 @@ class ReplayControls:
         if event.client is None:
             return  # our own assignment (sync)
         if not self._allowed(event, "seek"):
-            self._shown = None  # a view-only client's move: sync() puts the slider back
+            self._shown.forget("time")  # a view-only client's move: sync() puts the slider back
             return
         self._touched = time.monotonic()
         value = event.target.value
@@ -365,20 +363,16 @@ class ReplayControls:
         except (ReplayError, TypeError, ValueError) as exc:
             self._refuse(event, "seek", exc if isinstance(exc, ReplayError) else ReplayError(str(exc)))
             self._touched = -math.inf
-            self._shown = None
+            self._shown.forget("time")
         else:
-            self._shown = value
+            self._shown.take("time", value)
 
     # ----------------------------------------------------------------- following the player
 
     def sync(self, frame: ReplayFrame) -> None:
         """Show where the replay is (the driver calls it at the GUI rate)."""
-        shown = self._shown
-        held = time.monotonic() - self._touched <= self._touch_hold_s
-        if not held and (shown is None or self.time.value == shown):
-            self._shown = round(frame.time_s, 2)
-            # viser defines value's setter apart from its getter, so mypy sees a read-only property.
-            self.time.value = self._shown  # type: ignore[misc]
+        if time.monotonic() - self._touched > self._touch_hold_s:
+            self._shown.show("time", self.time, round(frame.time_s, 2))
         state = "playing" if frame.playing else "paused"
         player = self.driver.player
         cut = "" if player is None or player.recording.complete else (

@@ -22,8 +22,6 @@ from server.trials import report as trial_report
 from tests import toy_gait
 from tests.conftest import TEST_BUS_TOML, emulator_controller, take_lease, wait_until
 
-pytestmark = pytest.mark.integration
-
 DEG = math.pi / 180
 TOY = toy_gait.NAME
 
@@ -131,6 +129,7 @@ def _settled(client: TestClient, gait: str) -> dict[str, Any]:
     return wait_until(ok, timeout_s=30.0, what=f"{gait} running at full amplitude")
 
 
+@pytest.mark.integration
 def test_the_toy_gait_runs_through_the_api_on_the_emulator(toy: toy_gait.StandingWave) -> None:
     with emulator_controller() as (_, app), TestClient(app) as client:
         schema = client.get("/openapi.json").json()["components"]["schemas"]["GaitRequest"]
@@ -171,6 +170,7 @@ def test_the_toy_gait_runs_through_the_api_on_the_emulator(toy: toy_gait.Standin
 # ---------------------------------------------------------------------------------------------- scene
 
 
+@pytest.mark.integration
 def test_the_panel_has_a_button_for_the_toy_gait_and_it_selects_it(toy: toy_gait.StandingWave) -> None:
     from tests.e2e.stack import open_wire_client, running_stack, take_in_panel
 
@@ -196,6 +196,7 @@ def test_the_panel_has_a_button_for_the_toy_gait_and_it_selects_it(toy: toy_gait
 # ---------------------------------------------------------------------------------------------- trial
 
 
+@pytest.mark.integration
 @pytest.mark.lockstep
 def test_a_recorded_toy_trial_is_judged_by_the_toys_own_checks(toy: toy_gait.StandingWave,
                                                                 tmp_path: Path) -> None:

@@ -320,6 +320,9 @@ def test_a_client_value_is_not_lost_to_a_sync_before_its_callback(stack: Stack) 
     thread may sync the panel in between. The callback must still send the client's value. Only the
     interleaving is staged: the store is viser's own attribute, the callbacks are the panel's real ones."""
     panel = stack.scene.panel
+    # The live updater syncs too; a value staged here waits longer than a callback ever does, so it must
+    # not be taken back meanwhile on a loaded machine (the take-back is tested on its own below).
+    panel._shown.pending_s = 60.0
     client, cid = open_wire_client(stack)
     try:
         take_in_panel(stack, client, cid)

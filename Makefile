@@ -38,9 +38,11 @@ WORKERS ?= 2
 # The suite writes bytecode caches (gitignored) even where PYTHONDONTWRITEBYTECODE is set: it starts
 # hundreds of Python processes (consoles, emulators, scene processes, CLIs, pool workers), and without
 # the caches each one compiles the project's modules again, and each pytest worker rewrites every test
-# module's asserts again.
+# module's asserts again. The same for each tier run alone.
+test test-unit test-integration test-browser: export PYTHONDONTWRITEBYTECODE :=
+
 test: $(STAMP) $(NODE_STAMP) browser-deps
-	@PYTHONDONTWRITEBYTECODE= bash scripts/test-all.sh $(BIN)/python $(WORKERS) $(PYTEST_ARGS)
+	@bash scripts/test-all.sh $(BIN)/python $(WORKERS) $(PYTEST_ARGS)
 
 # The linters, the type checks and the page's Node tests.
 checks: lint typecheck

@@ -387,8 +387,8 @@ def test_the_scene_tells_every_viewer_whether_the_sun_casts_shadows(shadows: boo
     with running_stack(overrides=overrides) as stack:
         client = ViserWireClient(f"{stack.ws_url}/viser")
         try:
-            wait_until(lambda: client.lights, what="the default-light settings to reach the viewer")
-            assert [(m["enabled"], m["cast_shadow"]) for m in client.lights] == [(True, shadows)]
+            wait_until(client.light_settings, what="the default-light settings to reach the viewer")
+            assert client.light_settings() == [(True, shadows)]
         finally:
             client.close()
 

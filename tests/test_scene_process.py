@@ -107,8 +107,8 @@ def test_the_scene_runs_in_its_own_process_and_drives_through_the_api(served: Se
     client = ViserWireClient(f"ws://127.0.0.1:{served.port}/viser")
     try:
         # The console's --no-scene-shadows (tests/e2e/serve.py) reached the child, and through it the viewer.
-        wait_until(lambda: client.lights, what="the default-light settings to reach the viewer")
-        assert [(m["enabled"], m["cast_shadow"]) for m in client.lights] == [(True, False)]
+        wait_until(client.light_settings, what="the default-light settings to reach the viewer")
+        assert client.light_settings() == [(True, False)]
         click(client, "Take control")
         state = wait_until(lambda: (st := served.state())["lease"] and st, what="the panel's lease")
         assert state["lease"]["holder"].startswith("viser client")

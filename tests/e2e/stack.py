@@ -113,7 +113,7 @@ class ViserWireClient:
         self.frames_received = 0
         self.binary_frames = 0
         self.bytes_received = 0
-        # Guards gui_messages: appended by the reader thread, read by the test.
+        # Guards gui_messages and the three below it: appended by the reader thread, read by the test.
         self._gui_lock = threading.Lock()
         self.gui_messages: list[dict[str, Any]] = []
         self.notifications: list[dict[str, Any]] = []
@@ -156,6 +156,11 @@ class ViserWireClient:
         """The last orientation and position this client was sent for the node ``name`` (may be empty)."""
         with self._gui_lock:
             return dict(self.poses.get(name, {}))
+
+    def light_settings(self) -> list[tuple[bool, bool]]:
+        """Every ``(enabled, cast_shadow)`` of the default lights this client was sent, oldest first."""
+        with self._gui_lock:
+            return [(m["enabled"], m["cast_shadow"]) for m in self.lights]
 
     def texts(self, handle: Any) -> list[str]:
         """Every ``content`` this client was sent for the widget ``handle``, oldest first."""
